@@ -1,0 +1,121 @@
+"""The one rig interface every backend implements.
+
+A backend reads raw signals (volts) of every input channel with the acquisition
+timestamp and writes the servovalve voltage and the pump's on/off output. It
+never converts to SI itself: that is the channel map's job
+(:mod:`drivers.channels`), shared by every backend.
+"""
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+#: Input channels, in the order of :attr:`RawSample.volts`.
+INPUT_CHANNELS: tuple[str, ...] = (
+    "gap_1",
+    "gap_2",
+    "gap_3",
+    "gap_4",
+    "supply_pressure",
+    "inflow_temperature",
+)
+#: Output channels.
+OUTPUT_CHANNELS: tuple[str, ...] = ("valve", "pump")
+
+N_GAP_SENSORS = 4
+
+
+class Clock(Protocol):
+    """What a backend may ask of the loop's clock."""
+
+    def now(self) -> float:
+        """Current time of the loop's clock, s."""
+        ...
+
+
+@dataclass(frozen=True)
+class RawSample:
+    """One acquisition of every input channel.
+
+    Attributes:
+        t: acquisition timestamp on the loop's clock, s.
+        volts: raw signal of each channel in :data:`INPUT_CHANNELS` order, V.
+    """
+
+    t: float
+    volts: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the loop writes to the rig each tick.
+
+    Attributes:
+        valve_voltage_V: servovalve input voltage, V.
+        pump_on: pump's discrete output.
+    """
+
+    valve_voltage_V: float
+    pump_on: bool
+
+
+@dataclass
+class Truth:
+    """Quantities only a simulated rig knows (for the live view and studies).
+
+    All SI: gap m, gap rate m/s, force N, power W, pressure Pa.
+    """
+
+    gap_m: float
+    gap_rate_m_s: float
+    external_force_N: float
+    film_force_N: float
+    supply_pressure_Pa: float
+    power_loss_W: float
+    contact: bool
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class Rig(ABC):
+    """A test rig, real or simulated.
+
+    Lifecycle: ``open(clock)`` -> (``read`` / ``write``)* -> ``close``. ``safe_state``
+    may be called at any time after ``open`` and must never raise for a rig
+    that is still reachable. Rigs are context managers (``close`` on exit).
+    """
+
+    #: Name in the backend registry.
+    name: str = "base"
+
+    @abstractmethod
+    def open(self, clock: Clock) -> None:
+        """Connect to the rig; the clock timestamps acquisitions (and drives a simulation)."""
+
+    @abstractmethod
+    def read(self) -> RawSample:
+        """Acquire every input channel once."""
+
+    @abstractmethod
+    def write(self, command: Command) -> None:
+        """Drive the servovalve voltage and the pump output."""
+
+    @abstractmethod
+    def safe_state(self) -> None:
+        """Valve to its safe voltage, pump as configured for the safe state."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the hardware (after going to the safe state)."""
+
+    def truth(self) -> Truth | None:
+        """Ground truth of a simulated rig; ``None`` on hardware."""
+        return None
+
+    def __enter__(self) -> "Rig":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

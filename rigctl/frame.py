@@ -1,0 +1,62 @@
+"""The frame: one tick's record, defined once for the recorder, live view and replay.
+
+A frame travels as a plain tuple in :data:`FIELD_NAMES` order (cheap to build on the
+loop thread); consumers turn batches of them into columns with :func:`to_columns`.
+Units are SI and are part of each field's name.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from drivers.base import INPUT_CHANNELS
+
+# (name, numpy dtype, description). Order is the tuple order.
+FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("t_s", "f8", "acquisition time of the rig, s"),
+    ("tick", "i8", "tick index since start"),
+    ("period_s", "f8", "time since the previous tick's start, s"),
+    ("compute_s", "f8", "time from tick start to command written, s"),
+    ("lateness_s", "f8", "tick start minus its deadline, s"),
+    ("missed_ticks", "i8", "deadlines skipped so far (real clock)"),
+    *((f"raw_{c}_V", "f8", f"raw signal of {c}, V") for c in INPUT_CHANNELS),
+    ("gap_1_m", "f8", "gap at sensor 1, m"),
+    ("gap_2_m", "f8", "gap at sensor 2, m"),
+    ("gap_3_m", "f8", "gap at sensor 3, m"),
+    ("gap_4_m", "f8", "gap at sensor 4, m"),
+    ("supply_pressure_Pa", "f8", "measured supply pressure (gauge), Pa"),
+    ("inflow_temperature_C", "f8", "measured inflow temperature, deg C"),
+    ("gap_m", "f8", "estimated axial gap, m"),
+    ("tilt_x_rad", "f8", "disk tilt about x, rad"),
+    ("tilt_y_rad", "f8", "disk tilt about y, rad"),
+    ("runout_m", "f8", "synchronous runout estimate, m"),
+    ("sensor_ok", "i8", "bit i set when gap sensor i+1 is healthy"),
+    ("set_point_m", "f8", "gap set point, m"),
+    ("error_m", "f8", "set point minus estimated gap, m"),
+    ("p_term_V", "f8", "PID proportional term, V"),
+    ("i_term_V", "f8", "PID integral term, V"),
+    ("d_term_V", "f8", "PID derivative term, V"),
+    ("valve_voltage_V", "f8", "servovalve command written, V"),
+    ("pump_on", "i1", "pump output written (1 on, 0 off)"),
+    ("mode", "i1", "0 passive, 1 manual, 2 active (PID)"),
+    ("safety", "i1", "0 ok, 1 warning, 2 tripped"),
+    ("true_gap_m", "f8", "simulated rig only: true gap, m (NaN on hardware)"),
+    ("external_force_N", "f8", "simulated rig only: external axial force, N"),
+    ("film_force_N", "f8", "simulated rig only: film force on the rotor, N"),
+    ("power_loss_W", "f8", "simulated rig only: friction power loss, W"),
+    ("contact", "i1", "simulated rig only: 1 while the gap is closed"),
+)
+
+FIELD_NAMES: tuple[str, ...] = tuple(f[0] for f in FIELDS)
+INDEX: dict[str, int] = {name: i for i, name in enumerate(FIELD_NAMES)}
+DTYPE = np.dtype([(name, dt) for name, dt, _ in FIELDS])
+
+MODE_PASSIVE, MODE_MANUAL, MODE_ACTIVE = 0, 1, 2
+MODE_NAMES = {MODE_PASSIVE: "passive", MODE_MANUAL: "manual", MODE_ACTIVE: "active"}
+SAFETY_OK, SAFETY_WARNING, SAFETY_TRIPPED = 0, 1, 2
+
+
+def to_columns(frames: Sequence[tuple]) -> np.ndarray:
+    """Batch of frame tuples -> structured array with :data:`DTYPE` (one column per field)."""
+    return np.array(frames, dtype=DTYPE)
