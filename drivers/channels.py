@@ -342,3 +342,40 @@ def _invert_poly(
         v = np.where(below, lo + (target - p_lo) / s_lo, v)
         v = np.where(above, hi + (target - p_hi) / s_hi, v)
     return v
+
+
+class OutputSafetyConfig(BaseModel):
+    """Output limits and safe state shared by the hardware backends' configurations.
+
+    Keys: ``safe_valve_voltage_V`` (valve voltage of the safe state, V),
+    ``safe_pump_on`` (pump output in the safe state), ``valve_min_V`` /
+    ``valve_max_V`` (the backend never drives the valve outside this range, V;
+    the application's limiter clamps first, this is the last line of defence).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    safe_valve_voltage_V: float = 0.0
+    safe_pump_on: bool = False
+    valve_min_V: float = -10.0
+    valve_max_V: float = 10.0
+
+    @model_validator(mode="after")
+    def _check_outputs(self) -> "OutputSafetyConfig":
+        if not self.valve_min_V < self.valve_max_V:
+            raise ValueError(
+                f"valve_min_V must be below valve_max_V, got valve_min_V={self.valve_min_V} V, "
+                f"valve_max_V={self.valve_max_V} V"
+            )
+        if not self.valve_min_V <= self.safe_valve_voltage_V <= self.valve_max_V:
+            raise ValueError(
+                f"safe_valve_voltage_V={self.safe_valve_voltage_V} V is outside the allowed range "
+                f"[valve_min_V, valve_max_V] = [{self.valve_min_V}, {self.valve_max_V}] V"
+            )
+        return self
+
+    def clip_valve(self, valve_V: float) -> float:
+        """``valve_V`` clamped to ``[valve_min_V, valve_max_V]``, V (NaN goes to the safe voltage)."""
+        if valve_V != valve_V:  # NaN: never write it to hardware
+            return self.safe_valve_voltage_V
+        return min(max(valve_V, self.valve_min_V), self.valve_max_V)
