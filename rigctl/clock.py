@@ -1,0 +1,293 @@
+"""The loop's two clocks: virtual (as fast as possible) and real (absolute deadlines).
+
+Both have the same interface, so the control loop is the same code on both:
+
+* ``start()``: time zero of the run (tick 0's deadline).
+* ``now() -> float``: time since ``start``, s.
+* ``wait_next() -> (tick_start_s, deadline_s, missed)``: block until the next
+  tick's deadline and return when the tick actually starts, its deadline and how
+  many deadlines were skipped to get there (0 on time).
+* ``period_s``, ``missed_total``.
+
+Virtual clock: time advances by exactly one period per tick, no waiting; tick k
+starts at exactly ``k * period_s`` (computed by multiplication, so no drift).
+
+Real clock: deadlines are absolute, ``t0 + k * period`` on a monotonic
+nanosecond clock (``time.perf_counter_ns``), so lateness never accumulates.
+Waiting is ``"sleep"`` (``time.sleep`` only; cheapest, OS wake-up jitter),
+``"spin"`` (busy-wait; best timing, one core at 100 %) or ``"hybrid"`` (sleep
+until ``spin_s`` before the deadline, then spin; the default).
+
+Late ticks: when ``wait_next`` is entered after tick k's deadline (the previous
+tick overran), tick k starts immediately as a *late* tick if it is late by less
+than ``max_lateness_s`` (default one period, i.e. it still starts inside its own
+slot). Otherwise tick k, and every deadline since, is *missed*: they are counted,
+and the clock skips forward to the latest deadline it can still start within
+``max_lateness_s`` of, or else waits for the next future one. There is never a
+burst of catch-up ticks: at most one tick per period slot, always on the
+original grid. ``max_lateness_s=0`` gives the strict rule "a late tick is
+dropped and the loop waits for the next future deadline".
+
+Real-time knobs (all off by default; Linux): SCHED_FIFO priority
+(``os.sched_setscheduler``), CPU affinity (``os.sched_setaffinity``) and timer
+slack (``prctl(PR_SET_TIMERSLACK)``). Each failure (e.g. SCHED_FIFO needs root or
+CAP_SYS_NICE) gives a clear message in :attr:`RealClock.rt_messages` and a
+:class:`RealTimeWarning`, never a crash, unless ``rt_strict=True``.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import time
+import warnings
+from typing import Callable, Iterable
+
+_WAITS = ("hybrid", "sleep", "spin")
+PR_SET_TIMERSLACK = 29
+
+
+class RealTimeWarning(RuntimeWarning):
+    """A real-time knob could not be applied."""
+
+
+class RealTimeError(RuntimeError):
+    """A real-time knob could not be applied and ``rt_strict`` was asked."""
+
+
+def _check_period(period_s: float) -> float:
+    try:
+        p = float(period_s)
+    except (TypeError, ValueError):
+        raise ValueError(f"period_s={period_s!r}; allowed: a number > 0 s") from None
+    if not (p > 0.0 and p < 3600.0):
+        raise ValueError(f"period_s={period_s!r} s; allowed: 0 < period_s < 3600 s")
+    return p
+
+
+class VirtualClock:
+    """Time advances by exactly one period per tick, as fast as the CPU allows.
+
+    Args:
+        period_s: tick period, s.
+    """
+
+    kind = "virtual"
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = _check_period(period_s)
+        self._k = 0  # index of the next tick
+        self._t = 0.0  # time of the current tick, s
+        self.missed_total = 0
+
+    def start(self) -> None:
+        """Reset time to zero; the next ``wait_next`` returns tick 0 at t = 0."""
+        self._k = 0
+        self._t = 0.0
+        self.missed_total = 0
+
+    def now(self) -> float:
+        """Virtual time, s: the start of the current tick (time stands still inside a tick)."""
+        return self._t
+
+    def wait_next(self) -> tuple[float, float, int]:
+        """Advance to the next tick: ``(tick_start_s, deadline_s, missed=0)``, both exactly ``k*period``."""
+        t = self._k * self.period_s
+        self._k += 1
+        self._t = t
+        return t, t, 0
+
+    @property
+    def ticks(self) -> int:
+        """Ticks started since ``start``."""
+        return self._k
+
+
+def configure_realtime(
+    priority: int | None = None,
+    cpus: Iterable[int] | None = None,
+    timer_slack_ns: int | None = None,
+) -> list[str]:
+    """Apply the real-time knobs to the calling thread/process; return one message per knob.
+
+    Args:
+        priority: SCHED_FIFO priority (1..99), None = leave the scheduler alone.
+        cpus: CPU indices to pin to, None = leave the affinity alone.
+        timer_slack_ns: timer slack, ns (>= 1; Linux default 50 000), None = leave.
+
+    Returns:
+        Messages, each starting with ``"ok:"`` or ``"failed:"``. Nothing raises
+        for an OS refusal; a bad value raises ``ValueError``.
+    """
+    msgs: list[str] = []
+    if priority is not None:
+        if not isinstance(priority, int) or not 1 <= priority <= 99:
+            raise ValueError(f"rt_priority={priority!r}; allowed: an integer 1..99 or None")
+        if not hasattr(os, "sched_setscheduler"):
+            msgs.append("failed: SCHED_FIFO: os.sched_setscheduler is not available on this OS")
+        else:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                msgs.append(f"ok: SCHED_FIFO priority {priority}")
+            except PermissionError:
+                msgs.append(f"failed: SCHED_FIFO priority {priority}: permission denied "
+                            "(needs root, CAP_SYS_NICE or an rtprio limit in /etc/security/limits.conf)")
+            except OSError as exc:
+                msgs.append(f"failed: SCHED_FIFO priority {priority}: {exc}")
+    if cpus is not None:
+        cpu_set = {int(c) for c in cpus}
+        if not cpu_set or min(cpu_set) < 0:
+            raise ValueError(f"cpu_affinity={sorted(cpu_set)!r}; allowed: a non-empty set of CPU indices >= 0")
+        if not hasattr(os, "sched_setaffinity"):
+            msgs.append("failed: CPU affinity: os.sched_setaffinity is not available on this OS")
+        else:
+            try:
+                os.sched_setaffinity(0, cpu_set)
+                msgs.append(f"ok: CPU affinity {sorted(cpu_set)}")
+            except OSError as exc:
+                msgs.append(f"failed: CPU affinity {sorted(cpu_set)}: {exc} "
+                            f"(available: {sorted(os.sched_getaffinity(0))})")
+    if timer_slack_ns is not None:
+        if not isinstance(timer_slack_ns, int) or timer_slack_ns < 1:
+            raise ValueError(f"timer_slack_ns={timer_slack_ns!r}; allowed: an integer >= 1 ns or None")
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            rc = libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(timer_slack_ns), 0, 0, 0)
+            if rc != 0:
+                err = ctypes.get_errno()
+                msgs.append(f"failed: timer slack {timer_slack_ns} ns: prctl: {os.strerror(err)}")
+            else:
+                msgs.append(f"ok: timer slack {timer_slack_ns} ns")
+        except (OSError, AttributeError) as exc:
+            msgs.append(f"failed: timer slack {timer_slack_ns} ns: prctl unavailable ({exc})")
+    return msgs
+
+
+class RealClock:
+    """Absolute deadlines on a monotonic clock; sleep, spin or sleep-then-spin.
+
+    Args:
+        period_s: tick period, s.
+        wait: ``"hybrid"`` (sleep then spin), ``"sleep"`` or ``"spin"``.
+        spin_s: in hybrid mode, how long before the deadline sleeping stops and
+            spinning starts, s (covers the OS wake-up latency; 0.2 ms default).
+        max_lateness_s: a tick may start at most this late, s, else it is missed
+            (default: one period).
+        rt_priority, cpu_affinity, timer_slack_ns: real-time knobs, applied on
+            ``start()`` to the thread that calls it (see :func:`configure_realtime`).
+        rt_strict: raise :class:`RealTimeError` when a knob fails instead of warning.
+        time_ns: monotonic time source in ns (tests inject a fake one).
+        sleep: sleep function taking seconds (tests inject a fake one).
+    """
+
+    kind = "real"
+
+    def __init__(
+        self,
+        period_s: float,
+        wait: str = "hybrid",
+        spin_s: float = 2e-4,
+        max_lateness_s: float | None = None,
+        rt_priority: int | None = None,
+        cpu_affinity: Iterable[int] | None = None,
+        timer_slack_ns: int | None = None,
+        rt_strict: bool = False,
+        time_ns: Callable[[], int] = time.perf_counter_ns,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.period_s = _check_period(period_s)
+        if wait not in _WAITS:
+            raise ValueError(f"wait={wait!r}; allowed: {', '.join(_WAITS)}")
+        self.wait = wait
+        spin_s = float(spin_s)
+        if not 0.0 <= spin_s <= 1.0:
+            raise ValueError(f"spin_s={spin_s!r} s; allowed: 0 <= spin_s <= 1 s")
+        self.spin_s = spin_s
+        if max_lateness_s is None:
+            max_lateness_s = self.period_s
+        max_lateness_s = float(max_lateness_s)
+        if not 0.0 <= max_lateness_s <= self.period_s:
+            raise ValueError(f"max_lateness_s={max_lateness_s!r} s; allowed: 0 <= max_lateness_s <= "
+                             f"period_s ({self.period_s} s)")
+        self.max_lateness_s = max_lateness_s
+        self.rt_priority = rt_priority
+        self.cpu_affinity = None if cpu_affinity is None else tuple(cpu_affinity)
+        self.timer_slack_ns = timer_slack_ns
+        self.rt_strict = rt_strict
+        self.rt_messages: list[str] = []
+        self._time_ns = time_ns
+        self._sleep = sleep
+        self._period_ns = max(1, round(self.period_s * 1e9))
+        self._spin_ns = round(spin_s * 1e9)
+        self._max_late_ns = round(max_lateness_s * 1e9)
+        self._t0_ns = time_ns()
+        self._k = 0
+        self.missed_total = 0
+
+    def start(self) -> None:
+        """Apply the real-time knobs, then set time zero (tick 0's deadline) to now."""
+        if self.rt_priority is not None or self.cpu_affinity is not None or self.timer_slack_ns is not None:
+            self.rt_messages = configure_realtime(self.rt_priority, self.cpu_affinity, self.timer_slack_ns)
+            failed = [m for m in self.rt_messages if m.startswith("failed")]
+            if failed:
+                if self.rt_strict:
+                    raise RealTimeError("; ".join(failed))
+                for m in failed:
+                    warnings.warn(m, RealTimeWarning, stacklevel=2)
+        self._t0_ns = self._time_ns()
+        self._k = 0
+        self.missed_total = 0
+
+    def now(self) -> float:
+        """Time since ``start``, s."""
+        return (self._time_ns() - self._t0_ns) * 1e-9
+
+    def wait_next(self) -> tuple[float, float, int]:
+        """Wait for the next tick: ``(tick_start_s, deadline_s, missed)``.
+
+        ``missed`` is the number of deadlines skipped on this call (see module
+        docstring); the running total is :attr:`missed_total`.
+        """
+        time_ns = self._time_ns
+        period = self._period_ns
+        t0 = self._t0_ns
+        k = self._k
+        deadline = t0 + k * period
+        now = time_ns()
+        missed = 0
+        late = now - deadline
+        if late > 0:
+            # Overran: tick k is late. Skip to the latest deadline already
+            # passed; if even that one is too late, to the next future one.
+            n = late // period
+            if late - n * period > self._max_late_ns:
+                n += 1
+            if n:
+                missed = n
+                k += n
+                deadline = t0 + k * period
+                self.missed_total += n
+        if now < deadline:
+            wait = self.wait
+            if wait == "sleep":
+                rem = deadline - now
+                self._sleep(rem * 1e-9)
+                now = time_ns()
+            else:
+                if wait == "hybrid":
+                    rem = deadline - now - self._spin_ns
+                    if rem > 0:
+                        self._sleep(rem * 1e-9)
+                now = time_ns()
+                while now < deadline:
+                    now = time_ns()
+        self._k = k + 1
+        return (now - t0) * 1e-9, (deadline - t0) * 1e-9, missed
+
+    @property
+    def ticks(self) -> int:
+        """Index of the next tick (ticks started plus deadlines missed)."""
+        return self._k
+
+
+Clock = VirtualClock | RealClock
