@@ -173,7 +173,9 @@ class Recorder:
         self._last_fsync_s = -float("inf")
         self._t_first = float("nan")
         self._t_last = float("nan")
-        self._last_cut_s = clock()
+        # Batch cuts follow a fixed schedule (not "interval after the last cut") so
+        # that late wake-ups do not accumulate into fewer, longer batches.
+        self._next_cut_s = clock() + self.batch_interval_s
         self._error: Optional[BaseException] = None
         self._clean_close = False
 
@@ -244,19 +246,23 @@ class Recorder:
     def pump(self, now_s: Optional[float] = None, *, force: bool = False) -> int:
         """Write the pending frames as batches if a batch is due; return batches written.
 
-        A batch is due when ``batch_interval_s`` has passed since the last cut (``now_s``
-        on the recorder's clock, s) or the hand-off holds ``max_batch_rows`` frames, or
+        A batch is due at each multiple of ``batch_interval_s`` after the start (``now_s``
+        on the recorder's clock, s; a writer late by more than one interval restarts the
+        schedule from ``now_s``), when the hand-off holds ``max_batch_rows`` frames, or
         when ``force`` is true. The writer thread calls this; with ``start=False`` the
         owner calls it (e.g. once per virtual tick) and gets the same batching policy.
         """
         if now_s is None:
             now_s = self._clock()
         q = self._queue
-        due = force or (now_s - self._last_cut_s >= self.batch_interval_s)
+        # The tolerance absorbs float rounding of virtual clocks (i / rate).
+        due = force or now_s >= self._next_cut_s - 1e-9
         if not due and len(q) < self.max_batch_rows:
             return 0
         if due:
-            self._last_cut_s = now_s
+            self._next_cut_s += self.batch_interval_s
+            if self._next_cut_s <= now_s:
+                self._next_cut_s = now_s + self.batch_interval_s
         # Snapshot the length so a fast producer cannot keep this pass going forever.
         n = len(q)
         written = 0
@@ -316,7 +322,8 @@ class Recorder:
         return np.concatenate(good)
 
     def _report_drops(self, now_s: float, final: bool) -> None:
-        total = self.dropped
+        # Only hand-off drops: malformed frames were reported as a fault already.
+        total = self._dropped
         new = total - self._dropped_reported
         if new <= 0:
             return
@@ -339,7 +346,7 @@ class Recorder:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                wait = self._last_cut_s + self.batch_interval_s - self._clock()
+                wait = self._next_cut_s - self._clock()
                 if wait > 0:
                     self._stop.wait(wait)
                 if self._stop.is_set():
