@@ -151,8 +151,7 @@ class ChannelMapConfig(BaseModel):
     The input channels are those of :data:`drivers.base.INPUT_CHANNELS`; ``valve``
     maps the commanded valve voltage to the DAQ output voltage (identity by
     default, for an amplifier between DAQ and valve set its gain). The pump is a
-    discrete output and has no calibration; ``pump_active_high`` says whether
-    "on" is a high line.
+    discrete output and has no calibration (its line polarity is a backend key).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -164,7 +163,6 @@ class ChannelMapConfig(BaseModel):
     supply_pressure: ChannelConfig = Field(default_factory=lambda: _linear("Pa", 1e4))
     inflow_temperature: ChannelConfig = Field(default_factory=lambda: _linear("degC", 10.0))
     valve: ChannelConfig = Field(default_factory=lambda: _linear("V", 1.0, -10.0, 10.0))
-    pump_active_high: bool = True
 
     @model_validator(mode="after")
     def _check_units(self) -> "ChannelMapConfig":
