@@ -159,8 +159,9 @@ class SerialRig(Rig):
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``.
 
-        Retries once; raises :class:`DeviceError` only if the device cannot be
-        reached (two failed attempts). A closed rig has nothing to make safe.
+        Retries once; raises a :class:`DeviceError` (or its subclass for a timeout
+        or a protocol error) only if both attempts fail. A closed rig has nothing
+        to make safe.
         """
         if self._ser is None:
             return
@@ -173,7 +174,8 @@ class SerialRig(Rig):
             try:
                 self._expect_ok(line)
             except DeviceError as exc:
-                raise DeviceError(f"could not drive {cfg.port!r} to the safe state: {exc}") from exc
+                # Same error class (timeout, protocol, device) with the context added.
+                raise type(exc)(f"could not drive {cfg.port!r} to the safe state: {exc}") from exc
 
     def close(self) -> None:
         """Go to the safe state, then release the port (also if the safe state failed)."""
