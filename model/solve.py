@@ -147,6 +147,7 @@ def solve(
         temp = np.full(h.shape, ts)
 
     load_prev = math.nan
+    dt_last = math.inf
     sweeps_total = 0
     iterations = 0
     converged = False
@@ -169,7 +170,10 @@ def solve(
             converged = ok
             break
         scale = max(abs(load), abs(load + problem.chamber_area_m2 * p_s), 1e-9)
-        if iterations > 1 and abs(load - load_prev) <= sv.tolerance * scale and ok:
+        # The paper's criterion (change of load), and the temperature field settled too:
+        # with under-relaxation the load can stall while the temperature still moves.
+        t_tol = sv.tolerance * (1.0 + float(temp.max()) - ts)
+        if iterations > 1 and abs(load - load_prev) <= sv.tolerance * scale and dt_last <= t_tol and ok:
             converged = True
             break
         if iterations >= sv.max_iterations:
@@ -178,6 +182,7 @@ def solve(
         heat = dissipation(h, mu, problem.r, omega, dpr, dpt, problem.area)
         t_new = temp.copy()
         solve_energy(qth, qr, heat, rho_c, ts, sv.carry_over, _ENERGY_TOL_K, 2000, t_new)
+        dt_last = float(np.max(np.abs(t_new - temp)))
         temp = temp + sv.thermal_relaxation * (t_new - temp)
         mu = viscosity(temp, fl.viscosity_Pa_s, fl.viscosity_temperature_coeff_per_K, ts)
 
