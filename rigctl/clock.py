@@ -225,7 +225,11 @@ class RealClock:
         self.missed_total = 0
 
     def start(self) -> None:
-        """Apply the real-time knobs, then set time zero (tick 0's deadline) to now."""
+        """Apply the real-time knobs, then set time zero to now.
+
+        The first ``wait_next`` returns at once as tick 0 and re-anchors time zero
+        to that instant (tick k's deadline is then ``k * period_s`` after it).
+        """
         if self.rt_priority is not None or self.cpu_affinity is not None or self.timer_slack_ns is not None:
             self.rt_messages = configure_realtime(self.rt_priority, self.cpu_affinity, self.timer_slack_ns)
             failed = [m for m in self.rt_messages if m.startswith("failed")]
@@ -250,10 +254,16 @@ class RealClock:
         """
         time_ns = self._time_ns
         period = self._period_ns
-        t0 = self._t0_ns
         k = self._k
-        deadline = t0 + k * period
         now = time_ns()
+        if k == 0:
+            # Tick 0 defines the grid: time zero is re-anchored to it, so the
+            # setup between start() and the first tick cannot make it late.
+            self._t0_ns = now
+            self._k = 1
+            return 0.0, 0.0, 0
+        t0 = self._t0_ns
+        deadline = t0 + k * period
         missed = 0
         late = now - deadline
         if late > 0:

@@ -24,8 +24,8 @@ Choices (see docs/control.md)
 -----------------------------
 * **Anti-windup**: conditional integration (default ``anti_windup="clamp"``):
   the integrator does not integrate on a tick where the unclamped output is beyond
-  a limit *and* the error pushes further into that limit; the integral term itself
-  is also kept inside the output limits. Back-calculation
+  a limit *and* the error pushes further into that limit (it integrates exactly
+  up to the limit, never past it). Back-calculation
   (``anti_windup="back_calculation"``, tracking time ``tracking_time_s``) is
   offered too: the integrator is bled by ``(u_clamped - u_unclamped)/T_t``.
   Conditional integration is the default because it has no extra tuning knob and
@@ -166,7 +166,6 @@ class PID:
         if not lo < hi:
             raise ValueError(f"output_limits={limits!r}; allowed: lo < hi")
         self.lo, self.hi = lo, hi
-        self.i = min(max(self.i, lo), hi)
 
     def set_ramp_rate(self, ramp_rate: float | None) -> None:
         """Set the set-point ramp rate, set-point units per s (m/s); None = no ramp."""
@@ -184,7 +183,7 @@ class PID:
         The integral term is shifted by the change of ``P + D`` evaluated at the
         latest error and filtered derivative, so the output the controller would
         give for the same inputs is unchanged. The integral term is then kept
-        inside the output limits (a bump is possible only if that clamp acts).
+        unclamped, like everywhere else (see :meth:`update`).
         """
         kp_new = self.kp if kp is None else _check_finite("kp", kp)
         ki_new = self.ki if ki is None else _check_finite("ki", ki)
@@ -194,7 +193,7 @@ class PID:
         self.kp, self.ki, self.kd = kp_new, ki_new, kd_new
         self.p = kp_new * self.error
         self.d = -kd_new * self._dfilt
-        self.i = min(max(self.i + old_pd - new_pd, self.lo), self.hi)
+        self.i = self.i + old_pd - new_pd
 
     @property
     def tunings(self) -> tuple[float, float, float]:
@@ -208,20 +207,20 @@ class PID:
             on: automatic mode wanted.
             last_output: the output actually applied while in manual (V); on the
                 switch to automatic the integral term becomes
-                ``last_output - P - D`` of the latest update (clamped to the
-                output limits) so the output continues from it. None keeps the
+                ``last_output - P - D`` of the latest update, so the output
+                continues from it. None keeps the
                 integral as it is.
         """
         on = bool(on)
         if on and not self.auto and last_output is not None:
             u = _check_finite("last_output", last_output)
-            self.i = min(max(u - self.p - self.d, self.lo), self.hi)
+            self.i = u - self.p - self.d
             self.output = min(max(u, self.lo), self.hi)
         self.auto = on
 
     def reset(self, integral: float = 0.0) -> None:
         """Forget history: integral term (V), derivative filter, last measurement."""
-        self.i = min(max(float(integral), self.lo), self.hi)
+        self.i = float(integral)
         self.p = self.d = 0.0
         self.error = 0.0
         self._last_meas = None
@@ -291,21 +290,21 @@ class PID:
         i_new = i_old + self.ki * e * dt
         u_raw = p + i_new + d
         if self.anti_windup == "clamp":
-            # Conditional integration: hold the integral while saturated in the
-            # direction the error pushes.
-            if (u_raw > hi and e > 0.0) or (u_raw < lo and e < 0.0):
-                i_new = i_old
-                u_raw = p + i_new + d
+            # Conditional integration: while saturated in the direction the
+            # error pushes, integrate at most up to the limit and never further.
+            if u_raw > hi and e > 0.0:
+                room = hi - p - d
+                i_new = i_old if i_old > room else room
+            elif u_raw < lo and e < 0.0:
+                room = lo - p - d
+                i_new = i_old if i_old < room else room
         else:
             # Back-calculation: bleed the integral by the saturation excess.
             u_sat = hi if u_raw > hi else (lo if u_raw < lo else u_raw)
             i_new += (u_sat - u_raw) * dt / self.tracking_time_s
-            u_raw = p + i_new + d
-        # The integral term alone never exceeds the output range.
-        if i_new > hi:
-            i_new = hi
-        elif i_new < lo:
-            i_new = lo
+        # The integral is not clamped to the output range on its own: with a
+        # large P term that would break bumpless transfer; the scheme above is
+        # what bounds it.
         self.i = i_new
         u = p + i_new + d
         if u > hi:
