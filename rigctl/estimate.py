@@ -37,8 +37,10 @@ unhealthy chosen sensor falls back to the ``"mean"`` estimate and
 when: its raw signal is out of range (mask from the channel map); its value has
 been exactly identical for ``stale_ticks`` consecutive ticks (a frozen ADC or a
 disconnected channel; real signals carry noise); or it is farther than
-``disagreement_m`` from the median of the other in-range, non-stale sensors
-(checked only when at least two others remain). The disagreement threshold must
+``disagreement_m`` from a robust reference among the in-range, non-stale
+sensors: with four, the median of the other three; with three, the median of
+the three (the median of the other two would be their mean, which one outlier
+drags); with one or two there is no vote. The disagreement threshold must
 exceed the spread that tilt legitimately causes, ``2 r tan(tilt_max)``.
 """
 from __future__ import annotations
@@ -169,12 +171,11 @@ class GapEstimator:
                 if abs(g - med) > thr:
                     mask &= ~(1 << i)
             return mask
-        for i in range(N_SENSORS):
-            if not cand >> i & 1:
-                continue
-            others = sorted(gaps_m[j] for j in range(N_SENSORS) if j != i and cand >> j & 1)
-            n = len(others)
-            med = others[n // 2] if n % 2 else 0.5 * (others[n // 2 - 1] + others[n // 2])
+        # Three candidates: the median of the other two would be their mean, which
+        # one outlier drags; the middle value of the three is the robust reference.
+        idx = [i for i in range(N_SENSORS) if cand >> i & 1]
+        med = sorted(gaps_m[i] for i in idx)[1]
+        for i in idx:
             if abs(gaps_m[i] - med) > thr:
                 mask &= ~(1 << i)
         return mask
