@@ -474,7 +474,7 @@ class ControlLoop:
         if n_ticks is not None and (not isinstance(n_ticks, int) or n_ticks < 0):
             raise ValueError(f"n_ticks={n_ticks!r}; allowed: an integer >= 0 or None")
         clock = self.clock
-        period = self._period
+        period = self._period = float(clock.period_s)
         every = max(1, round(progress_every_s / period))
         end_deadline = math.inf if duration_s is None else duration_s - 1e-9 * period
         self._stop = False
