@@ -160,15 +160,19 @@ def load_backend(name: str) -> BackendFactory:
     return factory
 
 
-def create_rig(name: str, config: Any = None) -> Rig:
-    """Build the rig of backend ``name`` from ``config`` (mapping, model or None).
+def create_rig(name: str, config: Any = None, **kwargs: Any) -> Rig:
+    """Build the rig of backend ``name``: ``factory(config, **kwargs)``.
+
+    ``config`` is the backend's configuration (mapping, its pydantic model, or
+    ``None`` for defaults); ``kwargs`` are passed through for backends that take
+    more than a configuration (e.g. a simulated rig's channel map).
 
     Raises:
         UnknownBackendError, BackendUnavailableError: see :func:`load_backend`.
         pydantic.ValidationError: the configuration is invalid (names the key).
     """
     factory = load_backend(name)
-    rig = factory(config)
+    rig = factory(config, **kwargs)
     if not isinstance(rig, Rig):
         raise DriverError(
             f"backend {name!r} returned {type(rig).__name__}, which is not a drivers.base.Rig"

@@ -100,6 +100,10 @@ def test_register_class_and_path(monkeypatch):
     register_backend("null", NullRig)
     rig = create_rig("null", {"x": 1})
     assert isinstance(rig, NullRig) and rig.config == {"x": 1}
+    seen = {}
+    register_backend("kw", lambda cfg, **kw: seen.update(kw) or NullRig(cfg))
+    create_rig("kw", None, channel_map="cm")
+    assert seen == {"channel_map": "cm"}
     assert "null" in available_backends()
     with pytest.raises(DriverError, match="already registered"):
         register_backend("null", NullRig)
