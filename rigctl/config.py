@@ -1,0 +1,119 @@
+"""Loading configuration: TOML files, ``--set KEY=VALUE`` overrides, clear errors.
+
+Each layer owns the schema of its own sections (``model`` owns ``[bearing]``,
+``[fluid]``, ``[operating]``, ``[solver]``); this module reads files, applies
+overrides by dotted key and turns validation failures into one message per problem
+naming the key, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+from typing import Any, Iterable
+
+from pydantic import BaseModel, ValidationError
+
+from model.config import ModelConfig
+
+#: The repository's config folder (the package is installed editable from the checkout).
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+MODEL_SECTIONS = ("bearing", "fluid", "operating", "solver")
+
+
+class ConfigError(ValueError):
+    """A configuration file or override is not valid; the message says what to change."""
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value as TOML (numbers, booleans, arrays, quoted strings), else a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: Iterable[str], sections: Iterable[str]) -> dict[str, Any]:
+    """Return a copy of ``data`` with each ``section.key=value`` override applied."""
+    out = copy.deepcopy(data)
+    known = tuple(sections)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. operating.film_thickness_m=40e-6")
+        key, _, value = item.partition("=")
+        parts = key.strip().split(".")
+        if len(parts) < 2 or not all(parts):
+            raise ConfigError(f"--set {item!r}: the key must be dotted, section.key (sections: {', '.join(known)})")
+        if parts[0] not in known:
+            raise ConfigError(f"--set {item!r}: unknown section {parts[0]!r}; sections: {', '.join(known)}")
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"--set {item!r}: {p!r} is a value, not a section")
+        node[parts[-1]] = parse_value(value.strip())
+    return out
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file with errors that name the file."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"configuration file {str(p)!r} does not exist")
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML: {e}") from None
+
+
+def format_validation_error(err: ValidationError, prefix: str = "") -> str:
+    """One line per problem: ``key = value: what is allowed``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"])
+        key = f"{prefix}{loc}" if loc else prefix.rstrip(".")
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            lines.append(f"unknown key {key} (value {e['input']!r})")
+        elif e["type"] == "value_error":
+            lines.append(f"{key}: {msg}" if key else msg)
+        else:
+            lines.append(f"{key} = {e['input']!r}: {msg.replace('Input should be', 'must be')}")
+    return "\n".join(lines)
+
+
+def _add_allowed_keys(message: str, model: type[BaseModel]) -> str:
+    """Append the allowed keys of a section to 'unknown key' lines."""
+    out = []
+    for line in message.splitlines():
+        if line.startswith("unknown key "):
+            parts = line.split()[2].split(".")
+            sub: Any = model
+            for p in parts[:-1]:
+                f = getattr(sub, "model_fields", {}).get(p)
+                sub = f.annotation if f is not None else None
+            if sub is not None and hasattr(sub, "model_fields"):
+                line += f"; allowed keys: {', '.join(sub.model_fields)}"
+        out.append(line)
+    return "\n".join(out)
+
+
+def validate(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> BaseModel:
+    """Validate ``data`` against ``model`` or raise :class:`ConfigError` with readable lines."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_add_allowed_keys(format_validation_error(e, prefix), model)) from None
+
+
+def load_model_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> ModelConfig:
+    """The film-model configuration from a file (default ``config/paper.toml``) and overrides.
+
+    Sections of a whole rig configuration that are not the model's are ignored here;
+    unknown keys inside the model's sections are errors.
+    """
+    data = read_toml(path or CONFIG_DIR / "paper.toml")
+    data = apply_overrides(data, overrides, MODEL_SECTIONS + tuple(k for k in data if k not in MODEL_SECTIONS))
+    model_part = {k: v for k, v in data.items() if k in MODEL_SECTIONS}
+    return validate(ModelConfig, model_part)  # type: ignore[return-value]
