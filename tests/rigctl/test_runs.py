@@ -267,3 +267,9 @@ def test_dropped_frames_are_logged_as_events(tmp_path: Path) -> None:
     r = open_run(run.path)
     assert r.summary["dropped_frames"] == 3
     assert r.events[-1]["kind"] == "stop" and r.events[-1]["detail"]["dropped"] == 3
+
+
+def test_docs_list_every_frame_field() -> None:
+    doc = (Path(__file__).parents[2] / "docs" / "recording.md").read_text()
+    missing = [name for name in FIELD_NAMES if f"| `{name}` |" not in doc]
+    assert not missing, f"docs/recording.md lacks fields {missing}"
