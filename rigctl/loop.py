@@ -498,10 +498,15 @@ class ControlLoop:
                 if clock.ticks * period > end_deadline:  # next deadline at/after the end
                     break
         except BaseException as exc:
+            detail = {"type": type(exc).__name__, "message": str(exc)}
             try:
                 self.rig.safe_state()
-            finally:
-                self._event(clock.now(), "error", {"type": type(exc).__name__, "message": str(exc)})
+            except Exception as safe_exc:  # report it, but re-raise the original cause
+                detail["safe_state_error"] = f"{type(safe_exc).__name__}: {safe_exc}"
+            try:
+                self._event(clock.now(), "error", detail)
+            except Exception:
+                pass
             raise
         self.rig.safe_state()
         summary = {

@@ -73,7 +73,8 @@ class PID:
         kd: derivative gain, output units s per error unit (V s/um).
         output_limits: ``(lo, hi)`` clamp of the output (V); either may be None.
         derivative_filter_s: time constant of the derivative low-pass filter, s
-            (0 = no filter).
+            (0 = no filter; default 1 ms: a 160 Hz corner, above the valve's
+            32 Hz and below the 1 kHz Nyquist frequency of the 2 kHz loop).
         error_scale: multiplies set point and measurement before the law
             (default 1e6: metres -> micrometres).
         ramp_rate: maximum rate of the internal set point, set-point units per s
@@ -98,7 +99,7 @@ class PID:
         ki: float = 15.0,
         kd: float = 0.05,
         output_limits: tuple[float | None, float | None] = (None, None),
-        derivative_filter_s: float = 0.0,
+        derivative_filter_s: float = 1e-3,
         error_scale: float = 1e6,
         ramp_rate: float | None = None,
         anti_windup: str = "clamp",

@@ -392,3 +392,14 @@ def test_bad_commands_rejected_in_caller_thread():
         loop.set_set_point(float("nan"))
     with pytest.raises(ValueError, match="kp"):
         loop.set_gains(kp=-1.0)
+
+
+def test_failing_safe_state_does_not_mask_the_original_error():
+    class BadSafe(FirstOrderRig):
+        def safe_state(self):
+            raise OSError("rig unreachable")
+
+    loop, rig, frames, ev = make_loop(rig=BadSafe(fail_at_read=3))
+    with pytest.raises(RuntimeError, match="sensor bus fault"):
+        loop.run(n_ticks=10)
+    assert ev[-1][1] == "error" and "rig unreachable" in ev[-1][2]["safe_state_error"]

@@ -54,7 +54,7 @@ def test_derivative_on_measurement_no_kick_on_set_point_step():
 
 
 def test_derivative_of_measurement_ramp_unfiltered():
-    pid = PID(kp=0.0, ki=0.0, kd=0.05)
+    pid = PID(kp=0.0, ki=0.0, kd=0.05, derivative_filter_s=0.0)
     dt = 1e-3
     rate_um_s = 100.0  # gap rising at 100 um/s
     for k in range(5):
