@@ -399,7 +399,7 @@ class Recorder:
                     self._stop.set()
                 elif t is not None:
                     self._stop.set()
-                    t.join(timeout_s)
+                    self._join(t, timeout_s)
                     if t.is_alive():
                         self._error = TimeoutError(
                             f"recorder writer did not finish within {timeout_s} s")
@@ -413,6 +413,20 @@ class Recorder:
                 self._closed = True
                 atexit.unregister(self.close)
             return self.stats()
+
+    def _join(self, t: threading.Thread, timeout_s: float) -> None:
+        # A second Ctrl-C while the writer drains must not abandon the file without
+        # its end-of-stream marker: keep waiting (bounded by timeout_s), then go on.
+        deadline = time.monotonic() + timeout_s
+        while t.is_alive():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                t.join(min(left, 0.1))
+            except KeyboardInterrupt:
+                log.warning("recorder: interrupt while closing; finishing %s first",
+                            self.path)
 
     def __enter__(self) -> "Recorder":
         return self
