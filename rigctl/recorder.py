@@ -47,13 +47,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Optional, Sequence
+from typing import Any, Callable, Optional
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from rigctl.frame import DTYPE, FIELD_NAMES, FIELDS, to_columns
+from rigctl.frame import FIELD_NAMES, FIELDS, to_columns
 
 log = logging.getLogger(__name__)
 

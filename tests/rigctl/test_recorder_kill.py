@@ -11,7 +11,6 @@ file being written only every EVERY_N frames.
 """
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys

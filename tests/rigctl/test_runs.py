@@ -14,7 +14,7 @@ import pytest
 
 from rigctl.frame import DTYPE, FIELD_NAMES
 from rigctl.recorder import RECORDING_NAME, Recorder
-from rigctl.runs import (EVENTS_NAME, SUMMARY_NAME, EventLog, NotARunError, RunInfo,
+from rigctl.runs import (EVENTS_NAME, SUMMARY_NAME, EventLog, NotARunError,
                          create_run, dumps_toml, format_runs_table, list_runs, open_run,
                          read_events, read_recording)
 
