@@ -30,7 +30,10 @@ import re
 import secrets
 import threading
 import time
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser as a package
+    import tomli as tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
