@@ -15,7 +15,7 @@ Rayleigh step) and conserves mass cell by cell.
 
 Cavitation ``reynolds`` is solved as the complementarity problem p >= p_cav,
 A p - b >= 0, (p - p_cav)(A p - b) = 0 by projected SOR (Cryer), which converges to
-its unique solution because A is a symmetric M-matrix.
+its unique solution because A is a symmetric M-matrix. Sweeps are red-black ordered.
 """
 from __future__ import annotations
 
@@ -180,27 +180,29 @@ def psor(
         sweeps += 1
         dmax = 0.0
         pmax = 0.0
-        for i in range(nr):
-            row = q[i + 1]
-            up = q[i]
-            dn = q[i + 2]
-            row[0] = row[nt]
-            for j in range(nt):
-                old = row[j + 1]
-                new = (
-                    keep * old
-                    + bb[i, j]
-                    + cw[i, j] * row[j]
-                    + ce[i, j] * row[j + 2]
-                    + cs[i, j] * up[j + 1]
-                    + cn[i, j] * dn[j + 1]
-                )
-                new = max(new, floor)
-                row[j + 1] = new
-                if j == 0:
-                    row[nt + 1] = new
-                dmax = max(dmax, abs(new - old))
-                pmax = max(pmax, abs(new))
+        # Red-black ordering: within a colour no cell reads another of its colour, so
+        # updates carry no dependency chain (faster than lexicographic, same rate).
+        for colour in range(2):
+            for i in range(nr):
+                row = q[i + 1]
+                up = q[i]
+                dn = q[i + 2]
+                row[0] = row[nt]
+                row[nt + 1] = row[1]
+                for j in range((i + colour) % 2, nt, 2):
+                    old = row[j + 1]
+                    new = (
+                        keep * old
+                        + bb[i, j]
+                        + cw[i, j] * row[j]
+                        + ce[i, j] * row[j + 2]
+                        + cs[i, j] * up[j + 1]
+                        + cn[i, j] * dn[j + 1]
+                    )
+                    new = max(new, floor)
+                    row[j + 1] = new
+                    dmax = max(dmax, abs(new - old))
+                    pmax = max(pmax, abs(new))
         scale = max(scale, pmax)
         if dmax <= tol * scale:
             converged = True
