@@ -16,8 +16,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rigctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    from rigctl import model_cli
+    from rigctl import model_cli, run_cli
 
+    run_cli.register(sub)
     model_cli.register(sub)
     return parser
 

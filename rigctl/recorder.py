@@ -112,6 +112,8 @@ class Recorder:
         on_event: called from the writer thread as ``on_event(kind, detail)`` for
             ``"dropped"`` and ``"fault"``; exceptions it raises are logged and ignored.
         clock: monotonic clock, s (injectable for tests).
+        on_batch: called on the writer thread with each batch's structured array
+            (:data:`rigctl.frame.DTYPE`) after it is written.
         start: start the writer thread now. With ``start=False`` the owner drives the
             writer by calling :meth:`pump` (deterministic, virtual-time tests).
 
@@ -130,6 +132,7 @@ class Recorder:
         on_event: Optional[EventCallback] = None,
         clock: Callable[[], float] = time.monotonic,
         start: bool = True,
+        on_batch: Optional[Callable[[np.ndarray], None]] = None,
     ) -> None:
         if not (0.0 < batch_interval_s <= 0.1):
             raise ValueError(
@@ -151,6 +154,7 @@ class Recorder:
         self.fsync_interval_s = fsync_interval_s
         self.max_pending = int(max_pending)
         self._on_event = on_event
+        self._on_batch = on_batch
         self._clock = clock
 
         # The hand-off. deque.append and len() are atomic under the GIL, so the loop
@@ -302,6 +306,14 @@ class Recorder:
         self._frames_written += n
         self._batches += 1
         self._bytes = self._file.tell()
+        if self._on_batch is not None:
+            # Off the loop thread: consumers such as run statistics see every batch once
+            # it is safely on disk; their failure must not stop the recording.
+            try:
+                self._on_batch(cols)
+            except Exception as exc:  # noqa: BLE001
+                self._on_batch = None
+                self._emit("fault", {"source": "recorder", "error": f"batch consumer failed: {exc}"})
         return True
 
     def _convert_one_by_one(self, frames: list, exc: BaseException) -> Optional[np.ndarray]:

@@ -54,7 +54,9 @@ SUMMARY_NAME = "summary.json"
 
 #: Event kinds accepted by :meth:`EventLog.log`.
 EVENT_KINDS = frozenset(
-    {"start", "stop", "mode", "set_point", "gains", "fault", "mark", "dropped"})
+    {"start", "stop", "mode", "set_point", "gains", "fault", "mark", "dropped",
+     # the control loop's own: operator commands, safety transitions, sensor fallback
+     "manual_voltage", "pump", "reset", "trip", "safety", "fallback", "error"})
 
 #: Keys the run writes into summary.json itself (they win over caller figures).
 SUMMARY_KEYS = ("frames", "batches", "duration_s", "wall_duration_s", "t_first_s",
@@ -394,6 +396,9 @@ class RunFolder:
         self.recorder = recorder
         self.events = events
         self.summary: dict[str, Any] = {}
+        #: Called at close, after the recording is drained, to add summary figures
+        #: computed from the frames (e.g. :class:`rigctl.stats.RunStats`).
+        self.summary_sources: list[Callable[[], Mapping[str, Any]]] = []
         self.start_utc = start_utc
         self._clock = clock
         self._t0 = clock()
@@ -427,6 +432,11 @@ class RunFolder:
             if summary:
                 self.summary.update(summary)
             stats = self.recorder.close()
+            for source in self.summary_sources:
+                try:
+                    self.summary.update(source())
+                except Exception:
+                    log.exception("run %s: a summary source failed", self.path)
             stop_utc = _utc_now()
             try:
                 self.events.log("stop", t_s, exit=exit, frames=stats.frames_written,
@@ -489,6 +499,7 @@ def create_run(
     max_pending: int = 131_072,
     start_detail: Optional[Mapping[str, Any]] = None,
     clock: Callable[[], float] = time.monotonic,
+    on_batch: Optional[Callable[[Any], None]] = None,
 ) -> RunFolder:
     """Create a run folder under ``root`` and start recording into it.
 
@@ -526,7 +537,7 @@ def create_run(
     try:
         recorder = Recorder(path, batch_interval_s, max_batch_rows,
                             fsync_interval_s=fsync_interval_s, max_pending=max_pending,
-                            on_event=on_event, clock=clock)
+                            on_event=on_event, clock=clock, on_batch=on_batch)
     except BaseException:
         events.close()
         raise

@@ -1,0 +1,147 @@
+"""The rig configuration: every layer's sections composed into one file.
+
+``model`` owns ``[bearing] [fluid] [operating] [solver]`` (the simulated rig's film),
+``drivers`` owns ``[channels]`` and each backend's section (``[sim]``, ``[nidaqmx]``,
+``[serial]``, ``[can]``, ``[replay]``); this module owns the application's:
+``[rig]``, ``[control]``, ``[estimator]``, ``[safety]``, ``[loop]``, ``[recording]``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from drivers.channels import ChannelMapConfig
+from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
+from rigctl.config import CONFIG_DIR, apply_overrides, read_toml, validate
+from rigctl.loop import DEFAULT_RATE_HZ
+
+BACKEND_SECTIONS = ("sim", "nidaqmx", "serial", "can", "replay")
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RigSection(_Section):
+    backend: str = Field("sim", description="backend name in the registry: sim, nidaqmx, serial, can, replay, or a plug-in")
+
+
+class ControlSection(_Section):
+    """PID on the gap error in micrometres, output the valve voltage (docs/control.md)."""
+
+    mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
+    set_point_m: float = Field(100e-6, gt=0, le=5e-3, description="gap set point, m")
+    ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
+    kp: float = Field(7.5, ge=0, description="proportional gain, V/um")
+    ki: float = Field(15.0, ge=0, description="integral gain, V/(um s)")
+    kd: float = Field(0.05, ge=0, description="derivative gain, V s/um")
+    derivative_filter_s: float = Field(1e-3, ge=0, le=1, description="derivative low-pass time constant, s")
+    anti_windup: Literal["clamp", "back_calculation"] = "clamp"
+    passive_valve_voltage_V: float = Field(5.0, description="valve voltage in passive mode, V")
+    manual_valve_voltage_V: float | None = Field(None, description="initial manual voltage, V (default: passive)")
+    valve_min_V: float = Field(0.0, description="lowest valve command, V")
+    valve_max_V: float = Field(10.0, description="highest valve command, V")
+    slew_V_per_s: float | None = Field(None, gt=0, description="valve command slew limit, V/s")
+    pump_on: bool = True
+    safe_valve_voltage_V: float = Field(0.0, description="valve voltage of the safe state, V")
+    safe_pump_on: bool = False
+
+    @model_validator(mode="after")
+    def _limits(self) -> "ControlSection":
+        lo, hi = self.valve_min_V, self.valve_max_V
+        if not lo < hi:
+            raise ValueError(f"control.valve_min_V = {lo} must be below control.valve_max_V = {hi}")
+        for key in ("passive_valve_voltage_V", "safe_valve_voltage_V", "manual_valve_voltage_V"):
+            v = getattr(self, key)
+            if v is not None and not lo <= v <= hi:
+                raise ValueError(f"control.{key} = {v}: must be within control.valve_min_V..valve_max_V = {lo}..{hi} V")
+        return self
+
+
+class EstimatorSection(_Section):
+    mode: Literal["sensor", "mean"] = Field("sensor", description="one chosen sensor (as on the paper's rig) or the plane-fit mean")
+    sensor: int = Field(1, ge=1, le=4, description="the chosen gap sensor")
+    probe_angles_deg: tuple[float, float, float, float] = (0.0, 90.0, 180.0, 270.0)
+    probe_radius_m: float = Field(0.05, gt=0)
+    stale_ticks: int = Field(200, ge=2, description="identical readings in a row that mark a sensor stale")
+    disagreement_m: float = Field(50e-6, gt=0, description="distance from the others' median that marks a sensor unhealthy, m")
+
+
+class SafetySection(_Section):
+    min_gap_m: float = Field(5e-6, ge=0, description="trip below this gap, m")
+    max_gap_m: float = Field(400e-6, gt=0, description="trip above this gap, m")
+    max_supply_pressure_Pa: float = Field(200e3, gt=0, description="trip above this supply pressure, Pa")
+    min_healthy_sensors: int = Field(2, ge=1, le=4)
+    max_consecutive_late: int = Field(50, ge=1, description="late ticks in a row that trip the watchdog")
+    limit_ticks: int = Field(3, ge=1, description="ticks a limit must be exceeded before it trips (debounce)")
+
+    @model_validator(mode="after")
+    def _order(self) -> "SafetySection":
+        if not self.min_gap_m < self.max_gap_m:
+            raise ValueError(f"safety.min_gap_m = {self.min_gap_m} must be below safety.max_gap_m = {self.max_gap_m}")
+        return self
+
+
+class LoopSection(_Section):
+    rate_hz: float = Field(DEFAULT_RATE_HZ, ge=10, le=20000, description="loop rate, Hz")
+    clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
+    duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
+    wait: Literal["hybrid", "sleep", "spin"] = Field("hybrid", description="real clock: sleep then spin, sleep only, spin only")
+    spin_s: float = Field(2e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
+    rt_priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority (needs CAP_SYS_NICE); off by default")
+    cpu_affinity: list[int] | None = Field(None, description="CPUs to pin the loop to; off by default")
+    timer_slack_ns: int | None = Field(None, ge=1, description="timer slack for the loop thread, ns; off by default")
+    settle_s: float = Field(0.5, ge=0, description="start of the steady-state summary figures, s")
+
+
+class RecordingSection(_Section):
+    root: str = Field("runs", description="folder that holds the run folders")
+    name: str | None = Field(None, description="appended to the run folder's name")
+    batch_interval_s: float = Field(0.05, gt=0, le=0.1, description="a batch reaches the disk at least this often, s")
+    fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
+
+
+class RigConfig(_Section):
+    """The whole configuration of a session."""
+
+    rig: RigSection = Field(default_factory=RigSection)
+    control: ControlSection = Field(default_factory=ControlSection)
+    estimator: EstimatorSection = Field(default_factory=EstimatorSection)
+    safety: SafetySection = Field(default_factory=SafetySection)
+    loop: LoopSection = Field(default_factory=LoopSection)
+    recording: RecordingSection = Field(default_factory=RecordingSection)
+    channels: ChannelMapConfig = Field(default_factory=ChannelMapConfig)
+    bearing: BearingConfig = Field(default_factory=BearingConfig)
+    fluid: FluidConfig = Field(default_factory=FluidConfig)
+    operating: OperatingConfig = Field(default_factory=OperatingConfig)
+    solver: SolverConfig = Field(default_factory=SolverConfig)
+    # Backend sections are validated by their backend.
+    sim: dict[str, Any] = Field(default_factory=dict)
+    nidaqmx: dict[str, Any] = Field(default_factory=dict)
+    serial: dict[str, Any] = Field(default_factory=dict)
+    can: dict[str, Any] = Field(default_factory=dict)
+    replay: dict[str, Any] = Field(default_factory=dict)
+
+    def model_part(self) -> ModelConfig:
+        """The film model's configuration (for the simulated rig)."""
+        return ModelConfig(bearing=self.bearing, fluid=self.fluid, operating=self.operating, solver=self.solver)
+
+    def backend_section(self) -> dict[str, Any]:
+        return dict(getattr(self, self.rig.backend, None) or {})
+
+
+SECTIONS = tuple(RigConfig.model_fields)
+
+
+def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> tuple[RigConfig, dict[str, Any]]:
+    """The rig configuration (default ``config/sim.toml``) with ``--set`` overrides.
+
+    Returns the validated configuration and the plain dict it came from (what the run
+    folder records as the exact configuration used).
+    """
+    data = read_toml(path or CONFIG_DIR / "sim.toml")
+    data = apply_overrides(data, overrides, SECTIONS)
+    cfg = validate(RigConfig, data)
+    return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]
