@@ -8,7 +8,7 @@ first-order servovalve (4). See ``docs/model.md``.
 """
 from model.config import BearingConfig, FluidConfig, ModelConfig, OperatingConfig, SolverConfig
 from model.problem import Problem
-from model.solve import (
+from model.film import (
     EquilibriumError,
     SolveResult,
     equilibrium,
