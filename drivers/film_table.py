@@ -211,42 +211,91 @@ def _locate(u: float, u0: float, du: float, n_nodes: int) -> tuple[int, float]:
     return i, s - i
 
 
+@njit(cache=True, inline="always")
+def _dot4(c: np.ndarray, i: int, j: int, k: int, w0: float, w1: float, w2: float, w3: float) -> float:
+    return w0 * c[i, j, k] + w1 * c[i, j, k + 1] + w2 * c[i, j, k + 2] + w3 * c[i, j, k + 3]
+
+
 @njit(cache=True)
 def spline3(c: np.ndarray, par: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float, float]:
     """Spline value and its partial derivatives d/dx, d/dy, d/dz at a point inside the grid."""
-    nx = c.shape[0] - 2
-    ny = c.shape[1] - 2
-    nz = c.shape[2] - 2
-    ix, tx = _locate(x, par[P_X0], par[P_DX], nx)
-    iy, ty = _locate(y, par[P_Y0], par[P_DY], ny)
-    iz, tz = _locate(z, par[P_Z0], par[P_DZ], nz)
-    wx = _weights(tx)
-    wy = _weights(ty)
-    wz = _weights(tz)
+    ix, tx = _locate(x, par[P_X0], par[P_DX], c.shape[0] - 2)
+    iy, ty = _locate(y, par[P_Y0], par[P_DY], c.shape[1] - 2)
+    iz, tz = _locate(z, par[P_Z0], par[P_DZ], c.shape[2] - 2)
+    x0, x1, x2, x3, dx0, dx1, dx2, dx3 = _weights(tx)
+    y0, y1, y2, y3, dy0, dy1, dy2, dy3 = _weights(ty)
+    z0, z1, z2, z3, dz0, dz1, dz2, dz3 = _weights(tz)
     f = 0.0
     fx = 0.0
     fy = 0.0
     fz = 0.0
     for a in range(4):
-        gx = 0.0
-        gy = 0.0
-        gz = 0.0
-        g = 0.0
-        for b in range(4):
-            hv = 0.0
-            hz = 0.0
-            for k in range(4):
-                cv = c[ix + a, iy + b, iz + k]
-                hv += wz[k] * cv
-                hz += wz[4 + k] * cv
-            g += wy[b] * hv
-            gy += wy[4 + b] * hv
-            gz += wy[b] * hz
-        f += wx[a] * g
-        fx += wx[4 + a] * g
-        fy += wx[a] * gy
-        fz += wx[a] * gz
+        i = ix + a
+        # Along z (value and slope) for the four y rows of this x plane.
+        v0 = _dot4(c, i, iy, iz, z0, z1, z2, z3)
+        v1 = _dot4(c, i, iy + 1, iz, z0, z1, z2, z3)
+        v2 = _dot4(c, i, iy + 2, iz, z0, z1, z2, z3)
+        v3 = _dot4(c, i, iy + 3, iz, z0, z1, z2, z3)
+        s0 = _dot4(c, i, iy, iz, dz0, dz1, dz2, dz3)
+        s1 = _dot4(c, i, iy + 1, iz, dz0, dz1, dz2, dz3)
+        s2 = _dot4(c, i, iy + 2, iz, dz0, dz1, dz2, dz3)
+        s3 = _dot4(c, i, iy + 3, iz, dz0, dz1, dz2, dz3)
+        g = y0 * v0 + y1 * v1 + y2 * v2 + y3 * v3
+        gy = dy0 * v0 + dy1 * v1 + dy2 * v2 + dy3 * v3
+        gz = y0 * s0 + y1 * s1 + y2 * s2 + y3 * s3
+        if a == 0:
+            wa, da = x0, dx0
+        elif a == 1:
+            wa, da = x1, dx1
+        elif a == 2:
+            wa, da = x2, dx2
+        else:
+            wa, da = x3, dx3
+        f += wa * g
+        fx += da * g
+        fy += wa * gy
+        fz += wa * gz
     return f, fx / par[P_DX], fy / par[P_DY], fz / par[P_DZ]
+
+
+@njit(cache=True)
+def spline3_value(c: np.ndarray, par: np.ndarray, x: float, y: float, z: float) -> float:
+    """Spline value at a point inside the grid (no derivatives: the RK4 stages' path)."""
+    ix, tx = _locate(x, par[P_X0], par[P_DX], c.shape[0] - 2)
+    iy, ty = _locate(y, par[P_Y0], par[P_DY], c.shape[1] - 2)
+    iz, tz = _locate(z, par[P_Z0], par[P_DZ], c.shape[2] - 2)
+    x0, x1, x2, x3, _, _, _, _ = _weights(tx)
+    y0, y1, y2, y3, _, _, _, _ = _weights(ty)
+    z0, z1, z2, z3, _, _, _, _ = _weights(tz)
+    f = 0.0
+    for a in range(4):
+        i = ix + a
+        g = (y0 * _dot4(c, i, iy, iz, z0, z1, z2, z3) + y1 * _dot4(c, i, iy + 1, iz, z0, z1, z2, z3)
+             + y2 * _dot4(c, i, iy + 2, iz, z0, z1, z2, z3) + y3 * _dot4(c, i, iy + 3, iz, z0, z1, z2, z3))
+        if a == 0:
+            f += x0 * g
+        elif a == 1:
+            f += x1 * g
+        elif a == 2:
+            f += x2 * g
+        else:
+            f += x3 * g
+    return f
+
+
+@njit(cache=True)
+def film_value(c: np.ndarray, par: np.ndarray, h: float, p: float, hdot: float) -> float:
+    """Tabulated quantity at (h m, p_s Pa, hdot m/s): :func:`film_eval` without the slopes.
+
+    Inside the table it takes the cheap value-only path; outside it falls back to
+    :func:`film_eval` (the extrapolations need the slopes).
+    """
+    if h < par[P_HMIN] or h > par[P_HMAX] or p < 0.0 or p > par[P_PMAX]:
+        return film_eval(c, par, h, p, hdot)[0]
+    z = math.asinh(hdot / (h * par[P_OMEGA_S]))
+    if z < par[P_Z0] or z > -par[P_Z0]:
+        return film_eval(c, par, h, p, hdot)[0]
+    return spline3_value(c, par, math.log(h), math.asinh(p / par[P_P0]), z)
 
 
 @njit(cache=True)
