@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     run_cli.register(sub)
     model_cli.register(sub)
+    from rigctl import replay_cli; replay_cli.register(sub)  # noqa: E702
     return parser
 
 
