@@ -143,7 +143,7 @@ class ReplayRig(Rig):
                               "(a run folder or its recording.arrow)")
         self.config = ReplayConfig.model_validate(data)
         self.path = recording_path(self.config.path)
-        table = read_stream(self.path)
+        table = read_stream(self.config.path)
         missing = [c for c in ("t_s",) + RAW_COLUMNS if c not in table.column_names]
         if missing:
             raise DriverError(f"replay: recording {self.path} lacks the columns {', '.join(missing)}; "
