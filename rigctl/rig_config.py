@@ -29,14 +29,20 @@ class RigSection(_Section):
 
 
 class ControlSection(_Section):
-    """PID on the gap error in micrometres, output the valve voltage (docs/control.md)."""
+    """PID on the gap error in millimetres, output the valve voltage (docs/control.md).
+
+    The paper gives Kp 7.5, Ki 15, Kd 0.05 without units. Read per millimetre of gap
+    error, with the servovalve's 10 kPa/V, they give a stable, well-damped loop on the
+    paper's bearing (gain margin about 8 dB, phase margin above 60 deg; ``rigctl
+    analyse``); read per micrometre no valve gain that can supply the bearing is stable.
+    """
 
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
     set_point_m: float = Field(100e-6, gt=0, le=5e-3, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
-    kp: float = Field(7.5, ge=0, description="proportional gain, V/um")
-    ki: float = Field(15.0, ge=0, description="integral gain, V/(um s)")
-    kd: float = Field(0.05, ge=0, description="derivative gain, V s/um")
+    kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")
+    ki_V_per_mm_s: float = Field(15.0, ge=0, description="integral gain, V per (mm s)")
+    kd_V_s_per_mm: float = Field(0.05, ge=0, description="derivative gain, V s per mm")
     derivative_filter_s: float = Field(1e-3, ge=0, le=1, description="derivative low-pass time constant, s")
     anti_windup: Literal["clamp", "back_calculation"] = "clamp"
     passive_valve_voltage_V: float = Field(5.0, description="valve voltage in passive mode, V")

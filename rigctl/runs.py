@@ -695,6 +695,21 @@ def _fmt_num(v: Any) -> str:
     return str(v)
 
 
+#: Summary figures ``rigctl runs`` shows, with their display scale and unit.
+HEADLINE = (("gap_mean_m", 1e6, "um", "gap"), ("gap_rms_error_m", 1e6, "um", "rms err"),
+            ("gap_peak_to_peak_m", 1e6, "um", "p-p"), ("power_loss_mean_W", 1.0, "W", "loss"),
+            ("missed_ticks", 1, "", "missed"))
+
+
+def _headline(figures: dict) -> str:
+    """The headline figures of a run summary (all of them when none is known)."""
+    parts = [f"{label} {_fmt_num(figures[k] * scale)}{(' ' + unit) if unit else ''}"
+             for k, scale, unit, label in HEADLINE if isinstance(figures.get(k), (int, float))]
+    if not parts:
+        return " ".join(f"{k}={_fmt_num(v)}" for k, v in figures.items())
+    return ", ".join(parts)
+
+
 def format_runs_table(runs: Iterable[RunInfo]) -> str:
     """Plain-text table of runs: name, start (UTC), duration (s), frames, closed
     cleanly, dropped frames, and the caller's summary figures as ``key=value``."""
@@ -706,7 +721,7 @@ def format_runs_table(runs: Iterable[RunInfo]) -> str:
                      "yes" if r.clean_close else "NO (crashed)" if r.dropped_frames is None
                      else "no",
                      "?" if r.dropped_frames is None else str(r.dropped_frames),
-                     " ".join(f"{k}={_fmt_num(v)}" for k, v in r.figures.items())))
+                     _headline(r.figures)))
     if not rows:
         return "no runs"
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]

@@ -33,6 +33,9 @@ from rigctl.runs import RunFolder, create_run
 from rigctl.safety import SafetyMonitor
 from rigctl.stats import RunStats
 
+#: The PID's error unit: gains are per millimetre of gap error (see rigctl.rig_config).
+ERROR_SCALE_PER_M = 1e3
+
 
 @dataclass
 class SessionResult:
@@ -64,7 +67,8 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     """The control loop of a configuration around an already built rig."""
     c, e, s, lp = cfg.control, cfg.estimator, cfg.safety, cfg.loop
     pid = PID(
-        c.kp, c.ki, c.kd,
+        c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm,
+        error_scale=ERROR_SCALE_PER_M,
         output_limits=(c.valve_min_V, c.valve_max_V),
         derivative_filter_s=c.derivative_filter_s,
         ramp_rate=c.ramp_rate_m_s,

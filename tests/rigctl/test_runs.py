@@ -255,7 +255,7 @@ def test_list_runs_with_a_crashed_run_and_a_clean_one(tmp_path: Path) -> None:
     text = format_runs_table(infos)
     lines = text.splitlines()
     assert len(lines) == 4
-    assert "gap_mean_m=2.5e-05" in text and "NO (crashed)" in text
+    assert "gap 25 um" in text and "rms err 0.12 um" in text and "NO (crashed)" in text
     assert list_runs(tmp_path / "missing") == []
     assert format_runs_table([]) == "no runs"
 

@@ -1,0 +1,97 @@
+"""Benchmark of the whole control loop on the simulated rig, with recording.
+
+1. Virtual clock: ticks per second of the whole loop (simulated rig, PID, estimator,
+   safety, frame, recorder hand-off) and the plant step alone (rig.read + rig.write).
+2. Real clock: lateness p50/p99/p99.9/max and missed ticks of a recorded rigctl
+   session at 1 kHz and at the default rate, each next to a bare loop of the same wait
+   strategy doing nothing, run just before it (this machine's floor).
+
+    python tools/bench/bench_loop.py [--seconds 60] [--virtual-seconds 20] [--skip-real]
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_clock import measure  # noqa: E402
+
+from drivers.base import Command  # noqa: E402
+from drivers.channels import ChannelMap  # noqa: E402
+from rigctl.clock import VirtualClock  # noqa: E402
+from rigctl.loop import DEFAULT_RATE_HZ  # noqa: E402
+from rigctl.rig_config import load_rig_config  # noqa: E402
+from rigctl.runs import create_run  # noqa: E402
+from rigctl.session import build_loop, build_rig, run_session  # noqa: E402
+
+
+def virtual(seconds: float, repeats: int) -> None:
+    cfg, raw = load_rig_config(None, ['loop.clock="virtual"', f"loop.duration_s={seconds}"])
+    cm = ChannelMap(cfg.channels)
+    rates, plant = [], []
+    for _ in range(repeats):
+        rig = build_rig(cfg, cm, seed=1)
+        with tempfile.TemporaryDirectory() as tmp, create_run(tmp, config=raw) as run:
+            loop = build_loop(cfg, rig, cm, run.publish, None)
+            t0 = time.perf_counter()
+            s = loop.run(seconds)
+            rates.append(s["ticks"] / (time.perf_counter() - t0))
+        rig.close()
+        # The plant alone: read + write per tick on the same virtual clock.
+        rig = build_rig(cfg, cm, seed=1)
+        clock = VirtualClock(1.0 / cfg.loop.rate_hz)
+        rig.open(clock)
+        clock.start()
+        cmd = Command(5.0, True)
+        n = int(seconds * cfg.loop.rate_hz)
+        t0 = time.perf_counter()
+        for _ in range(n):
+            clock.wait_next()
+            rig.read()
+            rig.write(cmd)
+        plant.append((time.perf_counter() - t0) / n)
+        rig.close()
+    r = statistics.median(rates)
+    print(f"virtual clock, {cfg.loop.rate_hz:g} Hz loop, {seconds:g} s of rig time, median of {repeats}:")
+    print(f"  whole loop with simulated rig and recording: {r:,.0f} ticks/s ({r / cfg.loop.rate_hz:.1f}x real time)")
+    print(f"  plant step alone (read + write): {statistics.median(plant) * 1e6:.2f} us per tick")
+
+
+def real(seconds: float) -> None:
+    print(f"real clock, hybrid wait, {seconds:g} s each; lateness in us")
+    print(f"  {'loop':<28s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s} {'missed':>8s}")
+    for rate in (1000.0, DEFAULT_RATE_HZ):
+        bare = measure(None, rate, seconds)
+        lat = bare["lateness_us"]
+        print(f"  {'bare loop @ %g Hz' % rate:<28s} {lat['p50']:8.1f} {lat['p99']:8.1f} {lat['p99.9']:8.1f} {lat['max']:9.1f} "
+              f"{bare['missed']:>8d}")
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg, raw = load_rig_config(None, ['loop.clock="real"', f"loop.duration_s={seconds}", f"loop.rate_hz={rate}",
+                                              f'recording.root="{tmp}"'])
+            res = run_session(cfg, raw, seed=1, progress=False)
+            s = res.summary
+            print(f"  {'rigctl loop @ %g Hz' % rate:<28s} {s['lateness_p50_s'] * 1e6:8.1f} {s['lateness_p99_s'] * 1e6:8.1f} "
+                  f"{s['lateness_p99_9_s'] * 1e6:8.1f} {s['lateness_max_s'] * 1e6:9.1f} {s['missed_ticks']:>8d}")
+            print(f"  {'':<28s} p99 ratio rigctl/bare = {s['lateness_p99_s'] * 1e6 / max(lat['p99'], 1e-3):.2f}; "
+                  f"compute p99 {s['compute_p99_s'] * 1e6:.1f} us")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="real-clock run length, s")
+    ap.add_argument("--virtual-seconds", type=float, default=20.0, help="virtual-clock rig time, s")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-real", action="store_true")
+    args = ap.parse_args()
+    virtual(args.virtual_seconds, args.repeats)
+    if not args.skip_real:
+        real(args.seconds)
+
+
+if __name__ == "__main__":
+    main()
