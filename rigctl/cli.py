@@ -5,6 +5,7 @@ import argparse
 import sys
 
 from rigctl import __version__
+from drivers.errors import BackendUnavailableError, DriverError, UnknownBackendError
 from rigctl.config import ConfigError
 
 
@@ -32,6 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except (UnknownBackendError, BackendUnavailableError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except DriverError as e:
+        print(f"error: rig: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
