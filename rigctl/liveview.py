@@ -571,6 +571,9 @@ class LiveView:
         self.max_pending = int(max_pending)
         self.max_batch_frames = max(1, int(max_batch_frames))
         self._q: deque = deque()
+        self._bq: deque = deque()   # whole batches (publish_batch)
+        self._batch_rows = 0
+        self._bq_lock = threading.Lock()
         self._events: deque = deque()
         self.dropped = 0            # refused by publish (hand-off full or closed)
         self.thinned_under_load = 0  # not shown because a drain found too many frames
@@ -614,6 +617,22 @@ class LiveView:
         else:
             self.dropped += 1
 
+    def publish_batch(self, cols: np.ndarray) -> None:
+        """Hand a whole batch (structured array of :data:`rigctl.frame.DTYPE`) to the live view.
+
+        Meant for the recorder's ``on_batch`` callback (its writer thread, after the batch
+        is on disk): the frames are then converted to columns once, by the recorder, and
+        the loop thread does no live-view work at all. Never blocks, never raises.
+        """
+        n = len(cols)
+        # A lock is fine here: this runs on the recorder's writer thread, not the loop's.
+        with self._bq_lock:
+            if self._batch_rows + n <= self.max_pending:
+                self._batch_rows += n
+                self._bq.append(cols)
+                return
+            self.dropped += n
+
     def event(self, t_s: float, kind: str, detail: dict | None = None) -> None:
         """An event at rig time ``t_s``, s (same signature as the loop's ``on_event``)."""
         if self._closed or len(self._events) >= 10_000:
@@ -626,7 +645,7 @@ class LiveView:
             self._drain_once()
         # Final drain: everything handed off before close.
         self._drain_once()
-        while self._q:
+        while self._q or self._bq:
             self._drain_once()
 
     def _drain_once(self) -> None:
@@ -637,9 +656,13 @@ class LiveView:
         evs = self._events
         ne = len(evs)
         events = [evs.popleft() for _ in range(ne)]
+        nb = len(self._bq)
+        batches = [self._bq.popleft() for _ in range(nb)]
         try:
             if frames:
                 self._log_frames(frames)
+            if batches:
+                self._log_batches(batches)
             if events:
                 send_events(self.rec, events, self.rate_hz)
             if self._film is not None:
@@ -674,6 +697,36 @@ class LiveView:
         if self._film is not None:
             last = arr[-1]
             self._film.offer(float(last[_I_T]), int(last[_I_TICK]), float(last[_I_TRUE]), float(last[_I_PS]))
+
+    def _log_batches(self, batches: list) -> None:
+        cols = np.concatenate(batches) if len(batches) > 1 else batches[0]
+        with self._bq_lock:
+            self._batch_rows -= sum(len(b) for b in batches)
+        k = self.thin_every
+        if k > 1:
+            keep = cols[cols["tick"] % k == 0]
+            self.thinned += len(cols) - len(keep)
+            cols = keep
+        if len(cols) > self.max_batch_frames:
+            step = -(-len(cols) // self.max_batch_frames)
+            keep = cols[::step]
+            self.thinned_under_load += len(cols) - len(keep)
+            cols = keep
+        n = len(cols)
+        if n == 0:
+            return
+        self._send_columns(cols)
+        self.shown += n
+        self.batches += 1
+        if self._film is not None:
+            last = cols[-1]
+            self._film.offer(float(last["t_s"]), int(last["tick"]), float(last["true_gap_m"]),
+                             float(last["supply_pressure_Pa"]))
+
+    def _send_columns(self, cols: np.ndarray) -> None:
+        """Log a batch given as a structured array (see :meth:`publish_batch`)."""
+        send_frame_columns(self.rec, lambda i: cols[FIELD_NAMES[i]], len(cols))
+        self._last_t = float(cols["t_s"][-1])
 
     def _send_frames(self, arr: np.ndarray) -> None:
         """Log a batch given as an (n, N_FIELDS) float array (the one place that talks to rerun)."""
@@ -711,7 +764,7 @@ class LiveView:
         """Counters: frames shown, thinned (by thin_to_hz), thinned under load, dropped, batches, errors."""
         return {"shown": self.shown, "thinned": self.thinned, "thinned_under_load": self.thinned_under_load,
                 "dropped": self.dropped, "batches": self.batches, "errors": self.errors,
-                "pending": len(self._q), "film_images": self._film.images if self._film else 0,
+                "pending": len(self._q) + self._batch_rows, "film_images": self._film.images if self._film else 0,
                 "sinks": list(self.sinks), "messages": list(self.messages)}
 
     def close(self, timeout_s: float = 10.0) -> dict[str, Any]:

@@ -80,6 +80,26 @@ def test_rrd_has_every_entity_with_every_frame(tmp_path):
     assert view.close()["shown"] == 2500
 
 
+def test_fed_by_the_recorders_batches(tmp_path):
+    # The recorder's on_batch (writer thread) feeds the live view: no live-view work on the loop thread.
+    from rigctl.runs import create_run
+
+    out = tmp_path / "batches.rrd"
+    view = LiveView([f"rrd:{out}"], rate_hz=1000.0, batch_interval_s=0.02)
+    with create_run(tmp_path / "runs", "b", {}, on_batch=view.publish_batch, fsync_interval_s=None) as run:
+        for k in range(1200):
+            run.publish(synthetic_frame(k))
+    stats = view.close()
+    assert stats["shown"] == 1200 and stats["dropped"] == 0
+    rows = rrd_rows(out)
+    assert all(rows.get("/" + p) == 1200 for p in SCALAR_PATHS)
+    t_ns = np.concatenate([c.to_record_batch().column("t").to_numpy().astype("int64")
+                           for c in rr_chunk.RrdReader(str(out)).stream().to_chunks()
+                           if c.entity_path == "/gap/estimate_um" and not c.is_static])
+    # The rig's acquisition times (to the ns: rerun stores durations as integer ns).
+    assert np.abs(np.sort(t_ns) - np.arange(1200) / 1000.0 * 1e9).max() <= 1.0
+
+
 def test_hardware_frames_have_no_sim_entities_and_thinning_is_by_tick(tmp_path):
     out = tmp_path / "hw.rrd"
     view = LiveView([("rrd", out)], rate_hz=1000.0, thin_to_hz=100.0, batch_interval_s=0.02)

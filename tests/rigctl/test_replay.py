@@ -157,7 +157,7 @@ def test_replay_to_rrd_has_every_entity_with_the_recordings_rows(recorded, tmp_p
               if c.entity_path == "/gap/estimate_um" and not c.is_static]
     assert set(chunks[0].timeline_names) == {"t", "tick"}
     t_ns = np.concatenate([c.to_record_batch().column("t").to_numpy().astype("int64") for c in chunks])
-    assert np.array_equal(np.sort(t_ns), np.round(run.table.column("t_s").to_numpy() * 1e9).astype("int64"))
+    assert np.abs(np.sort(t_ns) - run.table.column("t_s").to_numpy() * 1e9).max() <= 1.0  # integer ns
     # The blueprint travels with it.
     assert rr_chunk.RrdReader(str(out)).blueprints()
 
