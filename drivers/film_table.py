@@ -89,7 +89,7 @@ class FilmTableSpec(BaseModel):
     h_max_m: float = Field(1e-3, gt=0, le=1e-2, description="thickest film of the table, m")
     n_h: int = Field(29, ge=4, le=400, description="film thickness nodes (log-spaced)")
     supply_pressure_max_Pa: float = Field(
-        30e3, gt=0, le=1e8, description="largest supply pressure of the table, gauge, Pa"
+        100e3, gt=0, le=1e8, description="largest supply pressure of the table, gauge, Pa (the valve's 10 V)"
     )
     n_p: int = Field(9, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
     pressure_scale_Pa: float = Field(

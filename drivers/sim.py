@@ -67,11 +67,11 @@ class SimConfig(BaseModel):
     gravity_m_s2: float = Field(9.81, ge=0, le=100, description="gravity, m/s^2 (the rotor hangs on the film)")
     valve_time_constant_s: float = Field(0.005, gt=0, le=10, description="servovalve T_sv, s")
     valve_gain_Pa_per_V: float = Field(
-        3000.0, gt=0, le=1e7, description="servovalve K_sv, Pa/V (10 V -> 30 kPa; see docs/sim.md for the choice)"
+        10000.0, gt=0, le=1e7, description="servovalve K_sv, Pa/V (10 V -> 100 kPa; see docs/control.md for the choice)"
     )
     valve_min_V: float = Field(0.0, ge=-100, le=100, description="lowest valve input voltage, V")
     valve_max_V: float = Field(10.0, ge=-100, le=100, description="highest valve input voltage, V")
-    initial_valve_voltage_V: float = Field(1.1, description="valve voltage before the first write, V (1.1 V: the rotor floats near 100 um)")
+    initial_valve_voltage_V: float = Field(0.3, description="valve voltage before the first write, V (0.3 V = 3 kPa: the 5.5 kg rotor floats at 99 um)")
     initial_pump_on: bool = Field(True, description="pump running before the first write")
     safe_valve_voltage_V: float = Field(0.0, description="valve voltage of the safe state, V")
     safe_pump_on: bool = Field(False, description="pump in the safe state")

@@ -120,12 +120,12 @@ def test_small_oscillation_matches_film_stiffness_and_damping(table, model_cfg):
 
 
 def test_valve_first_order_step(table, model_cfg):
-    rig = make(table, model_cfg, initial_valve_voltage_V=1.0)
+    rig = make(table, model_cfg, initial_valve_voltage_V=0.3)
     clock = Clock()
     rig.open(clock)
     p0 = rig.truth().supply_pressure_Pa
-    rig.write(Command(2.0, True))
-    target = 2.0 * rig.config.valve_gain_Pa_per_V
+    rig.write(Command(0.6, True))
+    target = 0.6 * rig.config.valve_gain_Pa_per_V
     tsv = rig.config.valve_time_constant_s
     clock.t = tsv
     rig.read()
