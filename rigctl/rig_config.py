@@ -33,8 +33,8 @@ class ControlSection(_Section):
 
     The paper gives Kp 7.5, Ki 15, Kd 0.05 without units. Read per millimetre of gap
     error, with the servovalve's 10 kPa/V, they give a stable, well-damped loop on the
-    paper's bearing (gain margin about 8 dB, phase margin above 60 deg; ``rigctl
-    analyse``); read per micrometre no valve gain that can supply the bearing is stable.
+    paper's bearing (gain margin 13 dB, phase margin 112 deg at 99 um; docs/control.md);
+    read per micrometre no valve gain that can supply the bearing is stable.
     """
 
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
