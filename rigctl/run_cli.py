@@ -40,6 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", metavar="DIR", help="folder for run folders (recording.root, default runs/)")
     r.add_argument("--seed", type=int, help="seed of the simulated rig's noise (deterministic runs)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    from rigctl.liveview import add_viewer_arguments
+
+    add_viewer_arguments(r)
     r.set_defaults(func=cmd_run)
     rs = sub.add_parser("runs", help="list recorded runs with their summaries",
                         description="List the run folders under a root with their summaries (newest last).")
@@ -94,7 +97,14 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     cfg, raw = load_rig_config(args.config, _overrides(args))
-    res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet)
+    from rigctl.liveview import liveview_from_args
+
+    view = liveview_from_args(args, cfg.loop.rate_hz, cfg.model_part() if cfg.rig.backend == "sim" else None)
+    try:
+        res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet, liveview=view)
+    finally:
+        if view is not None:
+            view.close()
     print(format_summary(res.summary))
     print(f"run folder: {res.run_dir}")
     if res.interrupted:

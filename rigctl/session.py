@@ -26,6 +26,7 @@ from drivers.registry import create_rig
 from rigctl.clock import RealClock, VirtualClock
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.estimate import GapEstimator
+from rigctl.liveview import fan_out
 from rigctl.loop import ControlLoop
 from rigctl.pid import PID
 from rigctl.rig_config import RigConfig
@@ -151,8 +152,12 @@ class Progress:
 
 
 def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
-                progress: bool = True, stream: Any = None) -> SessionResult:
-    """Run one recorded session of ``cfg`` (``raw`` is recorded as its configuration)."""
+                progress: bool = True, stream: Any = None, liveview: Any = None) -> SessionResult:
+    """Run one recorded session of ``cfg`` (``raw`` is recorded as its configuration).
+
+    ``liveview`` (a :class:`rigctl.liveview.LiveView`) is fed from the recorder's batches,
+    off the loop thread, and gets every event; the caller closes it after this returns.
+    """
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
     try:
@@ -166,7 +171,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
             cfg.recording.root, cfg.recording.name, record,
             batch_interval_s=cfg.recording.batch_interval_s,
             fsync_interval_s=cfg.recording.fsync_interval_s,
-            on_batch=stats.add,
+            on_batch=stats.add if liveview is None else fan_out(stats.add, liveview.publish_batch),
             start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
         )
         run.summary_sources.append(stats.result)
@@ -176,12 +181,15 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
                                     "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
                                     "clock": cfg.loop.clock})
-                loop = build_loop(cfg, rig, channel_map, run.publish,
-                                  lambda t, kind, detail: run.event(kind, t, **detail))
+                on_event = fan_out(lambda t, kind, detail: run.event(kind, t, **detail),
+                                   liveview.event if liveview is not None else None)
+                loop = build_loop(cfg, rig, channel_map, run.publish, on_event)
                 bar = Progress(cfg.loop.duration_s, loop, stream) if progress else None
                 with sigterm_as_interrupt():
+                    # A replayed recording ends by itself: stop at its last row, not on an error.
+                    remaining = getattr(rig, "remaining", None)
                     try:
-                        loop_summary = loop.run(cfg.loop.duration_s, progress=bar)
+                        loop_summary = loop.run(cfg.loop.duration_s, n_ticks=remaining, progress=bar)
                     finally:
                         if bar is not None:
                             bar.done()
