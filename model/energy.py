@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cyclic_tridiag(a, b, c, d, x, bb, u, z, cp, dp):
     """Solve a_j x_{j-1} + b_j x_j + c_j x_{j+1} = d_j with periodic wrap (Sherman-Morrison)."""
     n = b.shape[0]
@@ -54,7 +54,7 @@ def _cyclic_tridiag(a, b, c, d, x, bb, u, z, cp, dp):
         x[j] = dp[j] - fact * z[j]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_energy(
     qth: np.ndarray,
     qr: np.ndarray,
@@ -186,7 +186,7 @@ def solve_energy(
     return sweeps, converged
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def dissipation(h, mu, r, omega, dpr, dpt, area):
     """Viscous dissipation per cell, W: (h^2/(12 mu)) |grad p|^2 + mu (omega r / h)^2, times h A."""
     nr, nt = h.shape

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def assemble(
     f2: np.ndarray,
     ratio: np.ndarray,
@@ -91,7 +91,7 @@ def assemble(
     return gth, cth, gr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rhs(gth, cth, gr, area, hdot, p_in, p_out, grooved, p_groove):
     """Diagonal and right-hand side of the cell balances (Dirichlet parts folded in)."""
     nr, nt = area.shape
@@ -114,7 +114,7 @@ def _rhs(gth, cth, gr, area, hdot, p_in, p_out, grooved, p_groove):
     return diag, b
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def psor(
     gth: np.ndarray,
     cth: np.ndarray,
@@ -213,7 +213,7 @@ def psor(
     return sweeps, converged
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def face_fluxes(gth, cth, gr, p, p_in, p_out, grooved, p_groove):
     """Volume fluxes through every face, m^3/s (+theta and +r positive)."""
     nr, nt = p.shape
@@ -239,7 +239,7 @@ def face_fluxes(gth, cth, gr, p, p_in, p_out, grooved, p_groove):
     return qth, qr
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def pressure_gradients(f2, ratio, r, dr, dth, omega, p, qth, qr):
     """Cell-centre pressure gradients (dp/dr, dp/(r dtheta)), Pa/m, from face pressures.
 
