@@ -138,7 +138,9 @@ def cache_key(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float
     speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
     payload = {
         "format": FORMAT_VERSION,
-        "bearing": model_config.bearing.model_dump(mode="json"),
+        # Roughness only sets the film parameter (no flow factors are applied): it does
+        # not change the force, so a roughness sweep shares one table.
+        "bearing": model_config.bearing.model_dump(mode="json", exclude={"roughness_m"}),
         "fluid": model_config.fluid.model_dump(mode="json"),
         "solver": model_config.solver.model_dump(mode="json"),
         "ambient_pressure_Pa": model_config.operating.ambient_pressure_Pa,
