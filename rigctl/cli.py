@@ -17,11 +17,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rigctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    from rigctl import model_cli, run_cli
+    from rigctl import model_cli, replay_cli, run_cli, study_cli
 
     run_cli.register(sub)
+    replay_cli.register(sub)
     model_cli.register(sub)
-    from rigctl import replay_cli; replay_cli.register(sub)  # noqa: E702
+    study_cli.register(sub)
     return parser
 
 
