@@ -91,9 +91,9 @@ class FilmTableSpec(BaseModel):
     supply_pressure_max_Pa: float = Field(
         100e3, gt=0, le=1e8, description="largest supply pressure of the table, gauge, Pa (the valve's 10 V)"
     )
-    n_p: int = Field(9, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
+    n_p: int = Field(13, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
     pressure_scale_Pa: float = Field(
-        1000.0, gt=0, description="p0 of the pressure axis y = asinh(p_s/p0): nodes crowd below p0, Pa"
+        5000.0, gt=0, description="p0 of the pressure axis y = asinh(p_s/p0): nodes crowd below p0, Pa"
     )
     squeeze_velocity_max_m_s: float = Field(
         0.05, gt=0, le=10, description="|hdot| covered at h_min (more at larger h), m/s"
