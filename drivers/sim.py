@@ -7,7 +7,9 @@ Plant (SI; y = h the land film thickness, positive h opens the gap):
       m h'' = F_film(h, h', p_s) + F_contact(h, h') - m g + F(t)
 
   with the film force from the :mod:`drivers.film_table` (built from :mod:`model`),
-  the external load F(t) from :mod:`drivers.loads`;
+  the external load F(t) from :mod:`drivers.loads` (the film force is pads + central chamber
+  pi R_in^2 p_s; ``chamber_force = false`` takes the chamber's share off, also in the
+  initial equilibrium);
 * servovalve, equation (4): ``T_sv p_s' + p_s = K_sv u`` with u the valve voltage
   clamped to ``[valve_min_V, valve_max_V]``; with the pump off the valve's target
   pressure is 0 and p_s decays with T_sv;
@@ -98,6 +100,11 @@ class SimConfig(BaseModel):
     table: FilmTableSpec = Field(default_factory=FilmTableSpec, description="film table axes")
     table_cache_dir: str | None = Field(None, description="film table cache (default $RIGCTL_CACHE_DIR or ~/.cache/rigctl/film-tables)")
     model: ModelConfig | None = Field(None, description="film model (bearing, fluid, operating, solver)")
+    chamber_force: bool = Field(
+        True,
+        description="include the central feeding chamber's force pi R_in^2 p_s in the film force "
+        "(false: pads only, for studies of what the paper's load capacity R_Y integrates)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> "SimConfig":
@@ -135,10 +142,12 @@ def _accel(f_film: float, f_load: float, h: float, v: float, m: float, g: float,
 @njit(cache=True)
 def advance(state: np.ndarray, t0: float, t1: float, p_target: float, dt_max: float, m: float, g: float,
             t_sv: float, h_c: float, k_c: float, c_c: float, fc: np.ndarray, fpar: np.ndarray, lcode: int,
-            lpar: np.ndarray, lt: np.ndarray, lf: np.ndarray) -> int:
+            lpar: np.ndarray, lt: np.ndarray, lf: np.ndarray, a_off: float = 0.0) -> int:
     """Integrate the plant ``state = [h m, h' m/s, p_s Pa]`` from t0 to t1 (s) in place by RK4.
 
-    The valve's target pressure ``p_target`` (Pa) is held over the interval. Returns
+    The valve's target pressure ``p_target`` (Pa) is held over the interval. ``a_off``
+    (m^2) is an area whose force ``a_off * p_s`` is taken off the tabulated film force
+    (the central chamber's pi R_in^2 when ``chamber_force`` is off; 0 otherwise). Returns
     the number of substeps taken.
     """
     h = state[0]
@@ -152,6 +161,7 @@ def advance(state: np.ndarray, t0: float, t1: float, p_target: float, dt_max: fl
         # Stage 1 also gives the stiffness of the linearised plant: squeeze damping
         # rate B/m and film natural frequency sqrt(K/m) (+ contact); they set the step.
         f1, f_h, f_v = film_eval(fc, fpar, h, p, v)
+        f1 -= a_off * p
         rate = math.sqrt(max(-f_h, 0.0) / m) + max(-f_v, 0.0) / m
         if h < h_c:
             rate += math.sqrt(k_c / m) + c_c / m
@@ -168,17 +178,17 @@ def advance(state: np.ndarray, t0: float, t1: float, p_target: float, dt_max: fl
         h2 = h + hd * v
         v2 = v + hd * a1
         p2 = p + hd * q1
-        a2 = _accel(film_value(fc, fpar, h2, p2, v2), f_load_mid, h2, v2, m, g, h_c, k_c, c_c)
+        a2 = _accel(film_value(fc, fpar, h2, p2, v2) - a_off * p2, f_load_mid, h2, v2, m, g, h_c, k_c, c_c)
         q2 = (p_target - p2) / t_sv
         h3 = h + hd * v2
         v3 = v + hd * a2
         p3 = p + hd * q2
-        a3 = _accel(film_value(fc, fpar, h3, p3, v3), f_load_mid, h3, v3, m, g, h_c, k_c, c_c)
+        a3 = _accel(film_value(fc, fpar, h3, p3, v3) - a_off * p3, f_load_mid, h3, v3, m, g, h_c, k_c, c_c)
         q3 = (p_target - p3) / t_sv
         h4 = h + dt * v3
         v4 = v + dt * a3
         p4 = p + dt * q3
-        a4 = _accel(film_value(fc, fpar, h4, p4, v4), f_load_end, h4, v4, m, g, h_c, k_c, c_c)
+        a4 = _accel(film_value(fc, fpar, h4, p4, v4) - a_off * p4, f_load_end, h4, v4, m, g, h_c, k_c, c_c)
         q4 = (p_target - p4) / t_sv
         h += dt / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
         v += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
@@ -258,6 +268,9 @@ class SimRig(Rig):
         self._phi = np.radians(np.asarray(c.probe_angles_deg, dtype=float))
         self._levels = float(2 ** c.adc_bits - 1) if c.adc_bits else 0.0
         self._temp_supply = self.model_config.fluid.supply_temperature_C
+        # The table's force includes the chamber (pads + pi R_in^2 p_s); without it the
+        # same area times p_s comes off everywhere the film force is used.
+        self._chamber_off_m2 = 0.0 if config.chamber_force else math.pi * self.model_config.bearing.r_in_m ** 2
         self._state = np.zeros(3)
         self._si = np.zeros(6)
         self._clock: Clock | None = None
@@ -277,7 +290,9 @@ class SimRig(Rig):
         p0 = self._target_pressure()
         load0 = c.rotor_mass_kg * c.gravity_m_s2 - self.load(0.0)
         try:
-            h0 = self.table.equilibrium_gap(load0, p0)
+            # The equilibrium of the force the plant integrates: with the chamber off the
+            # tabulated force must also carry the chamber's share it no longer gives.
+            h0 = self.table.equilibrium_gap(load0 + self._chamber_off_m2 * p0, p0)
         except ValueError as exc:
             raise DriverError(
                 f"sim: no initial equilibrium at initial_valve_voltage_V = {c.initial_valve_voltage_V} V "
@@ -300,7 +315,7 @@ class SimRig(Rig):
             self._state, self._t, float(t_s), self._target_pressure(), c.integration_step_s, c.rotor_mass_kg,
             c.gravity_m_s2, c.valve_time_constant_s, c.contact_gap_m, c.contact_stiffness_N_per_m,
             c.contact_damping_Ns_per_m, tab.force_coef, tab.force_par, lp.code, lp.params, lp.table_t,
-            lp.table_f,
+            lp.table_f, self._chamber_off_m2,
         )
         self._t = float(t_s)
 
@@ -357,7 +372,7 @@ class SimRig(Rig):
         """The plant's state at the last advance (SI)."""
         h, v, p = (float(x) for x in self._state)
         t = self._t
-        f_film = self.table.force(h, p, v)
+        f_film = self.table.force(h, p, v) - self._chamber_off_m2 * p
         c = self.config
         contact = h < c.contact_gap_m
         f_con = max(c.contact_stiffness_N_per_m * (c.contact_gap_m - h) - c.contact_damping_Ns_per_m * v, 0.0) if contact else 0.0
