@@ -595,7 +595,8 @@ class LiveView:
             bp = blueprint
         self.rec, self.sinks, self.messages = open_stream(sinks, application_id, bp, spawn_port)
         for m in self.messages:
-            log.warning("live view: %s", m)
+            # info, not warning: liveview_from_args prints them for the command line.
+            log.info("live view: %s", m)
         self.enabled = self.rec is not None
         if not self.enabled:
             self._closed = True
