@@ -41,6 +41,18 @@ class Case:
     tags: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
 
 
+class CaseError(RuntimeError):
+    """A case of a sweep failed; the message names the case and the cause.
+
+    Attributes:
+        case: the :class:`Case` that failed.
+    """
+
+    def __init__(self, case: Case, cause: BaseException) -> None:
+        self.case = case
+        super().__init__(f"case {case.name!r} failed: {type(cause).__name__}: {cause}")
+
+
 @dataclass
 class CaseResult:
     """What a finished case left: its run folder, summary and tags."""
@@ -144,7 +156,11 @@ def run_sweep(
     desc: str = "cases",
     on_result: Callable[[CaseResult], None] | None = None,
 ) -> list[CaseResult]:
-    """Run every case (resuming finished ones) and return their results in case order."""
+    """Run every case (resuming finished ones) and return their results in case order.
+
+    A failing case raises :class:`CaseError` naming it (the others still running are
+    cancelled; the finished ones keep their run folders and are resumed next time).
+    """
     names = [c.name for c in cases]
     if len(set(names)) != len(names):
         raise ValueError(f"case names must be unique: {names}")
@@ -170,7 +186,12 @@ def run_sweep(
             futures = {ex.submit(run_case, config_path, c, str(out)): c for c in todo}
             for fut in cf.as_completed(futures):
                 c = futures[fut]
-                run_dir, summary = fut.result()
+                try:
+                    run_dir, summary = fut.result()
+                except Exception as e:  # noqa: BLE001 -- any worker failure, named by its case
+                    # The remaining cases are cancelled by the shutdown below; their
+                    # finished run folders stay, so a rerun resumes them.
+                    raise CaseError(c, e) from e
                 r = CaseResult(c, Path(run_dir), summary)
                 results[c.name] = r
                 if on_result is not None:
