@@ -100,7 +100,9 @@ class SolverConfig(_Section):
     n_r: int = Field(41, ge=11, le=2000, description="radial cells per pad")
     n_theta: int = Field(64, ge=16, le=4000, description="circumferential cells per pad")
     thermal: bool = Field(True, description="solve the energy equation (THD) or isoviscous")
-    cavitation: Literal["full_film", "reynolds"] = Field("reynolds", description="cavitation model")
+    cavitation: Literal["full_film", "reynolds", "jfo"] = Field(
+        "reynolds", description="cavitation model: none, the Reynolds condition, or mass-conserving JFO"
+    )
     cavitation_pressure_Pa: float = Field(0.0, ge=-1.1e5, le=1e6, description="cavitation pressure, gauge, Pa")
     tolerance: float = Field(1e-5, gt=0, le=0.1, description="THD convergence: relative change of load")
     pressure_tolerance: float = Field(

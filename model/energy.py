@@ -187,8 +187,12 @@ def solve_energy(
 
 
 @njit(cache=True, nogil=True)
-def dissipation(h, mu, r, omega, dpr, dpt, area):
-    """Viscous dissipation per cell, W: (h^2/(12 mu)) |grad p|^2 + mu (omega r / h)^2, times h A."""
+def dissipation(h, mu, r, omega, dpr, dpt, area, theta):
+    """Viscous dissipation per cell, W: (h^2/(12 mu)) |grad p|^2 + theta mu (omega r / h)^2, times h A.
+
+    ``theta`` is the film fraction (1 in a full film): a ruptured film shears only its
+    liquid share.
+    """
     nr, nt = h.shape
     q = np.empty((nr, nt))
     for i in range(nr):
@@ -196,6 +200,6 @@ def dissipation(h, mu, r, omega, dpr, dpt, area):
         for j in range(nt):
             hh = h[i, j]
             m = mu[i, j]
-            phi = hh * hh / (12.0 * m) * (dpr[i, j] ** 2 + dpt[i, j] ** 2) + m * (u / hh) ** 2
+            phi = hh * hh / (12.0 * m) * (dpr[i, j] ** 2 + dpt[i, j] ** 2) + theta[i, j] * m * (u / hh) ** 2
             q[i, j] = phi * hh * area[i, j]
     return q

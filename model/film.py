@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 from model.energy import dissipation, solve_energy
 from model.fluid import dowson_uniform, viscosity
 from model.problem import Problem
-from model.reynolds import assemble, face_fluxes, pressure_gradients, psor
+from model.reynolds import assemble, face_fluxes, jfo_sor, pressure_gradients, psor
 
 #: Film parameter h_min / roughness below which the film is taken as mixed lubrication.
 MIN_FILM_PARAMETER = 3.0
@@ -41,6 +41,7 @@ class SolveResult:
 
     pressure_Pa: np.ndarray
     temperature_C: np.ndarray
+    film_fraction: np.ndarray
     viscosity_Pa_s: np.ndarray
     gap_m: np.ndarray
     film_thickness_m: float
@@ -125,6 +126,7 @@ def solve(
     grooved = cfg.bearing.pad_boundary == "groove"
     p_g = p_s if cfg.bearing.groove_pressure == "supply" else p_a
     cav = sv.cavitation == "reynolds"
+    jfo = sv.cavitation == "jfo"
     p_cav = sv.cavitation_pressure_Pa
     ts = fl.supply_temperature_C
     rho_c = fl.density_kg_m3 * fl.heat_capacity_J_per_kgK
@@ -133,9 +135,11 @@ def solve(
     if initial is not None:
         p = initial.pressure_Pa.copy()
         temp = initial.temperature_C.copy()
+        theta = initial.film_fraction.copy()
     else:
         p = _initial_pressure(problem, p_s, p_a)
         temp = np.full(h.shape, ts)
+        theta = np.ones(h.shape)
     frozen = viscosity_Pa_s is not None
     if frozen:
         mu = np.ascontiguousarray(viscosity_Pa_s, dtype=float)
@@ -157,15 +161,21 @@ def solve(
         f0, f1, f2 = dowson_uniform(h, mu)
         ratio = f1 / f0
         gth, cth, gr = assemble(f2, ratio, problem.r, problem.dr, problem.dtheta, omega, grooved)
-        n, ok = psor(
-            gth, cth, gr, problem.area, hdot, p_s, p_a, grooved, p_g, cav, p_cav,
-            problem.omega_sor, sv.pressure_tolerance, sv.max_sweeps, p,
-        )
+        if jfo:
+            n, ok = jfo_sor(
+                gth, cth, gr, problem.area, hdot, p_s, p_a, grooved, p_g, p_cav,
+                problem.omega_sor, sv.pressure_tolerance, sv.max_sweeps, p, theta,
+            )
+        else:
+            n, ok = psor(
+                gth, cth, gr, problem.area, hdot, p_s, p_a, grooved, p_g, cav, p_cav,
+                problem.omega_sor, sv.pressure_tolerance, sv.max_sweeps, p,
+            )
         sweeps_total += n
         reynolds_ok = ok
         load = problem.pads * float(np.sum(p * problem.area))
-        qth, qr = face_fluxes(gth, cth, gr, p, p_s, p_a, grooved, p_g)
-        dpr, dpt = pressure_gradients(f2, ratio, problem.r, problem.dr, problem.dtheta, omega, p, qth, qr)
+        qth, qr = face_fluxes(gth, cth, gr, p, p_s, p_a, grooved, p_g, theta)
+        dpr, dpt = pressure_gradients(f2, ratio * theta, problem.r, problem.dr, problem.dtheta, omega, p, qth, qr)
         if not thermal:
             converged = ok
             break
@@ -179,7 +189,7 @@ def solve(
         if iterations >= sv.max_iterations:
             break
         load_prev = load
-        heat = dissipation(h, mu, problem.r, omega, dpr, dpt, problem.area)
+        heat = dissipation(h, mu, problem.r, omega, dpr, dpt, problem.area, theta)
         t_new = temp.copy()
         solve_energy(qth, qr, heat, rho_c, ts, sv.carry_over, _ENERGY_TOL_K, 2000, t_new)
         dt_last = float(np.max(np.abs(t_new - temp)))
@@ -190,8 +200,9 @@ def solve(
     nr, nt = p.shape
     flow_in = problem.pads * float(qr[0].sum())
     flow_out = problem.pads * float(qr[nr].sum() + qth[:, nt].sum() - qth[:, 0].sum())
-    # Shear on the runner (y = 0): tau = omega r / F0 + (F1/F0) dp/(r dtheta).
-    tau = omega * problem.r[:, None] / f0 + ratio * dpt
+    # Shear on the runner (y = 0): tau = omega r / F0 + (F1/F0) dp/(r dtheta); a ruptured
+    # film (JFO) shears only its liquid share theta.
+    tau = theta * omega * problem.r[:, None] / f0 + ratio * dpt
     torque = problem.pads * float(np.sum(tau * problem.r[:, None] * problem.area))
     h_min = float(h.min())
     rough = cfg.bearing.roughness_m
@@ -199,6 +210,7 @@ def solve(
     return SolveResult(
         pressure_Pa=p,
         temperature_C=temp,
+        film_fraction=theta,
         viscosity_Pa_s=mu,
         gap_m=h,
         film_thickness_m=h0,

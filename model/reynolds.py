@@ -13,6 +13,9 @@ where g = F2 / (half-cell length) and c = omega r F1/F0 (Couette). Pressure is
 linear inside each half-cell, so the scheme is exact for a gap step on a face (the
 Rayleigh step) and conserves mass cell by cell.
 
+Cavitation ``jfo`` (mass-conserving, Jakobsson-Floberg-Olsson / Elrod-Adams) solves
+for pressure and film fraction together (:func:`jfo_sor`).
+
 Cavitation ``reynolds`` is solved as the complementarity problem p >= p_cav,
 A p - b >= 0, (p - p_cav)(A p - b) = 0 by projected SOR (Cryer), which converges to
 its unique solution because A is a symmetric M-matrix. Sweeps are red-black ordered.
@@ -214,8 +217,12 @@ def psor(
 
 
 @njit(cache=True, nogil=True)
-def face_fluxes(gth, cth, gr, p, p_in, p_out, grooved, p_groove):
-    """Volume fluxes through every face, m^3/s (+theta and +r positive)."""
+def face_fluxes(gth, cth, gr, p, p_in, p_out, grooved, p_groove, theta):
+    """Volume fluxes of liquid through every face, m^3/s (+theta and +r positive).
+
+    The Couette part carries the upwind cell's film fraction ``theta`` (all ones for
+    full-film and Reynolds cavitation; grooves are flooded).
+    """
     nr, nt = p.shape
     qth = np.empty((nr, nt + 1))
     qr = np.empty((nr + 1, nt))
@@ -224,13 +231,20 @@ def face_fluxes(gth, cth, gr, p, p_in, p_out, grooved, p_groove):
             if j == 0:
                 left = p_groove if grooved else p[i, nt - 1]
                 right = p[i, 0]
+                tl = 1.0 if grooved else theta[i, nt - 1]
+                tr = theta[i, 0]
             elif j == nt:
                 left = p[i, nt - 1]
                 right = p_groove if grooved else p[i, 0]
+                tl = theta[i, nt - 1]
+                tr = 1.0 if grooved else theta[i, 0]
             else:
                 left = p[i, j - 1]
                 right = p[i, j]
-            qth[i, j] = -gth[i, j] * (right - left) + cth[i, j]
+                tl = theta[i, j - 1]
+                tr = theta[i, j]
+            c = cth[i, j]
+            qth[i, j] = -gth[i, j] * (right - left) + c * (tl if c >= 0.0 else tr)
     for j in range(nt):
         qr[0, j] = -gr[0, j] * (p[0, j] - p_in)
         qr[nr, j] = -gr[nr, j] * (p_out - p[nr - 1, j])
@@ -276,3 +290,105 @@ def optimal_omega(r: np.ndarray, dr: float, dth: float, n_r: int, n_theta: int, 
     ct = math.cos(math.pi / n_theta) if grooved else 1.0
     rho = (ar * math.cos(math.pi / n_r) + at * ct) / (ar + at)
     return 2.0 / (1.0 + math.sqrt(max(1.0 - rho * rho, 1e-12)))
+
+
+@njit(cache=True, nogil=True)
+def jfo_sor(
+    gth: np.ndarray,
+    cth: np.ndarray,
+    gr: np.ndarray,
+    area: np.ndarray,
+    hdot: float,
+    p_in: float,
+    p_out: float,
+    grooved: bool,
+    p_groove: float,
+    p_cav: float,
+    omega_sor: float,
+    tol: float,
+    max_sweeps: int,
+    p: np.ndarray,
+    theta: np.ndarray,
+):
+    """Mass-conserving (JFO / Elrod-Adams) cavitation by a switching Gauss-Seidel.
+
+    Unknowns: pressure p and film fraction theta (liquid share of the gap) with
+    p >= p_cav, theta <= 1 and (p - p_cav)(1 - theta) = 0. The Couette flux through a
+    theta-face carries the upwind cell's film fraction, so the ruptured film is
+    transported and mass is conserved through rupture and reformation. Per cell (the
+    scheme of Ausas et al. 2009): update p as if full; if it falls below p_cav, hold
+    p = p_cav and solve the cell's balance for theta instead (clamped to [0, 1]).
+    Sweeps run lexicographically in +theta, the direction of the Couette transport.
+
+    ``p`` and ``theta`` are initial guesses, overwritten. Returns (sweeps, converged).
+    """
+    nr, nt = area.shape
+    diag, b0 = _rhs(gth, cth, gr, area, 0.0, p_in, p_out, grooved, p_groove)
+    scale = max(abs(p_in), abs(p_out), abs(p_groove), 1.0)
+    for i in range(nr):
+        for j in range(nt):
+            if p[i, j] < p_cav:
+                p[i, j] = p_cav
+            scale = max(scale, abs(p[i, j]))
+    sweeps = 0
+    converged = False
+    while sweeps < max_sweeps:
+        sweeps += 1
+        dmax = 0.0
+        tmax = 0.0
+        pmax = 0.0
+        for i in range(nr):
+            for j in range(nt):
+                jw = j - 1 if j > 0 else nt - 1
+                je = j + 1 if j < nt - 1 else 0
+                # Pressure couplings (Dirichlet parts are in b0 through _rhs).
+                s = 0.0
+                if j > 0 or not grooved:
+                    s += gth[i, j] * p[i, jw]
+                if j < nt - 1 or not grooved:
+                    s += gth[i, j + 1] * p[i, je]
+                if i > 0:
+                    s += gr[i, j] * p[i - 1, j]
+                if i < nr - 1:
+                    s += gr[i + 1, j] * p[i + 1, j]
+                # _rhs folded the full-film Couette balance cth_w - cth_e into b0: undo it
+                # and apply the film fractions (grooves are flooded: theta = 1 there).
+                s += b0[i, j] - (cth[i, j] - cth[i, j + 1])
+                cw = cth[i, j]
+                ce = cth[i, j + 1]
+                th_w = theta[i, jw] if (j > 0 or not grooved) else 1.0
+                th_e = theta[i, je] if (j < nt - 1 or not grooved) else 1.0
+                inflow = 0.0   # Couette liquid entering from neighbours
+                out_coef = 0.0  # Couette liquid leaving, per unit theta_P
+                if cw >= 0.0:
+                    inflow += cw * th_w
+                else:
+                    out_coef -= cw
+                if ce >= 0.0:
+                    out_coef += ce
+                else:
+                    inflow -= ce * th_e
+                out_coef += hdot * area[i, j]
+                old_p = p[i, j]
+                old_t = theta[i, j]
+                # Full film: theta_P = 1.
+                p_full = (s + inflow - out_coef) / diag[i, j]
+                new_p = old_p + omega_sor * (p_full - old_p)
+                if new_p > p_cav:
+                    p[i, j] = new_p
+                    theta[i, j] = 1.0
+                else:
+                    p[i, j] = p_cav
+                    if out_coef > 0.0:
+                        t = (s + inflow - diag[i, j] * p_cav) / out_coef
+                        theta[i, j] = min(1.0, max(0.0, t))
+                    else:
+                        theta[i, j] = 1.0  # a closing, still film cannot rupture
+                dmax = max(dmax, abs(p[i, j] - old_p))
+                tmax = max(tmax, abs(theta[i, j] - old_t))
+                pmax = max(pmax, abs(p[i, j]))
+        scale = max(scale, pmax)
+        if dmax <= tol * scale and tmax <= tol:
+            converged = True
+            break
+    return sweeps, converged

@@ -44,9 +44,9 @@ def _fields(cfg):
     gth, cth, gr = assemble(f2, f1 / f0, pr.r, pr.dr, pr.dtheta, op.speed_rad_s, False)
     p = np.zeros(h.shape)
     psor(gth, cth, gr, pr.area, 0.0, op.supply_pressure_Pa, 0.0, False, 0.0, False, 0.0, pr.omega_sor, 1e-13, 100000, p)
-    qth, qr = face_fluxes(gth, cth, gr, p, op.supply_pressure_Pa, 0.0, False, 0.0)
+    qth, qr = face_fluxes(gth, cth, gr, p, op.supply_pressure_Pa, 0.0, False, 0.0, np.ones(p.shape))
     dpr, dpt = pressure_gradients(f2, f1 / f0, pr.r, pr.dr, pr.dtheta, op.speed_rad_s, p, qth, qr)
-    heat = dissipation(h, mu, pr.r, op.speed_rad_s, dpr, dpt, pr.area)
+    heat = dissipation(h, mu, pr.r, op.speed_rad_s, dpr, dpt, pr.area, np.ones(h.shape))
     return pr, qth, qr, heat
 
 

@@ -51,7 +51,7 @@ def test_reynolds_cavitation_is_a_complementarity_solution():
     h = res.gap_m
     f0, f1, f2 = dowson_uniform(h, res.viscosity_Pa_s)
     gth, cth, gr = assemble(f2, f1 / f0, pr.r, pr.dr, pr.dtheta, res.speed_rad_s, False)
-    qth, qr = face_fluxes(gth, cth, gr, p, res.supply_pressure_Pa, 0.0, False, 0.0)
+    qth, qr = face_fluxes(gth, cth, gr, p, res.supply_pressure_Pa, 0.0, False, 0.0, res.film_fraction)
     net_out = qth[:, 1:] - qth[:, :-1] + qr[1:] - qr[:-1]
     scale = np.abs(qth).max()
     assert np.all(np.abs(net_out[~cavitated]) < 1e-7 * scale)  # mass conserved in the film
@@ -136,3 +136,47 @@ def test_equilibrium_carries_the_load_and_fails_clearly_above_hydrostatic_limit(
         equilibrium(pr, 100.0, supply_pressure_Pa=1.05 * 100.0 / limit_per_pa)
     eq2 = equilibrium(pr, 100.0, supply_pressure_Pa=0.9 * 100.0 / limit_per_pa)
     assert eq2.film_thickness_m > eq.film_thickness_m
+
+
+def test_jfo_conserves_mass_through_rupture_and_is_complementary():
+    c = ModelConfig(solver=dict(cavitation="jfo", thermal=False, pressure_tolerance=1e-11))
+    res = solve(Problem.from_config(c))
+    th, p = res.film_fraction, res.pressure_Pa
+    p_cav = c.solver.cavitation_pressure_Pa
+    assert res.converged
+    assert 0.0 <= th.min() < 0.5 and th.max() == 1.0  # the deep taper behind the step is starved
+    assert np.all(th[p > p_cav + 1e-6] == 1.0)  # pressurised film is full
+    assert np.all(np.abs(p[th < 1.0] - p_cav) < 1e-9)  # ruptured film sits at p_cav
+    # Unlike the Reynolds condition, what enters the film leaves it.
+    assert res.flow_in_m3_s == pytest.approx(res.flow_out_m3_s, rel=1e-6)
+    rey = solve(Problem.from_config(cfg()))
+    assert abs(rey.flow_in_m3_s - rey.flow_out_m3_s) > 10 * abs(res.flow_in_m3_s - res.flow_out_m3_s)
+
+
+def test_jfo_equals_reynolds_and_full_film_where_nothing_cavitates():
+    """Grooves at ambient flood every pad's leading edge: no rupture, one solution."""
+    loads = []
+    for cav in ("full_film", "reynolds", "jfo"):
+        c = ModelConfig(bearing=dict(pad_boundary="groove"),
+                        solver=dict(cavitation=cav, thermal=False, pressure_tolerance=1e-11))
+        r = solve(Problem.from_config(c))
+        assert r.film_fraction.min() == 1.0
+        loads.append(r.load_N)
+    assert loads[1] == pytest.approx(loads[0], rel=1e-8)
+    assert loads[2] == pytest.approx(loads[0], rel=1e-6)
+
+
+def test_jfo_every_cell_conserves_mass_so_thd_needs_no_created_fluid():
+    """With JFO the face fluxes balance in every cell, ruptured ones included, so the
+    energy equation's 'fluid created in a cell' inflow at Ts is never used."""
+    from model.reynolds import assemble, face_fluxes
+
+    c = ModelConfig(solver=dict(cavitation="jfo", pressure_tolerance=1e-11))
+    pr = Problem.from_config(c)
+    res = solve(pr)
+    assert res.converged and 23.0 < res.max_temperature_C < 60.0
+    f0, f1, f2 = dowson_uniform(res.gap_m, res.viscosity_Pa_s)
+    gth, cth, gr = assemble(f2, f1 / f0, pr.r, pr.dr, pr.dtheta, res.speed_rad_s, False)
+    qth, qr = face_fluxes(gth, cth, gr, res.pressure_Pa, res.supply_pressure_Pa, 0.0, False, 0.0, res.film_fraction)
+    net_out = qth[:, 1:] - qth[:, :-1] + qr[1:] - qr[:-1]
+    assert np.all(np.abs(net_out) < 1e-6 * np.abs(qth).max())
