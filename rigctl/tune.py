@@ -13,12 +13,20 @@ Objective (dimensionless, lower is better), over the whole session of T seconds:
     J = (1/T) int |e| dt / e_ref                    (or the RMS of e with error="squared")
       + lambda (1/T) int |du/dt| dt / (1 V/s)       control effort: valve activity
       + w_sat * (fraction of time the valve command sits at a limit)
+      + w_gm * max(0, GM_min - GM)                  robustness: GM in dB
 
 with e = set point - true gap (m, the rotor's motion, not the sensor's noise and runout),
 ``e_ref`` = 1 um, u the valve command (V). A session that trips the safety monitor, lets
 the surfaces touch, or yields a non-finite value ends at once and scores
 ``FAIL_SCORE * (2 - t_fail/T)``: worse than any session that survives, and better the
 longer it lasted, so the search is pushed back towards stable gains without crashing.
+
+GM is the least linear gain margin of the loop (:class:`rigctl.analysis.LoopModel`, as
+``rigctl analyse``) at the set point under the least, the mean and the largest force
+the film carries during the load profile; an unstable linearisation counts as at least
+GM_min short. Without this term the search runs to gains at the edge of stability,
+where the nonlinear rotor sits in a bounded oscillation of some 80 Hz that the error
+integral hardly sees (docs/tune.md); ``min_gain_margin_dB = None`` switches it off.
 
 Search: (1) a coarse scan of the start gains scaled together by 10^(-1 ... 1); (2)
 Nelder-Mead (scipy) on log10 of the three gains from the best of the scan, initial
@@ -55,15 +63,21 @@ class Objective:
         saturation_weight: w_sat, per unit fraction of time at a valve limit (>= 0).
         error: "abs" (mean |e|) or "squared" (RMS of e).
         error_ref_m: e_ref, m (> 0).
+        min_gain_margin_dB: GM_min, dB (None: no robustness term).
+        margin_weight: w_gm, per dB short of GM_min (>= 0).
     """
 
     effort_weight: float = 0.01
     saturation_weight: float = 5.0
     error: str = "abs"
     error_ref_m: float = 1e-6
+    min_gain_margin_dB: float | None = 6.0
+    margin_weight: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("effort_weight", "saturation_weight"):
+        if self.min_gain_margin_dB is not None and not math.isfinite(self.min_gain_margin_dB):
+            raise ConfigError(f"tune min_gain_margin_dB = {self.min_gain_margin_dB!r}: must be a finite number of dB")
+        for name in ("effort_weight", "saturation_weight", "margin_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"tune {name} = {v!r}: must be a finite number >= 0")
@@ -89,6 +103,8 @@ class Evaluation:
     peak_to_peak_m: float
     failed: str = ""
     t_end_s: float = 0.0
+    gain_margin_dB: float = math.nan
+    margin_term: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -197,6 +213,34 @@ class SimEvaluator:
         self.table = load_or_build(cfg.model_part(), self.sim_config.table,
                                    cache_dir=self.sim_config.table_cache_dir, progress=progress)
         self.sessions = 0
+        self.operating_points = self._operating_points() if self.objective.min_gain_margin_dB is not None else []
+
+    def _operating_points(self) -> list[dict[str, float]]:
+        """Linearisations at the set point under the least, mean and largest film force of the load."""
+        from rigctl.analyse_cli import film_loads, operating_point
+
+        c = self.cfg.control
+        chamber_off = 0.0 if self.sim_config.chamber_force else math.pi * self.cfg.bearing.r_in_m ** 2
+        p_max = self.sim_config.valve_gain_Pa_per_V * min(self.sim_config.valve_max_V, c.valve_max_V)
+        ops = []
+        for load in sorted(set(film_loads(self.sim_config, self.cfg.operating.speed_rad_s))):
+            try:
+                ops.append(operating_point(self.table, c.set_point_m, load, chamber_off, p_max))
+            except ConfigError:
+                pass  # no supply pressure holds the set point under this load: nothing to linearise
+        return ops
+
+    def gain_margin_dB(self, gains: Sequence[float]) -> tuple[float, bool]:
+        """Least linear gain margin over the operating points, dB, and whether all are stable."""
+        from rigctl.analyse_cli import loop_model
+
+        gm, stable = math.inf, True
+        for op in self.operating_points:
+            m = loop_model(op, self.sim_config, gains, self.cfg.control.derivative_filter_s, self.cfg.loop.rate_hz)
+            r = m.margins()
+            gm = min(gm, r["gain_margin_dB"])
+            stable = stable and r["stable"]
+        return gm, stable
 
     def frames(self, gains: Sequence[float]) -> tuple[np.ndarray, str]:
         """Run one session with ``gains``; its frames and why it failed ("" if it did not)."""
@@ -243,7 +287,17 @@ class SimEvaluator:
     def __call__(self, gains: Sequence[float]) -> Evaluation:
         cols, why = self.frames(gains)
         c = self.cfg.control
-        return score_frames(cols, self.duration_s, self.objective, why, (c.valve_min_V, c.valve_max_V), gains)
+        ev = score_frames(cols, self.duration_s, self.objective, why, (c.valve_min_V, c.valve_max_V), gains)
+        o = self.objective
+        if o.min_gain_margin_dB is not None and self.operating_points:
+            gm, stable = self.gain_margin_dB(gains)
+            short = max(0.0, o.min_gain_margin_dB - gm)
+            if not stable:
+                short = max(short, o.min_gain_margin_dB, 1.0)
+            ev.gain_margin_dB = gm
+            ev.margin_term = o.margin_weight * short
+            ev.J += ev.margin_term
+        return ev
 
 
 class _BudgetSpent(Exception):
@@ -346,13 +400,15 @@ def format_result(res: TuneResult) -> str:
             return f"{name:<7s} {kp:9.4g} {ki:9.4g} {kd:9.4g} {e.J:10.4g}   failed: {e.failed} at {e.t_end_s:.3g} s"
         return (f"{name:<7s} {kp:9.4g} {ki:9.4g} {kd:9.4g} {e.J:10.4g} {e.mean_abs_error_m * 1e6:10.3f} "
                 f"{e.rms_error_m * 1e6:9.3f} {e.effort_V_per_s:9.3f} {100 * e.saturated_fraction:6.1f} "
-                f"{e.peak_to_peak_m * 1e6:8.2f}")
+                f"{e.peak_to_peak_m * 1e6:8.2f} {e.gain_margin_dB:6.1f}")
     o = res.objective
+    gm = (f" + {o.margin_weight:g} x max(0, {o.min_gain_margin_dB:g} dB - GM)"
+          if o.min_gain_margin_dB is not None else "")
     head = (f"objective J = {'mean |e|' if o.error == 'abs' else 'RMS e'}/{o.error_ref_m * 1e6:g} um + "
-            f"{o.effort_weight:g} x mean|du/dt| [V/s] + {o.saturation_weight:g} x saturated fraction; "
+            f"{o.effort_weight:g} x mean|du/dt| [V/s] + {o.saturation_weight:g} x saturated fraction{gm}; "
             f"{res.duration_s:g} s sessions, {res.sessions} sessions")
     cols = (f"{'gains':<7s} {'Kp V/mm':>9s} {'Ki V/mm/s':>9s} {'Kd Vs/mm':>9s} {'J':>10s} {'|e| um':>10s} "
-            f"{'rms e um':>9s} {'du/dt V/s':>9s} {'sat %':>6s} {'p-p um':>8s}")
+            f"{'rms e um':>9s} {'du/dt V/s':>9s} {'sat %':>6s} {'p-p um':>8s} {'GM dB':>6s}")
     lines = [head, cols, row("tuned", res.best), row("start", res.start), row("paper", res.paper)]
     if not res.paper.failed and not res.best.failed and res.best.J > 0:
         lines.append(f"J(paper) / J(tuned) = {res.paper.J / res.best.J:.3g}")

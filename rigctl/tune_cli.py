@@ -23,10 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="find PID gains on the simulated rig for the configured load profile",
         description=(
             "Search PID gains (Kp V/mm, Ki V/(mm s), Kd V s/mm) that minimise\n\n"
-            "  J = mean|e| / 1 um + lambda mean|du/dt| [V/s] + w_sat (fraction of time at a valve limit)\n\n"
+            "  J = mean|e| / 1 um + lambda mean|du/dt| [V/s] + w_sat (fraction of time at a valve limit)\n"
+            "      + w_gm max(0, GM_min - GM)\n\n"
             "over short sessions of the configured loop and simulated rig on the virtual clock, under the "
             "configuration's own load (sim.load; the paper's F(t) with A_D = 50 N by default), e = set point - "
-            "true gap, u the valve command. Unstable gains do not stop the search: a session that trips the "
+            "true gap, u the valve command, GM the least linear gain margin (as `rigctl analyse`) at the set point "
+            "under the least, mean and largest force of the load. Unstable gains do not stop the search: a session that trips the "
             "safety monitor, touches or diverges ends at once and scores badly. The search is a coarse scan of "
             "the start gains scaled together (x0.1 .. x10), then Nelder-Mead on log10 of the three gains, with "
             "at most --budget sessions; the same noise seed in every session makes it deterministic. Prints the "
@@ -56,6 +58,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="weight of the fraction of time the valve sits at a limit (default 5)")
     t.add_argument("--error", choices=("abs", "squared"), default="abs",
                    help="error term: mean |e| (default) or RMS e, per 1 um")
+    t.add_argument("--min-gain-margin-dB", type=float, default=6.0, metavar="DB",
+                   help="GM_min: gain margin below which J is penalised, dB (default 6)")
+    t.add_argument("--margin-weight", type=float, default=2.0, metavar="W",
+                   help="w_gm: penalty per dB short of GM_min (default 2)")
+    t.add_argument("--no-margin", action="store_true", help="no robustness term (gains may end at the stability edge)")
     t.add_argument("--no-scan", action="store_true", help="skip the coarse scan; Nelder-Mead from the start")
     t.add_argument("--seed", type=int, help="noise seed of every session (default the configuration's)")
     t.add_argument("--quick", action="store_true", help="coarse film grid and small table, 2 s sessions, budget 20")
@@ -79,7 +86,8 @@ def cmd_tune(args: argparse.Namespace) -> int:
     if budget < 1:
         raise ConfigError(f"--budget {budget}: must be a positive integer (sessions)")
     objective = Objective(effort_weight=args.effort_weight, saturation_weight=args.saturation_weight,
-                          error=args.error)
+                          error=args.error, margin_weight=args.margin_weight,
+                          min_gain_margin_dB=None if args.no_margin else args.min_gain_margin_dB)
     quiet = args.quiet or args.print_sets or args.json
 
     def on_eval(e, n: int) -> None:
