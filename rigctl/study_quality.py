@@ -151,7 +151,9 @@ def run_quality_study(
         sp = tag["control.set_point_m"]
         held = (not q.tripped) and abs(q.mean_error_m) <= max(HELD_ABS_M, HELD_REL * sp)
         rows.append({
-            "case": r.case.name, "set_point_um": sp * 1e6, "roughness_um": tag["bearing.roughness_m"] * 1e6,
+            # Rounded: 4e-7 m * 1e6 is 0.39999999999999997 um, which would not match "0.4" anywhere.
+            "case": r.case.name, "set_point_um": round(sp * 1e6, 9),
+            "roughness_um": round(tag["bearing.roughness_m"] * 1e6, 9),
             "amplitude_N": tag["sim.load.amplitude_N"], "index": q.index, "power_term": q.power_term,
             "stability_term": q.stability_term, "mixed_penalty": q.mixed_penalty,
             "contact_penalty": q.contact_penalty, "power_loss_W": q.power_loss_W,
