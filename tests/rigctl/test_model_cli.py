@@ -63,7 +63,7 @@ def test_map_prints_a_table_over_thickness_and_supply_pressure(capsys):
         ("solver.n_r=5", "solver.n_r = 5: must be greater than or equal to 11"),
         ("bearing.taper_fraction=0.05", "solver.n_theta = 64 is too coarse for bearing.taper_fraction = 0.05"),
         ("bearing.colour=1", "unknown key bearing.colour"),
-        ("solver.cavitation=\"jfo\"", "solver.cavitation = 'jfo'"),
+        ("solver.cavitation=\"elrod\"", "solver.cavitation = 'elrod'"),
         ("nosuch.key=1", "unknown section 'nosuch'"),
         ("film_thickness_m=1", "the key must be dotted"),
     ],
