@@ -28,7 +28,7 @@ GM_min short. Without this term the search runs to gains at the edge of stabilit
 where the nonlinear rotor sits in a bounded oscillation of some 80 Hz that the error
 integral hardly sees (docs/tune.md); ``min_gain_margin_dB = None`` switches it off.
 
-Search: (1) a coarse scan of the start gains scaled together by 10^(-1 ... 1); (2)
+Search: (1) a coarse scan of the start gains scaled together by 0.01, 0.1, 0.32, 3.2, 10 and 100; (2)
 Nelder-Mead (scipy) on log10 of the three gains from the best of the scan, initial
 simplex steps of half a decade, gains clipped to :data:`LOG_BOUNDS`. The budget counts
 sessions run (repeated points are served from a cache and are free).
@@ -51,7 +51,7 @@ LOG_BOUNDS = ((-3.0, 3.0), (-3.0, 4.0), (-5.0, 1.0))
 #: Score of a failed session (trip, contact, NaN), scaled by how early it failed.
 FAIL_SCORE = 1e3
 #: Scale factors of the coarse scan (applied to all three start gains together).
-SCAN_FACTORS = (0.1, 10 ** -0.5, 1.0, 10 ** 0.5, 10.0)
+SCAN_FACTORS = (0.01, 0.1, 10 ** -0.5, 10 ** 0.5, 10.0, 100.0)
 
 
 @dataclass(frozen=True)
