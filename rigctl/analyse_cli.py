@@ -95,7 +95,7 @@ def operating_point(table: Any, h_m: float, load_N: float, chamber_off_m2: float
     if f0 > 0:
         raise ConfigError(
             f"--gap-um {h_m * 1e6:g}: the film alone carries {force(0.0):.4g} N there at zero supply pressure, more "
-            f"than the load {load_N:.4g} N; no supply pressure holds this gap (choose a thinner film's load or a "
+            f"than the load {load_N:.4g} N; no supply pressure holds this gap (choose a larger load, --load-N, or a "
             "larger gap)")
     if f1 < 0:
         raise ConfigError(
