@@ -788,9 +788,10 @@ def _why(res: dict[str, Any]) -> str:
     if g2:
         lines.append(f"- Doubling the gains (or the valve gain) gives {_pct(g2['oscillation_reduction_pp'])} "
                      f"(p-p) at 50 N: more gain helps a little; the valve's lag, not the gains, bounds it.")
-    lines.append("- 85 % less oscillation would need the loop to cancel most of the 8 and 24 Hz load, i.e. a "
-                 "servo bandwidth well above 24 Hz: a faster valve (T_sv of about 1 ms) or a different reading "
-                 "of the paper's model (e.g. a valve time constant that is not a first-order lag on the pressure).\n")
+    lines.append("- 85 % less oscillation would need the loop to cancel most of the 8 and 24 Hz load, i.e. far "
+                 "more servo bandwidth than a first-order valve with T_sv = 5 ms gives; and the comparison "
+                 "depends on the THB's pressure, which the paper does not give (docs/study.md has what a faster "
+                 "valve does: `--set sim.valve_time_constant_s=...`).\n")
     return "\n".join(lines) + "\n"
 
 
