@@ -753,19 +753,21 @@ def _why(res: dict[str, Any]) -> str:
     P, A, M = main["passive"], main["active"], main["passive_mean_load"]
     i = AMPLITUDES_N.index(SENSITIVITY_AMPLITUDE_N)
     sens = {r["variant"]: r for r in res["sensitivity"]}
+    # The headings follow this run's verdicts (claims 0: oscillation, 3: power loss).
+    v_osc, v_pow = res["claims"][0]["verdict"], res["claims"][3]["verdict"]
     lines = [
         f"- **The active bearing holds its set point; the passive one sinks.** The ATHB's mean gap stays at "
         f"{A[i]['gap_mean_m'] * 1e6:.1f} um at A_D = 50 N by raising the mean supply pressure to "
         f"{A[i]['supply_pressure_mean_Pa'] / 1e3:.1f} kPa; the THB at constant "
         f"{P[i]['supply_pressure_mean_Pa'] / 1e3:.1f} kPa sinks to {P[i]['gap_mean_m'] * 1e6:.1f} um under the mean "
         f"load -A_D (from {P[0]['gap_mean_m'] * 1e6:.1f} um at 25 N to {P[-1]['gap_mean_m'] * 1e6:.1f} um at 75 N).",
-        f"- **Power loss: reproduced in kind.** Friction goes as 1/h: the ATHB's larger gap costs less "
+        f"- **Power loss: {v_pow}.** Friction goes as 1/h: the ATHB's larger gap costs less "
         f"({A[0]['power_mean_W']:.1f}..{A[-1]['power_mean_W']:.1f} W against the THB's "
         f"{P[0]['power_mean_W']:.1f}..{P[-1]['power_mean_W']:.1f} W), nearly constant because its gap is. The "
         f"reduction ({_pct(h['power_reduction'][0])} at 25 N to {_pct(h['power_reduction'][-1])} at 75 N) is set by "
         "how far the THB sinks, i.e. by the passive supply pressure assumed; against a THB sized for the mean load "
         f"(about the same mean gap) the power reduction is {_by_ad(h['power_reduction_vs_mean_load_passive'], M)}.",
-        f"- **Oscillation: not reproduced.** The film is much softer at the ATHB's gap than at the sunk THB's "
+        f"- **Oscillation: {v_osc}.** The film is much softer at the ATHB's gap than at the sunk THB's "
         "(K grows roughly as 1/h^3, and the squeeze damping likewise), and the loop cannot make up for it at the "
         "load's frequencies: with the valve's 32 Hz corner (T_sv = 5 ms) the PID rejects only about 30 % of the "
         "8 Hz and 24 Hz components (sensitivity 0.72 / 0.70, docs/control.md). So the ATHB oscillates "
