@@ -34,7 +34,7 @@ class LoopModel:
     ki: float
     kd: float
     derivative_filter_s: float = 1e-3
-    error_scale: float = 1e6
+    error_scale: float = 1e3  # gains per mm of gap error, as the rig's configuration
     loop_rate_hz: float = 2000.0
 
     @property

@@ -2,20 +2,8 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 
-# Each module adds its own subcommand with ``register(subparsers)``.
-_STUDIES = ("rigctl.study_paper", "rigctl.study_quality")
-_TOP = ("rigctl.tune_cli", "rigctl.analyse_cli")
-
-
-def _modules(names: tuple[str, ...]):
-    for name in names:
-        try:
-            yield importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
+from rigctl import analyse_cli, study_paper, study_quality, tune_cli
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "where it stopped and its runs can be replayed.",
     )
     ssub = st.add_subparsers(dest="study_command", metavar="STUDY", required=True)
-    for mod in _modules(_STUDIES):
-        mod.register(ssub)
-    for mod in _modules(_TOP):
-        mod.register(sub)
+    study_paper.register(ssub)
+    study_quality.register(ssub)
+    tune_cli.register(sub)
+    analyse_cli.register(sub)
