@@ -287,8 +287,14 @@ class Recorder:
             cols = self._convert_one_by_one(frames, exc)
             if cols is None:
                 return False
-        # Strided views of the structured array: contiguous copies convert fastest.
-        arrays = [pa.array(np.ascontiguousarray(cols[name])) for name in FIELD_NAMES]
+        # Strided views of the structured array: contiguous copies convert fastest. The
+        # writer yields the GIL between columns: a batch holds it for a few microseconds
+        # at a time, not the ~0.3 ms of the whole conversion, so a real-clock loop thread
+        # waiting on it is not made late.
+        arrays = []
+        for name in FIELD_NAMES:
+            arrays.append(pa.array(np.ascontiguousarray(cols[name])))
+            time.sleep(0)
         batch = pa.RecordBatch.from_arrays(arrays, schema=self._schema)
         self._writer.write_batch(batch)
         # OSFile has no user-space buffer; flush() is kept so a buffered file could be

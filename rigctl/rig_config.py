@@ -95,7 +95,9 @@ class LoopSection(_Section):
     clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
     duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
     wait: Literal["hybrid", "sleep", "spin"] = Field("hybrid", description="real clock: sleep then spin, sleep only, spin only")
-    spin_s: float = Field(2e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
+    # 0.4 ms: the oversleep of a shared VM's timer reaches a few hundred microseconds at
+    # p99; spinning through it halves the 2 kHz loop's p99 lateness (docs/benchmarks.md).
+    spin_s: float = Field(4e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
     rt_priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority (needs CAP_SYS_NICE); off by default")
     cpu_affinity: list[int] | None = Field(None, description="CPUs to pin the loop to; off by default")
     timer_slack_ns: int | None = Field(None, ge=1, description="timer slack for the loop thread, ns; off by default")

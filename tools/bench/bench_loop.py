@@ -62,17 +62,17 @@ def virtual(seconds: float, repeats: int) -> None:
     print(f"  plant step alone (read + write): {statistics.median(plant) * 1e6:.2f} us per tick")
 
 
-def real(seconds: float) -> None:
-    print(f"real clock, hybrid wait, {seconds:g} s each; lateness in us")
+def real(seconds: float, spin_s: float) -> None:
+    print(f"real clock, hybrid wait spinning the last {spin_s * 1e6:.0f} us, {seconds:g} s each; lateness in us")
     print(f"  {'loop':<28s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s} {'missed':>8s}")
     for rate in (1000.0, DEFAULT_RATE_HZ):
-        bare = measure(None, rate, seconds)
+        bare = measure(None, rate, seconds, wait="hybrid", spin_s=spin_s)
         lat = bare["lateness_us"]
         print(f"  {'bare loop @ %g Hz' % rate:<28s} {lat['p50']:8.1f} {lat['p99']:8.1f} {lat['p99.9']:8.1f} {lat['max']:9.1f} "
               f"{bare['missed']:>8d}")
         with tempfile.TemporaryDirectory() as tmp:
             cfg, raw = load_rig_config(None, ['loop.clock="real"', f"loop.duration_s={seconds}", f"loop.rate_hz={rate}",
-                                              f'recording.root="{tmp}"'])
+                                              f'recording.root="{tmp}"', 'loop.wait="hybrid"', f"loop.spin_s={spin_s}"])
             res = run_session(cfg, raw, seed=1, progress=False)
             s = res.summary
             print(f"  {'rigctl loop @ %g Hz' % rate:<28s} {s['lateness_p50_s'] * 1e6:8.1f} {s['lateness_p99_s'] * 1e6:8.1f} "
@@ -87,10 +87,12 @@ def main() -> None:
     ap.add_argument("--virtual-seconds", type=float, default=20.0, help="virtual-clock rig time, s")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--spin-s", type=float, default=None, help="hybrid wait's spin window, s (default: the configuration's)")
     args = ap.parse_args()
     virtual(args.virtual_seconds, args.repeats)
     if not args.skip_real:
-        real(args.seconds)
+        spin = args.spin_s if args.spin_s is not None else load_rig_config()[0].loop.spin_s
+        real(args.seconds, spin)
 
 
 if __name__ == "__main__":
