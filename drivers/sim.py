@@ -35,8 +35,6 @@ Deterministic for a given ``seed``.
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np

@@ -42,6 +42,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rigctl.config import ConfigError
+from rigctl.sweep import QUICK_SETS
 
 #: The paper's load amplitudes A_D, N.
 AMPLITUDES_N: tuple[float, ...] = (25.0, 35.0, 50.0, 75.0)
@@ -59,11 +60,6 @@ NEARLY_CONSTANT = 0.15
 #: A reduction is "reproduced" within this many percentage points of the paper's.
 REPRODUCED_WITHIN = 0.10
 
-#: Coarse film grid and a small film table for --quick (seconds to build).
-QUICK_SETS: tuple[str, ...] = (
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-)
 
 
 @dataclass(frozen=True)
@@ -660,9 +656,9 @@ def _write_report(res: dict[str, Any], skipped: Sequence[Variant], out: Path) ->
       f"{_pct(h['oscillation_reduction_maxdev_max'])} | " + " / ".join(_pct(x) for x in h["oscillation_reduction_maxdev"]) + " |")
     w(f"| friction power loss, mean over A_D | 42 % | {_pct(h['power_reduction_mean'])} | "
       + " / ".join(_pct(x) for x in h["power_reduction"]) + " |")
-    w(f"| oscillation vs a THB sized for the mean load | - | | "
+    w("| oscillation vs a THB sized for the mean load | - | | "
       + " / ".join(_pct(x) for x in h["oscillation_reduction_pp_vs_mean_load_passive"]) + " |")
-    w(f"| power loss vs a THB sized for the mean load | - | | "
+    w("| power loss vs a THB sized for the mean load | - | | "
       + " / ".join(_pct(x) for x in h["power_reduction_vs_mean_load_passive"]) + " |")
     w("")
     w("Per bearing (analysis window; true gap of the simulated rig):\n")
@@ -866,7 +862,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
     for key, label in (("oscillation_reduction_pp", "oscillation p-p"), ("oscillation_reduction_maxdev", "max deviation"),
                        ("power_reduction", "power loss")):
         print(f"  {label:<15s}" + "".join(f"{_pct(x):>9s}" for x in h[key]))
-    print(f"  paper: up to 85 % less oscillation, 42 % less power loss")
+    print("  paper: up to 85 % less oscillation, 42 % less power loss")
     return 0
 
 

@@ -32,19 +32,14 @@ import argparse
 import csv
 import json
 import math
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 from rigctl.config import ConfigError
 from rigctl.quality import QualityParams, quality_index
+from rigctl.sweep import QUICK_SETS
 
-#: A coarse film grid and a small table: the table builds in seconds; same loop, same physics.
-QUICK_SETS = (
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-)
 
 FULL = dict(set_points_um=(50.0, 70.0, 85.0, 99.0, 115.0, 130.0, 150.0),
             roughness_um=(0.4, 5.0, 10.0, 20.0), amplitudes_N=(25.0, 35.0, 50.0, 75.0),

@@ -23,6 +23,13 @@ from typing import Any, Callable, Iterable, Sequence
 
 from rigctl.config import ConfigError
 
+#: ``--quick`` overrides shared by the studies, ``tune`` and ``analyse``: a coarse film grid
+#: and a small film table (seconds to build); the same loop and the same physics.
+QUICK_SETS: tuple[str, ...] = (
+    "solver.n_r=21", "solver.n_theta=32",
+    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
+)
+
 
 @dataclass(frozen=True)
 class Case:

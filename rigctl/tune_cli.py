@@ -9,12 +9,8 @@ import sys
 from pathlib import Path
 
 from rigctl.config import ConfigError
+from rigctl.sweep import QUICK_SETS
 
-#: A coarse film grid, a small table and short sessions (the same loop and physics).
-QUICK_SETS = (
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -63,7 +63,6 @@ def test_rayleigh_step_on_a_cell_face_is_exact():
     """1-D step (radial faces switched off, grooves at p=0): exact on 8 cells."""
     n, length_rad, r0, u_over_r = 8, 0.4, 0.05, 500.0
     h1, h2 = 90e-6, 30e-6
-    f = np.empty((1, n))
     h = np.where(np.arange(n) < 3, h1, h2)[None, :]
     f0, f1, f2 = dowson_uniform(h, np.full(h.shape, MU))
     dth = length_rad / n

@@ -1,7 +1,6 @@
 """rigctl analyse: the operating point, margins consistent with LoopModel, the rate x T_sv table, errors."""
 import json
 import math
-import os
 
 import numpy as np
 import pytest
@@ -10,18 +9,6 @@ from rigctl.analysis import LoopModel
 from rigctl.cli import main
 
 QUICK = ["--quick"]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def table_cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
 
 
 def run_json(capsys, *args):

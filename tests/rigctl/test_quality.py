@@ -1,7 +1,6 @@
 """The quality index on synthetic frames (normalisation, weights, penalties, window) and the quick study."""
 import csv
 import math
-import os
 
 import numpy as np
 import pytest
@@ -9,19 +8,6 @@ import pytest
 from rigctl.cli import main
 from rigctl.frame import DTYPE, SAFETY_TRIPPED
 from rigctl.quality import QualityParams, quality_index
-
-
-@pytest.fixture(scope="module", autouse=True)
-def table_cache(tmp_path_factory):
-    """One film-table cache for the module; spawned sweep workers inherit it."""
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
 
 
 def frames(duration_s=6.0, rate_hz=2000.0, set_point=100e-6, amp=5e-6, freq=8.0, power=40.0):

@@ -3,7 +3,6 @@ controller (the regression: identical commands), export, and the CLI's errors.""
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 

@@ -1,5 +1,4 @@
 """`rigctl run` on the simulated rig: determinism, holding the set point, a real kill, clean stops, bad configuration."""
-import json
 import os
 import signal
 import subprocess
@@ -11,31 +10,13 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.config import ConfigError
 from rigctl.frame import FIELD_NAMES
 from rigctl.rig_config import load_rig_config
 from rigctl.runs import open_run
 from rigctl.session import run_session
+from rigctl.sweep import QUICK_SETS
 
-# A coarse film grid and a quick table keep the table build to seconds; the physics
-# of the loop is the same.
-FAST = [
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def table_cache(tmp_path_factory):
-    """One film-table cache for the module: the first session builds it, the rest load it."""
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
+FAST = list(QUICK_SETS)
 
 
 def session(tmp_path, *sets, seed=3):

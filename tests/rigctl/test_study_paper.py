@@ -7,7 +7,6 @@ the module. Tolerances are stated with each check; the full study's numbers are 
 from __future__ import annotations
 
 import csv
-import os
 
 import numpy as np
 import pytest
@@ -20,20 +19,7 @@ SP = 99e-6  # config/sim.toml's set point, m
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    """A film-table cache for the module, set before the study's worker processes start."""
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
-
-
-@pytest.fixture(scope="module")
-def study(tmp_path_factory, cache):
+def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     return out, run_paper_study(out, quick=True, executor="local:2", progress=False)
 

@@ -2,35 +2,16 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import pytest
 
 from rigctl.config import ConfigError
 from rigctl.runs import open_run
-from rigctl.sweep import Case, CaseError, cases_grid, make_executor, run_sweep
+from rigctl.sweep import QUICK_SETS, Case, CaseError, cases_grid, make_executor, run_sweep
 
 # Tiny cases: 0.2 s sessions (400 ticks) on a coarse film grid and a small table.
-FAST = (
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-    "loop.duration_s=0.2", "loop.settle_s=0.05",
-)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def table_cache(tmp_path_factory):
-    """One film-table cache for the module. Set before any worker exists: worker
-    processes (spawned pools, Dask workers) inherit the environment when they start."""
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
+FAST = QUICK_SETS + ("loop.duration_s=0.2", "loop.settle_s=0.05")
 
 
 def tiny_cases(prefix: str = "c") -> list[Case]:

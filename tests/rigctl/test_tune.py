@@ -1,6 +1,5 @@
 """rigctl tune: the objective on synthetic frames, and the search improving deliberately bad gains."""
 import math
-import os
 
 import numpy as np
 import pytest
@@ -9,23 +8,9 @@ from rigctl.cli import main
 from rigctl.frame import DTYPE
 from rigctl.rig_config import load_rig_config
 from rigctl.tune import FAIL_SCORE, PAPER_GAINS, Objective, SimEvaluator, run_tune, score_frames
+from rigctl.sweep import QUICK_SETS
 
-FAST = [
-    "solver.n_r=21", "solver.n_theta=32",
-    "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
-]
-
-
-@pytest.fixture(scope="module", autouse=True)
-def table_cache(tmp_path_factory):
-    d = tmp_path_factory.mktemp("film-tables")
-    old = os.environ.get("RIGCTL_CACHE_DIR")
-    os.environ["RIGCTL_CACHE_DIR"] = str(d)
-    yield d
-    if old is None:
-        os.environ.pop("RIGCTL_CACHE_DIR", None)
-    else:
-        os.environ["RIGCTL_CACHE_DIR"] = old
+FAST = list(QUICK_SETS)
 
 
 def synthetic(n=2001, rate=2000.0):
