@@ -320,10 +320,31 @@ class SimRig(Rig):
     # --- Rig interface ---------------------------------------------------------
     def open(self, clock: Clock) -> None:
         """Start the simulation at ``clock.now()`` from the initial equilibrium."""
+        self._warm_up()
         self._clock = clock
         self._reset()
         self._t0 = float(clock.now())
         self._t = 0.0
+
+    def _warm_up(self) -> None:
+        """One throwaway read on a private clock: numba compiles (or loads from its cache)
+        every kernel of the hot path here, not inside the first tick of a real-clock loop,
+        where a fresh install's compile would cost a second of missed deadlines."""
+
+        class _At:
+            t = 0.0
+
+            def now(self) -> float:
+                return self.t
+
+        at = _At()
+        self._clock = at
+        self._reset()
+        self._t0 = 0.0
+        self._t = 0.0
+        at.t = 1e-6
+        self.read()
+        self._clock = None
 
     def read(self) -> RawSample:
         """Advance the plant to ``clock.now()`` and sample every input channel (volts)."""
