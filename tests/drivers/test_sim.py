@@ -1,5 +1,6 @@
 """The simulated rig: determinism, RK4 against closed forms, valve, pump, contact,
-sensors through the channel map, load profiles, configuration errors."""
+sensors through the channel map, load profiles, configuration errors, the central
+chamber's force in or out (``chamber_force``)."""
 from __future__ import annotations
 
 import math
@@ -13,7 +14,7 @@ from drivers.channels import ChannelMap
 from drivers.film_table import FilmTableSpec, load_or_build
 from drivers.loads import LoadFileError, LoadProfile
 from drivers.registry import create_rig
-from drivers.sim import SimRig
+from drivers.sim import SimConfig, SimRig
 from model import ModelConfig, Problem, solve, stiffness_damping
 
 DT = 5e-4  # 2 kHz
@@ -261,3 +262,59 @@ def test_bad_configuration_names_key_value_and_range(table, model_cfg):
         SimRig({"load": {"kind": "csv", "path": "/nonexistent.csv"}}, model_config=model_cfg, table=table)
     with pytest.raises(ValidationError, match="amplitude_N"):
         SimRig({"load": {"kind": "paper", "amplitude_N": -5}}, model_config=model_cfg, table=table)
+
+
+# --- chamber_force: the central chamber's pi R_in^2 p_s in or out ---
+
+MG = 5.5 * 9.81  # N
+
+
+def still(table, model_cfg, **cfg) -> SimRig:
+    """A rig under its weight alone (no external load)."""
+    cfg.setdefault("load", {"kind": "constant", "force_N": 0.0})
+    return make(table, model_cfg, **cfg)
+
+
+def hold(rig: SimRig, n: int) -> None:
+    """n ticks at the initial valve voltage."""
+    clock = Clock()
+    rig.open(clock)
+    for k in range(n):
+        clock.t = k * DT
+        rig.read()
+        rig.write(Command(rig.config.initial_valve_voltage_V, True))
+
+
+def test_default_includes_the_chamber():
+    assert SimConfig().chamber_force is True
+
+
+def test_without_the_chamber_the_film_force_loses_pi_rin2_ps(table, model_cfg):
+    area = math.pi * model_cfg.bearing.r_in_m ** 2
+    with_c = still(table, model_cfg, initial_valve_voltage_V=0.5)
+    without = still(table, model_cfg, initial_valve_voltage_V=0.5, chamber_force=False)
+    a, b = with_c.truth(), without.truth()
+    assert a.supply_pressure_Pa == b.supply_pressure_Pa == pytest.approx(5000.0)
+    # Both start in their own equilibrium: the force the plant integrates carries m g.
+    assert a.film_force_N == pytest.approx(MG, rel=1e-6)
+    assert b.film_force_N == pytest.approx(MG, rel=1e-6)
+    # At one gap the difference is exactly the chamber's force.
+    h = b.gap_m
+    assert b.film_force_N == pytest.approx(table.force(h, 5000.0, 0.0) - area * 5000.0, rel=1e-9)
+    # Less hydrostatic lift: the rotor sits lower.
+    assert b.gap_m < a.gap_m - 5e-6
+
+
+@pytest.mark.parametrize("chamber", [True, False])
+def test_the_initial_equilibrium_is_at_rest(table, model_cfg, chamber):
+    rig = still(table, model_cfg, initial_valve_voltage_V=0.8, chamber_force=chamber)
+    h0 = rig.truth().gap_m
+    hold(rig, 400)  # 0.2 s: an equilibrium of another force would move by micrometres
+    assert abs(rig.truth().gap_m - h0) < 1e-9
+    assert abs(rig.truth().gap_rate_m_s) < 1e-6
+
+
+def test_without_supply_pressure_the_option_changes_nothing(table, model_cfg):
+    a = still(table, model_cfg, initial_valve_voltage_V=0.0)
+    b = still(table, model_cfg, initial_valve_voltage_V=0.0, chamber_force=False)
+    assert a.truth().gap_m == b.truth().gap_m
