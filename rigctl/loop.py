@@ -64,6 +64,7 @@ from rigctl.frame import (
 )
 from rigctl.pid import PID
 from rigctl.safety import STATE_NAMES, SafetyMonitor
+from rigctl.checks import number
 
 #: Default loop rate, Hz (see the module docstring).
 DEFAULT_RATE_HZ = 2000.0
@@ -116,13 +117,7 @@ EventCallback = Callable[[float, str, dict], None]
 
 
 def _finite(name: str, value: float, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r}; allowed: a finite number ({unit})") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name}={value!r} {unit}; allowed: a finite number")
-    return v
+    return number(name, value, f"a finite number of {unit}")
 
 
 class ControlLoop:

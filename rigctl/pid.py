@@ -51,17 +51,13 @@ from __future__ import annotations
 
 import math
 
+from rigctl.checks import number
+
 _ANTI_WINDUP = ("clamp", "back_calculation")
 
 
 def _check_finite(name: str, value: float, allowed: str = "a finite number") -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r} is not a number; allowed: {allowed}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name}={value!r} is not finite; allowed: {allowed}")
-    return v
+    return number(name, value, allowed)
 
 
 class PID:

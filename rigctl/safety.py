@@ -24,21 +24,14 @@ State codes are those of :mod:`rigctl.frame`.
 """
 from __future__ import annotations
 
-import math
-
+from rigctl.checks import number
 from rigctl.frame import SAFETY_OK, SAFETY_TRIPPED, SAFETY_WARNING
 
 STATE_NAMES = {SAFETY_OK: "ok", SAFETY_WARNING: "warning", SAFETY_TRIPPED: "tripped"}
 
 
 def _positive(name: str, value: float, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}={value!r}; allowed: a number > 0 {unit}") from None
-    if not (v > 0.0 and math.isfinite(v)):
-        raise ValueError(f"{name}={value!r} {unit}; allowed: a finite number > 0 {unit}")
-    return v
+    return number(name, value, f"a finite number > 0 {unit}", positive=True)
 
 
 class SafetyMonitor:
