@@ -38,14 +38,16 @@ class ControlSection(_Section):
     """
 
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
-    set_point_m: float = Field(100e-6, gt=0, le=5e-3, description="gap set point, m")
+    set_point_m: float = Field(99e-6, gt=0, le=5e-3, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
     kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")
     ki_V_per_mm_s: float = Field(15.0, ge=0, description="integral gain, V per (mm s)")
     kd_V_s_per_mm: float = Field(0.05, ge=0, description="derivative gain, V s per mm")
     derivative_filter_s: float = Field(1e-3, ge=0, le=1, description="derivative low-pass time constant, s")
     anti_windup: Literal["clamp", "back_calculation"] = "clamp"
-    passive_valve_voltage_V: float = Field(5.0, description="valve voltage in passive mode, V")
+    passive_valve_voltage_V: float = Field(
+        0.3, description="valve voltage in passive mode, V (0.3 V = 3 kPa with the sim's 10 kPa/V: the rotor floats at 99 um)"
+    )
     manual_valve_voltage_V: float | None = Field(None, description="initial manual voltage, V (default: passive)")
     valve_min_V: float = Field(0.0, description="lowest valve command, V")
     valve_max_V: float = Field(10.0, description="highest valve command, V")
