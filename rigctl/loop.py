@@ -307,16 +307,18 @@ class ControlLoop:
             elif kind == "mode":
                 new = MODES[d["mode"]]
                 old = self._mode
+                requested = d["manual_valve_voltage_V"]
                 if new == MODE_MANUAL:
                     # Bumpless into manual: hold the command being applied.
-                    v = d["manual_valve_voltage_V"]
-                    self._manual_V = self._last_V if v is None else v
+                    self._manual_V = self._last_V if requested is None else requested
                 self._mode = new
                 # Into active: the PID takes over from the applied voltage on
                 # the next control step (see _control).
                 pid.set_auto(False)
+                # The requested manual voltage too (None: hold), so a replay re-applies it
+                # exactly even behind a slew limit.
                 d = {"from": MODE_NAMES[old], "to": MODE_NAMES[new],
-                     "valve_voltage_V": self._last_V}
+                     "valve_voltage_V": self._last_V, "manual_valve_voltage_V": requested}
             elif kind == "manual_voltage":
                 self._manual_V = d["valve_voltage_V"]
             elif kind == "gains":
