@@ -230,10 +230,9 @@ def _apply(loop: Any, kind: str, d: dict, applied_V: float | None = None) -> Non
     if kind == "set_point":
         loop.set_set_point(d["set_point_m"], d.get("ramp_rate_m_s", "keep"))
     elif kind == "mode":
-        # The mode event names the target mode but not a manual voltage given with it;
-        # without a slew limit the voltage applied on that tick *is* that voltage
-        # (``applied_V``, from the recording). With a slew limit it is not, and the
-        # replay holds the applied voltage instead (bumpless), as set_mode does.
+        # The mode event carries the requested manual voltage (None: hold the applied
+        # one, as set_mode does). A recording without the key falls back to the voltage
+        # applied on that tick (``applied_V``), exact without a slew limit.
         v = d.get("manual_valve_voltage_V")
         if v is None and d["to"] == "manual":
             v = applied_V
