@@ -833,7 +833,7 @@ Each case is a run folder under OUT/runs/<case>/: running the same command again
 
 _EPILOG = """\
 examples:
-  rigctl study paper --quick                 # about half a minute: coarse grid, 6 s runs
+  rigctl study paper --quick                 # about 10 s: coarse grid, 8 s runs
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
@@ -872,7 +872,7 @@ def register(ssub: argparse._SubParsersAction) -> None:
                         description=_DESCRIPTION, epilog=_EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
-                   help="short runs (6 s, last 2 s analysed), coarse film grid and small film table; skips the "
+                   help="short runs (8 s, last 2 s analysed), coarse film grid and small film table; skips the "
                    "taper and cavitation sensitivities (they need film tables of their own). For tests and a first look.")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default studies/paper, or studies/paper-quick with --quick); "
