@@ -9,9 +9,24 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
+from pydantic import BaseModel
+
+_C = TypeVar("_C", bound=BaseModel)
+
+
+def as_config(model: type[_C], config: _C | dict[str, Any] | None) -> _C:
+    """A backend's configuration from its pydantic model, a mapping, or None (the defaults).
+
+    Raises pydantic.ValidationError naming the key for a bad mapping.
+    """
+    if config is None:
+        return model()
+    if isinstance(config, model):
+        return config
+    return model.model_validate(config)
 
 #: Input channels, in the order of :attr:`RawSample.volts`.
 INPUT_CHANNELS: tuple[str, ...] = (

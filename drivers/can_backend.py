@@ -44,7 +44,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 import can  # optional library: a missing python-can surfaces as BackendUnavailableError
 
-from drivers.base import Clock, Command, RawSample, Rig
+from drivers.base import Clock, Command, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
 
@@ -118,10 +118,7 @@ class CanRig(Rig):
     Config = CanConfig
 
     def __init__(self, config: CanConfig | dict[str, Any] | None = None) -> None:
-        if config is None:
-            config = CanConfig()
-        elif not isinstance(config, CanConfig):
-            config = CanConfig.model_validate(config)
+        config = as_config(CanConfig, config)
         self.config = config
         self._bus: Any = None
         self._clock: Clock | None = None

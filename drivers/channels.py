@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from drivers.base import INPUT_CHANNELS
+from drivers.base import INPUT_CHANNELS, as_config
 from drivers.errors import CalibrationError
 
 #: SI unit of every channel (inputs in :data:`INPUT_CHANNELS` order, then the valve).
@@ -190,10 +190,7 @@ class ChannelMap:
     )
 
     def __init__(self, config: ChannelMapConfig | dict | None = None) -> None:
-        if config is None:
-            config = ChannelMapConfig()
-        elif not isinstance(config, ChannelMapConfig):
-            config = ChannelMapConfig.model_validate(config)
+        config = as_config(ChannelMapConfig, config)
         self.config = config
         chans = [getattr(config, n) for n in INPUT_CHANNELS]
         self.names: tuple[str, ...] = INPUT_CHANNELS

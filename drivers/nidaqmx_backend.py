@@ -48,7 +48,7 @@ import nidaqmx.errors as ni_errors
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter, DigitalSingleChannelWriter
 
-from drivers.base import INPUT_CHANNELS, Clock, Command, RawSample, Rig
+from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
 
@@ -128,10 +128,7 @@ class NidaqmxRig(Rig):
     Config = NidaqmxConfig
 
     def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None) -> None:
-        if config is None:
-            config = NidaqmxConfig()
-        elif not isinstance(config, NidaqmxConfig):
-            config = NidaqmxConfig.model_validate(config)
+        config = as_config(NidaqmxConfig, config)
         self.config = config
         self._clock: Clock | None = None
         self._tasks: list[Any] = []

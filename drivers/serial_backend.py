@@ -42,7 +42,7 @@ from pydantic import ConfigDict, Field, field_validator
 
 import serial  # optional library: a missing pyserial surfaces as BackendUnavailableError
 
-from drivers.base import INPUT_CHANNELS, Clock, Command, RawSample, Rig
+from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
 
@@ -94,10 +94,7 @@ class SerialRig(Rig):
     Config = SerialConfig
 
     def __init__(self, config: SerialConfig | dict[str, Any] | None = None) -> None:
-        if config is None:
-            config = SerialConfig()
-        elif not isinstance(config, SerialConfig):
-            config = SerialConfig.model_validate(config)
+        config = as_config(SerialConfig, config)
         self.config = config
         self._ser: Any = None
         self._clock: Clock | None = None

@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from drivers.base import Clock, Command, RawSample, Rig, Truth
+from drivers.base import Clock, Command, RawSample, Rig, Truth, as_config
 from drivers.channels import ChannelMap
 from drivers.errors import DriverError
 from drivers.film_table import FilmTable, FilmTableSpec, film_eval, film_value, load_or_build
@@ -247,10 +247,7 @@ class SimRig(Rig):
     def __init__(self, config: SimConfig | dict | None = None, channel_map: ChannelMap | None = None, *,
                  model_config: ModelConfig | dict | None = None, table: FilmTable | None = None,
                  progress: Any = True) -> None:
-        if config is None:
-            config = SimConfig()
-        elif not isinstance(config, SimConfig):
-            config = SimConfig.model_validate(config)
+        config = as_config(SimConfig, config)
         self.config = config
         if model_config is not None and not isinstance(model_config, ModelConfig):
             model_config = ModelConfig.model_validate(model_config)
