@@ -29,6 +29,8 @@ from rigctl.liveview import (
 
 rr_chunk = pytest.importorskip("rerun.chunk")
 
+from rrd_read import rrd_rows  # noqa: E402
+
 _INTS = {i for i, name in enumerate(FIELD_NAMES) if DTYPE[name].kind == "i"}
 
 
@@ -51,14 +53,6 @@ def synthetic_frame(k: int, sim: bool = True, rate_hz: float = 1000.0) -> tuple:
     for name in ("true_gap_m", "external_force_N", "film_force_N", "power_loss_W"):
         f[INDEX[name]] = (40e-6 if name == "true_gap_m" else 10.0) if sim else math.nan
     return tuple(f)
-
-
-def rrd_rows(path: Path) -> dict[str, int]:
-    rows: dict[str, int] = {}
-    for c in rr_chunk.RrdReader(str(path)).stream().to_chunks():
-        if not c.is_static:
-            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
-    return rows
 
 
 # ------------------------------------------------------------------ what reaches the .rrd

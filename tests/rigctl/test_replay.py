@@ -20,6 +20,8 @@ from rigctl.runs import open_run
 
 rr_chunk = pytest.importorskip("rerun.chunk")
 
+from rrd_read import rrd_rows  # noqa: E402
+
 UM = 1e-6
 PLANT = "replaytest_plant"
 
@@ -128,15 +130,6 @@ def record_run(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, operat
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory) -> Path:
     return record_run(tmp_path_factory.mktemp("runs"), seconds=1.0)
-
-
-def rrd_rows(path: Path) -> dict[str, int]:
-    """Rows per entity path (non-static) of an .rrd, read with rerun's own reader."""
-    rows: dict[str, int] = {}
-    for c in rr_chunk.RrdReader(str(path)).stream().to_chunks():
-        if not c.is_static:
-            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
-    return rows
 
 
 # ------------------------------------------------------------------ to the viewer
