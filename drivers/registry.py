@@ -45,11 +45,11 @@ HARDWARE_HINT = "install the hardware extra: pip install 'rigctl[hardware]'"
 BackendFactory = Callable[[Any], Rig]
 
 _BUILTINS: dict[str, str] = {
-    "sim": "drivers.sim:SimRig",
-    "nidaqmx": "drivers.nidaqmx_backend:NidaqmxRig",
-    "serial": "drivers.serial_backend:SerialRig",
-    "can": "drivers.can_backend:CanRig",
-    "replay": "drivers.replay:ReplayRig",
+    "sim": "drivers.backends.sim:SimRig",
+    "nidaqmx": "drivers.backends.nidaqmx:NidaqmxRig",
+    "serial": "drivers.backends.serial:SerialRig",
+    "can": "drivers.backends.can:CanRig",
+    "replay": "drivers.backends.replay:ReplayRig",
 }
 # Install hints for built-ins whose library is optional.
 _HINTS: dict[str, str] = {

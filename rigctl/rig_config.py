@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.config import CONFIG_DIR, apply_overrides, read_toml, validate
-from rigctl.loop import DEFAULT_RATE_HZ
+from rigctl.control.loop import DEFAULT_RATE_HZ
 
 BACKEND_SECTIONS = ("sim", "nidaqmx", "serial", "can", "replay")
 

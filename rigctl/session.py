@@ -23,16 +23,16 @@ from pydantic import ValidationError
 from drivers.base import Rig
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig
-from rigctl.clock import RealClock, VirtualClock
+from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.config import ConfigError, format_validation_error
-from rigctl.estimate import GapEstimator
-from rigctl.liveview import fan_out
-from rigctl.loop import ControlLoop
-from rigctl.pid import PID
+from rigctl.control.estimate import GapEstimator
+from rigctl.view.liveview import fan_out
+from rigctl.control.loop import ControlLoop
+from rigctl.control.pid import PID
 from rigctl.rig_config import RigConfig
-from rigctl.runs import RunFolder, create_run
-from rigctl.safety import SafetyMonitor
-from rigctl.stats import RunStats
+from rigctl.data.runs import RunFolder, create_run
+from rigctl.control.safety import SafetyMonitor
+from rigctl.data.stats import RunStats
 
 #: The PID's error unit: gains are per millimetre of gap error (see rigctl.rig_config).
 ERROR_SCALE_PER_M = 1e3
@@ -133,7 +133,7 @@ class Progress:
             return
         self._last = now
         f = self.loop.last_frame
-        from rigctl.frame import INDEX
+        from rigctl.control.frame import INDEX
 
         gap = f[INDEX["gap_m"]] * 1e6 if f else math.nan
         sp = f[INDEX["set_point_m"]] * 1e6 if f else math.nan
@@ -155,7 +155,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 progress: bool = True, stream: Any = None, liveview: Any = None) -> SessionResult:
     """Run one recorded session of ``cfg`` (``raw`` is recorded as its configuration).
 
-    ``liveview`` (a :class:`rigctl.liveview.LiveView`) is fed from the recorder's batches,
+    ``liveview`` (a :class:`rigctl.view.liveview.LiveView`) is fed from the recorder's batches,
     off the loop thread, and gets every event; the caller closes it after this returns.
     """
     channel_map = ChannelMap(cfg.channels)

@@ -1,7 +1,13 @@
-"""Suite-wide fixtures."""
+"""Suite-wide fixtures, and the helpers folder on the import path."""
 import os
+import sys
+from pathlib import Path
 
 import pytest
+
+# Shared test helpers (a plant backend, synthetic frames, an .rrd reader) are plain
+# modules in tests/helpers, imported by name from test files in any folder.
+sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
 @pytest.fixture(scope="session", autouse=True)

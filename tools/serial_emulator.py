@@ -1,7 +1,7 @@
 """Emulated rig device speaking the serial backend's line protocol on a pseudo-terminal.
 
 Bring-up helper and test fixture: it serves the protocol documented in
-:mod:`drivers.serial_backend` on the master side of a pty, so the backend talks
+:mod:`drivers.backends.serial` on the master side of a pty, so the backend talks
 to it through a real terminal device exactly as it would to a USB-serial box.
 
 Run it by hand::

@@ -10,7 +10,7 @@ from drivers import registry
 from drivers.base import Command, RawSample, Rig
 from drivers.errors import BackendUnavailableError, DriverError, UnknownBackendError
 from drivers.registry import available_backends, create_rig, load_backend, register_backend
-from drivers.serial_backend import SerialRig
+from drivers.backends.serial import SerialRig
 
 
 @pytest.fixture(autouse=True)
@@ -66,7 +66,7 @@ def test_create_builtin_with_config():
 
 def test_missing_hardware_library_is_backend_unavailable(monkeypatch):
     # Make 'import serial' fail as if pyserial were not installed.
-    monkeypatch.delitem(sys.modules, "drivers.serial_backend", raising=False)
+    monkeypatch.delitem(sys.modules, "drivers.backends.serial", raising=False)
     monkeypatch.setitem(sys.modules, "serial", None)
     with pytest.raises(BackendUnavailableError) as info:
         create_rig("serial", {"port": "loop://"})
@@ -91,7 +91,7 @@ def test_missing_backend_module_itself(monkeypatch):
 
 
 def test_bad_attribute_in_path():
-    register_backend("typo", "drivers.serial_backend:SerialRigg")
+    register_backend("typo", "drivers.backends.serial:SerialRigg")
     with pytest.raises(BackendUnavailableError, match="has no attribute 'SerialRigg'"):
         load_backend("typo")
 
@@ -112,7 +112,7 @@ def test_register_class_and_path(monkeypatch):
     register_backend("sim", NullRig, replace=True)  # explicit override of a built-in
     assert isinstance(create_rig("sim"), NullRig)
     with pytest.raises(ValueError, match="package.module:attribute"):
-        register_backend("bad", "drivers.serial_backend.SerialRig")
+        register_backend("bad", "drivers.backends.serial.SerialRig")
 
 
 def test_factory_must_return_a_rig():
@@ -169,12 +169,12 @@ def test_entry_point_cannot_shadow_builtin(tmp_path, monkeypatch):
         """
         [rigctl.backends]
         serial = evil_rig:ThirdPartyRig
-        can = drivers.can_backend:CanRig
+        can = drivers.backends.can:CanRig
         """,
         {"evil_rig": RIG_SRC},
     )
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.warns(RuntimeWarning, match="shadow the built-in backend 'drivers.serial_backend:SerialRig'"):
+    with pytest.warns(RuntimeWarning, match="shadow the built-in backend 'drivers.backends.serial:SerialRig'"):
         names = available_backends()
     assert "serial" in names
     assert load_backend("serial") is SerialRig  # built-ins win over entry points

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.frame import FIELD_NAMES
+from rigctl.control.frame import FIELD_NAMES
 from rigctl.rig_config import load_rig_config
-from rigctl.runs import open_run
+from rigctl.data.runs import open_run
 from rigctl.session import run_session
-from rigctl.sweep import QUICK_SETS
+from rigctl.studies.sweep import QUICK_SETS
 
 FAST = list(QUICK_SETS)
 

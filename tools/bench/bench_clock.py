@@ -1,7 +1,7 @@
 """Real-clock floor: lateness and missed ticks of a bare loop doing nothing.
 
 For each rate (default 1 kHz and the loop's default rate) it runs a loop on
-:class:`rigctl.clock.RealClock` for ``--seconds`` (default 60) with the chosen wait
+:class:`rigctl.control.clock.RealClock` for ``--seconds`` (default 60) with the chosen wait
 strategy and prints tick lateness p50/p99/p99.9/max (microseconds) and missed
 ticks. With no loop body this is the machine's floor: what any loop on this
 clock and wait strategy can do at best. :func:`measure` is reusable: pass a
@@ -21,8 +21,8 @@ from typing import Callable
 
 import numpy as np
 
-from rigctl.clock import RealClock
-from rigctl.loop import DEFAULT_RATE_HZ
+from rigctl.control.clock import RealClock
+from rigctl.control.loop import DEFAULT_RATE_HZ
 
 
 def measure(
@@ -39,7 +39,7 @@ def measure(
         loop_body: called once per tick (None = bare loop, the floor).
         rate_hz: tick rate, Hz.
         seconds: duration, s.
-        wait: wait strategy of :class:`rigctl.clock.RealClock`.
+        wait: wait strategy of :class:`rigctl.control.clock.RealClock`.
         spin_s: hybrid spin window, s.
         **rt: real-time knobs passed to :class:`RealClock` (``rt_priority``,
             ``cpu_affinity``, ``timer_slack_ns``).

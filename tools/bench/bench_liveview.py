@@ -27,11 +27,11 @@ from drivers.base import Command, RawSample, Rig, Truth  # noqa: E402
 from drivers.channels import ChannelMap  # noqa: E402
 from drivers.registry import register_backend  # noqa: E402
 from rigctl.config import validate  # noqa: E402
-from rigctl.frame import DTYPE, FIELD_NAMES, INDEX  # noqa: E402
-from rigctl.liveview import LiveView, fan_out  # noqa: E402
-from rigctl.replay import replay_to_viewer  # noqa: E402
+from rigctl.control.frame import DTYPE, FIELD_NAMES, INDEX  # noqa: E402
+from rigctl.view.liveview import LiveView, fan_out  # noqa: E402
+from rigctl.playback import replay_to_viewer  # noqa: E402
 from rigctl.rig_config import RigConfig  # noqa: E402
-from rigctl.runs import create_run  # noqa: E402
+from rigctl.data.runs import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig  # noqa: E402
 
 UM = 1e-6

@@ -23,10 +23,10 @@ from bench_clock import measure  # noqa: E402
 
 from drivers.base import Command  # noqa: E402
 from drivers.channels import ChannelMap  # noqa: E402
-from rigctl.clock import VirtualClock  # noqa: E402
-from rigctl.loop import DEFAULT_RATE_HZ  # noqa: E402
+from rigctl.control.clock import VirtualClock  # noqa: E402
+from rigctl.control.loop import DEFAULT_RATE_HZ  # noqa: E402
 from rigctl.rig_config import load_rig_config  # noqa: E402
-from rigctl.runs import create_run  # noqa: E402
+from rigctl.data.runs import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig, run_session  # noqa: E402
 
 

@@ -21,8 +21,9 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 from drivers.base import Command  # noqa: E402
-from drivers.film_table import FilmTableSpec, film_eval, film_value, load_or_build, reference_force  # noqa: E402
-from drivers.sim import SimRig  # noqa: E402
+from drivers.film_cache import load_or_build  # noqa: E402
+from model.film_table import FilmTableSpec, film_eval, film_value, reference_force  # noqa: E402
+from drivers.backends.sim import SimRig  # noqa: E402
 from model import ModelConfig, Problem  # noqa: E402
 
 

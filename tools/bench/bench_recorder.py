@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rigctl.frame import DTYPE, FIELD_NAMES
-from rigctl.runs import create_run, open_run
+from rigctl.control.frame import DTYPE, FIELD_NAMES
+from rigctl.data.runs import create_run, open_run
 
 
 def _template() -> list:

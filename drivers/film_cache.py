@@ -1,0 +1,112 @@
+"""The film tables on disk: built once per configuration, then read back.
+
+``np.savez`` files in ``$RIGCTL_CACHE_DIR`` or ``~/.cache/rigctl/film-tables``, named
+by :func:`model.film_table.table_key` (a hash of everything that changes the force);
+written to a temporary file and renamed, so a killed build never leaves a corrupt
+table behind; an unreadable or foreign file is rebuilt.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from model.config import ModelConfig
+from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, build_table, table_key
+
+
+def default_cache_dir() -> Path:
+    """``$RIGCTL_CACHE_DIR`` if set, else ``~/.cache/rigctl/film-tables``."""
+    env = os.environ.get("RIGCTL_CACHE_DIR")
+    if env:
+        return Path(env).expanduser()
+    return Path.home() / ".cache" / "rigctl" / "film-tables"
+
+
+def save_table(table: FilmTable, path: Path) -> None:
+    """Write atomically: temporary file in the same folder, then ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(
+                f, key=np.array(table.key), spec=np.array(table.spec.model_dump_json()),
+                speed_rad_s=table.speed_rad_s, h_m=table.h_m, supply_pressure_Pa=table.supply_pressure_Pa,
+                z=table.z, force_N=table.force_N, power_loss_W=table.power_loss_W,
+                max_temperature_C=table.max_temperature_C, hydrostatic_N=np.array(table.hydrostatic_N),
+                omega_s=table.omega_s, build_time_s=table.build_time_s, not_converged=table.not_converged,
+            )
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def load_table(path: Path, key: str) -> FilmTable | None:
+    """The table cached at ``path`` if it is readable and has ``key``, else None."""
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            if str(d["key"]) != key:
+                return None
+            return FilmTable(
+                spec=FilmTableSpec.model_validate_json(str(d["spec"])), key=key,
+                speed_rad_s=float(d["speed_rad_s"]), h_m=d["h_m"], supply_pressure_Pa=d["supply_pressure_Pa"],
+                z=d["z"], force_N=d["force_N"], power_loss_W=d["power_loss_W"],
+                max_temperature_C=d["max_temperature_C"],
+                hydrostatic_N=tuple(float(x) for x in d["hydrostatic_N"]),  # type: ignore[arg-type]
+                omega_s=float(d["omega_s"]), build_time_s=float(d["build_time_s"]),
+                not_converged=int(d["not_converged"]), built=False, path=path,
+            )
+    except (OSError, KeyError, ValueError, EOFError):
+        return None
+
+
+def _build(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None,
+           progress: ProgressCallback | bool | None) -> FilmTable:
+    """:func:`model.film_table.build_table`, with a tqdm bar on stderr for ``progress=True``."""
+    if progress is not True:
+        return build_table(model_config, spec, speed_rad_s, progress or None)
+    with tqdm(total=spec.n_h * spec.n_p, desc="film table", unit="pt", file=sys.stderr, leave=False) as bar:
+        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1))
+
+
+def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec | None = None, *,
+                  speed_rad_s: float | None = None, cache_dir: str | Path | None = None,
+                  use_cache: bool = True, progress: ProgressCallback | bool | None = True) -> FilmTable:
+    """The film table for this configuration: from the cache, or built and cached.
+
+    Args:
+        model_config: the film model (bearing, fluid, solver; the speed from operating).
+        spec: the table's axes (default :class:`FilmTableSpec`).
+        speed_rad_s: shaft speed, rad/s (default ``model_config.operating.speed_rad_s``).
+        cache_dir: folder of cached tables (default :func:`default_cache_dir`).
+        use_cache: False builds without reading or writing the cache.
+        progress: a callback ``(done, total)``, True for a tqdm bar on stderr,
+            False/None for silence.
+    """
+    model_config = model_config or ModelConfig()
+    spec = spec or FilmTableSpec()
+    key = table_key(model_config, spec, speed_rad_s)
+    folder = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    path = folder / f"film-{key[:24]}.npz"
+    if use_cache and path.exists():
+        table = load_table(path, key)
+        if table is not None:
+            return table
+    table = _build(model_config, spec, speed_rad_s, progress)
+    if use_cache:
+        try:
+            save_table(table, path)
+            table.path = path
+        except OSError as exc:  # a read-only home must not stop a simulation
+            print(f"warning: could not cache the film table at {path}: {exc}", file=sys.stderr)
+    return table

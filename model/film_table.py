@@ -1,0 +1,543 @@
+"""The film force at loop speed: a table built from the full film solver.
+
+The simulated rig's RK4 integrator needs the axial film force several times per
+substep, thousands of times per simulated second; one solve of :mod:`model` takes
+milliseconds. So the force (and the friction power loss) is tabulated once over the
+operating envelope and interpolated by a tricubic spline in a numba kernel.
+
+Axes (all uniform in their own coordinate):
+
+* ``x = ln h``: land film thickness h, log-spaced over ``[h_min_m, h_max_m]``;
+* ``y = asinh(p_s / p0)``: supply (chamber) pressure, gauge, over
+  ``[0, supply_pressure_max_Pa]``, nodes crowded below ``p0 = pressure_scale_Pa``
+  where the film's cavitated zone closes as p_s rises (a sharp bend of F(p_s) on
+  thick films);
+* ``z = asinh(hdot / v0(h))``: squeeze velocity hdot (positive opens the gap),
+  with the squeeze scale ``v0(h) = kappa * h * omega_s`` (``kappa =
+  squeeze_scale_fraction``) (``omega_s`` the shaft speed, at
+  least ``min_squeeze_scale_rad_s``). The film's response to squeezing depends on
+  hdot relative to the Couette velocity scale h*omega (cavitation sets in at
+  opening speeds of order h*omega/4), so scaling by it puts the nonlinearity at the
+  same z at every h and the same number of points resolves it everywhere. The z
+  range covers ``|hdot| <= squeeze_velocity_max_m_s`` at h_min and more at larger h.
+
+Values: at each (h, p_s) one THD solve at hdot = 0 (warm-started from the previous
+h), then one frozen-viscosity solve per hdot node (warm-started from the
+neighbouring hdot): the film's temperature cannot follow the rotor's vibration,
+the same convention as :func:`model.stiffness_damping`.
+
+Interpolation: a uniform cubic B-spline per axis with not-a-knot ends (C2, fourth
+order), tensor product over the three axes, 64 coefficients per evaluation.
+Outside the table:
+
+* ``p_s < 0``: clamped to 0; ``p_s > max``: linear extrapolation (the force is
+  nearly linear in p_s: hydrostatic part exactly);
+* ``hdot`` closing faster than the table: linear in hdot with the end slope (a
+  fully flooded squeeze film is linear in hdot); opening faster: clamped (the
+  film cavitates and the force saturates);
+* ``h < h_min``: linear in h with the end slope (C1); the simulated rig's contact
+  model takes over below its contact gap;
+* ``h > h_max``: the excess over the hydrostatic force ``F_hs(p_s)`` decays like
+  ``(h_max/h)^2`` (the hydrodynamic force of a film scales as 1/h^2), power loss
+  like ``h_max/h`` (Couette shear).
+
+A table is named by :func:`table_key`, a hash of everything that changes the force
+(bearing, fluid, solver sections, ambient pressure, speed, the table's spec and
+:data:`FORMAT_VERSION`); :mod:`drivers.film_cache` keeps built tables on disk by it.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from model.config import ModelConfig
+from model.film import solve
+from model.problem import Problem
+
+#: Bump when the table's layout or the way it is built changes (invalidates caches).
+FORMAT_VERSION = 1
+
+ProgressCallback = Callable[[int, int], None]
+
+
+class FilmTableSpec(BaseModel):
+    """Axes of the film table (keys carry their unit).
+
+    Build cost is about ``n_h * n_p`` THD solves plus ``n_h * n_p * (n_v - 1)``
+    frozen-viscosity solves.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    h_min_m: float = Field(5e-6, gt=0, le=1e-3, description="thinnest film of the table, m")
+    h_max_m: float = Field(1e-3, gt=0, le=1e-2, description="thickest film of the table, m")
+    n_h: int = Field(29, ge=4, le=400, description="film thickness nodes (log-spaced)")
+    supply_pressure_max_Pa: float = Field(
+        100e3, gt=0, le=1e8, description="largest supply pressure of the table, gauge, Pa (the valve's 10 V)"
+    )
+    n_p: int = Field(13, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
+    pressure_scale_Pa: float = Field(
+        5000.0, gt=0, description="p0 of the pressure axis y = asinh(p_s/p0): nodes crowd below p0, Pa"
+    )
+    squeeze_velocity_max_m_s: float = Field(
+        0.05, gt=0, le=10, description="|hdot| covered at h_min (more at larger h), m/s"
+    )
+    n_v: int = Field(33, ge=5, le=201, description="squeeze velocity nodes (odd: includes 0)")
+    squeeze_scale_fraction: float = Field(
+        0.1, gt=0, le=10, description="kappa in the squeeze scale v0 = kappa * h * omega_s (dimensionless)"
+    )
+    min_squeeze_scale_rad_s: float = Field(
+        50.0, gt=0, description="floor of omega_s in the squeeze scale v0 = h * omega_s, rad/s"
+    )
+    thermal: bool = Field(True, description="THD solves at hdot = 0 (false: isoviscous)")
+
+    @model_validator(mode="after")
+    def _check(self) -> "FilmTableSpec":
+        if not self.h_min_m < self.h_max_m:
+            raise ValueError(
+                f"table.h_min_m = {self.h_min_m} m must be below table.h_max_m = {self.h_max_m} m"
+            )
+        if self.n_v % 2 == 0:
+            raise ValueError(f"table.n_v = {self.n_v} must be odd (the table includes hdot = 0)")
+        return self
+
+    @classmethod
+    def quick(cls, **overrides: Any) -> "FilmTableSpec":
+        """A coarse spec for tests: seconds to build on a coarse model grid."""
+        base: dict[str, Any] = dict(n_h=12, n_p=5, n_v=15, h_min_m=8e-6, h_max_m=1e-3)
+        base.update(overrides)
+        return cls(**base)
+
+
+def table_key(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None) -> str:
+    """Hash (hex) of everything that changes the tabulated force: a table's identity
+    (the file cache in :mod:`drivers.film_cache` names and checks its files by it)."""
+    speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
+    payload = {
+        "format": FORMAT_VERSION,
+        # Roughness only sets the film parameter (no flow factors are applied): it does
+        # not change the force, so a roughness sweep shares one table.
+        "bearing": model_config.bearing.model_dump(mode="json", exclude={"roughness_m"}),
+        "fluid": model_config.fluid.model_dump(mode="json"),
+        "solver": model_config.solver.model_dump(mode="json"),
+        "ambient_pressure_Pa": model_config.operating.ambient_pressure_Pa,
+        "speed_rad_s": speed,
+        "spec": spec.model_dump(mode="json"),
+    }
+    text = json.dumps(payload, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# --- B-spline machinery -----------------------------------------------------
+
+def _bspline_inverse(n: int) -> np.ndarray:
+    """Matrix mapping n uniform samples to the n + 2 coefficients of their
+    not-a-knot uniform cubic B-spline interpolant."""
+    a = np.zeros((n + 2, n + 2))
+    for i in range(n):  # S(x_i) = (c_{i-1} + 4 c_i + c_{i+1}) / 6
+        a[i, i : i + 3] = (1 / 6, 4 / 6, 1 / 6)
+    # Not-a-knot: the third derivative is continuous at x_1 and x_{n-2}.
+    stencil = (-1.0, 4.0, -6.0, 4.0, -1.0)
+    a[n, 0:5] = stencil
+    a[n + 1, n - 3 : n + 2] = stencil
+    rhs = np.zeros((n + 2, n))
+    rhs[:n, :n] = np.eye(n)
+    return np.linalg.solve(a, rhs)
+
+
+def spline_coefficients(values: np.ndarray) -> np.ndarray:
+    """Tensor-product not-a-knot cubic B-spline coefficients of a 3-D grid of samples."""
+    c = np.asarray(values, dtype=float)
+    for axis in range(3):
+        m = _bspline_inverse(c.shape[axis])
+        c = np.moveaxis(np.tensordot(m, c, axes=([1], [axis])), 0, axis)
+    return np.ascontiguousarray(c)
+
+
+# Layout of the parameter vector the kernels take (one array keeps numba
+# signatures short and lets the simulated rig pass the table as plain arrays).
+P_X0, P_DX, P_Y0, P_DY, P_Z0, P_DZ, P_HMIN, P_HMAX, P_PMAX, P_OMEGA_S, P_HS0, P_HS1, P_KIND, P_P0 = range(14)
+N_PARAMS = 14
+#: P_KIND values: how a quantity behaves above h_max.
+KIND_FORCE, KIND_POWER = 0.0, 1.0
+
+
+@njit(cache=True, inline="always")
+def _weights(t: float) -> tuple[float, float, float, float, float, float, float, float]:
+    """Uniform cubic B-spline weights and their t-derivatives at t in [0, 1]."""
+    s = 1.0 - t
+    t2 = t * t
+    w0 = s * s * s / 6.0
+    w1 = (3.0 * t2 * t - 6.0 * t2 + 4.0) / 6.0
+    w2 = (-3.0 * t2 * t + 3.0 * t2 + 3.0 * t + 1.0) / 6.0
+    w3 = t2 * t / 6.0
+    d0 = -0.5 * s * s
+    d1 = 1.5 * t2 - 2.0 * t
+    d2 = -1.5 * t2 + t + 0.5
+    d3 = 0.5 * t2
+    return w0, w1, w2, w3, d0, d1, d2, d3
+
+
+@njit(cache=True, inline="always")
+def _locate(u: float, u0: float, du: float, n_nodes: int) -> tuple[int, float]:
+    """Interval index and local coordinate of u (already inside the axis)."""
+    s = (u - u0) / du
+    i = int(s)
+    if i < 0:
+        i = 0
+    elif i > n_nodes - 2:
+        i = n_nodes - 2
+    return i, s - i
+
+
+@njit(cache=True, inline="always")
+def _dot4(c: np.ndarray, i: int, j: int, k: int, w0: float, w1: float, w2: float, w3: float) -> float:
+    return w0 * c[i, j, k] + w1 * c[i, j, k + 1] + w2 * c[i, j, k + 2] + w3 * c[i, j, k + 3]
+
+
+@njit(cache=True)
+def spline3(c: np.ndarray, par: np.ndarray, x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """Spline value and its partial derivatives d/dx, d/dy, d/dz at a point inside the grid."""
+    ix, tx = _locate(x, par[P_X0], par[P_DX], c.shape[0] - 2)
+    iy, ty = _locate(y, par[P_Y0], par[P_DY], c.shape[1] - 2)
+    iz, tz = _locate(z, par[P_Z0], par[P_DZ], c.shape[2] - 2)
+    x0, x1, x2, x3, dx0, dx1, dx2, dx3 = _weights(tx)
+    y0, y1, y2, y3, dy0, dy1, dy2, dy3 = _weights(ty)
+    z0, z1, z2, z3, dz0, dz1, dz2, dz3 = _weights(tz)
+    f = 0.0
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    for a in range(4):
+        i = ix + a
+        # Along z (value and slope) for the four y rows of this x plane.
+        v0 = _dot4(c, i, iy, iz, z0, z1, z2, z3)
+        v1 = _dot4(c, i, iy + 1, iz, z0, z1, z2, z3)
+        v2 = _dot4(c, i, iy + 2, iz, z0, z1, z2, z3)
+        v3 = _dot4(c, i, iy + 3, iz, z0, z1, z2, z3)
+        s0 = _dot4(c, i, iy, iz, dz0, dz1, dz2, dz3)
+        s1 = _dot4(c, i, iy + 1, iz, dz0, dz1, dz2, dz3)
+        s2 = _dot4(c, i, iy + 2, iz, dz0, dz1, dz2, dz3)
+        s3 = _dot4(c, i, iy + 3, iz, dz0, dz1, dz2, dz3)
+        g = y0 * v0 + y1 * v1 + y2 * v2 + y3 * v3
+        gy = dy0 * v0 + dy1 * v1 + dy2 * v2 + dy3 * v3
+        gz = y0 * s0 + y1 * s1 + y2 * s2 + y3 * s3
+        if a == 0:
+            wa, da = x0, dx0
+        elif a == 1:
+            wa, da = x1, dx1
+        elif a == 2:
+            wa, da = x2, dx2
+        else:
+            wa, da = x3, dx3
+        f += wa * g
+        fx += da * g
+        fy += wa * gy
+        fz += wa * gz
+    return f, fx / par[P_DX], fy / par[P_DY], fz / par[P_DZ]
+
+
+@njit(cache=True)
+def spline3_value(c: np.ndarray, par: np.ndarray, x: float, y: float, z: float) -> float:
+    """Spline value at a point inside the grid (no derivatives: the RK4 stages' path)."""
+    ix, tx = _locate(x, par[P_X0], par[P_DX], c.shape[0] - 2)
+    iy, ty = _locate(y, par[P_Y0], par[P_DY], c.shape[1] - 2)
+    iz, tz = _locate(z, par[P_Z0], par[P_DZ], c.shape[2] - 2)
+    x0, x1, x2, x3, _, _, _, _ = _weights(tx)
+    y0, y1, y2, y3, _, _, _, _ = _weights(ty)
+    z0, z1, z2, z3, _, _, _, _ = _weights(tz)
+    f = 0.0
+    for a in range(4):
+        i = ix + a
+        g = (y0 * _dot4(c, i, iy, iz, z0, z1, z2, z3) + y1 * _dot4(c, i, iy + 1, iz, z0, z1, z2, z3)
+             + y2 * _dot4(c, i, iy + 2, iz, z0, z1, z2, z3) + y3 * _dot4(c, i, iy + 3, iz, z0, z1, z2, z3))
+        if a == 0:
+            f += x0 * g
+        elif a == 1:
+            f += x1 * g
+        elif a == 2:
+            f += x2 * g
+        else:
+            f += x3 * g
+    return f
+
+
+@njit(cache=True)
+def film_value(c: np.ndarray, par: np.ndarray, h: float, p: float, hdot: float) -> float:
+    """Tabulated quantity at (h m, p_s Pa, hdot m/s): :func:`film_eval` without the slopes.
+
+    Inside the table it takes the cheap value-only path; outside it falls back to
+    :func:`film_eval` (the extrapolations need the slopes).
+    """
+    if h < par[P_HMIN] or h > par[P_HMAX] or p < 0.0 or p > par[P_PMAX]:
+        return film_eval(c, par, h, p, hdot)[0]
+    z = math.asinh(hdot / (h * par[P_OMEGA_S]))
+    if z < par[P_Z0] or z > -par[P_Z0]:
+        return film_eval(c, par, h, p, hdot)[0]
+    return spline3_value(c, par, math.log(h), math.asinh(p / par[P_P0]), z)
+
+
+@njit(cache=True)
+def film_eval(c: np.ndarray, par: np.ndarray, h: float, p: float, hdot: float) -> tuple[float, float, float]:
+    """Tabulated quantity at (h m, p_s Pa, hdot m/s) with its slopes dQ/dh and dQ/dhdot.
+
+    Applies the extrapolation rules of the module docstring; for the force table
+    (``par[P_HS0..1]`` the hydrostatic line) ``Q`` is in N, slopes in N/m and N s/m.
+    """
+    h_min = par[P_HMIN]
+    h_max = par[P_HMAX]
+    hq = h
+    if hq < h_min:
+        hq = h_min
+    elif hq > h_max:
+        hq = h_max
+    x = math.log(hq)
+    pq = p
+    if pq < 0.0:
+        pq = 0.0
+    elif pq > par[P_PMAX]:
+        pq = par[P_PMAX]
+    v0 = hq * par[P_OMEGA_S]
+    z = math.asinh(hdot / v0)
+    z_max = -par[P_Z0]
+    zq = z
+    if zq > z_max:
+        zq = z_max
+    elif zq < -z_max:
+        zq = -z_max
+    p0 = par[P_P0]
+    f, fx, fy, fz = spline3(c, par, x, math.asinh(pq / p0), zq)
+    fy = fy / math.sqrt(p0 * p0 + pq * pq)  # dF/dp_s
+    # dz/dhdot at the evaluated point.
+    hdot_q = v0 * math.sinh(zq)
+    dz_dv = 1.0 / math.sqrt(v0 * v0 + hdot_q * hdot_q)
+    f_v = fz * dz_dv
+    if z < -z_max:  # closing faster than tabulated: linear in hdot (flooded squeeze film)
+        f += f_v * (hdot - hdot_q)
+    elif z > z_max:  # opening faster: the film has cavitated, the force saturates
+        f_v = 0.0
+    if p > par[P_PMAX]:
+        f += fy * (p - par[P_PMAX])
+    # dQ/dh at fixed hdot: through x = ln h and through z (v0 depends on h).
+    f_h = (fx - fz * (hdot_q * dz_dv)) / hq
+    if h < h_min:
+        f_h = fx / h_min  # v0 is frozen at h_min below the table
+        f += f_h * (h - h_min)
+    elif h > h_max:
+        f_hs = par[P_HS0] + par[P_HS1] * p
+        r = h_max / h
+        if par[P_KIND] == KIND_POWER:
+            # Power loss table (no hydrostatic part): Couette shear ~ 1/h.
+            f_h = -f * r / h
+            f = f * r
+        else:
+            f_h = -2.0 * (f - f_hs) * r * r / h
+            f = f_hs + (f - f_hs) * r * r
+            f_v = f_v * r * r
+    return f, f_h, f_v
+
+
+# --- the table ----------------------------------------------------------------
+
+@dataclass
+class FilmTable:
+    """Tabulated film force and friction power loss over (h, p_s, hdot).
+
+    Attributes:
+        spec: the axes.
+        key: the cache key (hex).
+        h_m, supply_pressure_Pa, z: the nodes of the three axes (z = asinh(hdot/v0(h))).
+        force_N, power_loss_W: the tabulated values, shape (n_h, n_p, n_v).
+        max_temperature_C: THD peak temperature at hdot = 0, shape (n_h, n_p).
+        force_coef, power_coef: spline coefficients, shape (n_h+2, n_p+2, n_v+2).
+        force_par, power_par: parameter vectors of the kernels.
+        built: True when this object was built (not loaded from the cache).
+        build_time_s: wall time of the build (as recorded in the cache).
+        path: the cache file, or None.
+    """
+
+    spec: FilmTableSpec
+    key: str
+    speed_rad_s: float
+    h_m: np.ndarray
+    supply_pressure_Pa: np.ndarray
+    z: np.ndarray
+    force_N: np.ndarray
+    power_loss_W: np.ndarray
+    max_temperature_C: np.ndarray
+    hydrostatic_N: tuple[float, float]
+    omega_s: float
+    built: bool = False
+    build_time_s: float = 0.0
+    not_converged: int = 0
+    path: Path | None = None
+
+    def __post_init__(self) -> None:
+        self.force_coef = spline_coefficients(self.force_N)
+        self.power_coef = spline_coefficients(self.power_loss_W)
+        x = np.log(self.h_m)
+        base = np.zeros(N_PARAMS)
+        base[P_X0] = x[0]
+        base[P_DX] = (x[-1] - x[0]) / (x.size - 1)
+        y = np.arcsinh(self.supply_pressure_Pa / self.spec.pressure_scale_Pa)
+        base[P_Y0] = y[0]
+        base[P_DY] = (y[-1] - y[0]) / (y.size - 1)
+        base[P_P0] = self.spec.pressure_scale_Pa
+        base[P_Z0] = self.z[0]
+        base[P_DZ] = (self.z[-1] - self.z[0]) / (self.z.size - 1)
+        base[P_HMIN] = self.h_m[0]
+        base[P_HMAX] = self.h_m[-1]
+        base[P_PMAX] = self.supply_pressure_Pa[-1]
+        base[P_OMEGA_S] = self.omega_s
+        self.power_par = base.copy()
+        self.power_par[P_KIND] = KIND_POWER
+        base[P_HS0], base[P_HS1] = self.hydrostatic_N
+        self.force_par = base
+
+    # Scalar evaluation (Python callers; the rig calls film_eval from numba directly).
+    def force(self, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float = 0.0) -> float:
+        """Axial film force on the rotor (pads + chamber), N."""
+        return film_eval(self.force_coef, self.force_par, float(h_m), float(supply_pressure_Pa),
+                         float(squeeze_velocity_m_s))[0]
+
+    def force_and_slopes(self, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float = 0.0
+                         ) -> tuple[float, float, float]:
+        """Force N, dF/dh N/m and dF/dhdot N s/m (stiffness K = -dF/dh, damping B = -dF/dhdot)."""
+        return film_eval(self.force_coef, self.force_par, float(h_m), float(supply_pressure_Pa),
+                         float(squeeze_velocity_m_s))
+
+    def power_loss(self, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float = 0.0) -> float:
+        """Friction power loss, W."""
+        return film_eval(self.power_coef, self.power_par, float(h_m), float(supply_pressure_Pa),
+                         float(squeeze_velocity_m_s))[0]
+
+    def force_array(self, h_m: np.ndarray, supply_pressure_Pa: np.ndarray, squeeze_velocity_m_s: np.ndarray) -> np.ndarray:
+        """Vectorised :meth:`force` (broadcasting), N."""
+        h, p, v = np.broadcast_arrays(np.asarray(h_m, float), np.asarray(supply_pressure_Pa, float),
+                                      np.asarray(squeeze_velocity_m_s, float))
+        return _eval_many(self.force_coef, self.force_par, h.ravel(), p.ravel(), v.ravel()).reshape(h.shape)
+
+    def equilibrium_gap(self, load_N: float, supply_pressure_Pa: float) -> float:
+        """The film thickness at rest (hdot = 0) whose film force equals ``load_N``, m.
+
+        Bisection in ln h over [h_min/10, 100 h_max]. Raises ValueError when the
+        hydrostatic force alone exceeds the load (the rotor would lift off).
+        """
+        lo, hi = math.log(self.h_m[0] / 10), math.log(self.h_m[-1] * 100)
+        g = lambda x: self.force(math.exp(x), supply_pressure_Pa) - load_N  # noqa: E731
+        if g(hi) > 0:
+            raise ValueError(
+                f"no equilibrium: at supply pressure {supply_pressure_Pa:.6g} Pa the hydrostatic force "
+                f"({self.force(math.exp(hi), supply_pressure_Pa):.4g} N) exceeds the load {load_N:.4g} N"
+            )
+        if g(lo) < 0:
+            raise ValueError(f"no equilibrium: the film carries less than {load_N:.4g} N even at "
+                             f"{math.exp(lo):.3g} m")
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if g(mid) > 0:
+                lo = mid
+            else:
+                hi = mid
+            if hi - lo < 1e-12:
+                break
+        return math.exp(0.5 * (lo + hi))
+
+
+@njit(cache=True)
+def _eval_many(c: np.ndarray, par: np.ndarray, h: np.ndarray, p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    out = np.empty(h.size)
+    for i in range(h.size):
+        out[i] = film_eval(c, par, h[i], p[i], v[i])[0]
+    return out
+
+
+def squeeze_scale_rad_s(spec: FilmTableSpec, speed_rad_s: float) -> float:
+    """kappa * omega_s of the squeeze scale v0 = kappa * h * omega_s, 1/s."""
+    return spec.squeeze_scale_fraction * max(abs(speed_rad_s), spec.min_squeeze_scale_rad_s)
+
+
+def reference_force(problem: Problem, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float,
+                    speed_rad_s: float, thermal: bool = True) -> tuple[float, float]:
+    """What the table stands for, from the full solver: (force N, power loss W).
+
+    A THD (or isoviscous) solve at hdot = 0, then a frozen-viscosity solve at hdot.
+    """
+    base = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
+                 squeeze_velocity_m_s=0.0, speed_rad_s=speed_rad_s, thermal=thermal)
+    if squeeze_velocity_m_s == 0.0:
+        return base.total_force_N, base.power_loss_W
+    r = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
+              squeeze_velocity_m_s=squeeze_velocity_m_s, speed_rad_s=speed_rad_s,
+              viscosity_Pa_s=base.viscosity_Pa_s, initial=base)
+    return r.total_force_N, r.power_loss_W
+
+
+def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
+                progress: ProgressCallback | None = None) -> FilmTable:
+    """Build the table from the full solver. ``progress``: a callback ``(done, total)``
+    after each (h, p_s) node, or None."""
+    t0 = time.perf_counter()
+    speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
+    problem = Problem.from_config(model_config)
+    omega_s = squeeze_scale_rad_s(spec, speed)
+    h = np.exp(np.linspace(math.log(spec.h_min_m), math.log(spec.h_max_m), spec.n_h))
+    ps = spec.pressure_scale_Pa * np.sinh(
+        np.linspace(0.0, math.asinh(spec.supply_pressure_max_Pa / spec.pressure_scale_Pa), spec.n_p))
+    ps[-1] = spec.supply_pressure_max_Pa
+    z_max = math.asinh(spec.squeeze_velocity_max_m_s / (spec.h_min_m * omega_s))
+    z = np.linspace(-z_max, z_max, spec.n_v)
+    mid = spec.n_v // 2
+    z[mid] = 0.0
+    force = np.empty((spec.n_h, spec.n_p, spec.n_v))
+    power = np.empty_like(force)
+    tmax = np.empty((spec.n_h, spec.n_p))
+    total = spec.n_h * spec.n_p
+    not_converged = 0
+    prev: list[Any] = [None] * spec.n_p
+    done = 0
+    for i, hi in enumerate(h):
+        v0 = hi * omega_s
+        for j, pj in enumerate(ps):
+            base = solve(problem, film_thickness_m=float(hi), supply_pressure_Pa=float(pj),
+                         squeeze_velocity_m_s=0.0, speed_rad_s=speed, thermal=spec.thermal,
+                         initial=prev[j])
+            prev[j] = base
+            not_converged += not base.converged
+            force[i, j, mid] = base.total_force_N
+            power[i, j, mid] = base.power_loss_W
+            tmax[i, j] = base.max_temperature_C
+            for step in (1, -1):
+                last = base
+                for k in range(mid + step, -1 if step < 0 else spec.n_v, step):
+                    r = solve(problem, film_thickness_m=float(hi), supply_pressure_Pa=float(pj),
+                              squeeze_velocity_m_s=float(v0 * math.sinh(z[k])), speed_rad_s=speed,
+                              viscosity_Pa_s=base.viscosity_Pa_s, initial=last)
+                    last = r
+                    not_converged += not r.converged
+                    force[i, j, k] = r.total_force_N
+                    power[i, j, k] = r.power_loss_W
+            done += 1
+            if progress is not None:
+                progress(done, total)
+    # Hydrostatic line F_hs(p) = a0 + a1 p: the force of a very thick film at rest.
+    h_inf = 100.0 * spec.h_max_m
+    f0 = solve(problem, film_thickness_m=h_inf, supply_pressure_Pa=0.0, speed_rad_s=0.0, thermal=False).total_force_N
+    f1 = solve(problem, film_thickness_m=h_inf, supply_pressure_Pa=spec.supply_pressure_max_Pa,
+               speed_rad_s=0.0, thermal=False).total_force_N
+    hs = (f0, (f1 - f0) / spec.supply_pressure_max_Pa)
+    return FilmTable(
+        spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=h, supply_pressure_Pa=ps,
+        z=z, force_N=force, power_loss_W=power, max_temperature_C=tmax, hydrostatic_N=hs, omega_s=omega_s,
+        built=True, build_time_s=time.perf_counter() - t0, not_converged=not_converged,
+    )

@@ -1,0 +1,6 @@
+"""``python -m rigctl.cli``: the same command line as ``rigctl``."""
+import sys
+
+from rigctl.cli import main
+
+sys.exit(main())

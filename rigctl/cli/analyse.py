@@ -1,0 +1,136 @@
+"""``rigctl analyse``: the gap loop linearised at an operating point of the simulated rig
+(:func:`rigctl.studies.analysis.analyse`), printed as tables or JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import Any, Sequence
+
+from rigctl.config import ConfigError
+from rigctl.rig_config import load_rig_config
+from rigctl.studies.analysis import analyse
+from rigctl.studies.sweep import QUICK_SETS
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    a = sub.add_parser(
+        "analyse",
+        help="linear analysis of the gap loop: film stiffness and damping, poles, margins",
+        description=(
+            "Linearise the active bearing's gap loop at an operating point of the simulated rig: the gap "
+            "(--gap-um, default the set point) and the supply pressure that carries the rotor's mean load there "
+            "(weight plus the mean of sim.load, or --load-N). From the rig's film table: the film stiffness K, "
+            "damping B and dF/dp_s; with the valve (sim.valve_gain_Pa_per_V, T_sv), the rotor mass, the loop's "
+            "sampling delay (1.5 periods) and the PID (control.kp/ki/kd, per mm of gap error): the closed loop's "
+            "poles, gain and phase margins and the sensitivity |S| at the paper's load frequencies; then a "
+            "table of the margins for each loop rate (--rates-hz) x valve time constant (--valve-tau-ms). "
+            "The model is rigctl.studies.analysis.LoopModel; see docs/tune.md."
+        ),
+        epilog=(
+            "examples:\n"
+            "  rigctl analyse                                    # default config at its 99 um set point\n"
+            "  rigctl analyse --gap-um 60 --rates-hz 1000 2000   # a thinner film\n"
+            "  rigctl analyse --gains 68.5 237 0.159 --json       # tuned gains (rigctl tune), as JSON\n"
+            "  rigctl analyse --load-N 54                         # the rotor's weight alone"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    a.add_argument("--config", metavar="FILE", help="rig configuration TOML (default: config/sim.toml)")
+    a.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a configuration key (repeatable)")
+    a.add_argument("--gap-um", type=float, metavar="H", help="operating gap, um (default control.set_point_m)")
+    a.add_argument("--load-N", type=float, metavar="N",
+                   help="mean load the film carries, N (default rotor weight minus the mean of sim.load)")
+    a.add_argument("--gains", type=float, nargs=3, metavar=("KP", "KI", "KD"),
+                   help="PID gains V/mm, V/(mm s), V s/mm (default the configuration's)")
+    a.add_argument("--rates-hz", type=float, nargs="+", default=[500.0, 1000.0, 2000.0, 5000.0], metavar="HZ",
+                   help="loop rates of the sensitivity table, Hz (default 500 1000 2000 5000)")
+    a.add_argument("--valve-tau-ms", type=float, nargs="+", default=[2.0, 5.0, 10.0], metavar="MS",
+                   help="valve time constants T_sv of the table, ms (default 2 5 10)")
+    a.add_argument("--quick", action="store_true", help="the coarse film grid and small table of the tests")
+    a.add_argument("--json", action="store_true", help="print the result as JSON")
+    a.set_defaults(func=cmd_analyse)
+
+
+def _check(name: str, values: Sequence[float], lo: float, hi: float, unit: str) -> list[float]:
+    out = []
+    for v in values:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ConfigError(f"{name} {v:g}: allowed {lo:g} .. {hi:g} {unit}")
+        out.append(float(v))
+    return out
+
+
+def _db(v: float) -> str:
+    return "inf" if math.isinf(v) else f"{v:.1f}"
+
+
+def format_analysis(r: dict[str, Any]) -> str:
+    """The analysis as printed tables."""
+    op, g, mg = r["operating_point"], r["gains"], r["margins"]
+    f1, f2 = r["load_frequencies_Hz"]
+    lines = [
+        "operating point (film table of the simulated rig)",
+        f"  gap h                  {op['gap_m'] * 1e6:10.2f} um",
+        f"  mean load              {op['load_N']:10.2f} N   (weight {op['weight_N']:.2f} N)",
+        f"  supply pressure p_s    {op['supply_pressure_Pa'] / 1e3:10.3f} kPa (valve {op['valve_voltage_V']:.3f} V)",
+        f"  film stiffness K       {op['stiffness_N_per_m'] / 1e6:10.3f} N/um",
+        f"  film damping B         {op['damping_Ns_per_m'] / 1e3:10.3f} kN s/m",
+        f"  dF/dp_s                {op['force_per_Pa_m2'] * 1e3:10.3f} mN/Pa",
+        f"  rotor on film          {op['natural_frequency_Hz']:10.1f} Hz, damping ratio {op['damping_ratio']:.2f}",
+        "",
+        f"loop: Kp {g['kp_V_per_mm']:g} V/mm, Ki {g['ki_V_per_mm_s']:g} V/(mm s), Kd {g['kd_V_s_per_mm']:g} V s/mm, "
+        f"filter {g['derivative_filter_s'] * 1e3:g} ms; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, "
+        f"T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; {r['loop_rate_hz']:g} Hz",
+        f"  stable                 {'yes' if mg['stable'] else 'NO'}",
+        f"  gain margin            {_db(mg['gain_margin_dB']):>10s} dB at {mg['phase_crossover_Hz']:.1f} Hz",
+        f"  phase margin           {mg['phase_margin_deg']:10.1f} deg at {mg['gain_crossover_Hz']:.2f} Hz",
+        f"  slowest pole           {mg['slowest_pole_Hz']:10.3f} Hz (the integral's; damping {mg['dominant_pole_damping']:.2f})",
+        f"  least damped pole      {mg['least_damping']:10.3f} damping ratio at {mg['least_damped_Hz']:.1f} Hz",
+        f"  |S| at {f1:.1f} / {f2:.1f} Hz    {mg['sensitivity'][0]:.3f} / {mg['sensitivity'][1]:.3f}",
+        "  closed-loop poles (Pade(2) delay), rad/s:",
+    ]
+    for re_, im in r["poles_rad_s"]:
+        if im >= 0:
+            lines.append(f"    {re_:12.1f} {'+-' if im > 0 else '  '} {abs(im):10.1f}j"
+                         f"   ({math.hypot(re_, im) / (2 * math.pi):8.1f} Hz)")
+    lines += ["", "margins against loop rate and valve time constant",
+              f"  {'rate Hz':>8s} {'T_sv ms':>8s} {'GM dB':>7s} {'PM deg':>7s} {'stable':>6s} {'zeta min':>8s} "
+              f"{'|S| ' + format(f1, '.0f') + ' Hz':>9s} {'|S| ' + format(f2, '.0f') + ' Hz':>9s}"]
+    for t in r["table"]:
+        lines.append(f"  {t['rate_hz']:8g} {t['valve_time_constant_s'] * 1e3:8g} {_db(t['gain_margin_dB']):>7s} "
+                     f"{t['phase_margin_deg']:7.1f} {'yes' if t['stable'] else 'NO':>6s} "
+                     f"{t['least_damping']:8.3f} {t['sensitivity'][0]:9.3f} {t['sensitivity'][1]:9.3f}")
+    return "\n".join(lines)
+
+
+def cmd_analyse(args: argparse.Namespace) -> int:
+    rates = _check("--rates-hz", args.rates_hz, 10.0, 20000.0, "Hz")
+    taus = [v * 1e-3 for v in _check("--valve-tau-ms", args.valve_tau_ms, 0.01, 10000.0, "ms")]
+    gap = None
+    if args.gap_um is not None:
+        if not (math.isfinite(args.gap_um) and args.gap_um > 0):
+            raise ConfigError(f"--gap-um {args.gap_um:g}: must be a positive gap in um")
+        gap = args.gap_um * 1e-6
+    overrides = (list(QUICK_SETS) if args.quick else []) + list(args.overrides)
+    cfg, _ = load_rig_config(args.config, overrides)
+    r = analyse(cfg, gap_m=gap, load_N=args.load_N, gains=args.gains, rates_hz=rates, valve_tau_s=taus,
+                progress=not args.json)
+    if args.json:
+        print(json.dumps(_nan_to_none(r), indent=2, allow_nan=False))
+    else:
+        print(format_analysis(r))
+    return 0
+
+
+def _nan_to_none(x: Any) -> Any:
+    """JSON has no NaN or infinity: they become null (an infinite gain margin: no phase crossover)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_nan_to_none(v) for v in x]
+    return x

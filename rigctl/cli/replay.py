@@ -1,0 +1,105 @@
+"""``rigctl replay``: a recorded run to the viewer, or through the controller."""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from rigctl.cli.args import check_run
+from rigctl.config import ConfigError
+from rigctl.data.runs import open_run
+from rigctl.playback import replay_through_controller, replay_to_viewer
+from rigctl.view.liveview import add_viewer_arguments, viewer_sinks
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser(
+        "replay",
+        help="replay a recorded run: to the rerun viewer, or through the controller (--control)",
+        description=(
+            "Send a recorded run to the rerun viewer or to an .rrd file with its recorded timelines "
+            "(t = the rig's acquisition time, tick), its events and the live view's layout, so it can be "
+            "scrubbed. As fast as possible by default; --speed paces it like a live run.\n\n"
+            "With --control the recorded measurements (raw volts) go through the controller again instead: "
+            "the run's own configuration plus any --set overrides, on a virtual clock at the recorded rate, "
+            "with the recorded operator commands at their ticks. The replayed commands are recorded in a new "
+            "run folder beside the recorded ones (compare.arrow: recorded vs replayed valve voltage per tick). "
+            "With no --set the commands must come out identical; with --set control.<gain>=... it is a what-if "
+            "(the recorded plant does not respond to the new commands)."
+        ),
+        epilog=(
+            "examples:\n"
+            "  rigctl replay runs/20260509T073525.123Z_3f9a1c --rrd step.rrd     # then: rerun step.rrd\n"
+            "  rigctl replay RUN --viewer spawn --speed 1 --from 2 --to 4          # live pace, a 2 s window\n"
+            "  rigctl replay RUN --viewer serve 0.0.0.0:9876                       # for a viewer elsewhere\n"
+            "  rigctl replay RUN --control                                         # regression: same commands?\n"
+            "  rigctl replay RUN --control --set control.kp_V_per_mm=5             # what-if on the gains"
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    r.add_argument("run", metavar="RUN", help="a run folder (holding recording.arrow and config.toml)")
+    add_viewer_arguments(r)
+    r.add_argument("--speed", type=float, metavar="X", default=None,
+                   help="pace the replay at X times real time (1 = as recorded); default: as fast as possible")
+    r.add_argument("--from", dest="t_from", type=float, metavar="S", default=None,
+                   help="start of the window, s of rig time (the recording's t_s)")
+    r.add_argument("--to", dest="t_to", type=float, metavar="S", default=None,
+                   help="end of the window, s of rig time")
+    r.add_argument("--no-film", action="store_true",
+                   help="do not draw the film's pressure and temperature fields (simulated-rig runs)")
+    r.add_argument("--control", action="store_true",
+                   help="replay through the controller instead of to the viewer; records a new run folder")
+    r.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="with --control: override a key of the recorded configuration (repeatable), "
+                        "e.g. control.set_point_m=90e-6")
+    r.add_argument("--out", metavar="DIR", default=None,
+                   help="with --control: folder for the new run folder (default: beside RUN)")
+    r.set_defaults(func=cmd_replay)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    run = check_run(args.run)
+    if args.speed is not None and not (args.speed > 0 and math.isfinite(args.speed)):
+        raise ConfigError(f"--speed {args.speed}: must be a positive number (1 = real time, 10 = ten times "
+                          "faster); leave it out for as fast as possible")
+    for flag, v in (("--from", args.t_from), ("--to", args.t_to)):
+        if v is not None and not math.isfinite(v):
+            raise ConfigError(f"{flag} {v}: must be a finite number of seconds of rig time")
+    if args.t_from is not None and args.t_to is not None and not args.t_from < args.t_to:
+        raise ConfigError(f"--from {args.t_from} s must be before --to {args.t_to} s")
+    if args.control:
+        if args.speed is not None or args.t_from is not None or args.t_to is not None:
+            raise ConfigError("--control replays the whole run on the virtual clock: --speed, --from and --to "
+                              "do not apply")
+        out = replay_through_controller(run, args.overrides, args.out)
+        s = open_run(out).summary or {}
+        same = s.get("replay_commands_identical")
+        print(f"replayed {s.get('replay_ticks')} ticks through the controller"
+              + (f" with {', '.join(args.overrides)}" if args.overrides else " with the recorded configuration"))
+        if same:
+            print("commands: identical to the recorded ones")
+        else:
+            print(f"commands: differ from the recorded ones (max |difference| "
+                  f"{s.get('replay_max_abs_difference_V', float('nan')):.6g} V, RMS "
+                  f"{s.get('replay_rms_difference_V', float('nan')):.6g} V, first at tick "
+                  f"{s.get('replay_first_difference_tick')})")
+        print(f"run folder: {out}  (compare.arrow: recorded vs replayed valve voltage per tick)")
+        if args.overrides or same:
+            return 0
+        return 1
+    if args.overrides or args.out:
+        raise ConfigError("--set and --out apply with --control only (replay through the controller)")
+    sinks = viewer_sinks(args)
+    if not sinks:
+        raise ConfigError("where to? give --viewer spawn|connect [URL]|serve [[HOST:]PORT] and/or --rrd FILE")
+    res = replay_to_viewer(run, sinks, speed=args.speed, t_from=args.t_from, t_to=args.t_to,
+                           film_images_hz=0.0 if args.no_film else 1.0)
+    for m in res["messages"]:
+        print(f"replay: {m}", file=sys.stderr)
+    if not res["sinks"]:
+        print("replay: no sink could be opened; nothing sent", file=sys.stderr)
+        return 1
+    span = ("" if res["rows"] == 0 else f" (t = {res['t_first_s']:.6g} .. {res['t_last_s']:.6g} s)")
+    print(f"sent {res['rows']} frames{span}, {res['events']} events, {res['film_images']} film images "
+          f"in {res['wall_s']:.2f} s to: {'; '.join(res['sinks'])}")
+    return 0

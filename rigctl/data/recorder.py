@@ -1,0 +1,458 @@
+"""Crash-safe recording of frames to an Apache Arrow IPC stream.
+
+The loop thread hands every frame (a plain tuple in :data:`rigctl.control.frame.FIELD_NAMES`
+order) to :meth:`Recorder.publish`, which only appends to a :class:`collections.deque`:
+no lock, no I/O, no allocation beyond the deque node, so it never blocks the loop and
+never raises. A background writer thread wakes every ``batch_interval_s``, drains the
+hand-off, converts the frames to columns with :func:`rigctl.control.frame.to_columns` and
+appends them as one record batch to ``recording.arrow`` (an Arrow IPC *stream*: it has
+no footer, so every prefix that ends on a message boundary is a valid recording).
+
+Durability
+    After every batch the bytes are handed to the OS (``pyarrow.OSFile`` writes go
+    straight to the kernel; there is no user-space buffer), so a SIGKILL of the process
+    loses nothing that was written: the page cache belongs to the kernel. ``os.fsync``
+    runs every ``fsync_interval_s`` (default ``0.0``: after every batch, which costs about
+    1 ms p50 / 3 ms p99 on the development machine, off the loop thread) so that a power
+    loss or kernel crash loses no more than a SIGKILL would.
+
+Crash-loss bound (SIGKILL)
+    Let ``R`` be the publish rate (frames/s), ``T`` the batch interval (s) and ``w`` the
+    time the writer needs to convert and write one batch plus its wake-up latency. The
+    writer drains at ``d_k`` and the batch is on disk at ``d_k + w``; the next drain is
+    at ``d_k + T``. A kill at any time ``t`` loses exactly the frames published after the
+    last drain whose batch completed, so::
+
+        lost <= R * (T + w)           (steady state, writer keeping up)
+        lost <= max_batch_rows + max_pending   (always: one batch in flight + the hand-off)
+
+    At 1 kHz with the default T = 50 ms and w of about 1 ms that is at most ~51 frames.
+    ``tests/rigctl/data/test_recorder_kill.py`` checks the bound with a real SIGKILL.
+
+Bounded memory
+    The hand-off holds at most ``max_pending`` frames (default 131 072, about 2 min at
+    1 kHz, ~1.3 kB per 37-field tuple, so ~170 MB worst case). If the writer falls behind
+    past that bound, :meth:`Recorder.publish` drops the *new* frame and counts it
+    (:attr:`Recorder.dropped`) instead of blocking the loop; the writer thread reports
+    new drops through ``on_event("dropped", ...)`` at most once a second and at close.
+    At the target rate nothing is dropped (see ``tools/bench/bench_recorder.py``).
+"""
+from __future__ import annotations
+
+import atexit
+import collections
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.ipc as ipc
+
+from rigctl.control.frame import FIELD_NAMES, FIELDS, to_columns
+
+log = logging.getLogger(__name__)
+
+RECORDING_NAME = "recording.arrow"
+
+#: Schema metadata key/value written into every recording (format version of the frame).
+SCHEMA_METADATA = {b"rigctl.recording": b"1"}
+
+EventCallback = Callable[[str, dict], None]
+
+
+def frame_schema() -> pa.Schema:
+    """Arrow schema of a recording: one column per frame field, with its description."""
+    fields = [
+        pa.field(name, pa.from_numpy_dtype(np.dtype(dt)), nullable=False,
+                 metadata={b"description": desc.encode()})
+        for name, dt, desc in FIELDS
+    ]
+    return pa.schema(fields, metadata=SCHEMA_METADATA)
+
+
+@dataclass(frozen=True)
+class RecorderStats:
+    """Counters of a recorder at one instant.
+
+    ``frames_written``: frames in complete batches on disk. ``dropped``: frames refused by
+    :meth:`Recorder.publish` because the hand-off was full or the recorder closed, plus
+    malformed frames the writer could not convert. ``t_first_s``/``t_last_s``: ``t_s``
+    of the first and last written frame, s (NaN before the first batch).
+    """
+
+    frames_written: int
+    batches: int
+    dropped: int
+    pending: int
+    bytes_written: int
+    fsyncs: int
+    t_first_s: float
+    t_last_s: float
+    clean_close: bool
+    error: Optional[str]
+
+
+class Recorder:
+    """Background writer of frames to ``<run_dir>/recording.arrow``.
+
+    Args:
+        run_dir: folder of the run (must exist); the recording is created inside it.
+        batch_interval_s: time between batches, s. Must be in (0, 0.1] so that a batch
+            lands at least every 100 ms.
+        max_batch_rows: most frames in one record batch; a larger backlog is written as
+            several batches in the same pass (bounds the memory of one conversion).
+        fsync_interval_s: least time between two ``os.fsync`` calls, s; 0 fsyncs after
+            every batch, ``None`` never (the OS flush alone survives SIGKILL).
+        max_pending: most frames held in the hand-off before new ones are dropped.
+        on_event: called from the writer thread as ``on_event(kind, detail)`` for
+            ``"dropped"`` and ``"fault"``; exceptions it raises are logged and ignored.
+        clock: monotonic clock, s (injectable for tests).
+        on_batch: called on the writer thread with each batch's structured array
+            (:data:`rigctl.control.frame.DTYPE`) after it is written.
+        start: start the writer thread now. With ``start=False`` the owner drives the
+            writer by calling :meth:`pump` (deterministic, virtual-time tests).
+
+    The recorder is a context manager; :meth:`close` is idempotent and is also
+    registered with :mod:`atexit`.
+    """
+
+    def __init__(
+        self,
+        run_dir: str | os.PathLike,
+        batch_interval_s: float = 0.05,
+        max_batch_rows: int = 8192,
+        *,
+        fsync_interval_s: Optional[float] = 0.0,
+        max_pending: int = 131_072,
+        on_event: Optional[EventCallback] = None,
+        clock: Callable[[], float] = time.monotonic,
+        start: bool = True,
+        on_batch: Optional[Callable[[np.ndarray], None]] = None,
+    ) -> None:
+        if not (0.0 < batch_interval_s <= 0.1):
+            raise ValueError(
+                f"batch_interval_s={batch_interval_s!r}: must be in (0, 0.1] s "
+                "(a batch at least every 100 ms bounds what a crash can lose)")
+        if max_batch_rows < 1:
+            raise ValueError(f"max_batch_rows={max_batch_rows!r}: must be >= 1")
+        if max_pending < 1:
+            raise ValueError(f"max_pending={max_pending!r}: must be >= 1")
+        if fsync_interval_s is not None and fsync_interval_s < 0:
+            raise ValueError(f"fsync_interval_s={fsync_interval_s!r}: must be >= 0 or None")
+        run_dir = Path(run_dir)
+        if not run_dir.is_dir():
+            raise FileNotFoundError(f"run folder {run_dir} does not exist")
+
+        self.path = run_dir / RECORDING_NAME
+        self.batch_interval_s = float(batch_interval_s)
+        self.max_batch_rows = int(max_batch_rows)
+        self.fsync_interval_s = fsync_interval_s
+        self.max_pending = int(max_pending)
+        self._on_event = on_event
+        self._on_batch = on_batch
+        self._clock = clock
+
+        # The hand-off. deque.append and len() are atomic under the GIL, so the loop
+        # thread and the writer need no lock between them.
+        self._queue: collections.deque = collections.deque()
+        # Read by publish(); set to 0 at close so late frames are counted, not kept.
+        self._limit = self.max_pending
+        self._dropped = 0            # incremented by the producer only
+        self._rejected = 0           # malformed frames, incremented by the writer only
+        self._dropped_reported = 0
+        self._last_drop_report_s = -float("inf")
+
+        self._schema = frame_schema()
+        self._file = pa.OSFile(str(self.path), "wb")
+        self._writer = ipc.new_stream(self._file, self._schema)
+        self._frames_written = 0
+        self._batches = 0
+        self._bytes = 0
+        self._fsyncs = 0
+        self._last_fsync_s = -float("inf")
+        self._t_first = float("nan")
+        self._t_last = float("nan")
+        # Batch cuts follow a fixed schedule (not "interval after the last cut") so
+        # that late wake-ups do not accumulate into fewer, longer batches.
+        self._next_cut_s = clock() + self.batch_interval_s
+        self._error: Optional[BaseException] = None
+        self._clean_close = False
+
+        self._close_lock = threading.RLock()
+        self._closing = False
+        self._closed = False
+        self._stop = threading.Event()
+        self._thread: Optional[threading.Thread] = None
+        atexit.register(self.close)
+        if start:
+            # Daemon, because interpreter shutdown joins non-daemon threads *before*
+            # atexit handlers run: a forgotten close() would hang the exit. The atexit
+            # hook above still drains and closes the stream cleanly.
+            self._thread = threading.Thread(
+                target=self._run, name=f"recorder:{run_dir.name}", daemon=True)
+            self._thread.start()
+
+    # ------------------------------------------------------------------ loop thread
+    def publish(self, frame: tuple) -> None:
+        """Hand one frame to the writer. O(1), never blocks, never raises.
+
+        When the hand-off already holds ``max_pending`` frames (or the recorder is
+        closed) the frame is dropped and counted in :attr:`dropped`. Call from one
+        producer thread (the drop counter is not atomic across producers).
+        """
+        q = self._queue
+        if len(q) < self._limit:
+            q.append(frame)
+        else:
+            self._dropped += 1
+
+    # ---------------------------------------------------------------- writer side
+    @property
+    def dropped(self) -> int:
+        """Frames dropped so far (hand-off full, recorder closed, or malformed)."""
+        return self._dropped + self._rejected
+
+    @property
+    def pending(self) -> int:
+        """Frames in the hand-off, not yet written."""
+        return len(self._queue)
+
+    @property
+    def closed(self) -> bool:
+        """True once :meth:`close` has finished."""
+        return self._closed
+
+    @property
+    def error(self) -> Optional[BaseException]:
+        """The exception that stopped the writer, if any."""
+        return self._error
+
+    def stats(self) -> RecorderStats:
+        """Snapshot of the counters."""
+        return RecorderStats(
+            frames_written=self._frames_written,
+            batches=self._batches,
+            dropped=self.dropped,
+            pending=len(self._queue),
+            bytes_written=self._bytes,
+            fsyncs=self._fsyncs,
+            t_first_s=self._t_first,
+            t_last_s=self._t_last,
+            clean_close=self._clean_close,
+            error=None if self._error is None else repr(self._error),
+        )
+
+    def pump(self, now_s: Optional[float] = None, *, force: bool = False) -> int:
+        """Write the pending frames as batches if a batch is due; return batches written.
+
+        A batch is due at each multiple of ``batch_interval_s`` after the start (``now_s``
+        on the recorder's clock, s; a writer late by more than one interval restarts the
+        schedule from ``now_s``), when the hand-off holds ``max_batch_rows`` frames, or
+        when ``force`` is true. The writer thread calls this; with ``start=False`` the
+        owner calls it (e.g. once per virtual tick) and gets the same batching policy.
+        """
+        if now_s is None:
+            now_s = self._clock()
+        q = self._queue
+        # The tolerance absorbs float rounding of virtual clocks (i / rate).
+        due = force or now_s >= self._next_cut_s - 1e-9
+        if not due and len(q) < self.max_batch_rows:
+            return 0
+        if due:
+            self._next_cut_s += self.batch_interval_s
+            if self._next_cut_s <= now_s:
+                self._next_cut_s = now_s + self.batch_interval_s
+        # Snapshot the length so a fast producer cannot keep this pass going forever.
+        n = len(q)
+        written = 0
+        while n > 0:
+            k = min(n, self.max_batch_rows)
+            popleft = q.popleft
+            frames = [popleft() for _ in range(k)]
+            n -= k
+            if self._write_frames(frames, now_s):
+                written += 1
+        self._report_drops(now_s, final=force)
+        return written
+
+    def _write_frames(self, frames: list, now_s: float) -> bool:
+        try:
+            cols = to_columns(frames)
+        except (ValueError, TypeError, OverflowError) as exc:
+            cols = self._convert_one_by_one(frames, exc)
+            if cols is None:
+                return False
+        # Strided views of the structured array: contiguous copies convert fastest. The
+        # writer yields the GIL between columns: a batch holds it for a few microseconds
+        # at a time, not the ~0.3 ms of the whole conversion, so a real-clock loop thread
+        # waiting on it is not made late.
+        arrays = []
+        for name in FIELD_NAMES:
+            arrays.append(pa.array(np.ascontiguousarray(cols[name])))
+            time.sleep(0)
+        batch = pa.RecordBatch.from_arrays(arrays, schema=self._schema)
+        self._writer.write_batch(batch)
+        # OSFile has no user-space buffer; flush() is kept so a buffered file could be
+        # swapped in without losing the guarantee.
+        self._file.flush()
+        if self.fsync_interval_s is not None and (
+                now_s - self._last_fsync_s >= self.fsync_interval_s):
+            os.fsync(self._file.fileno())
+            self._fsyncs += 1
+            self._last_fsync_s = now_s
+        n = len(cols)
+        if self._frames_written == 0:
+            self._t_first = float(cols["t_s"][0])
+        self._t_last = float(cols["t_s"][-1])
+        self._frames_written += n
+        self._batches += 1
+        self._bytes = self._file.tell()
+        if self._on_batch is not None:
+            # Off the loop thread: consumers such as run statistics see every batch once
+            # it is safely on disk; their failure must not stop the recording.
+            try:
+                self._on_batch(cols)
+            except Exception as exc:  # noqa: BLE001
+                self._on_batch = None
+                self._emit("fault", {"source": "recorder", "error": f"batch consumer failed: {exc}"})
+        return True
+
+    def _convert_one_by_one(self, frames: list, exc: BaseException) -> Optional[np.ndarray]:
+        # One malformed frame must not cost the whole batch: keep the good ones.
+        good = []
+        bad = 0
+        for f in frames:
+            try:
+                good.append(to_columns([f]))
+            except (ValueError, TypeError, OverflowError):
+                bad += 1
+        self._rejected += bad
+        self._emit("fault", {"source": "recorder", "rejected_frames": bad,
+                             "error": f"malformed frame: {exc}"})
+        log.error("recorder: %d malformed frame(s) rejected: %s", bad, exc)
+        if not good:
+            return None
+        return np.concatenate(good)
+
+    def _report_drops(self, now_s: float, final: bool) -> None:
+        # Only hand-off drops: malformed frames were reported as a fault already.
+        total = self._dropped
+        new = total - self._dropped_reported
+        if new <= 0:
+            return
+        if not final and now_s - self._last_drop_report_s < 1.0:
+            return
+        self._dropped_reported = total
+        self._last_drop_report_s = now_s
+        log.warning("recorder: %d frame(s) dropped (%d in total): writer behind", new, total)
+        self._emit("dropped", {"new": new, "total": total,
+                               "max_pending": self.max_pending})
+
+    def _emit(self, kind: str, detail: dict) -> None:
+        if self._on_event is None:
+            return
+        try:
+            self._on_event(kind, detail)
+        except Exception:  # the recorder must outlive a faulty observer
+            log.exception("recorder: on_event callback failed")
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                wait = self._next_cut_s - self._clock()
+                if wait > 0:
+                    self._stop.wait(wait)
+                if self._stop.is_set():
+                    break
+                self.pump(self._clock())
+            self._finish()
+        except BaseException as exc:  # keep the error for close() and the summary
+            self._fail(exc)
+
+    def _finish(self) -> None:
+        """Drain everything, write the end-of-stream marker, close the file."""
+        self.pump(self._clock(), force=True)
+        self._writer.close()          # writes the end-of-stream marker
+        if self.fsync_interval_s is not None:
+            os.fsync(self._file.fileno())
+            self._fsyncs += 1
+        self._bytes = self._file.tell()
+        self._file.close()
+        self._clean_close = True
+
+    def _fail(self, exc: BaseException) -> None:
+        self._error = exc
+        self._limit = 0  # nothing will drain the hand-off any more: count, do not keep
+        log.error("recorder: writer stopped: %r", exc)
+        self._emit("fault", {"source": "recorder", "error": repr(exc)})
+        try:
+            self._file.close()
+        except Exception:
+            pass
+
+    # ----------------------------------------------------------------- shutdown
+    def close(self, timeout_s: float = 10.0) -> RecorderStats:
+        """Drain every pending frame, write the end-of-stream marker and close the file.
+
+        Idempotent and safe from ``finally``, :mod:`atexit` and signal handlers (a
+        re-entrant call while a close is running returns at once). Never raises:
+        a writer failure is logged and reported in :attr:`RecorderStats.error`, with
+        ``clean_close`` false. ``timeout_s`` bounds the wait for the writer thread, s.
+        """
+        with self._close_lock:
+            if self._closed or self._closing:
+                return self.stats()
+            self._closing = True
+            self._limit = 0  # frames published from now on are counted as dropped
+            try:
+                t = self._thread
+                if t is threading.current_thread():
+                    # Called from on_event on the writer itself: it finishes after
+                    # the current pass; joining here would deadlock.
+                    self._stop.set()
+                elif t is not None:
+                    self._stop.set()
+                    self._join(t, timeout_s)
+                    if t.is_alive():
+                        self._error = TimeoutError(
+                            f"recorder writer did not finish within {timeout_s} s")
+                        log.error("recorder: %s; %s may lack its end-of-stream marker",
+                                  self._error, self.path)
+                elif self._error is None and not self._clean_close:
+                    self._finish()
+            except BaseException as exc:
+                self._fail(exc)
+            finally:
+                self._closed = True
+                atexit.unregister(self.close)
+            return self.stats()
+
+    def _join(self, t: threading.Thread, timeout_s: float) -> None:
+        # A second Ctrl-C while the writer drains must not abandon the file without
+        # its end-of-stream marker: keep waiting (bounded by timeout_s), then go on.
+        deadline = time.monotonic() + timeout_s
+        while t.is_alive():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            try:
+                t.join(min(left, 0.1))
+            except KeyboardInterrupt:
+                log.warning("recorder: interrupt while closing; finishing %s first",
+                            self.path)
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc_info: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        s = self.stats()
+        return (f"Recorder({str(self.path)!r}, written={s.frames_written}, "
+                f"batches={s.batches}, dropped={s.dropped}, pending={s.pending})")

@@ -1,0 +1,99 @@
+"""Run statistics computed from the frame stream, batch by batch (off the loop thread).
+
+The summary of a run (``summary.json``, ``rigctl runs``, the end of ``rigctl run``):
+gap mean and RMS error, peak-to-peak oscillation, mean friction power loss sampled at
+100 Hz (as the paper does), late ticks and lateness percentiles. Oscillation and
+power figures skip the first ``settle_s`` seconds, where the loop is still pulling the
+gap from its initial equilibrium to the set point.
+"""
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import numpy as np
+
+
+class RunStats:
+    """Accumulates the summary figures of a run from batches of frames.
+
+    Args:
+        rate_hz: loop rate, Hz (for the 100 Hz power sampling).
+        settle_s: time skipped before the steady-state figures, s.
+        power_sample_hz: sampling rate of the friction power loss, Hz.
+        late_threshold_s: lateness above which a tick counts as late, s (default a
+            tenth of the period).
+    """
+
+    def __init__(self, rate_hz: float, settle_s: float = 0.5, power_sample_hz: float = 100.0,
+                 late_threshold_s: float | None = None) -> None:
+        self.settle_s = float(settle_s)
+        self.late_threshold_s = 0.1 / rate_hz if late_threshold_s is None else float(late_threshold_s)
+        self.decimation = max(1, int(round(rate_hz / power_sample_hz)))
+        self._lock = threading.Lock()
+        self.frames = 0
+        self.steady = 0
+        self._sum_gap = 0.0
+        self._sum_err2 = 0.0
+        self._gap_min = math.inf
+        self._gap_max = -math.inf
+        self._true_min = math.inf
+        self._true_max = -math.inf
+        self._power_sum = 0.0
+        self._power_n = 0
+        self._lateness: list[np.ndarray] = []
+        self._compute: list[np.ndarray] = []
+        self.missed_ticks = 0
+        self.t_last_s = math.nan
+
+    def add(self, cols: np.ndarray) -> None:
+        """Consume one batch (structured array of :data:`rigctl.control.frame.DTYPE`)."""
+        with self._lock:
+            self.frames += len(cols)
+            self._lateness.append(cols["lateness_s"].astype(np.float32))
+            self._compute.append(cols["compute_s"].astype(np.float32))
+            self.missed_ticks = int(cols["missed_ticks"][-1])
+            self.t_last_s = float(cols["t_s"][-1])
+            s = cols[cols["t_s"] >= self.settle_s]
+            if len(s) == 0:
+                return
+            self.steady += len(s)
+            gap = s["gap_m"]
+            self._sum_gap += float(gap.sum())
+            self._sum_err2 += float(np.square(s["error_m"]).sum())
+            self._gap_min = min(self._gap_min, float(gap.min()))
+            self._gap_max = max(self._gap_max, float(gap.max()))
+            tg = s["true_gap_m"]
+            if np.isfinite(tg).any():
+                self._true_min = min(self._true_min, float(np.nanmin(tg)))
+                self._true_max = max(self._true_max, float(np.nanmax(tg)))
+            sample = s[s["tick"] % self.decimation == 0]["power_loss_W"]
+            sample = sample[np.isfinite(sample)]
+            self._power_sum += float(sample.sum())
+            self._power_n += len(sample)
+
+    def result(self) -> dict[str, Any]:
+        """The summary figures (SI; NaN where there is nothing to say)."""
+        with self._lock:
+            late = np.concatenate(self._lateness) if self._lateness else np.zeros(0, np.float32)
+            comp = np.concatenate(self._compute) if self._compute else np.zeros(0, np.float32)
+            n = self.steady
+            nan = math.nan
+            out: dict[str, Any] = {
+                "frames_seen": self.frames,
+                "settle_s": self.settle_s,
+                "gap_mean_m": self._sum_gap / n if n else nan,
+                "gap_rms_error_m": math.sqrt(self._sum_err2 / n) if n else nan,
+                "gap_peak_to_peak_m": self._gap_max - self._gap_min if n else nan,
+                "true_gap_peak_to_peak_m": (self._true_max - self._true_min) if math.isfinite(self._true_min) else nan,
+                "power_loss_mean_W": self._power_sum / self._power_n if self._power_n else nan,
+                "missed_ticks": self.missed_ticks,
+                "late_ticks": int(np.count_nonzero(late > self.late_threshold_s)) if late.size else 0,
+                "late_threshold_s": self.late_threshold_s,
+            }
+            for q, name in ((50, "p50"), (99, "p99"), (99.9, "p99_9")):
+                out[f"lateness_{name}_s"] = float(np.percentile(late, q)) if late.size else nan
+            out["lateness_max_s"] = float(late.max()) if late.size else nan
+            out["compute_p99_s"] = float(np.percentile(comp, 99)) if comp.size else nan
+            return out

@@ -1,0 +1,211 @@
+"""Clocks: the virtual one exactly, the real one's deadline logic on a fake time source."""
+from __future__ import annotations
+
+import pytest
+
+from rigctl.control.clock import RealClock, RealTimeError, VirtualClock, configure_realtime
+
+
+def test_virtual_clock_exact():
+    c = VirtualClock(5e-4)
+    c.start()
+    out = [c.wait_next() for _ in range(100_001)]
+    for k in (0, 1, 2, 1000, 100_000):
+        t, d, m = out[k]
+        assert t == d == k * 5e-4  # multiplication, not accumulation: no drift
+        assert m == 0
+    assert c.now() == 100_000 * 5e-4
+    assert c.missed_total == 0 and c.ticks == 100_001
+    c.start()
+    assert c.wait_next() == (0.0, 0.0, 0)
+
+
+class FakeTime:
+    """Monotonic ns time that only moves when told to, or when slept/spun on."""
+
+    def __init__(self, t0_ns: int = 1_000_000_000, spin_step_ns: int = 1000, wake_late_ns: int = 0):
+        self.t = t0_ns
+        self.spin_step_ns = spin_step_ns
+        self.wake_late_ns = wake_late_ns
+        self.sleeps: list[float] = []
+        self.reads = 0
+
+    def time_ns(self) -> int:
+        self.reads += 1
+        now = self.t
+        self.t += self.spin_step_ns  # each read costs a little time (spinning advances)
+        return now
+
+    def sleep(self, s: float) -> None:
+        self.sleeps.append(s)
+        self.t += round(s * 1e9) + self.wake_late_ns
+
+    def work(self, s: float) -> None:
+        self.t += round(s * 1e9)
+
+
+def make(period_s=1e-3, wait="hybrid", **kw):
+    ft = FakeTime(spin_step_ns=kw.pop("spin_step_ns", 1000), wake_late_ns=kw.pop("wake_late_ns", 0))
+    c = RealClock(period_s, wait=wait, time_ns=ft.time_ns, sleep=ft.sleep, **kw)
+    c.start()
+    return c, ft
+
+
+def test_real_clock_on_time_ticks_hit_their_deadlines():
+    c, ft = make(1e-3, "hybrid", spin_s=2e-4)
+    for k in range(10):
+        t, d, m = c.wait_next()
+        assert d == pytest.approx(k * 1e-3, abs=1e-12)
+        assert 0.0 <= t - d < 2e-6  # spun up to the deadline (fake spin step 1 us)
+        assert m == 0
+        ft.work(3e-4)  # the tick's work
+    assert c.missed_total == 0
+    # Hybrid: slept until spin_s before the deadline (0.7 ms work-free remainder - 0.2 ms).
+    assert ft.sleeps[-1] == pytest.approx(1e-3 - 3e-4 - 2e-4 - 2e-6, abs=3e-6)
+
+
+def test_sleep_mode_never_spins_and_reports_wake_up_lateness():
+    c, ft = make(1e-3, "sleep", wake_late_ns=50_000)
+    c.wait_next()
+    reads_before = ft.reads
+    t, d, m = c.wait_next()
+    assert ft.reads - reads_before == 2  # one read before sleeping, one after: no spinning
+    assert t - d == pytest.approx(50e-6, abs=2e-6)
+    assert m == 0
+
+
+def test_spin_mode_never_sleeps():
+    c, ft = make(1e-3, "spin", spin_step_ns=10_000)
+    for _ in range(5):
+        t, d, m = c.wait_next()
+        assert 0 <= t - d <= 10e-6 + 1e-12  # one fake spin step at most
+    assert ft.sleeps == []
+
+
+def test_late_within_period_runs_immediately_as_late_tick():
+    c, ft = make(1e-3, "hybrid")
+    c.wait_next()  # tick 0 at 0
+    ft.work(1.3e-3)  # overran by 0.3 ms
+    t, d, m = c.wait_next()
+    assert d == pytest.approx(1e-3)
+    assert t - d == pytest.approx(0.3e-3, abs=2e-6)
+    assert m == 0 and c.missed_total == 0
+    # The grid is kept: the next tick is at 2 ms, not 1.3 + 1 ms.
+    t, d, m = c.wait_next()
+    assert d == pytest.approx(2e-3)
+    assert t == pytest.approx(2e-3, abs=2e-6)
+
+
+def test_overrun_skips_forward_no_catch_up_burst():
+    c, ft = make(1e-3, "hybrid")
+    c.wait_next()  # tick 0
+    ft.work(3.4e-3)  # a 3.4 ms stall: deadlines 1, 2 ms are gone; 3 ms is 0.4 ms ago
+    t, d, m = c.wait_next()
+    assert m == 2 and c.missed_total == 2
+    assert d == pytest.approx(3e-3)
+    assert t - d == pytest.approx(0.4e-3, abs=2e-6)
+    # Then one tick per slot again.
+    starts = []
+    for _ in range(3):
+        t, d, m = c.wait_next()
+        starts.append(t)
+        assert m == 0
+    assert starts == pytest.approx([4e-3, 5e-3, 6e-3], abs=2e-6)
+    assert c.ticks == 7
+
+
+def test_strict_skip_waits_for_next_future_deadline():
+    c, ft = make(1e-3, "hybrid", max_lateness_s=0.0)
+    c.wait_next()
+    ft.work(1.2e-3)
+    t, d, m = c.wait_next()
+    assert m == 1
+    assert d == pytest.approx(2e-3)
+    assert t >= d and t - d < 2e-6
+    ft.work(3.5e-3)  # now 5.5 ms: 3, 4, 5 ms are past -> wait for 6 ms
+    t, d, m = c.wait_next()
+    assert m == 3 and c.missed_total == 4
+    assert d == pytest.approx(6e-3)
+
+
+def test_max_lateness_between():
+    c, ft = make(1e-3, "hybrid", max_lateness_s=0.25e-3)
+    c.wait_next()
+    ft.work(1.2e-3)  # 0.2 ms late: within 0.25 ms -> late tick
+    assert c.wait_next()[2] == 0
+    ft.work(1.3e-3)  # at 2.3 ms: deadline 2 ms is 0.3 ms ago -> missed, wait for 3 ms
+    t, d, m = c.wait_next()
+    assert m == 1 and d == pytest.approx(3e-3)
+
+
+def test_now_is_time_since_start():
+    c, ft = make(1e-3)
+    ft.work(0.5)
+    assert c.now() == pytest.approx(0.5, abs=1e-5)
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    ({"period_s": 0}, "period_s"),
+    ({"period_s": 1e-3, "wait": "busy"}, "wait"),
+    ({"period_s": 1e-3, "spin_s": -1}, "spin_s"),
+    ({"period_s": 1e-3, "max_lateness_s": 2e-3}, "max_lateness_s"),
+])
+def test_bad_parameters(kwargs, word):
+    with pytest.raises(ValueError, match=word):
+        RealClock(**kwargs)
+
+
+def test_bad_virtual_period():
+    with pytest.raises(ValueError, match="period_s"):
+        VirtualClock(-1.0)
+
+
+def test_realtime_knob_values_checked():
+    with pytest.raises(ValueError, match="rt_priority"):
+        configure_realtime(priority=0)
+    with pytest.raises(ValueError, match="timer_slack_ns"):
+        configure_realtime(timer_slack_ns=0)
+
+
+def test_realtime_knobs_report_instead_of_crashing():
+    # Timer slack on the calling thread is harmless and allowed to anyone.
+    msgs = configure_realtime(timer_slack_ns=50_000)
+    assert len(msgs) == 1 and msgs[0].startswith(("ok:", "failed:"))
+
+
+def test_sched_fifo_refusal_is_a_message(monkeypatch):
+    # Never really switch the test process to SCHED_FIFO: simulate the refusal.
+    import os
+
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
+    msgs = configure_realtime(priority=10)
+    assert msgs == [msgs[0]] and msgs[0].startswith("failed: SCHED_FIFO priority 10")
+    assert "CAP_SYS_NICE" in msgs[0]
+
+
+def test_affinity_refusal_is_a_message(monkeypatch):
+    import os
+
+    def refuse(*a):
+        raise OSError(22, "Invalid argument")
+
+    monkeypatch.setattr(os, "sched_setaffinity", refuse, raising=False)
+    msgs = configure_realtime(cpus=[999])
+    assert msgs[0].startswith("failed: CPU affinity [999]")
+
+
+def test_strict_realtime_raises_clear_error(monkeypatch):
+    import rigctl.control.clock as clock_mod
+
+    monkeypatch.setattr(clock_mod, "configure_realtime",
+                        lambda *a: ["failed: SCHED_FIFO priority 50: permission denied (needs root)"])
+    c = RealClock(1e-3, rt_priority=50, rt_strict=True)
+    with pytest.raises(RealTimeError, match="needs root"):
+        c.start()
+    c = RealClock(1e-3, rt_priority=50)
+    with pytest.warns(clock_mod.RealTimeWarning, match="permission denied"):
+        c.start()
+    assert c.rt_messages[0].startswith("failed")

@@ -1,0 +1,125 @@
+"""A real SIGKILL of a real recording process, and its clean-close paths.
+
+The producer (``recorder_producer.py``) publishes frames at RATE_HZ into a run. The
+documented SIGKILL bound (see ``rigctl.data.recorder``) is::
+
+    lost <= RATE_HZ * (batch_interval_s + w)
+
+with ``w`` the writer's conversion + write time and wake-up latency. The test allows
+``w`` = WRITER_SLACK_S (generous: this machine is shared) and accounts for the side
+file being written only every EVERY_N frames.
+"""
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigctl.data.recorder import RECORDING_NAME
+from rigctl.data.runs import _EOS, _read_stream, open_run
+
+HERE = Path(__file__).parent
+PRODUCER = HERE / "recorder_producer.py"
+RATE_HZ = 2000.0
+EVERY_N = 10
+BATCH_INTERVAL_S = 0.05          # the Recorder default the producer uses
+WRITER_SLACK_S = 0.1
+
+
+def _start(tmp_path: Path, end: str, end_after: int = -1) -> tuple[subprocess.Popen, Path, Path]:
+    count_file = tmp_path / "published.txt"
+    args = [sys.executable, str(PRODUCER), str(tmp_path / "runs"), str(RATE_HZ),
+            str(count_file), str(EVERY_N), end, str(end_after)]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stdout.readline().strip()
+    if not line:
+        proc.kill()
+        raise AssertionError(f"producer printed no run folder: {proc.stderr.read()}")
+    return proc, Path(line), count_file
+
+
+def _wait_for_batches(run_dir: Path, n: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if (run_dir / RECORDING_NAME).stat().st_size > 0 and \
+                _read_stream(run_dir / RECORDING_NAME).batches >= n:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"{run_dir}: fewer than {n} batches after {timeout_s} s")
+
+
+@pytest.mark.parametrize("min_batches", [5, 12])
+def test_sigkill_loses_at_most_one_batch_interval(tmp_path: Path, min_batches: int) -> None:
+    proc, run_dir, count_file = _start(tmp_path, "forever")
+    try:
+        _wait_for_batches(run_dir, min_batches)
+        # Land the kill at an arbitrary phase of the batch cycle.
+        time.sleep(float(np.random.default_rng(min_batches).uniform(0, BATCH_INTERVAL_S)))
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+
+    published_at_least = int(count_file.read_text())
+    published_at_most = published_at_least + EVERY_N   # since the last side-file write
+    run = open_run(run_dir)
+    table = run.table                                  # must read without error
+    n = table.num_rows
+    assert n > 0
+    assert run.summary is None                         # killed: never closed
+    assert not run.complete                            # no end-of-stream marker
+    ticks = table.column("tick").to_numpy()
+    np.testing.assert_array_equal(ticks, np.arange(n))  # contiguous, no gap, no duplicate
+    assert n <= published_at_most
+    lost_at_most = published_at_most - n
+    bound = RATE_HZ * (BATCH_INTERVAL_S + WRITER_SLACK_S)
+    assert lost_at_most <= bound + EVERY_N, (
+        f"lost up to {lost_at_most} frames of {published_at_most}: above the bound "
+        f"{bound:.0f} (+{EVERY_N} side-file granularity)")
+    # Every column came through intact (values derived from the tick).
+    np.testing.assert_allclose(table.column("t_s").to_numpy(), ticks / RATE_HZ)
+    np.testing.assert_allclose(table.column("gap_m").to_numpy(), ticks * 1e-6)
+
+
+@pytest.mark.parametrize("end, exit_prefix", [("interrupt", "interrupted"),
+                                              ("error", "error: RuntimeError")])
+def test_producer_exception_closes_cleanly(tmp_path: Path, end: str, exit_prefix: str) -> None:
+    frames = 300
+    proc, run_dir, _ = _start(tmp_path, end, end_after=frames)
+    _, err = proc.communicate(timeout=20)
+    assert proc.returncode != 0                 # the exception propagated
+    run = open_run(run_dir)
+    assert run.summary is not None, err
+    assert run.summary["clean_close"] is True
+    assert run.summary["exit"].startswith(exit_prefix)
+    assert run.summary["frames"] == frames
+    assert run.summary["dropped_frames"] == 0
+    assert run.complete
+    assert (run_dir / RECORDING_NAME).read_bytes().endswith(_EOS)
+    np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(frames))
+    kinds = [e["kind"] for e in run.events]
+    assert kinds[0] == "start" and kinds[-1] == "stop"
+    if end == "error":
+        assert "fault" in kinds
+
+
+def test_sigint_closes_cleanly(tmp_path: Path) -> None:
+    """A real Ctrl-C (SIGINT) to a running producer: the run closes cleanly."""
+    proc, run_dir, count_file = _start(tmp_path, "forever")
+    _wait_for_batches(run_dir, 3)
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=20)
+    run = open_run(run_dir)
+    assert run.summary is not None and run.summary["clean_close"] is True
+    assert run.summary["exit"] == "interrupted"
+    assert run.complete
+    n = run.table.num_rows
+    assert n == run.summary["frames"] >= int(count_file.read_text())
+    np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(n))
