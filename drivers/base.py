@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol, TypeVar
 
 import numpy as np
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, Field
 
 _C = TypeVar("_C", bound=BaseModel)
 
@@ -94,6 +94,30 @@ class Truth:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+#: The safe state of a rig that does not configure its own: valve at 0 V, pump off.
+DEFAULT_SAFE_COMMAND = Command(0.0, False)
+
+
+class SafeStateConfig(BaseModel):
+    """The safe-state keys of a backend's configuration (one definition for every backend).
+
+    Keys: ``safe_valve_voltage_V`` (valve voltage of the safe state, V) and
+    ``safe_pump_on`` (pump output in the safe state). Each backend checks the voltage
+    against its own valve range.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    safe_valve_voltage_V: float = Field(DEFAULT_SAFE_COMMAND.valve_voltage_V,
+                                        description="valve voltage of the safe state, V")
+    safe_pump_on: bool = Field(DEFAULT_SAFE_COMMAND.pump_on, description="pump in the safe state")
+
+    @property
+    def safe_command(self) -> Command:
+        """What the rig's safe state drives."""
+        return Command(self.safe_valve_voltage_V, self.safe_pump_on)
+
+
 class Rig(ABC):
     """A test rig, real or simulated.
 
@@ -124,6 +148,15 @@ class Rig(ABC):
     @abstractmethod
     def close(self) -> None:
         """Release the hardware (after going to the safe state)."""
+
+    @property
+    def safe_command(self) -> Command:
+        """What :meth:`safe_state` drives (the loop records it while tripped).
+
+        Backends whose configuration has the :class:`SafeStateConfig` keys return
+        theirs; the default is :data:`DEFAULT_SAFE_COMMAND`.
+        """
+        return DEFAULT_SAFE_COMMAND
 
     def truth(self) -> Truth | None:
         """Ground truth of a simulated rig; ``None`` on hardware."""

@@ -31,7 +31,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from drivers.base import INPUT_CHANNELS, as_config
+from drivers.base import INPUT_CHANNELS, SafeStateConfig, as_config
 from drivers.errors import CalibrationError
 
 #: SI unit of every channel (inputs in :data:`INPUT_CHANNELS` order, then the valve).
@@ -339,19 +339,17 @@ def _invert_poly(
     return v
 
 
-class OutputSafetyConfig(BaseModel):
+class OutputSafetyConfig(SafeStateConfig):
     """Output limits and safe state shared by the hardware backends' configurations.
 
-    Keys: ``safe_valve_voltage_V`` (valve voltage of the safe state, V),
-    ``safe_pump_on`` (pump output in the safe state), ``valve_min_V`` /
+    Keys: the :class:`~drivers.base.SafeStateConfig` keys ``safe_valve_voltage_V``
+    (valve voltage of the safe state, V) and ``safe_pump_on``; ``valve_min_V`` /
     ``valve_max_V`` (the backend never drives the valve outside this range, V;
     the application's limiter clamps first, this is the last line of defence).
     """
 
     model_config = ConfigDict(extra="forbid")
 
-    safe_valve_voltage_V: float = 0.0
-    safe_pump_on: bool = False
     valve_min_V: float = -10.0
     valve_max_V: float = 10.0
 

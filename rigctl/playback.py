@@ -40,7 +40,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from rigctl.control.frame import FIELD_NAMES, INDEX
+from rigctl.control.frame import FIELD_NAMES, INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
 from rigctl.view.liveview import (
     default_blueprint,
     open_stream,
@@ -53,8 +53,6 @@ from rigctl.view.liveview import (
 from rigctl.data.runs import Run, open_run
 
 COMPARE_NAME = "compare.arrow"
-#: Event kinds that are operator commands (re-applied by the controller replay).
-OPERATOR_KINDS = ("set_point", "mode", "manual_voltage", "gains", "pump", "reset", "trip", "mark")
 
 
 class ReplayError(ValueError):
@@ -216,38 +214,39 @@ def _film_images(rec: Any, model_dict: dict, cols: list, t: np.ndarray, hz: floa
 
 
 # ====================================================================== through the controller
-def _operator_events(run: Run, rate_hz: float) -> list[tuple[int, str, dict]]:
+def _operator_events(run: Run, rate_hz: float) -> list[tuple[int, EventKind, dict]]:
     out = []
+    operator = {k.label: k for k in OPERATOR_EVENTS}
     for e in run.events:
-        kind = e.get("kind")
-        if kind in OPERATOR_KINDS:
+        kind = operator.get(e.get("kind"))
+        if kind is not None:
             out.append((int(round(float(e["t_s"]) * rate_hz)), kind, e.get("detail") or {}))
     out.sort(key=lambda x: x[0])
     return out
 
 
-def _apply(loop: Any, kind: str, d: dict, applied_V: float | None = None) -> None:
-    if kind == "set_point":
+def _apply(loop: Any, kind: EventKind, d: dict, applied_V: float | None = None) -> None:
+    if kind == EventKind.SET_POINT:
         loop.set_set_point(d["set_point_m"], d.get("ramp_rate_m_s", "keep"))
-    elif kind == "mode":
+    elif kind == EventKind.MODE:
         # The mode event carries the requested manual voltage (None: hold the applied
         # one, as set_mode does). A recording without the key falls back to the voltage
         # applied on that tick (``applied_V``), exact without a slew limit.
         v = d.get("manual_valve_voltage_V")
-        if v is None and d["to"] == "manual":
+        if v is None and d["to"] == Mode.MANUAL.label:
             v = applied_V
         loop.set_mode(d["to"], v)
-    elif kind == "manual_voltage":
+    elif kind == EventKind.MANUAL_VOLTAGE:
         loop.set_manual_voltage(d["valve_voltage_V"])
-    elif kind == "gains":
+    elif kind == EventKind.GAINS:
         loop.set_gains(d.get("kp"), d.get("ki"), d.get("kd"))
-    elif kind == "pump":
+    elif kind == EventKind.PUMP:
         loop.set_pump(d["pump_on"])
-    elif kind == "reset":
+    elif kind == EventKind.RESET:
         loop.reset_safety()
-    elif kind == "trip":
+    elif kind == EventKind.TRIP:
         loop.trip(d.get("reason", "operator trip"))
-    elif kind == "mark":
+    elif kind == EventKind.MARK:
         loop.mark(d.get("text", ""))
 
 
@@ -257,12 +256,18 @@ def replay_config(run: Run, overrides: Sequence[str] = (), out_root: str | os.Pa
     with ``overrides``, then the replay backend on the run, a virtual clock, and the
     output root. Returns ``(RigConfig, plain dict)``."""
     from rigctl.config import apply_overrides, validate
-    from rigctl.rig_config import SECTIONS, RigConfig
+    from rigctl.rig_config import SAFE_STATE_KEYS, SECTIONS, RigConfig
 
     data = copy.deepcopy(dict(run.config))
+    # What the recorded rig's safe state drove: runs recorded before the safe state moved
+    # into the backend's section have it in [control] (and their frames record that).
+    legacy = {k: data.get("control", {}).pop(k) for k in SAFE_STATE_KEYS if k in data.get("control", {})}
     data = apply_overrides(data, overrides, SECTIONS)
-    data.setdefault("rig", {})["backend"] = "replay"
-    data["replay"] = {"path": str(run.path)}
+    backend = data.setdefault("rig", {}).get("backend", "sim")
+    section = data.get(backend) if isinstance(data.get(backend), dict) else {}
+    safe = {**{k: section[k] for k in SAFE_STATE_KEYS if k in section}, **legacy}
+    data["rig"]["backend"] = "replay"
+    data["replay"] = {"path": str(run.path), **safe}
     data.setdefault("loop", {})["clock"] = "virtual"
     rec = data.setdefault("recording", {})
     rec["root"] = str(out_root if out_root is not None else run.path.parent)
@@ -302,7 +307,7 @@ def replay_through_controller(run_path: str | os.PathLike, overrides: Sequence[s
 
     def applied(k: int) -> float | None:
         # The recorded voltage of tick k, when it can be a manual voltage (see _apply).
-        if cfg.control.slew_V_per_s is not None or not 0 <= k < n or rec_safety[k] == 2:
+        if cfg.control.slew_V_per_s is not None or not 0 <= k < n or rec_safety[k] == SafetyState.TRIPPED:
             return None
         v = float(rec_valve[k])
         return v if lo <= v <= hi else None

@@ -12,12 +12,16 @@ from typing import Any, Iterable, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.config import CONFIG_DIR, apply_overrides, read_toml, validate
-from rigctl.control.loop import DEFAULT_RATE_HZ
+from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
+from rigctl.control.safety import DEFAULTS as SAFETY
 
 BACKEND_SECTIONS = ("sim", "nidaqmx", "serial", "can", "replay")
+#: The safe state's keys: in the backend's section, since the rig drives it.
+SAFE_STATE_KEYS = tuple(SafeStateConfig.model_fields)
 
 
 class _Section(BaseModel):
@@ -38,7 +42,7 @@ class ControlSection(_Section):
     """
 
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
-    set_point_m: float = Field(99e-6, gt=0, le=5e-3, description="gap set point, m")
+    set_point_m: float = Field(99e-6, gt=0, le=SET_POINT_MAX_M, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
     kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")
     ki_V_per_mm_s: float = Field(15.0, ge=0, description="integral gain, V per (mm s)")
@@ -53,15 +57,23 @@ class ControlSection(_Section):
     valve_max_V: float = Field(10.0, description="highest valve command, V")
     slew_V_per_s: float | None = Field(None, gt=0, description="valve command slew limit, V/s")
     pump_on: bool = True
-    safe_valve_voltage_V: float = Field(0.0, description="valve voltage of the safe state, V")
-    safe_pump_on: bool = False
+
+    @model_validator(mode="before")
+    @classmethod
+    def _safe_state_moved(cls, data: Any) -> Any:
+        # The rig drives its safe state, so its backend's section holds it (e.g. sim.safe_valve_voltage_V).
+        for key in SAFE_STATE_KEYS:
+            if isinstance(data, dict) and key in data:
+                raise ValueError(f"control.{key} = {data[key]!r}: the safe state is the rig's; set it in the "
+                                 f"backend's section instead (e.g. sim.{key})")
+        return data
 
     @model_validator(mode="after")
     def _limits(self) -> "ControlSection":
         lo, hi = self.valve_min_V, self.valve_max_V
         if not lo < hi:
             raise ValueError(f"control.valve_min_V = {lo} must be below control.valve_max_V = {hi}")
-        for key in ("passive_valve_voltage_V", "safe_valve_voltage_V", "manual_valve_voltage_V"):
+        for key in ("passive_valve_voltage_V", "manual_valve_voltage_V"):
             v = getattr(self, key)
             if v is not None and not lo <= v <= hi:
                 raise ValueError(f"control.{key} = {v}: must be within control.valve_min_V..valve_max_V = {lo}..{hi} V")
@@ -78,12 +90,17 @@ class EstimatorSection(_Section):
 
 
 class SafetySection(_Section):
-    min_gap_m: float = Field(5e-6, ge=0, description="trip below this gap, m")
-    max_gap_m: float = Field(400e-6, gt=0, description="trip above this gap, m")
-    max_supply_pressure_Pa: float = Field(200e3, gt=0, description="trip above this supply pressure, Pa")
-    min_healthy_sensors: int = Field(2, ge=1, le=4)
-    max_consecutive_late: int = Field(50, ge=1, description="late ticks in a row that trip the watchdog")
-    limit_ticks: int = Field(3, ge=1, description="ticks a limit must be exceeded before it trips (debounce)")
+    """The safety monitor's limits (defaults: :data:`rigctl.control.safety.DEFAULTS`)."""
+
+    min_gap_m: float = Field(SAFETY.min_gap_m, ge=0, description="trip below this gap, m")
+    max_gap_m: float = Field(SAFETY.max_gap_m, gt=0, description="trip above this gap, m")
+    max_supply_pressure_Pa: float = Field(SAFETY.max_supply_pressure_Pa, gt=0,
+                                          description="trip above this supply pressure, Pa")
+    min_healthy_sensors: int = Field(SAFETY.min_healthy_sensors, ge=1, le=4)
+    max_consecutive_late: int = Field(SAFETY.max_consecutive_late, ge=1,
+                                      description="late ticks in a row that trip the watchdog")
+    limit_ticks: int = Field(SAFETY.limit_ticks, ge=1,
+                             description="ticks a limit must be exceeded before it trips (debounce)")
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySection":

@@ -92,8 +92,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, mode=c.mode, passive_valve_voltage_V=c.passive_valve_voltage_V,
         manual_valve_voltage_V=c.manual_valve_voltage_V, valve_limits_V=(c.valve_min_V, c.valve_max_V),
-        slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on,
-        safe_valve_voltage_V=c.safe_valve_voltage_V, safe_pump_on=c.safe_pump_on, on_event=on_event,
+        slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
     )
 
 

@@ -205,6 +205,11 @@ class CanRig(Rig):
         v = self.config.clip_valve(float(command.valve_voltage_V))
         self._send(self.config.command_id, self._cmd_payload(v, bool(command.pump_on), 0), "CMD")
 
+    @property
+    def safe_command(self) -> Command:
+        """``safe_valve_voltage_V`` and ``safe_pump_on`` of the configuration."""
+        return self.config.safe_command
+
     def safe_state(self) -> None:
         """Command frame with the safe outputs and the safe flag; retries once.
 

@@ -214,6 +214,11 @@ class NidaqmxRig(Rig):
         assert self._valve_writer is not None, "open() the rig first"
         self._write(self.config.clip_valve(float(command.valve_voltage_V)), bool(command.pump_on), False)
 
+    @property
+    def safe_command(self) -> Command:
+        """``safe_valve_voltage_V`` and ``safe_pump_on`` of the configuration."""
+        return self.config.safe_command
+
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``; retries once.
 

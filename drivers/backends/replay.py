@@ -40,9 +40,9 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import ConfigDict, Field
 
-from drivers.base import INPUT_CHANNELS, Clock, Command, RawSample, Rig, Truth
+from drivers.base import INPUT_CHANNELS, Clock, Command, RawSample, Rig, SafeStateConfig, Truth
 from drivers.errors import DriverError
 
 #: File name of the recording inside a run folder (as written by the recorder).
@@ -56,12 +56,14 @@ class ReplayEnded(DriverError, EOFError):
     """The recording has no more rows (and ``loop`` is off)."""
 
 
-class ReplayConfig(BaseModel):
+class ReplayConfig(SafeStateConfig):
     """Configuration of the replay backend (the ``[replay]`` section).
 
     Keys: ``path`` (a run folder or its ``recording.arrow``), ``loop`` (restart at the
     end instead of raising :class:`ReplayEnded`), ``speed`` (play by recorded time at
-    this multiple of the loop clock; unset = tick order, row k at tick k).
+    this multiple of the loop clock; unset = tick order, row k at tick k), and the
+    safe-state keys: what the recorded rig's safe state drove (nothing is driven here;
+    the loop records it while tripped).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -227,6 +229,11 @@ class ReplayRig(Rig):
     def write(self, command: Command) -> None:
         """Keep the command (nothing to drive)."""
         self.commands.append(command)
+
+    @property
+    def safe_command(self) -> Command:
+        """``safe_valve_voltage_V`` and ``safe_pump_on`` of the configuration."""
+        return self.config.safe_command
 
     def safe_state(self) -> None:
         """Nothing to drive; counted."""

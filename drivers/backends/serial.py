@@ -153,6 +153,11 @@ class SerialRig(Rig):
         v = self.config.clip_valve(float(command.valve_voltage_V))
         self._expect_ok(f"OUT {v:.6f} {int(bool(command.pump_on))}")
 
+    @property
+    def safe_command(self) -> Command:
+        """``safe_valve_voltage_V`` and ``safe_pump_on`` of the configuration."""
+        return self.config.safe_command
+
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``.
 

@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from drivers.base import Clock, Command, RawSample, Rig, Truth, as_config
+from drivers.base import Clock, Command, RawSample, Rig, SafeStateConfig, Truth, as_config
 from drivers.channels import ChannelMap
 from drivers.errors import DriverError
 from drivers.film_cache import load_or_build
@@ -59,7 +59,7 @@ _MIN_STEP_S = 1e-8
 _NOISE_BLOCK = 1024
 
 
-class SimConfig(BaseModel):
+class SimConfig(SafeStateConfig):
     """Configuration of the simulated rig (section ``[sim]``; keys carry their unit)."""
 
     model_config = ConfigDict(extra="forbid", protected_namespaces=())
@@ -74,8 +74,6 @@ class SimConfig(BaseModel):
     valve_max_V: float = Field(10.0, ge=-100, le=100, description="highest valve input voltage, V")
     initial_valve_voltage_V: float = Field(0.3, description="valve voltage before the first write, V (0.3 V = 3 kPa: the 5.5 kg rotor floats at 99 um)")
     initial_pump_on: bool = Field(True, description="pump running before the first write")
-    safe_valve_voltage_V: float = Field(0.0, description="valve voltage of the safe state, V")
-    safe_pump_on: bool = Field(False, description="pump in the safe state")
     integration_step_s: float = Field(
         50e-6, gt=0, le=1e-3, description="largest RK4 substep, s (refined automatically when stiff)"
     )
@@ -373,6 +371,11 @@ class SimRig(Rig):
             u = c.safe_valve_voltage_V
         self._valve_V = min(max(u, c.valve_min_V), c.valve_max_V)
         self._pump_on = bool(command.pump_on)
+
+    @property
+    def safe_command(self) -> Command:
+        """``safe_valve_voltage_V`` and ``safe_pump_on`` of the configuration."""
+        return self.config.safe_command
 
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``."""

@@ -6,6 +6,7 @@ Units are SI and are part of each field's name.
 """
 from __future__ import annotations
 
+from enum import IntEnum
 from typing import Sequence
 
 import numpy as np
@@ -52,9 +53,72 @@ FIELD_NAMES: tuple[str, ...] = tuple(f[0] for f in FIELDS)
 INDEX: dict[str, int] = {name: i for i, name in enumerate(FIELD_NAMES)}
 DTYPE = np.dtype([(name, dt) for name, dt, _ in FIELDS])
 
-MODE_PASSIVE, MODE_MANUAL, MODE_ACTIVE = 0, 1, 2
-MODE_NAMES = {MODE_PASSIVE: "passive", MODE_MANUAL: "manual", MODE_ACTIVE: "active"}
-SAFETY_OK, SAFETY_WARNING, SAFETY_TRIPPED = 0, 1, 2
+
+
+class _Named(IntEnum):
+    """An integer code with a lower-case name: the code in frames, the name in text."""
+
+    @property
+    def label(self) -> str:
+        """The name as configuration, events and the live view write it."""
+        return self.name.lower()
+
+    @classmethod
+    def parse(cls, value: "str | int | _Named") -> "_Named":
+        """The member named (or numbered) ``value``; ValueError listing the allowed names."""
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, str):
+            member = cls.__members__.get(value.upper())
+            if member is not None and member.label == value:
+                return member
+        elif isinstance(value, int) and not isinstance(value, bool):
+            try:
+                return cls(value)
+            except ValueError:
+                pass
+        raise ValueError(f"{cls.__name__.lower()} {value!r}; allowed: {', '.join(m.label for m in cls)}")
+
+
+class Mode(_Named):
+    """Control mode (frame field ``mode``)."""
+
+    PASSIVE = 0  # constant valve voltage: the THB at constant supply pressure
+    MANUAL = 1   # the operator's valve voltage
+    ACTIVE = 2   # PID on the gap: the ATHB
+
+
+class SafetyState(_Named):
+    """Safety monitor state (frame field ``safety``); a trip latches until reset."""
+
+    OK = 0
+    WARNING = 1
+    TRIPPED = 2
+
+
+class EventKind(_Named):
+    """What an event records; the event log on disk names it by :attr:`label`."""
+
+    START = 0
+    STOP = 1
+    ERROR = 2           # an exception ended the loop
+    FAULT = 3           # the recorder or the run folder failed
+    DROPPED = 4         # frames the recorder could not keep up with
+    MARK = 5
+    SET_POINT = 6
+    MODE = 7
+    MANUAL_VOLTAGE = 8
+    GAINS = 9
+    PUMP = 10
+    RESET = 11
+    TRIP = 12
+    SAFETY = 13         # a safety state transition
+    FALLBACK = 14       # the estimator fell back from its chosen sensor (or came back)
+
+
+#: Events that are operator commands (a controller replay applies them again).
+OPERATOR_EVENTS = frozenset({EventKind.SET_POINT, EventKind.MODE, EventKind.MANUAL_VOLTAGE, EventKind.GAINS,
+                             EventKind.PUMP, EventKind.RESET, EventKind.TRIP, EventKind.MARK})
 
 
 def to_columns(frames: Sequence[tuple]) -> np.ndarray:

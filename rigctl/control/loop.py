@@ -36,10 +36,11 @@ Operator commands (set point, mode, gains, manual voltage, pump, safety reset,
 trip, mark, stop) may be called from any thread: they are validated in the
 caller's thread, queued on a ``collections.deque`` (atomic append/popleft) and
 applied at the start of the next tick, each producing an event
-``on_event(t_s, kind, detail)`` on the loop thread (keep it quick).
+``on_event(t_s, kind, detail)`` on the loop thread (keep it quick); ``kind`` is the
+:class:`~rigctl.control.frame.EventKind` label the event log writes.
 
 Safe state: while the safety monitor is tripped the loop calls
-``rig.safe_state()`` instead of ``rig.write``; on any exception or
+``rig.safe_state()`` instead of ``rig.write`` (its frames record ``rig.safe_command``); on any exception or
 KeyboardInterrupt the loop calls ``rig.safe_state()`` then re-raises; ``run``
 always ends with the rig in its safe state.
 """
@@ -54,23 +55,23 @@ import numpy as np
 
 from drivers.base import INPUT_CHANNELS, Command, Rig
 from rigctl.control.estimate import GapEstimator
-from rigctl.control.frame import (
-    FIELD_NAMES,
-    MODE_ACTIVE,
-    MODE_MANUAL,
-    MODE_NAMES,
-    MODE_PASSIVE,
-    SAFETY_TRIPPED,
-)
-from rigctl.control.pid import PID
-from rigctl.control.safety import STATE_NAMES, SafetyMonitor
 from rigctl.control.checks import number
+from rigctl.control.frame import FIELD_NAMES, EventKind, Mode, SafetyState
+from rigctl.control.pid import PID
+from rigctl.control.safety import SafetyMonitor
 
 #: Default loop rate, Hz (see the module docstring).
 DEFAULT_RATE_HZ = 2000.0
 DEFAULT_PERIOD_S = 1.0 / DEFAULT_RATE_HZ
 
-MODES = {name: code for code, name in MODE_NAMES.items()}
+#: Largest gap set point, m (the rig configuration's ``control.set_point_m`` allows the same).
+SET_POINT_MAX_M = 5e-3
+
+MODES = {m.label: m for m in Mode}
+# Module-level names: the tick compares against them and a global lookup is the cheapest.
+MODE_PASSIVE, MODE_MANUAL, MODE_ACTIVE = Mode.PASSIVE, Mode.MANUAL, Mode.ACTIVE
+SAFETY_TRIPPED = SafetyState.TRIPPED
+_E = EventKind
 
 # The frame is built positionally for speed; fail at import if the schema moves.
 _EXPECTED_FIELDS = (
@@ -142,9 +143,8 @@ class ControlLoop:
         slew_V_per_s: maximum rate of the valve command, V/s (None = none).
         set_point_m: gap set point, m.
         pump_on: initial pump output.
-        safe_valve_voltage_V, safe_pump_on: what ``rig.safe_state()`` drives, for
-            the frame (the rig's own ``safe_command`` attribute wins if it has one).
-        on_event: ``on_event(t_s, kind, detail)`` callback, or None.
+        on_event: ``on_event(t_s, kind, detail)`` callback (``kind`` an
+            :class:`~rigctl.control.frame.EventKind` label), or None.
         open_rig: call ``rig.open(clock)`` on the first ``run``.
     """
 
@@ -164,8 +164,6 @@ class ControlLoop:
         slew_V_per_s: float | None = None,
         set_point_m: float = 50e-6,
         pump_on: bool = True,
-        safe_valve_voltage_V: float = 0.0,
-        safe_pump_on: bool = False,
         on_event: EventCallback | None = None,
         open_rig: bool = True,
     ) -> None:
@@ -196,11 +194,10 @@ class ControlLoop:
         self.slew_V_per_s = slew_V_per_s
         self.set_point_m = self._check_set_point(set_point_m)
         self._pump_on = bool(pump_on)
-        sc = getattr(rig, "safe_command", None)
-        if isinstance(sc, Command):
-            safe_valve_voltage_V, safe_pump_on = sc.valve_voltage_V, sc.pump_on
-        self.safe_valve_voltage_V = float(safe_valve_voltage_V)
-        self.safe_pump_on = bool(safe_pump_on)
+        # What rig.safe_state() drives, for the frames recorded while tripped.
+        safe = rig.safe_command
+        self.safe_valve_voltage_V = float(safe.valve_voltage_V)
+        self.safe_pump_on = bool(safe.pump_on)
         self.open_rig = open_rig
         self._opened = False
         self._cmds: deque = deque()
@@ -215,7 +212,7 @@ class ControlLoop:
 
     # ---------------------------------------------------------------- checks
     @staticmethod
-    def _check_mode(mode: str) -> int:
+    def _check_mode(mode: str) -> Mode:
         if mode not in MODES:
             raise ValueError(f"mode={mode!r}; allowed: {', '.join(MODES)}")
         return MODES[mode]
@@ -230,15 +227,15 @@ class ControlLoop:
     @staticmethod
     def _check_set_point(v: float) -> float:
         v = _finite("set_point_m", v, "m")
-        if not 0.0 < v < 0.01:
-            raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m < 0.01 m")
+        if not 0.0 < v <= SET_POINT_MAX_M:
+            raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m <= {SET_POINT_MAX_M} m")
         return v
 
     # ------------------------------------------------- operator commands (any thread)
     @property
     def mode(self) -> str:
         """Current mode name."""
-        return MODE_NAMES[self._mode]
+        return self._mode.label
 
     def set_set_point(self, set_point_m: float, ramp_rate_m_s: float | None | str = "keep") -> None:
         """Request a new gap set point, m; optionally a new ramp rate, m/s (None = step)."""
@@ -247,64 +244,64 @@ class ControlLoop:
             ramp_rate_m_s = _finite("ramp_rate_m_s", ramp_rate_m_s, "m/s")
             if ramp_rate_m_s <= 0:
                 raise ValueError(f"ramp_rate_m_s={ramp_rate_m_s!r} m/s; allowed: > 0 m/s or None")
-        self._cmds.append(("set_point", {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}))
+        self._cmds.append((_E.SET_POINT, {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}))
 
     def set_mode(self, mode: str, manual_valve_voltage_V: float | None = None) -> None:
         """Switch to ``"active"``, ``"passive"`` or ``"manual"`` (bumpless into active and manual)."""
         self._check_mode(mode)
         v = None if manual_valve_voltage_V is None else self._check_voltage(
             "manual_valve_voltage_V", manual_valve_voltage_V)
-        self._cmds.append(("mode", {"mode": mode, "manual_valve_voltage_V": v}))
+        self._cmds.append((_E.MODE, {"mode": mode, "manual_valve_voltage_V": v}))
 
     def set_manual_voltage(self, valve_voltage_V: float) -> None:
         """Set the manual-mode valve voltage, V."""
         v = self._check_voltage("valve_voltage_V", valve_voltage_V)
-        self._cmds.append(("manual_voltage", {"valve_voltage_V": v}))
+        self._cmds.append((_E.MANUAL_VOLTAGE, {"valve_voltage_V": v}))
 
     def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None) -> None:
         """Change PID gains (V/um, V/(um s), V s/um) without a bump."""
         for name, g in (("kp", kp), ("ki", ki), ("kd", kd)):
             if g is not None and not (_finite(name, g, "") >= 0.0):
                 raise ValueError(f"{name}={g!r}; allowed: >= 0")
-        self._cmds.append(("gains", {"kp": kp, "ki": ki, "kd": kd}))
+        self._cmds.append((_E.GAINS, {"kp": kp, "ki": ki, "kd": kd}))
 
     def set_pump(self, on: bool) -> None:
         """Pump output on or off."""
-        self._cmds.append(("pump", {"pump_on": bool(on)}))
+        self._cmds.append((_E.PUMP, {"pump_on": bool(on)}))
 
     def reset_safety(self) -> None:
         """Clear a latched trip (control resumes bumplessly from the safe voltage)."""
-        self._cmds.append(("reset", {}))
+        self._cmds.append((_E.RESET, {}))
 
     def trip(self, reason: str = "operator trip") -> None:
         """Trip the safety monitor (latched; the rig goes to its safe state)."""
-        self._cmds.append(("trip", {"reason": str(reason)}))
+        self._cmds.append((_E.TRIP, {"reason": str(reason)}))
 
     def mark(self, text: str) -> None:
         """Put a mark in the event log."""
-        self._cmds.append(("mark", {"text": str(text)}))
+        self._cmds.append((_E.MARK, {"text": str(text)}))
 
     def stop(self) -> None:
         """Stop ``run`` after the current tick."""
-        self._cmds.append(("stop", {}))
+        self._cmds.append((_E.STOP, {}))
 
     # ---------------------------------------------------------------- internals
-    def _event(self, t: float, kind: str, detail: dict) -> None:
+    def _event(self, t: float, kind: EventKind, detail: dict) -> None:
         cb = self.on_event
         if cb is not None:
-            cb(t, kind, detail)
+            cb(t, kind.label, detail)
 
     def _drain(self, t: float) -> None:
         cmds = self._cmds
         pid = self.pid
         while cmds:
             kind, d = cmds.popleft()
-            if kind == "set_point":
+            if kind == _E.SET_POINT:
                 self.set_point_m = d["set_point_m"]
                 if d["ramp_rate_m_s"] != "keep":
                     pid.set_ramp_rate(d["ramp_rate_m_s"])
                 d = {"set_point_m": self.set_point_m, "ramp_rate_m_s": pid.ramp_rate}
-            elif kind == "mode":
+            elif kind == _E.MODE:
                 new = MODES[d["mode"]]
                 old = self._mode
                 requested = d["manual_valve_voltage_V"]
@@ -317,24 +314,24 @@ class ControlLoop:
                 pid.set_auto(False)
                 # The requested manual voltage too (None: hold), so a replay re-applies it
                 # exactly even behind a slew limit.
-                d = {"from": MODE_NAMES[old], "to": MODE_NAMES[new],
+                d = {"from": old.label, "to": new.label,
                      "valve_voltage_V": self._last_V, "manual_valve_voltage_V": requested}
-            elif kind == "manual_voltage":
+            elif kind == _E.MANUAL_VOLTAGE:
                 self._manual_V = d["valve_voltage_V"]
-            elif kind == "gains":
+            elif kind == _E.GAINS:
                 pid.set_gains(d["kp"], d["ki"], d["kd"])
                 d = {"kp": pid.kp, "ki": pid.ki, "kd": pid.kd}
-            elif kind == "pump":
+            elif kind == _E.PUMP:
                 self._pump_on = d["pump_on"]
-            elif kind == "reset":
+            elif kind == _E.RESET:
                 was = self.safety.reason
                 self.safety.reset()
                 self._last_V = self.safe_valve_voltage_V
                 pid.set_auto(False)
                 d = {"was": was}
-            elif kind == "trip":
+            elif kind == _E.TRIP:
                 self.safety.trip(d["reason"])
-            elif kind == "stop":
+            elif kind == _E.STOP:
                 self._stop = True
             self._event(t, kind, d)
 
@@ -359,13 +356,13 @@ class ControlLoop:
         si = cm.to_si(volts).tolist()
         ok = cm.in_range(volts).tolist()
         est = self.estimator.update(si, ok)
-        gap = est[0]
-        if est[6] != self._fallback:
-            self._fallback = est[6]
-            self._event(tick_start, "fallback", {"active": est[6], "sensor_ok": est[4]})
+        gap = est.gap_m
+        if est.fallback != self._fallback:
+            self._fallback = est.fallback
+            self._event(tick_start, _E.FALLBACK, {"active": est.fallback, "sensor_ok": est.sensor_ok})
 
         safety = self.safety
-        state = safety.update(gap, si[_I_P], est[5], lateness, missed)
+        state = safety.update(gap, si[_I_P], est.n_healthy, lateness, missed)
         if state != self._safety_state:
             self._on_safety(tick_start, state)
 
@@ -424,7 +421,7 @@ class ControlLoop:
             sp_eff = sp
         frame = ((sample.t, self.tick, period, compute, lateness, clock.missed_total)
                  + tuple(volts.tolist()) + tuple(si)
-                 + (gap, est[1], est[2], est[3], est[4], sp_eff, sp_eff - gap,
+                 + (gap, est.tilt_x_rad, est.tilt_y_rad, est.runout_m, est.sensor_ok, sp_eff, sp_eff - gap,
                     pid.p, pid.i, pid.d, u, 1 if pump else 0, mode, state)
                  + tr)
         self.tick += 1
@@ -434,15 +431,15 @@ class ControlLoop:
             pub(frame)
         return frame
 
-    def _on_safety(self, t: float, state: int) -> None:
+    def _on_safety(self, t: float, state: SafetyState) -> None:
         old = self._safety_state
         self._safety_state = state
         if state == SAFETY_TRIPPED:
             self.pid.set_auto(False)
-        if old == -1 and state == 0:
+        if old == -1 and state == SafetyState.OK:
             return  # first tick, ok: nothing to report
-        self._event(t, "safety", {"from": STATE_NAMES.get(old, "start"), "to": STATE_NAMES[state],
-                                  "reason": self.safety.reason})
+        self._event(t, _E.SAFETY, {"from": "start" if old == -1 else SafetyState(old).label,
+                                   "to": state.label, "reason": self.safety.reason})
 
     # ---------------------------------------------------------------- run
     def run(self, duration_s: float | None = None, n_ticks: int | None = None,
@@ -484,7 +481,7 @@ class ControlLoop:
             self._prev_start = math.nan
             if self._mode == MODE_ACTIVE:
                 self.pid.set_auto(False)  # start bumplessly from the initial voltage
-            self._event(0.0, "start", {"mode": self.mode, "set_point_m": self.set_point_m,
+            self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
                                        "period_s": period})
             step = self.step
             while not self._stop and (n_ticks is None or done < n_ticks):
@@ -501,7 +498,7 @@ class ControlLoop:
             except Exception as safe_exc:  # report it, but re-raise the original cause
                 detail["safe_state_error"] = f"{type(safe_exc).__name__}: {safe_exc}"
             try:
-                self._event(clock.now(), "error", detail)
+                self._event(clock.now(), _E.ERROR, detail)
             except Exception:
                 pass
             raise
@@ -510,9 +507,9 @@ class ControlLoop:
             "ticks": done,
             "missed_ticks": clock.missed_total,
             "t_end_s": clock.now(),
-            "safety": STATE_NAMES[self.safety.state],
+            "safety": self.safety.state.label,
             "safety_reason": self.safety.reason,
             "mode": self.mode,
         }
-        self._event(clock.now(), "stop", summary)
+        self._event(clock.now(), _E.STOP, summary)
         return summary

@@ -20,14 +20,33 @@ maximum, some (but enough) sensors unhealthy, a late tick.
 
 A trip latches: the state stays tripped, whatever the signals do, until
 :meth:`SafetyMonitor.reset`. While tripped the loop commands the rig's safe state.
-State codes are those of :mod:`rigctl.control.frame`.
+States are :class:`rigctl.control.frame.SafetyState`.
 """
 from __future__ import annotations
 
-from rigctl.control.checks import number
-from rigctl.control.frame import SAFETY_OK, SAFETY_TRIPPED, SAFETY_WARNING
+from dataclasses import dataclass
 
-STATE_NAMES = {SAFETY_OK: "ok", SAFETY_WARNING: "warning", SAFETY_TRIPPED: "tripped"}
+from rigctl.control.checks import number
+from rigctl.control.frame import SafetyState
+
+# Module-level names: update() runs every tick and a global lookup is the cheapest.
+_OK, _WARNING, _TRIPPED = SafetyState.OK, SafetyState.WARNING, SafetyState.TRIPPED
+
+
+@dataclass(frozen=True)
+class SafetyDefaults:
+    """The default limits: of :class:`SafetyMonitor` and of the rig configuration's
+    ``[safety]`` section alike (SI)."""
+
+    min_gap_m: float = 5e-6
+    max_gap_m: float = 400e-6
+    max_supply_pressure_Pa: float = 200e3
+    min_healthy_sensors: int = 2
+    max_consecutive_late: int = 50
+    limit_ticks: int = 3
+
+
+DEFAULTS = SafetyDefaults()
 
 
 def _positive(name: str, value: float, unit: str) -> float:
@@ -35,7 +54,7 @@ def _positive(name: str, value: float, unit: str) -> float:
 
 
 class SafetyMonitor:
-    """Limits and watchdog.
+    """Limits and watchdog (defaults: :data:`DEFAULTS`).
 
     Args:
         min_gap_m: minimum estimated gap, m.
@@ -52,13 +71,13 @@ class SafetyMonitor:
 
     def __init__(
         self,
-        min_gap_m: float = 5e-6,
-        max_gap_m: float = 500e-6,
-        max_supply_pressure_Pa: float = 1.0e6,
-        min_healthy_sensors: int = 2,
-        max_consecutive_late: int = 20,
+        min_gap_m: float = DEFAULTS.min_gap_m,
+        max_gap_m: float = DEFAULTS.max_gap_m,
+        max_supply_pressure_Pa: float = DEFAULTS.max_supply_pressure_Pa,
+        min_healthy_sensors: int = DEFAULTS.min_healthy_sensors,
+        max_consecutive_late: int = DEFAULTS.max_consecutive_late,
         late_threshold_s: float | None = None,
-        limit_ticks: int = 1,
+        limit_ticks: int = DEFAULTS.limit_ticks,
         warn_gap_margin_m: float = 5e-6,
         warn_pressure_fraction: float = 0.9,
     ) -> None:
@@ -90,7 +109,7 @@ class SafetyMonitor:
         self._warn_lo = self.min_gap_m + m
         self._warn_hi = self.max_gap_m - m
         self._warn_p = f * self.max_supply_pressure_Pa
-        self.state = SAFETY_OK
+        self.state = _OK
         #: Why the state is what it is ("" when ok).
         self.reason = ""
         self.late_count = 0
@@ -100,25 +119,25 @@ class SafetyMonitor:
     @property
     def tripped(self) -> bool:
         """True while latched tripped."""
-        return self.state == SAFETY_TRIPPED
+        return self.state == _TRIPPED
 
     def trip(self, reason: str) -> None:
         """Trip from outside (operator stop, rig fault); latches."""
-        if self.state != SAFETY_TRIPPED:
-            self.state = SAFETY_TRIPPED
+        if self.state != _TRIPPED:
+            self.state = _TRIPPED
             self.reason = reason
 
     def reset(self) -> None:
         """Clear a trip (the next update re-evaluates every condition)."""
-        self.state = SAFETY_OK
+        self.state = _OK
         self.reason = ""
         self.late_count = 0
         self._gap_bad = 0
         self._p_bad = 0
 
     def update(self, gap_m: float, supply_pressure_Pa: float, n_healthy: int,
-               lateness_s: float = 0.0, missed: int = 0) -> int:
-        """Evaluate one tick; return the state code.
+               lateness_s: float = 0.0, missed: int = 0) -> SafetyState:
+        """Evaluate one tick; return the state.
 
         Args:
             gap_m: estimated gap, m (NaN when no sensor is healthy).
@@ -134,8 +153,8 @@ class SafetyMonitor:
         else:
             self.late_count = 0
             late = False
-        if self.state == SAFETY_TRIPPED:
-            return SAFETY_TRIPPED
+        if self.state == _TRIPPED:
+            return _TRIPPED
         reason = ""
         if gap_m != gap_m:
             reason = "no gap estimate (no healthy sensor)"
@@ -160,18 +179,18 @@ class SafetyMonitor:
             if not reason and self.max_consecutive_late and self.late_count >= self.max_consecutive_late:
                 reason = f"{self.late_count} consecutive late ticks (max_consecutive_late {self.max_consecutive_late})"
         if reason:
-            self.state = SAFETY_TRIPPED
+            self.state = _TRIPPED
             self.reason = reason
-            return SAFETY_TRIPPED
+            return _TRIPPED
         if (gap_m < self._warn_lo or gap_m > self._warn_hi or supply_pressure_Pa > self._warn_p
                 or n_healthy < 4 or late or self._gap_bad or self._p_bad):
-            if self.state != SAFETY_WARNING:
+            if self.state != _WARNING:
                 self.reason = self._warn_reason(gap_m, supply_pressure_Pa, n_healthy, late)
-            self.state = SAFETY_WARNING
-            return SAFETY_WARNING
-        self.state = SAFETY_OK
+            self.state = _WARNING
+            return _WARNING
+        self.state = _OK
         self.reason = ""
-        return SAFETY_OK
+        return _OK
 
     def _warn_reason(self, gap_m: float, p: float, n_healthy: int, late: bool) -> str:
         # Only built on a transition into warning (string formatting is slow).

@@ -53,7 +53,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from rigctl.control.frame import FIELD_NAMES, FIELDS, to_columns
+from rigctl.control.frame import FIELD_NAMES, FIELDS, EventKind, to_columns
 
 log = logging.getLogger(__name__)
 
@@ -319,7 +319,7 @@ class Recorder:
                 self._on_batch(cols)
             except Exception as exc:  # noqa: BLE001
                 self._on_batch = None
-                self._emit("fault", {"source": "recorder", "error": f"batch consumer failed: {exc}"})
+                self._emit(EventKind.FAULT, {"source": "recorder", "error": f"batch consumer failed: {exc}"})
         return True
 
     def _convert_one_by_one(self, frames: list, exc: BaseException) -> Optional[np.ndarray]:
@@ -332,7 +332,7 @@ class Recorder:
             except (ValueError, TypeError, OverflowError):
                 bad += 1
         self._rejected += bad
-        self._emit("fault", {"source": "recorder", "rejected_frames": bad,
+        self._emit(EventKind.FAULT, {"source": "recorder", "rejected_frames": bad,
                              "error": f"malformed frame: {exc}"})
         log.error("recorder: %d malformed frame(s) rejected: %s", bad, exc)
         if not good:
@@ -350,14 +350,14 @@ class Recorder:
         self._dropped_reported = total
         self._last_drop_report_s = now_s
         log.warning("recorder: %d frame(s) dropped (%d in total): writer behind", new, total)
-        self._emit("dropped", {"new": new, "total": total,
-                               "max_pending": self.max_pending})
+        self._emit(EventKind.DROPPED, {"new": new, "total": total,
+                                       "max_pending": self.max_pending})
 
-    def _emit(self, kind: str, detail: dict) -> None:
+    def _emit(self, kind: EventKind, detail: dict) -> None:
         if self._on_event is None:
             return
         try:
-            self._on_event(kind, detail)
+            self._on_event(kind.label, detail)
         except Exception:  # the recorder must outlive a faulty observer
             log.exception("recorder: on_event callback failed")
 
@@ -389,7 +389,7 @@ class Recorder:
         self._error = exc
         self._limit = 0  # nothing will drain the hand-off any more: count, do not keep
         log.error("recorder: writer stopped: %r", exc)
-        self._emit("fault", {"source": "recorder", "error": repr(exc)})
+        self._emit(EventKind.FAULT, {"source": "recorder", "error": repr(exc)})
         try:
             self._file.close()
         except Exception:

@@ -43,7 +43,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from rigctl.control.frame import DTYPE, FIELD_NAMES
+from rigctl.control.frame import DTYPE, FIELD_NAMES, EventKind
 from rigctl.data.recorder import RECORDING_NAME, Recorder, frame_schema
 
 log = logging.getLogger(__name__)
@@ -52,11 +52,6 @@ CONFIG_NAME = "config.toml"
 EVENTS_NAME = "events.jsonl"
 SUMMARY_NAME = "summary.json"
 
-#: Event kinds accepted by :meth:`EventLog.log`.
-EVENT_KINDS = frozenset(
-    {"start", "stop", "mode", "set_point", "gains", "fault", "mark", "dropped",
-     # the control loop's own: operator commands, safety transitions, sensor fallback
-     "manual_voltage", "pump", "reset", "trip", "safety", "fallback", "error"})
 
 #: Keys the run writes into summary.json itself (they win over caller figures).
 SUMMARY_KEYS = ("frames", "batches", "duration_s", "wall_duration_s", "t_first_s",
@@ -234,13 +229,15 @@ class EventLog:
         # Line buffering is not enough across threads; flush explicitly under the lock.
         self._file = open(self.path, "a", encoding="utf-8")
 
-    def log(self, kind: str, t_s: Optional[float] = None, **detail: Any) -> dict:
-        """Append one event of ``kind`` (one of :data:`EVENT_KINDS`) and flush it."""
-        if kind not in EVENT_KINDS:
-            raise ValueError(f"event kind {kind!r} is not one of {sorted(EVENT_KINDS)}")
+    def log(self, kind: EventKind | str, t_s: Optional[float] = None, **detail: Any) -> dict:
+        """Append one event of ``kind`` (an :class:`EventKind` or its label) and flush it."""
+        try:
+            label = EventKind.parse(kind).label
+        except ValueError:
+            raise ValueError(f"event kind {kind!r} is not one of {sorted(k.label for k in EventKind)}") from None
         if t_s is None:
             t_s = self._clock() - self._t0
-        record = {"t_s": float(t_s), "wall_utc": _iso(_utc_now()), "kind": kind,
+        record = {"t_s": float(t_s), "wall_utc": _iso(_utc_now()), "kind": label,
                   "detail": detail}
         line = json.dumps(record, default=_json_default) + "\n"
         with self._lock:
@@ -407,7 +404,7 @@ class RunFolder:
         # Bound once: the loop calls this every tick.
         self.publish: Callable[[tuple], None] = recorder.publish
 
-    def event(self, kind: str, t_s: Optional[float] = None, **detail: Any) -> dict:
+    def event(self, kind: EventKind | str, t_s: Optional[float] = None, **detail: Any) -> dict:
         """Log one event (see :class:`EventLog`); ``t_s`` is rig time, s."""
         return self.events.log(kind, t_s, **detail)
 
@@ -439,7 +436,7 @@ class RunFolder:
                     log.exception("run %s: a summary source failed", self.path)
             stop_utc = _utc_now()
             try:
-                self.events.log("stop", t_s, exit=exit, frames=stats.frames_written,
+                self.events.log(EventKind.STOP, t_s, exit=exit, frames=stats.frames_written,
                                 dropped=stats.dropped)
             except Exception:
                 log.exception("run %s: could not log the stop event", self.path)
@@ -479,7 +476,7 @@ class RunFolder:
             self.close(exit="interrupted")
         else:
             try:
-                self.event("fault", None, source="exception", error=repr(exc))
+                self.event(EventKind.FAULT, None, source="exception", error=repr(exc))
             except Exception:
                 pass
             self.close(exit=f"error: {exc_type.__name__}: {exc}")
@@ -527,7 +524,7 @@ def create_run(
         f.write(f"# configuration of run {path.name}\n")
         f.write(text)
     events = EventLog(path / EVENTS_NAME, clock=clock)
-    events.log("start", 0.0, run=path.name, **dict(start_detail or {}))
+    events.log(EventKind.START, 0.0, run=path.name, **dict(start_detail or {}))
     holder: dict[str, RunFolder] = {}
 
     def on_event(kind: str, detail: dict) -> None:

@@ -40,6 +40,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rigctl.config import ConfigError
+from rigctl.control.frame import SafetyState
 from rigctl.studies.sweep import QUICK_SETS
 
 #: The paper's load amplitudes A_D, N.
@@ -186,7 +187,7 @@ def run_figures(frames: np.ndarray, set_point_m: float, window_s: float, rate_hz
     t_end = float(frames["t_s"][-1])
     # A safety trip (e.g. the rotor lifting past safety.max_gap_m) puts the rig in its
     # safe state: what follows is not the bearing's behaviour under the load.
-    tripped = bool(np.any(frames["safety"] == 2))
+    tripped = bool(np.any(frames["safety"] == SafetyState.TRIPPED))
     w = frames[frames["t_s"] >= t_end - window_s + 0.5 / rate_hz]
     if len(w) < 10:
         raise ValueError(f"analysis window of {window_s} s holds only {len(w)} frames")

@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from rigctl.control.frame import SAFETY_TRIPPED
+from rigctl.control.frame import SafetyState
 
 #: Film parameter below which the film is taken as mixed lubrication (as model.film).
 MIN_FILM_PARAMETER = 3.0
@@ -157,7 +157,7 @@ def quality_index(frames: np.ndarray, roughness_m: float, params: QualityParams 
         lam = 0.0
     mixed = lam < p.min_film_parameter
     contact = bool(np.any(frames["contact"] != 0))
-    tripped = bool(np.any(frames["safety"] == SAFETY_TRIPPED))
+    tripped = bool(np.any(frames["safety"] == SafetyState.TRIPPED))
 
     power_term = p.w_power * n_w / p.power_ref_W
     stab_term = p.w_stability * amp / p.amplitude_ref_m

@@ -243,7 +243,7 @@ class SimEvaluator:
         """Run one session with ``gains``; its frames and why it failed ("" if it did not)."""
         from drivers.channels import ChannelMap
         from drivers.backends.sim import SimRig
-        from rigctl.control.frame import DTYPE, INDEX, SAFETY_TRIPPED
+        from rigctl.control.frame import DTYPE, INDEX, SafetyState
         from rigctl.session import build_loop
 
         kp, ki, kd = (float(v) for v in gains)
@@ -260,7 +260,7 @@ class SimEvaluator:
             rows.append(frame)
             if why[0]:
                 return
-            if frame[i_s] == SAFETY_TRIPPED:
+            if frame[i_s] == SafetyState.TRIPPED:
                 why[0] = "safety trip"
             elif frame[i_c]:
                 why[0] = "contact"

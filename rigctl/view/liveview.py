@@ -73,7 +73,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from rigctl.control.frame import FIELD_NAMES, INDEX, MODE_NAMES
+from rigctl.control.frame import FIELD_NAMES, INDEX, EventKind
 
 log = logging.getLogger(__name__)
 
@@ -117,8 +117,8 @@ _SERIES_IDX = tuple((path, np.array([INDEX[f] for f, _, _ in s]), np.array([k fo
                     for path, s, sim in SERIES)
 
 # Event kinds shown as warnings / errors in the text log.
-_ERROR_KINDS = {"fault", "error", "trip"}
-_WARN_KINDS = {"safety", "fallback", "dropped"}
+_ERROR_KINDS = {EventKind.FAULT.label, EventKind.ERROR.label, EventKind.TRIP.label}
+_WARN_KINDS = {EventKind.SAFETY.label, EventKind.FALLBACK.label, EventKind.DROPPED.label}
 
 
 class LiveViewError(ValueError):
@@ -330,13 +330,13 @@ def event_text(kind: str, detail: dict) -> tuple[str, str]:
         level = "ERROR"
     elif kind in _WARN_KINDS:
         level = "WARN"
-        if kind == "safety" and detail.get("to") == "tripped":
+        if kind == EventKind.SAFETY.label and detail.get("to") == "tripped":
             level = "ERROR"
-    if kind == "mode" and "to" in detail:
+    if kind == EventKind.MODE.label and "to" in detail:
         text = f"mode {detail.get('from')} -> {detail['to']}"
-    elif kind == "safety":
+    elif kind == EventKind.SAFETY.label:
         text = f"safety {detail.get('from')} -> {detail.get('to')}: {detail.get('reason') or ''}".rstrip(": ")
-    elif kind == "set_point" and "set_point_m" in detail:
+    elif kind == EventKind.SET_POINT.label and "set_point_m" in detail:
         text = f"set point {float(detail['set_point_m']) * 1e6:.3f} um"
         if detail.get("ramp_rate_m_s"):
             text += f" (ramp {float(detail['ramp_rate_m_s']) * 1e6:g} um/s)"
@@ -912,5 +912,5 @@ def liveview_from_args(args: argparse.Namespace, rate_hz: float, model_config: A
 __all__ = [
     "LiveView", "LiveViewError", "add_viewer_arguments", "liveview_from_args", "viewer_sinks",
     "default_blueprint", "open_stream", "parse_sink", "fan_out", "has_display", "send_frame_columns",
-    "send_events", "send_static_names", "SERIES", "SCALAR_PATHS", "SIM_PATHS", "MODE_NAMES",
+    "send_events", "send_static_names", "SERIES", "SCALAR_PATHS", "SIM_PATHS",
 ]

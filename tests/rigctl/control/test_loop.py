@@ -11,16 +11,7 @@ import pytest
 from drivers.base import Command, RawSample, Rig, Truth
 from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.control.estimate import GapEstimator
-from rigctl.control.frame import (
-    FIELD_NAMES,
-    INDEX,
-    MODE_ACTIVE,
-    MODE_MANUAL,
-    MODE_PASSIVE,
-    SAFETY_OK,
-    SAFETY_TRIPPED,
-    to_columns,
-)
+from rigctl.control.frame import FIELD_NAMES, INDEX, Mode, SafetyState, to_columns
 from rigctl.control.loop import DEFAULT_RATE_HZ, ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
@@ -140,7 +131,7 @@ def test_frames_every_tick_schema_and_timing():
     assert np.allclose(arr["period_s"], 5e-4)
     assert np.all(arr["lateness_s"] == 0.0) and np.all(arr["missed_ticks"] == 0)
     assert np.all(arr["compute_s"] > 0.0)
-    assert np.all(arr["mode"] == MODE_ACTIVE) and np.all(arr["safety"] == SAFETY_OK)
+    assert np.all(arr["mode"] == Mode.ACTIVE) and np.all(arr["safety"] == SafetyState.OK)
     assert np.all(arr["sensor_ok"] == 0b1111)
     # Raw and SI channels agree through the channel map.
     assert np.allclose(arr["gap_1_m"], arr["raw_gap_1_V"] * M_PER_V)
@@ -173,7 +164,7 @@ def test_active_holds_set_point_passive_does_not():
     loop, rig, frames, _ = make_loop(mode="passive", set_point_m=50 * UM, passive_valve_voltage_V=5.0)
     loop.run(duration_s=1.0)
     assert set(col(frames, "valve_voltage_V")) == {5.0}
-    assert set(col(frames, "mode")) == {MODE_PASSIVE}
+    assert set(col(frames, "mode")) == {Mode.PASSIVE}
     assert frames[-1][INDEX["gap_m"]] == pytest.approx(40 * UM, abs=0.05 * UM)  # h_base + k * 5 V
 
 
@@ -194,7 +185,7 @@ def test_bumpless_passive_to_active_switch():
     loop.run(n_ticks=5)
     v = col(frames, "valve_voltage_V")
     m = col(frames, "mode")
-    k = m.index(MODE_ACTIVE)
+    k = m.index(Mode.ACTIVE)
     assert k == 400
     assert v[k] == 5.0  # the switch tick applies the last voltage
     # Afterwards the voltage moves only by small increments (error 5 um: P = 0.25 V,
@@ -211,7 +202,7 @@ def test_manual_mode_bumpless_in_and_operator_voltage():
     loop.set_mode("manual")
     loop.run(n_ticks=10)
     assert col(frames, "valve_voltage_V")[300:310] == [last] * 10  # holds the applied voltage
-    assert set(col(frames, "mode")[300:]) == {MODE_MANUAL}
+    assert set(col(frames, "mode")[300:]) == {Mode.MANUAL}
     loop.set_manual_voltage(7.0)
     loop.run(n_ticks=2)
     assert frames[-1][INDEX["valve_voltage_V"]] == 7.0
@@ -281,17 +272,16 @@ def test_stop_command_ends_run():
 
 def test_trip_commands_safe_state_then_reset_resumes_bumplessly():
     safety = SafetyMonitor(min_gap_m=30 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6)
-    loop, rig, frames, ev = make_loop(mode="active", safety=safety, set_point_m=40 * UM,
-                                      safe_valve_voltage_V=0.0)
+    loop, rig, frames, ev = make_loop(mode="active", safety=safety, set_point_m=40 * UM)
     loop.run(n_ticks=100)
     writes_before = len(rig.writes)
     rig.force = -30 * UM  # a disturbance pushes the gap under 30 um
     loop.run(n_ticks=200)
     st = col(frames, "safety")
-    assert SAFETY_TRIPPED in st
-    k = st.index(SAFETY_TRIPPED)
+    assert SafetyState.TRIPPED in st
+    k = st.index(SafetyState.TRIPPED)
     # From the trip on: safe state every tick, no writes, frames record the safe voltage.
-    assert all(s == SAFETY_TRIPPED for s in st[k:])
+    assert all(s == SafetyState.TRIPPED for s in st[k:])
     assert all(v == 0.0 for v in col(frames, "valve_voltage_V")[k:])
     assert len(rig.writes) == writes_before + (k - 100)
     trips = [d for _, kind, d in ev if kind == "safety" and d["to"] == "tripped"]
@@ -299,11 +289,11 @@ def test_trip_commands_safe_state_then_reset_resumes_bumplessly():
     # Latched although the disturbance goes.
     rig.force = 15 * UM  # the safe state (0 V) now leaves the gap at 35 um
     loop.run(n_ticks=50)
-    assert frames[-1][INDEX["safety"]] == SAFETY_TRIPPED
+    assert frames[-1][INDEX["safety"]] == SafetyState.TRIPPED
     # Reset: control resumes from the safe voltage without a jump.
     loop.reset_safety()
     loop.run(n_ticks=3)
-    assert frames[-3][INDEX["safety"]] != SAFETY_TRIPPED
+    assert frames[-3][INDEX["safety"]] != SafetyState.TRIPPED
     assert frames[-3][INDEX["valve_voltage_V"]] == 0.0
     assert abs(frames[-2][INDEX["valve_voltage_V"]]) < 0.5
 
@@ -313,7 +303,7 @@ def test_operator_trip():
     loop.run(n_ticks=5)
     loop.trip("e-stop")
     loop.run(n_ticks=5)
-    assert set(col(frames, "safety")[5:]) == {SAFETY_TRIPPED}
+    assert set(col(frames, "safety")[5:]) == {SafetyState.TRIPPED}
     assert loop.safety.reason == "e-stop"
 
 

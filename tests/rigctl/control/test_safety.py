@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from rigctl.control.frame import SAFETY_OK, SAFETY_TRIPPED, SAFETY_WARNING
+from rigctl.control.frame import SafetyState
 from rigctl.control.safety import SafetyMonitor
 
 UM = 1e-6
@@ -13,14 +13,14 @@ UM = 1e-6
 
 def mon(**kw):
     base = dict(min_gap_m=10 * UM, max_gap_m=200 * UM, max_supply_pressure_Pa=5e5,
-                min_healthy_sensors=2, max_consecutive_late=3, warn_gap_margin_m=5 * UM)
+                min_healthy_sensors=2, max_consecutive_late=3, warn_gap_margin_m=5 * UM, limit_ticks=1)
     base.update(kw)
     return SafetyMonitor(**base)
 
 
 def test_ok_in_the_middle():
     s = mon()
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK
     assert s.reason == "" and not s.tripped
 
 
@@ -33,65 +33,65 @@ def test_ok_in_the_middle():
 ])
 def test_trips_and_latches(gap, p, n, word):
     s = mon()
-    assert s.update(gap, p, n) == SAFETY_TRIPPED
+    assert s.update(gap, p, n) == SafetyState.TRIPPED
     assert word in s.reason
     # Latched: good signals do not clear it.
     for _ in range(10):
-        assert s.update(50 * UM, 2e5, 4) == SAFETY_TRIPPED
+        assert s.update(50 * UM, 2e5, 4) == SafetyState.TRIPPED
     assert word in s.reason
     s.reset()
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK
 
 
 def test_warning_band_not_latched():
     s = mon()
-    assert s.update(13 * UM, 2e5, 4) == SAFETY_WARNING  # within 5 um of the 10 um minimum
+    assert s.update(13 * UM, 2e5, 4) == SafetyState.WARNING  # within 5 um of the 10 um minimum
     assert "gap" in s.reason
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK
-    assert s.update(50 * UM, 4.6e5, 4) == SAFETY_WARNING  # above 90 % of max pressure
-    assert s.update(50 * UM, 2e5, 3) == SAFETY_WARNING  # a sensor lost, enough left
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK
+    assert s.update(50 * UM, 4.6e5, 4) == SafetyState.WARNING  # above 90 % of max pressure
+    assert s.update(50 * UM, 2e5, 3) == SafetyState.WARNING  # a sensor lost, enough left
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK
 
 
 def test_watchdog_consecutive_late_ticks():
     s = mon(max_consecutive_late=3)
-    assert s.update(50 * UM, 2e5, 4, missed=1) == SAFETY_WARNING
-    assert s.update(50 * UM, 2e5, 4, missed=2) == SAFETY_WARNING
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK  # streak broken
+    assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4, missed=2) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK  # streak broken
     for _ in range(2):
-        assert s.update(50 * UM, 2e5, 4, missed=1) == SAFETY_WARNING
-    assert s.update(50 * UM, 2e5, 4, missed=1) == SAFETY_TRIPPED
+        assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.TRIPPED
     assert "consecutive late" in s.reason
 
 
 def test_watchdog_lateness_threshold():
     s = mon(max_consecutive_late=2, late_threshold_s=1e-4)
-    assert s.update(50 * UM, 2e5, 4, lateness_s=5e-5) == SAFETY_OK
-    assert s.update(50 * UM, 2e5, 4, lateness_s=2e-4) == SAFETY_WARNING
-    assert s.update(50 * UM, 2e5, 4, lateness_s=2e-4) == SAFETY_TRIPPED
+    assert s.update(50 * UM, 2e5, 4, lateness_s=5e-5) == SafetyState.OK
+    assert s.update(50 * UM, 2e5, 4, lateness_s=2e-4) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4, lateness_s=2e-4) == SafetyState.TRIPPED
 
 
 def test_watchdog_off():
     s = mon(max_consecutive_late=0)
     for _ in range(100):
         st = s.update(50 * UM, 2e5, 4, missed=1)
-    assert st == SAFETY_WARNING
+    assert st == SafetyState.WARNING
 
 
 def test_limit_ticks_debounce():
     s = mon(limit_ticks=3)
-    assert s.update(5 * UM, 2e5, 4) == SAFETY_WARNING
-    assert s.update(5 * UM, 2e5, 4) == SAFETY_WARNING
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_OK  # one good tick resets the count
+    assert s.update(5 * UM, 2e5, 4) == SafetyState.WARNING
+    assert s.update(5 * UM, 2e5, 4) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.OK  # one good tick resets the count
     for _ in range(2):
         s.update(5 * UM, 2e5, 4)
-    assert s.update(5 * UM, 2e5, 4) == SAFETY_TRIPPED
+    assert s.update(5 * UM, 2e5, 4) == SafetyState.TRIPPED
 
 
 def test_external_trip():
     s = mon()
     s.trip("operator stop")
-    assert s.update(50 * UM, 2e5, 4) == SAFETY_TRIPPED
+    assert s.update(50 * UM, 2e5, 4) == SafetyState.TRIPPED
     assert s.reason == "operator stop"
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.control.frame import DTYPE, SAFETY_TRIPPED
+from rigctl.control.frame import DTYPE, SafetyState
 from rigctl.studies.quality import QualityParams, quality_index
 
 
@@ -85,7 +85,7 @@ def test_mixed_lubrication_contact_and_trip_penalties():
     q = quality_index(touched, 5e-6)
     assert q.contact and q.contact_penalty == 10.0 and q.index == pytest.approx(smooth.index + 10.0)
     tripped = f.copy()
-    tripped["safety"][-5:] = SAFETY_TRIPPED
+    tripped["safety"][-5:] = SafetyState.TRIPPED
     assert quality_index(tripped, 5e-6).contact_penalty == 10.0
     lost = f.copy()
     lost["true_gap_m"][-3] = np.nan
