@@ -42,6 +42,16 @@ class BearingConfig(_Section):
     )
     roughness_m: float = Field(0.4e-6, ge=0, description="composite RMS surface roughness, m")
 
+    @property
+    def chamber_area_m2(self) -> float:
+        """Area of the central feeding chamber, pi R_in^2, m^2 (its pressure p_s pushes on the disk)."""
+        return math.pi * self.r_in_m ** 2
+
+    @property
+    def pad_area_m2(self) -> float:
+        """Area of all pads together (the annulus between R_in and R_out), m^2."""
+        return math.pi * (self.r_out_m ** 2 - self.r_in_m ** 2)
+
     @model_validator(mode="after")
     def _radii(self) -> "BearingConfig":
         if self.r_in_m >= self.r_out_m:

@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from scipy.optimize import brentq
 
 from model.config import ModelConfig
 from model.film import solve
@@ -349,6 +350,23 @@ def film_eval(c: np.ndarray, par: np.ndarray, h: float, p: float, hdot: float) -
 
 # --- the table ----------------------------------------------------------------
 
+class NoSupplyPressure(ValueError):
+    """No supply pressure in ``[0, p_max_Pa]`` carries ``load_N`` at gap ``h_m``.
+
+    ``force_at_zero_N`` above the load: the film alone carries more at 0 Pa (the gap
+    is too small for the load); ``force_at_max_N`` below it: even ``p_max_Pa`` is not
+    enough (the gap is too large).
+    """
+
+    def __init__(self, load_N: float, h_m: float, p_max_Pa: float, force_at_zero_N: float,
+                 force_at_max_N: float) -> None:
+        self.load_N, self.h_m, self.p_max_Pa = load_N, h_m, p_max_Pa
+        self.force_at_zero_N, self.force_at_max_N = force_at_zero_N, force_at_max_N
+        self.too_much_at_zero = force_at_zero_N > load_N
+        super().__init__(f"no supply pressure in 0 .. {p_max_Pa:g} Pa carries {load_N:.4g} N at {h_m * 1e6:g} um "
+                         f"(the film carries {force_at_zero_N:.4g} .. {force_at_max_N:.4g} N there)")
+
+
 @dataclass
 class FilmTable:
     """Tabulated film force and friction power loss over (h, p_s, hdot).
@@ -426,6 +444,22 @@ class FilmTable:
         h, p, v = np.broadcast_arrays(np.asarray(h_m, float), np.asarray(supply_pressure_Pa, float),
                                       np.asarray(squeeze_velocity_m_s, float))
         return _eval_many(self.force_coef, self.force_par, h.ravel(), p.ravel(), v.ravel()).reshape(h.shape)
+
+    def supply_pressure(self, load_N: float, h_m: float, p_max_Pa: float, chamber_off_m2: float = 0.0) -> float:
+        """The supply pressure (gauge, Pa) at which the film carries ``load_N`` at gap ``h_m`` at rest.
+
+        ``chamber_off_m2``: a chamber area whose force ``chamber_off_m2 * p_s`` does not act
+        (the simulated rig's ``chamber_force = false``), m^2. The force rises with p_s, so
+        Brent's method on ``[0, p_max_Pa]`` finds the one root. Raises
+        :class:`NoSupplyPressure` when none in that range carries the load.
+        """
+        def force(p: float) -> float:
+            return self.force(h_m, p) - chamber_off_m2 * p
+
+        f0, f1 = force(0.0), force(p_max_Pa)
+        if f0 > load_N or f1 < load_N:
+            raise NoSupplyPressure(load_N, h_m, p_max_Pa, f0, f1)
+        return float(brentq(lambda p: force(p) - load_N, 0.0, p_max_Pa, xtol=1e-6, rtol=1e-12))
 
     def equilibrium_gap(self, load_N: float, supply_pressure_Pa: float) -> float:
         """The film thickness at rest (hdot = 0) whose film force equals ``load_N``, m.

@@ -1,7 +1,6 @@
 """The discretised bearing: grid over one pad and the gap's depth profile."""
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,13 +60,12 @@ class Problem:
     @property
     def chamber_area_m2(self) -> float:
         """Area of the central feeding chamber, pi R_in^2, m^2."""
-        return math.pi * self.config.bearing.r_in_m ** 2
+        return self.config.bearing.chamber_area_m2
 
     @property
     def pad_area_m2(self) -> float:
         """Area of all pads together (the annulus), m^2."""
-        b = self.config.bearing
-        return math.pi * (b.r_out_m**2 - b.r_in_m**2)
+        return self.config.bearing.pad_area_m2
 
     def gap(self, film_thickness_m: float) -> np.ndarray:
         """Gap h at cell centres, m."""

@@ -264,7 +264,7 @@ class SimRig(Rig):
         self._temp_supply = self.model_config.fluid.supply_temperature_C
         # The table's force includes the chamber (pads + pi R_in^2 p_s); without it the
         # same area times p_s comes off everywhere the film force is used.
-        self._chamber_off_m2 = 0.0 if config.chamber_force else math.pi * self.model_config.bearing.r_in_m ** 2
+        self._chamber_off_m2 = 0.0 if config.chamber_force else self.model_config.bearing.chamber_area_m2
         self._state = np.zeros(3)
         self._si = np.zeros(6)
         self._clock: Clock | None = None

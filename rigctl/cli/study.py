@@ -6,7 +6,9 @@ import sys
 from typing import Any
 
 from rigctl.config import ConfigError
-from rigctl.studies.paper import AMPLITUDES_N, pct, run_paper_study
+from rigctl.studies.paper.plan import AMPLITUDES_N
+from rigctl.studies.paper.report import pct
+from rigctl.studies.paper.study import run_paper_study
 from rigctl.studies.quality import QualityParams
 from rigctl.studies.study_quality import FULL, QUICK, format_best_table, run_quality_study
 from rigctl.studies.sweep import CaseError

@@ -33,11 +33,11 @@ from typing import Any, Sequence
 
 import numpy as np
 from pydantic import ValidationError
-from scipy.optimize import brentq
 
 from drivers.backends.sim import SimConfig
-from drivers.loads import LoadProfile
 from drivers.film_cache import load_or_build
+from drivers.loads import LoadProfile
+from model.film_table import NoSupplyPressure
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.session import ERROR_SCALE_PER_M
 
@@ -132,17 +132,18 @@ def operating_point(table: Any, h_m: float, load_N: float, chamber_off_m2: float
     def force(p: float) -> float:
         return table.force(h_m, p) - chamber_off_m2 * p
 
-    f0, f1 = force(0.0) - load_N, force(p_max_Pa) - load_N
-    if f0 > 0:
+    try:
+        p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
+    except NoSupplyPressure as e:
+        if e.too_much_at_zero:
+            raise ConfigError(
+                f"--gap-um {h_m * 1e6:g}: the film alone carries {e.force_at_zero_N:.4g} N there at zero supply "
+                f"pressure, more than the load {load_N:.4g} N; no supply pressure holds this gap (choose a larger "
+                "load, --load-N, or a larger gap)") from None
         raise ConfigError(
-            f"--gap-um {h_m * 1e6:g}: the film alone carries {force(0.0):.4g} N there at zero supply pressure, more "
-            f"than the load {load_N:.4g} N; no supply pressure holds this gap (choose a larger load, --load-N, or a "
-            "larger gap)")
-    if f1 < 0:
-        raise ConfigError(
-            f"--gap-um {h_m * 1e6:g}: even the valve's full {p_max_Pa / 1e3:g} kPa carries only {force(p_max_Pa):.4g} N "
-            f"< the load {load_N:.4g} N there (choose a smaller gap or a smaller load)")
-    p = float(brentq(lambda q: force(q) - load_N, 0.0, p_max_Pa, xtol=1e-6, rtol=1e-12))
+            f"--gap-um {h_m * 1e6:g}: even the valve's full {p_max_Pa / 1e3:g} kPa carries only "
+            f"{e.force_at_max_N:.4g} N < the load {load_N:.4g} N there (choose a smaller gap or a smaller load)"
+        ) from None
     f, dfdh, dfdv = table.force_and_slopes(h_m, p)
     dp = max(50.0, 0.01 * p)
     lo = max(0.0, p - dp)
@@ -196,7 +197,7 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
         load_N = film_loads(sim, speed)[1]
     if not (math.isfinite(load_N) and load_N > 0):
         raise ConfigError(f"--load-N {load_N:g}: must be a positive force in N (the film pushes, it cannot pull)")
-    chamber_off = 0.0 if sim.chamber_force else math.pi * cfg.bearing.r_in_m ** 2
+    chamber_off = 0.0 if sim.chamber_force else cfg.bearing.chamber_area_m2
     p_max = sim.valve_gain_Pa_per_V * min(sim.valve_max_V, cfg.control.valve_max_V)
     op = operating_point(table, h, float(load_N), chamber_off, p_max)
     c = cfg.control

@@ -1,23 +1,19 @@
-"""Figures: the film's pressure and temperature maps over the whole bearing (the paper's Fig. 4)."""
+"""Figures: the film's pressure and temperature maps over the whole bearing (the paper's Fig. 4).
+
+Drawn on :class:`matplotlib.figure.Figure` directly: no pyplot state, no GUI backend.
+"""
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
+
+from model import Problem, SolveResult
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def film_maps(problem, result, out_dir: str | Path) -> list[Path]:
+def film_maps(problem: Problem, result: SolveResult, out_dir: str | Path) -> list[Path]:
     """Write ``pressure.png`` and ``temperature.png`` (all pads, polar) into ``out_dir``."""
-    plt = _pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     b = problem.config.bearing
@@ -30,7 +26,7 @@ def film_maps(problem, result, out_dir: str | Path) -> list[Path]:
         (result.pressure_Pa / 1e3, "pressure, kPa (gauge)", "pressure.png", "viridis"),
         (result.temperature_C, "temperature, deg C", "temperature.png", "inferno"),
     ):
-        fig = plt.figure(figsize=(6, 5.2))
+        fig = Figure(figsize=(6, 5.2))
         ax = fig.add_subplot(projection="polar")
         vmin, vmax = float(field.min()), float(field.max())
         for k in range(z):
@@ -46,6 +42,5 @@ def film_maps(problem, result, out_dir: str | Path) -> list[Path]:
         fig.colorbar(mesh, ax=ax, label=label, shrink=0.8)
         path = out / name
         fig.savefig(path, dpi=120, bbox_inches="tight")
-        plt.close(fig)
         paths.append(path)
     return paths

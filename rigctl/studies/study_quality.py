@@ -35,6 +35,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
 from rigctl.config import ConfigError
 from rigctl.studies.quality import QualityParams, quality_index
 from rigctl.studies.sweep import QUICK_SETS
@@ -190,12 +194,6 @@ def best_set_points(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path) -> list[Path]:
     """One PNG per A_D: Q over set point (x) x roughness (y), best set point per roughness marked."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
     paths = []
     sps = sorted({r["set_point_um"] for r in rows})
     rus = sorted({r["roughness_um"] for r in rows})
@@ -207,7 +205,8 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
                 i, j = rus.index(r["roughness_um"]), sps.index(r["set_point_um"])
                 q[i, j] = r["index"] if math.isfinite(r["index"]) else np.nan
                 held[i, j] = r["held"]
-        fig, ax = plt.subplots(figsize=(1.1 * len(sps) + 2.5, 0.7 * len(rus) + 2.0))
+        fig = Figure(figsize=(1.1 * len(sps) + 2.5, 0.7 * len(rus) + 2.0))
+        ax = fig.subplots()
         im = ax.imshow(q, origin="lower", aspect="auto", cmap="viridis_r")
         for i in range(len(rus)):
             for j in range(len(sps)):
@@ -216,7 +215,7 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
                             fontsize=7, color="w" if q[i, j] > np.nanmean(q) else "k")
         for b in best:
             if b["amplitude_N"] == ad:
-                ax.add_patch(plt.Rectangle((sps.index(b["set_point_um"]) - 0.5, rus.index(b["roughness_um"]) - 0.5),
+                ax.add_patch(Rectangle((sps.index(b["set_point_um"]) - 0.5, rus.index(b["roughness_um"]) - 0.5),
                                            1, 1, fill=False, ec="red", lw=2))
         ax.set_xticks(range(len(sps)), [f"{v:g}" for v in sps])
         ax.set_yticks(range(len(rus)), [f"{v:g}" for v in rus])
@@ -227,7 +226,6 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
         fig.colorbar(im, ax=ax, label="Q")
         path = out / f"quality_AD{ad:g}.png"
         fig.savefig(path, dpi=110, bbox_inches="tight")
-        plt.close(fig)
         paths.append(path)
     return paths
 

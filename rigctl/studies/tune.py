@@ -219,7 +219,7 @@ class SimEvaluator:
     def _operating_points(self) -> list[dict[str, float]]:
         """Linearisations at the set point under the least, mean and largest film force of the load."""
         c = self.cfg.control
-        chamber_off = 0.0 if self.sim_config.chamber_force else math.pi * self.cfg.bearing.r_in_m ** 2
+        chamber_off = 0.0 if self.sim_config.chamber_force else self.cfg.bearing.chamber_area_m2
         p_max = self.sim_config.valve_gain_Pa_per_V * min(self.sim_config.valve_max_V, c.valve_max_V)
         ops = []
         for load in sorted(set(film_loads(self.sim_config, self.cfg.operating.speed_rad_s))):

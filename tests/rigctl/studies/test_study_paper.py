@@ -13,7 +13,8 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.config import ConfigError
-from rigctl.studies.paper import AMPLITUDES_N, run_paper_study
+from rigctl.studies.paper.plan import AMPLITUDES_N
+from rigctl.studies.paper.study import run_paper_study
 
 SP = 99e-6  # config/sim.toml's set point, m
 
