@@ -286,7 +286,7 @@ def replay_through_controller(run_path: str | os.PathLike, overrides: Sequence[s
     """
     from drivers.channels import ChannelMap
     from drivers.registry import create_rig
-    from rigctl.data.runs import create_run
+    from rigctl.data.writer import create_run
     from rigctl.session import build_loop
 
     run = open_run(run_path)

@@ -30,7 +30,7 @@ from rigctl.view.liveview import fan_out
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.rig_config import RigConfig
-from rigctl.data.runs import RunFolder, create_run
+from rigctl.data.writer import RunFolder, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
 

@@ -27,26 +27,24 @@ End of the recording
     timestamps keep increasing (each pass is shifted by the recording's span plus one
     recorded period) so the timeline never goes backwards.
 
-This module reads the Arrow stream with pyarrow directly (``drivers`` does not import
-``rigctl``) and tolerates a stream cut by a crash: every complete batch is kept.
+The recording is read by :mod:`drivers.recording`, which tolerates a stream cut by a
+crash: every complete batch is kept.
 """
 from __future__ import annotations
 
 import math
 import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.ipc as ipc
 from pydantic import ConfigDict, Field
 
 from drivers.base import INPUT_CHANNELS, Clock, Command, RawSample, Rig, SafeStateConfig, Truth
 from drivers.errors import DriverError
+from drivers.recording import read_stream, recording_path
 
-#: File name of the recording inside a run folder (as written by the recorder).
-RECORDING_NAME = "recording.arrow"
+#: The raw-signal columns a recording must hold to be played back.
 RAW_COLUMNS: tuple[str, ...] = tuple(f"raw_{c}_V" for c in INPUT_CHANNELS)
 TRUTH_COLUMNS: tuple[str, ...] = ("true_gap_m", "external_force_N", "film_force_N",
                                   "power_loss_W", "contact")
@@ -75,42 +73,19 @@ class ReplayConfig(SafeStateConfig):
                                             "(unset: tick order, recorded row k at tick k)")
 
 
-def recording_path(path: str | os.PathLike) -> Path:
-    """The recording file of ``path`` (a run folder or the file itself)."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / RECORDING_NAME
-    return p
+def read_table(path: str | os.PathLike) -> pa.Table:
+    """Every complete batch of the recording at ``path`` (a run folder or the file).
 
-
-def read_stream(path: str | os.PathLike) -> pa.Table:
-    """Every complete record batch of an Arrow IPC stream as a table.
-
-    A stream cut by a crash (a batch cut mid-message, or no end-of-stream marker) reads
-    up to its last complete batch. Raises :class:`FileNotFoundError` naming the path
-    when the file does not exist and :class:`DriverError` when it holds no schema.
+    Raises FileNotFoundError naming the path when there is none, and DriverError when
+    the file holds no schema (empty, or not an Arrow IPC stream).
     """
-    p = recording_path(path)
-    if not p.is_file():
-        where = f"{Path(path)} has no {RECORDING_NAME}" if Path(path).is_dir() else f"{p} does not exist"
-        raise FileNotFoundError(f"replay: recording not found: {where}")
-    batches: list[pa.RecordBatch] = []
-    with pa.OSFile(str(p), "rb") as f:
-        if f.size() == 0:
-            raise DriverError(f"replay: recording {p} is empty (the run died before its first batch)")
-        try:
-            reader = ipc.open_stream(f)
-        except (pa.ArrowInvalid, OSError) as exc:
-            raise DriverError(f"replay: {p} is not an Arrow IPC stream recording ({exc})") from None
-        schema = reader.schema
-        while True:
-            try:
-                batches.append(reader.read_next_batch())
-            except StopIteration:
-                break
-            except (pa.ArrowInvalid, OSError):
-                break  # cut by a crash: keep the complete batches read so far
-    return pa.Table.from_batches(batches, schema=schema)
+    try:
+        read = read_stream(path)
+    except FileNotFoundError as exc:
+        raise FileNotFoundError(f"replay: {exc}") from None
+    if read.table is None:
+        raise DriverError(f"replay: recording {recording_path(path)} is {read.problem}")
+    return read.table
 
 
 class ReplayRig(Rig):
@@ -145,7 +120,7 @@ class ReplayRig(Rig):
                               "(a run folder or its recording.arrow)")
         self.config = ReplayConfig.model_validate(data)
         self.path = recording_path(self.config.path)
-        table = read_stream(self.config.path)
+        table = read_table(self.config.path)
         missing = [c for c in ("t_s",) + RAW_COLUMNS if c not in table.column_names]
         if missing:
             raise DriverError(f"replay: recording {self.path} lacks the columns {', '.join(missing)}; "

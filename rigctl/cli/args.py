@@ -4,7 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from rigctl.config import ConfigError
-from rigctl.data.recorder import RECORDING_NAME
+from drivers.recording import RECORDING_NAME
 from rigctl.data.runs import CONFIG_NAME
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from rigctl.data.runs import format_runs_table, list_runs
+from rigctl.data.listing import format_runs_table, list_runs
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -53,11 +53,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
+from drivers.recording import RECORDING_NAME
 from rigctl.control.frame import FIELD_NAMES, FIELDS, EventKind, to_columns
 
 log = logging.getLogger(__name__)
 
-RECORDING_NAME = "recording.arrow"
 
 #: Schema metadata key/value written into every recording (format version of the frame).
 SCHEMA_METADATA = {b"rigctl.recording": b"1"}

@@ -9,7 +9,7 @@ import numpy as np
 from drivers.base import Command, RawSample, Rig, Truth
 from drivers.channels import ChannelMap
 from rigctl.config import validate
-from rigctl.data.runs import create_run
+from rigctl.data.writer import create_run
 from rigctl.rig_config import RigConfig
 from rigctl.session import build_loop, build_rig
 from rigctl.view.liveview import fan_out

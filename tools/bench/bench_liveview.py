@@ -31,7 +31,7 @@ from rigctl.control.frame import DTYPE, FIELD_NAMES, INDEX  # noqa: E402
 from rigctl.view.liveview import LiveView, fan_out  # noqa: E402
 from rigctl.playback import replay_to_viewer  # noqa: E402
 from rigctl.rig_config import RigConfig  # noqa: E402
-from rigctl.data.runs import create_run  # noqa: E402
+from rigctl.data.writer import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig  # noqa: E402
 
 UM = 1e-6

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
-from rigctl.data.runs import create_run, open_run
+from rigctl.data.runs import open_run
+from rigctl.data.writer import create_run
 
 
 def _template() -> list:

@@ -18,7 +18,7 @@ import sys
 import time
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
-from rigctl.data.runs import create_run
+from rigctl.data.writer import create_run
 
 
 def make_frame(i: int, rate_hz: float) -> tuple:

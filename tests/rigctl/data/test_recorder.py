@@ -10,8 +10,9 @@ import pyarrow as pa
 import pytest
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES, to_columns
-from rigctl.data.recorder import RECORDING_NAME, Recorder, frame_schema
-from rigctl.data.runs import _EOS, _read_stream, read_recording, table_to_frames
+from drivers.recording import END_OF_STREAM, RECORDING_NAME
+from rigctl.data.reading import read_recording, read_recording_stream, table_to_frames
+from rigctl.data.recorder import Recorder, frame_schema
 
 
 def frame(i: int, rate_hz: float = 1000.0) -> tuple:
@@ -81,7 +82,7 @@ def test_batches_follow_the_interval_in_virtual_time(tmp_path: Path) -> None:
         rec.pump()
     stats = rec.close()
     assert stats.frames_written == n and stats.dropped == 0 and stats.clean_close
-    read = _read_stream(tmp_path / RECORDING_NAME)
+    read = read_recording_stream(tmp_path / RECORDING_NAME)
     assert read.complete and read.table.num_rows == n
     expected_batches = duration_s / interval_s
     assert abs(read.batches - expected_batches) <= 1
@@ -155,7 +156,7 @@ def test_close_is_idempotent_and_writes_end_of_stream(tmp_path: Path) -> None:
     s2 = rec.close()
     assert s1 == s2 and s1.clean_close and rec.closed
     data = (tmp_path / RECORDING_NAME).read_bytes()
-    assert data.endswith(_EOS)
+    assert data.endswith(END_OF_STREAM)
     assert s1.bytes_written == len(data)
 
 

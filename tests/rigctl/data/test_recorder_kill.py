@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigctl.data.recorder import RECORDING_NAME
-from rigctl.data.runs import _EOS, _read_stream, open_run
+from drivers.recording import END_OF_STREAM, RECORDING_NAME
+from rigctl.data.reading import read_recording_stream
+from rigctl.data.runs import open_run
 
 HERE = Path(__file__).parent
 PRODUCER = HERE / "recorder_producer.py"
@@ -47,7 +48,7 @@ def _wait_for_batches(run_dir: Path, n: int, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if (run_dir / RECORDING_NAME).stat().st_size > 0 and \
-                _read_stream(run_dir / RECORDING_NAME).batches >= n:
+                read_recording_stream(run_dir / RECORDING_NAME).batches >= n:
             return
         time.sleep(0.02)
     raise AssertionError(f"{run_dir}: fewer than {n} batches after {timeout_s} s")
@@ -102,7 +103,7 @@ def test_producer_exception_closes_cleanly(tmp_path: Path, end: str, exit_prefix
     assert run.summary["frames"] == frames
     assert run.summary["dropped_frames"] == 0
     assert run.complete
-    assert (run_dir / RECORDING_NAME).read_bytes().endswith(_EOS)
+    assert (run_dir / RECORDING_NAME).read_bytes().endswith(END_OF_STREAM)
     np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(frames))
     kinds = [e["kind"] for e in run.events]
     assert kinds[0] == "start" and kinds[-1] == "stop"

@@ -13,10 +13,14 @@ import numpy as np
 import pytest
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
-from rigctl.data.recorder import RECORDING_NAME, Recorder
-from rigctl.data.runs import (EVENTS_NAME, SUMMARY_NAME, EventLog, NotARunError,
-                         create_run, dumps_toml, format_runs_table, list_runs, open_run,
-                         read_events, read_recording)
+from drivers.recording import RECORDING_NAME
+from rigctl.data.config_toml import dumps_toml
+from rigctl.data.events import EVENTS_NAME, EventLog, read_events
+from rigctl.data.listing import format_runs_table, list_runs
+from rigctl.data.reading import read_recording
+from rigctl.data.recorder import Recorder
+from rigctl.data.runs import SUMMARY_NAME, NotARunError, open_run
+from rigctl.data.writer import create_run
 
 from test_recorder import FakeClock, frame
 

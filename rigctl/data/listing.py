@@ -1,0 +1,121 @@
+"""Listing recorded runs: one line per run folder with its headline figures (``rigctl runs``)."""
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Optional
+
+from rigctl.data.files import iso_utc
+from rigctl.data.reading import read_recording
+from rigctl.data.runs import SUMMARY_KEYS, NotARunError, check_run_folder, read_summary
+
+
+@dataclass(frozen=True)
+class RunInfo:
+    """One line of ``rigctl runs``: ``duration_s`` is the recorded rig-time span, s;
+    ``figures`` the caller's numeric summary figures (empty for a crashed run)."""
+
+    name: str
+    path: Path
+    start_utc: Optional[str]
+    duration_s: float
+    frames: int
+    clean_close: bool
+    dropped_frames: Optional[int]
+    figures: dict = field(default_factory=dict)
+
+
+def _start_from_name(name: str) -> Optional[str]:
+    m = re.match(r"^(\d{8}T\d{6}\.\d{3})Z", name)
+    if not m:
+        return None
+    t = _dt.datetime.strptime(m.group(1), "%Y%m%dT%H%M%S.%f")
+    return iso_utc(t.replace(tzinfo=_dt.timezone.utc))
+
+
+def run_info(path: str | os.PathLike) -> RunInfo:
+    """Summarise one run folder (reads the recording only when there is no summary)."""
+    path = Path(path)
+    check_run_folder(path)
+    summary = read_summary(path)
+    if summary is not None:
+        figures = {k: v for k, v in summary.items() if k not in SUMMARY_KEYS
+                   and isinstance(v, (int, float)) and not isinstance(v, bool)}
+        return RunInfo(path.name, path, summary.get("start_utc"),
+                       float(summary.get("duration_s") or 0.0),
+                       int(summary.get("frames", 0)), bool(summary.get("clean_close")),
+                       summary.get("dropped_frames"), figures)
+    # Crashed (or still running): count what the recording holds.
+    table = read_recording(path)
+    t = table.column("t_s") if "t_s" in table.column_names else None
+    span = float(t[-1].as_py() - t[0].as_py()) if t is not None and len(t) else 0.0
+    return RunInfo(path.name, path, _start_from_name(path.name), span, table.num_rows,
+                   False, None, {})
+
+
+def list_runs(root: str | os.PathLike = "runs") -> list[RunInfo]:
+    """Every run folder directly under ``root``, oldest first (folder-name order).
+
+    Sub-folders that are not runs are skipped; a missing ``root`` gives an empty list.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    out = []
+    for p in sorted(root.iterdir()):
+        if not p.is_dir():
+            continue
+        try:
+            out.append(run_info(p))
+        except NotARunError:
+            continue
+    return out
+
+
+def _fmt_num(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+#: Summary figures ``rigctl runs`` shows, with their display scale and unit.
+HEADLINE = (("gap_mean_m", 1e6, "um", "gap"), ("gap_rms_error_m", 1e6, "um", "rms err"),
+            ("gap_peak_to_peak_m", 1e6, "um", "p-p"), ("power_loss_mean_W", 1.0, "W", "loss"),
+            ("missed_ticks", 1, "", "missed"))
+
+
+def _headline(figures: dict) -> str:
+    """The headline figures of a run summary (all of them when none is known)."""
+    parts = [f"{label} {_fmt_num(figures[k] * scale)}{(' ' + unit) if unit else ''}"
+             for k, scale, unit, label in HEADLINE if isinstance(figures.get(k), (int, float))]
+    if not parts:
+        return " ".join(f"{k}={_fmt_num(v)}" for k, v in figures.items())
+    return ", ".join(parts)
+
+
+def format_runs_table(runs: Iterable[RunInfo]) -> str:
+    """Plain-text table of runs: name, start (UTC), duration (s), frames, closed
+    cleanly, dropped frames, and the caller's summary figures as ``key=value``."""
+    header = ("run", "start (UTC)", "duration s", "frames", "clean", "dropped", "figures")
+    rows = []
+    for r in runs:
+        start = (r.start_utc or "?").replace("T", " ")[:19]
+        rows.append((r.name, start, f"{r.duration_s:.3f}", str(r.frames),
+                     "yes" if r.clean_close else "NO (crashed)" if r.dropped_frames is None
+                     else "no",
+                     "?" if r.dropped_frames is None else str(r.dropped_frames),
+                     _headline(r.figures)))
+    if not rows:
+        return "no runs"
+    widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
+    right = {2, 3, 5}
+
+    def line(cells):
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
+
+    return "\n".join([line(header), line(["-" * w for w in widths])]
+                     + [line(r) for r in rows])
