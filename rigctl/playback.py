@@ -41,15 +41,10 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from rigctl.control.frame import FIELD_NAMES, INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
-from rigctl.view.liveview import (
-    default_blueprint,
-    open_stream,
-    send_events,
-    send_film,
-    send_frame_columns,
-    send_static_names,
-    solve_film,
-)
+from rigctl.view.blueprint import default_blueprint
+from rigctl.view.encoding import send_events, send_film, send_frame_columns, send_static_names
+from rigctl.view.film_worker import solve_film
+from rigctl.view.sinks import open_stream
 from rigctl.data.runs import Run, open_run
 
 COMPARE_NAME = "compare.arrow"

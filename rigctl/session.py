@@ -24,9 +24,9 @@ from drivers.base import Rig
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig
 from rigctl.control.clock import RealClock, VirtualClock
+from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.control.estimate import GapEstimator
-from rigctl.view.liveview import fan_out
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.rig_config import RigConfig

@@ -9,7 +9,7 @@ from rigctl.cli.args import check_run
 from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.playback import replay_through_controller, replay_to_viewer
-from rigctl.view.liveview import add_viewer_arguments, viewer_sinks
+from rigctl.cli.viewer import add_viewer_arguments, viewer_sinks
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 from rigctl.config import ConfigError
 from rigctl.rig_config import load_rig_config
 from rigctl.session import run_session
-from rigctl.view.liveview import add_viewer_arguments, liveview_from_args
+from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:

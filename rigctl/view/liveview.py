@@ -49,490 +49,38 @@ solved for the recorded true gap and supply pressure at ``film_images_hz`` of ri
 time, in a separate worker *process*: the film solver's kernels hold the GIL for tens
 of milliseconds, which a thread would steal from the loop.
 
-Sinks: ``"spawn"`` (a local viewer; without a display it says what to do instead and
-carries on without it), ``"connect"`` / ``"connect:URL"`` / ``("connect", URL)`` (a
-running viewer or server), ``"serve"`` / ``"serve:PORT"`` / ``"serve:HOST:PORT"`` (a gRPC
-server a viewer on another screen connects to; bound to 127.0.0.1 unless a host is
-given), ``"rrd:FILE"`` / ``("rrd", FILE)`` (an ``.rrd`` file). Several at once.
+Sinks: see :mod:`rigctl.view.sinks`; the entity paths and encoding:
+:mod:`rigctl.view.encoding`; the layout: :mod:`rigctl.view.blueprint`; the film
+fields: :mod:`rigctl.view.film_worker`.
 """
 from __future__ import annotations
 
-import argparse
 import itertools
 import logging
 import math
 import os
-import shutil
-import sys
 import threading
 import time
-import uuid
 from collections import deque
-from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
+import rerun as rr
 
-from rigctl.control.frame import FIELD_NAMES, INDEX, EventKind
+from rigctl.control.frame import FIELD_NAMES, INDEX
+from rigctl.view.blueprint import default_blueprint
+from rigctl.view.encoding import DROPPED_PATH, N_FIELDS, STATUS_PATH, send_events, send_frame_columns, send_static_names
+from rigctl.view.film_worker import FilmImager, model_dict
+from rigctl.view.sinks import LiveViewError, open_stream
 
 log = logging.getLogger(__name__)
-
-N_FIELDS = len(FIELD_NAMES)
-DEFAULT_SERVE_PORT = 9876
-DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
-
-#: (entity path, ((frame field, scale to the display unit, series name), ...), sim only)
-SERIES: tuple[tuple[str, tuple[tuple[str, float, str], ...], bool], ...] = (
-    ("gap/sensors_um", tuple((f"gap_{i}_m", 1e6, f"sensor {i}") for i in range(1, 5)), False),
-    ("gap/estimate_um", (("gap_m", 1e6, "estimated gap"), ("set_point_m", 1e6, "set point")), False),
-    ("gap/true_um", (("true_gap_m", 1e6, "true gap (sim)"),), True),
-    ("error/gap_error_um", (("error_m", 1e6, "set point - gap"),), False),
-    ("supply/pressure_kPa", (("supply_pressure_Pa", 1e-3, "supply pressure"),), False),
-    ("valve/voltage_V", (("valve_voltage_V", 1.0, "valve voltage"),), False),
-    ("pid/terms_V", (("p_term_V", 1.0, "P"), ("i_term_V", 1.0, "I"), ("d_term_V", 1.0, "D")), False),
-    ("disk/tilt_urad", (("tilt_x_rad", 1e6, "tilt x"), ("tilt_y_rad", 1e6, "tilt y")), False),
-    ("disk/runout_um", (("runout_m", 1e6, "runout"),), False),
-    ("timing/tick_us", (("period_s", 1e6, "period"), ("lateness_s", 1e6, "lateness"),
-                        ("compute_s", 1e6, "compute")), False),
-    ("timing/missed_ticks", (("missed_ticks", 1.0, "missed ticks"),), False),
-    ("state/codes", (("mode", 1.0, "mode (0 passive, 1 manual, 2 active)"),
-                     ("safety", 1.0, "safety (0 ok, 1 warning, 2 tripped)")), False),
-    ("sim/force_N", (("external_force_N", 1.0, "external load"), ("film_force_N", 1.0, "film force")), True),
-    ("sim/power_loss_W", (("power_loss_W", 1.0, "friction power loss"),), True),
-)
-#: Entity paths of the scalar series, and of the sim-only ones.
-SCALAR_PATHS: tuple[str, ...] = tuple(p for p, _, _ in SERIES)
-SIM_PATHS: tuple[str, ...] = tuple(p for p, _, sim in SERIES if sim)
-FILM_PRESSURE_PATH = "film/pressure_kPa"
-FILM_TEMPERATURE_PATH = "film/temperature_C"
-EVENTS_PATH = "events"
-STATUS_PATH = "liveview/status"
-DROPPED_PATH = "liveview/dropped_frames"
 
 _I_T = INDEX["t_s"]
 _I_TICK = INDEX["tick"]
 _I_TRUE = INDEX["true_gap_m"]
 _I_PS = INDEX["supply_pressure_Pa"]
-_SERIES_IDX = tuple((path, np.array([INDEX[f] for f, _, _ in s]), np.array([k for _, k, _ in s]), sim)
-                    for path, s, sim in SERIES)
-
-# Event kinds shown as warnings / errors in the text log.
-_ERROR_KINDS = {EventKind.FAULT.label, EventKind.ERROR.label, EventKind.TRIP.label}
-_WARN_KINDS = {EventKind.SAFETY.label, EventKind.FALLBACK.label, EventKind.DROPPED.label}
 
 
-class LiveViewError(ValueError):
-    """A live-view argument is not valid; the message names it and what is allowed."""
-
-
-# ====================================================================== sinks
-def has_display() -> bool:
-    """Whether a local viewer window can open (Linux needs DISPLAY or WAYLAND_DISPLAY)."""
-    if sys.platform.startswith("linux") or "bsd" in sys.platform:
-        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    return True
-
-
-def rerun_executable() -> str | None:
-    """The ``rerun`` viewer binary: next to this Python (a venv's bin/) or on PATH."""
-    here = Path(sys.executable).parent / ("rerun.exe" if os.name == "nt" else "rerun")
-    if here.is_file():
-        return str(here)
-    return shutil.which("rerun")
-
-
-NO_DISPLAY_HINT = ("no display for a local viewer (DISPLAY/WAYLAND_DISPLAY unset): record to a file with "
-                   "--rrd FILE and open it later with `rerun FILE`, or use --viewer serve and connect a "
-                   "viewer on another machine with `rerun rerun+http://HOST:9876/proxy`")
-
-
-def parse_sink(spec: Any) -> tuple[str, Any]:
-    """One sink spec -> ``(kind, arg)``: ``("spawn", None)``, ``("connect", url)``,
-    ``("serve", (host, port))`` or ``("rrd", Path)``. Raises :class:`LiveViewError`."""
-    if isinstance(spec, (tuple, list)) and len(spec) == 2:
-        kind, arg = str(spec[0]), spec[1]
-    elif isinstance(spec, (str, os.PathLike)):
-        s = os.fspath(spec)
-        kind, _, arg = s.partition(":")
-        arg = arg or None
-    else:
-        raise LiveViewError(f"viewer sink {spec!r}: allowed: 'spawn', 'connect[:URL]', 'serve[:[HOST:]PORT]', "
-                            "'rrd:FILE' or a (kind, argument) pair")
-    if kind == "spawn":
-        return "spawn", None
-    if kind == "connect":
-        url = str(arg) if arg else DEFAULT_CONNECT_URL
-        if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-            raise LiveViewError(f"viewer connect URL {url!r}: allowed: rerun+http://HOST:PORT/proxy "
-                                "(or rerun:// / rerun+https://)")
-        return "connect", url
-    if kind == "serve":
-        host, port = "127.0.0.1", DEFAULT_SERVE_PORT
-        if arg:
-            text = str(arg)
-            if ":" in text:
-                host, _, ptxt = text.rpartition(":")
-            else:
-                ptxt = text
-            try:
-                port = int(ptxt)
-            except ValueError:
-                raise LiveViewError(f"viewer serve {text!r}: allowed: PORT or HOST:PORT "
-                                    "(default 127.0.0.1:9876)") from None
-            if not 0 <= port <= 65535:
-                raise LiveViewError(f"viewer serve port {port}: allowed: 0..65535")
-        return "serve", (host, port)
-    if kind == "rrd":
-        if not arg:
-            raise LiveViewError("viewer sink 'rrd' needs a file: 'rrd:FILE'")
-        return "rrd", Path(arg)
-    raise LiveViewError(f"viewer sink kind {kind!r} (from {spec!r}): allowed: spawn, connect, serve, rrd")
-
-
-def open_stream(sinks: Sequence[Any], application_id: str = "rigctl", blueprint: Any = None,
-                spawn_port: int = 9876) -> tuple[Any, list[str], list[str]]:
-    """A new rerun recording stream logging to ``sinks``.
-
-    Returns ``(recording, described sinks, messages)``; ``recording`` is None when no
-    sink could be opened (e.g. only ``spawn`` and no display). Messages say what was
-    skipped and what to do instead.
-    """
-    import rerun as rr
-
-    parsed = [parse_sink(s) for s in sinks]
-    messages: list[str] = []
-    native: list[Any] = []
-    described: list[str] = []
-    for kind, arg in parsed:
-        if kind == "spawn":
-            if not has_display():
-                messages.append(f"--viewer spawn skipped: {NO_DISPLAY_HINT}")
-                continue
-            exe = rerun_executable()
-            if exe is None:
-                messages.append("--viewer spawn skipped: no `rerun` viewer binary found (pip install "
-                                "rerun-sdk); use --rrd FILE instead")
-                continue
-            try:
-                from rerun._spawn import _spawn_viewer
-
-                _spawn_viewer(port=spawn_port, executable_path=exe)
-            except Exception as exc:  # no crash for a viewer that cannot start
-                messages.append(f"--viewer spawn failed ({exc}); use --rrd FILE or --viewer serve instead")
-                continue
-            native.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
-            described.append(f"spawned viewer on port {spawn_port}")
-        elif kind == "connect":
-            native.append(rr.GrpcSink(arg))
-            described.append(f"viewer at {arg}")
-        elif kind == "serve":
-            host, port = arg
-            sink = rr.GrpcServerSink(host, port)
-            native.append(sink)
-            uri = getattr(sink, "uri", f"rerun+http://{host}:{port}/proxy")
-            described.append(f"serving on {uri} (connect with: rerun {uri})")
-        elif kind == "rrd":
-            arg.parent.mkdir(parents=True, exist_ok=True)
-            native.append(rr.FileSink(str(arg)))
-            described.append(f"file {arg}")
-    if not native:
-        return None, described, messages
-    rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
-    rec.set_sinks(*native)
-    if blueprint is not None:
-        rec.send_blueprint(blueprint, make_active=True, make_default=True)
-    return rec, described, messages
-
-
-# ====================================================================== blueprint
-def default_blueprint(sim: bool = True, film: bool = True, live_window_s: float | None = 10.0) -> Any:
-    """The operator's layout: gap vs set point large on the left, the rest beside it.
-
-    ``live_window_s``: the time series show the last this many seconds before the time
-    cursor (a scrolling window for the live view); None shows the whole recording.
-    """
-    import rerun.blueprint as rrb
-
-    kw: dict[str, Any] = {}
-    if live_window_s is not None:
-        kw["time_ranges"] = rrb.VisibleTimeRange(
-            "t", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-float(live_window_s)),
-            end=rrb.TimeRangeBoundary.cursor_relative())
-
-    def ts(name: str, contents: Any) -> Any:
-        return rrb.TimeSeriesView(name=name, origin="/", contents=contents, **kw)
-
-    gap = ts("Gap vs set point (um)", ["gap/**"])
-    side = [
-        ts("Error (um)", ["error/**"]),
-        ts("Supply pressure (kPa)", ["supply/**"]),
-        ts("Valve voltage (V)", ["valve/**"]),
-        ts("PID terms (V)", ["pid/**"]),
-        ts("Disk tilt (urad) and runout (um)", ["disk/**"]),
-        ts("Loop timing (us) and missed ticks", ["timing/**"]),
-    ]
-    if sim:
-        side.append(ts("Simulated rig: load, film force (N), power loss (W)", ["sim/**"]))
-    bottom: list[Any] = [rrb.TextLogView(name="Events", origin=EVENTS_PATH),
-                         rrb.TextLogView(name="Live view", origin="liveview")]
-    if film and sim:
-        bottom = [rrb.TensorView(name="Film pressure (kPa)", origin=FILM_PRESSURE_PATH),
-                  rrb.TensorView(name="Film temperature (deg C)", origin=FILM_TEMPERATURE_PATH)] + bottom
-    left = rrb.Vertical(gap, rrb.Horizontal(*bottom), row_shares=[3, 1])
-    right = rrb.Grid(*side, grid_columns=2)
-    return rrb.Blueprint(rrb.Horizontal(left, right, column_shares=[3, 2]), collapse_panels=False)
-
-
-# ====================================================================== logging helpers
-def send_static_names(rec: Any, sim: bool = True) -> None:
-    """Series names (with units) for every scalar entity, as static data."""
-    import rerun as rr
-
-    for path, series, is_sim in SERIES:
-        if is_sim and not sim:
-            continue
-        rec.log(path, rr.SeriesLines(names=[name for _, _, name in series]), static=True)
-
-
-def send_frame_columns(rec: Any, column: Callable[[int], np.ndarray], n: int,
-                       *, include_sim: bool | None = None) -> list[str]:
-    """Log ``n`` frames given column-wise: ``column(field_index) -> float array (n,)``.
-
-    One ``send_columns`` per entity. Sim-only entities are sent when ``include_sim`` is
-    True, or (None) when any true gap in the batch is finite. Returns the paths sent.
-    """
-    import rerun as rr
-
-    if n == 0:
-        return []
-    t = np.asarray(column(_I_T), dtype=np.float64)
-    tick = np.asarray(column(_I_TICK)).astype(np.int64)
-    indexes = [rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)]
-    if include_sim is None:
-        include_sim = bool(np.isfinite(np.asarray(column(_I_TRUE), dtype=np.float64)).any())
-    sent = []
-    for path, idx, scale, sim in _SERIES_IDX:
-        if sim and not include_sim:
-            continue
-        if len(idx) == 1:
-            values = np.asarray(column(int(idx[0])), dtype=np.float64) * scale[0]
-        else:
-            values = np.column_stack([np.asarray(column(int(i)), dtype=np.float64) for i in idx]) * scale
-        rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
-        sent.append(path)
-    return sent
-
-
-def event_text(kind: str, detail: dict) -> tuple[str, str]:
-    """An event as one text-log line and its level (INFO, WARN, ERROR)."""
-    level = "INFO"
-    if kind in _ERROR_KINDS:
-        level = "ERROR"
-    elif kind in _WARN_KINDS:
-        level = "WARN"
-        if kind == EventKind.SAFETY.label and detail.get("to") == "tripped":
-            level = "ERROR"
-    if kind == EventKind.MODE.label and "to" in detail:
-        text = f"mode {detail.get('from')} -> {detail['to']}"
-    elif kind == EventKind.SAFETY.label:
-        text = f"safety {detail.get('from')} -> {detail.get('to')}: {detail.get('reason') or ''}".rstrip(": ")
-    elif kind == EventKind.SET_POINT.label and "set_point_m" in detail:
-        text = f"set point {float(detail['set_point_m']) * 1e6:.3f} um"
-        if detail.get("ramp_rate_m_s"):
-            text += f" (ramp {float(detail['ramp_rate_m_s']) * 1e6:g} um/s)"
-    else:
-        parts = ", ".join(f"{k}={v}" for k, v in detail.items() if k not in ("wall_utc",))
-        text = f"{kind}: {parts}" if parts else kind
-    return text, level
-
-
-def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: float) -> None:
-    """Log ``(t_s, kind, detail)`` events as TextLog rows on both timelines.
-
-    The ``tick`` of an event is ``round(t_s * rate_hz)`` (exact on the virtual clock,
-    the nearest tick on the real one).
-    """
-    import rerun as rr
-
-    if not events:
-        return
-    t = np.array([float(e[0]) for e in events])
-    texts, levels = zip(*(event_text(k, d) for _, k, d in events))
-    tick = np.round(t * rate_hz).astype(np.int64)
-    rec.send_columns(EVENTS_PATH,
-                     indexes=[rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)],
-                     columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
-
-
-def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperature_C: np.ndarray) -> None:
-    """Log one pad's pressure (as kPa) and temperature (deg C) fields at rig time ``t_s``."""
-    import rerun as rr
-
-    rec.set_time("t", duration=float(t_s))
-    rec.set_time("tick", sequence=int(tick))
-    names = ["radius", "angle"]
-    rec.log(FILM_PRESSURE_PATH, rr.Tensor(np.asarray(pressure_Pa, dtype=np.float32) * 1e-3, dim_names=names))
-    rec.log(FILM_TEMPERATURE_PATH, rr.Tensor(np.asarray(temperature_C, dtype=np.float32), dim_names=names))
-
-
-# ====================================================================== film worker
-_PROBLEMS: dict[str, Any] = {}
-
-
-def solve_film(model_config: dict, film_thickness_m: float, supply_pressure_Pa: float
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """Pressure (Pa) and temperature (deg C) fields of one pad at a gap (m) and supply
-    pressure (Pa gauge), without squeeze. Runs in the film worker process."""
-    import json
-
-    from model import ModelConfig, Problem, solve
-
-    key = json.dumps(model_config, sort_keys=True, default=str)
-    problem = _PROBLEMS.get(key)
-    if problem is None:
-        problem = _PROBLEMS[key] = Problem.from_config(ModelConfig.model_validate(model_config))
-    res = solve(problem, film_thickness_m=film_thickness_m, supply_pressure_Pa=supply_pressure_Pa,
-                squeeze_velocity_m_s=0.0)
-    return np.asarray(res.pressure_Pa), np.asarray(res.temperature_C)
-
-
-def _model_dict(model_config: Any) -> dict | None:
-    if model_config is None:
-        return None
-    if hasattr(model_config, "model_dump"):
-        return model_config.model_dump(mode="json")
-    return dict(model_config)
-
-
-def _film_worker_main() -> None:
-    """The film worker process: pickled ``(model_config, gap_m, supply_Pa)`` requests on
-    stdin, pickled ``("ok", pressure, temperature)`` or ``("error", text)`` on stdout."""
-    import pickle
-
-    inp, out = sys.stdin.buffer, sys.stdout.buffer
-    while True:
-        try:
-            req = pickle.load(inp)
-        except EOFError:
-            return
-        try:
-            p, t = solve_film(*req)
-            pickle.dump(("ok", p, t), out)
-        except Exception as exc:  # reported to the parent, which turns film images off
-            pickle.dump(("error", f"{type(exc).__name__}: {exc}"), out)
-        out.flush()
-
-
-class _FilmImager:
-    """Solves film fields in one worker process, at most one request in flight.
-
-    A process, not a thread: the solver's numba kernels hold the GIL for tens of ms.
-    A plain subprocess (not multiprocessing) so the worker never re-imports the
-    caller's ``__main__``. A small thread here does the blocking pipe I/O (which
-    releases the GIL); the live view's drain thread only offers and polls.
-    """
-
-    def __init__(self, model_config: dict, every_s: float) -> None:
-        self.model_config = model_config
-        self.every_s = every_s
-        self._next_t = -math.inf
-        self._proc: Any = None
-        self._thread: threading.Thread | None = None
-        self._request: tuple | None = None
-        self._result: tuple | None = None
-        self._busy = False
-        self._cv = threading.Condition()
-        self.failed = False
-        self.images = 0
-
-    def _start(self) -> None:
-        import subprocess
-
-        code = "from rigctl.view.liveview import _film_worker_main; _film_worker_main()"
-        self._proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
-        self._thread = threading.Thread(target=self._io, name="rigctl-liveview-film", daemon=True)
-        self._thread.start()
-
-    def _io(self) -> None:
-        import pickle
-
-        proc = self._proc
-        while True:
-            with self._cv:
-                while self._request is None and not self.failed:
-                    self._cv.wait()
-                if self.failed:
-                    return
-                req, at = self._request
-            try:
-                pickle.dump(req, proc.stdin)
-                proc.stdin.flush()
-                reply = pickle.load(proc.stdout)
-            except Exception as exc:
-                reply = ("error", f"the film worker stopped ({type(exc).__name__}: {exc})")
-            with self._cv:
-                self._request = None
-                self._result = (reply, at)
-                self._cv.notify_all()
-                if reply[0] != "ok":
-                    return
-
-    def offer(self, t_s: float, tick: int, gap_m: float, supply_Pa: float) -> None:
-        if self.failed or self._busy or t_s < self._next_t:
-            return
-        if not (math.isfinite(gap_m) and gap_m > 0 and math.isfinite(supply_Pa)):
-            return
-        if self._proc is None:
-            self._start()
-        self._next_t = t_s + self.every_s
-        with self._cv:
-            self._busy = True
-            self._request = ((self.model_config, float(gap_m), max(0.0, float(supply_Pa))), (t_s, tick))
-            self._cv.notify_all()
-
-    def poll(self, rec: Any) -> None:
-        with self._cv:
-            res = self._result
-            self._result = None
-        if res is None:
-            return
-        self._busy = False
-        reply, (t_s, tick) = res
-        if reply[0] != "ok":
-            self.failed = True
-            log.warning("live view: film fields turned off, the solver failed: %s", reply[1])
-            return
-        send_film(rec, t_s, tick, reply[1], reply[2])
-        self.images += 1
-
-    def wait(self, timeout_s: float) -> None:
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while self._busy and self._result is None and not self.failed:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return
-                self._cv.wait(left)
-
-    def close(self) -> None:
-        with self._cv:
-            self.failed = True
-            self._cv.notify_all()
-        proc = self._proc
-        if proc is not None:
-            try:
-                proc.stdin.close()
-            except Exception:
-                pass
-            try:
-                proc.wait(timeout=2.0)
-            except Exception:
-                proc.kill()  # our own worker, by its handle
-            self._proc = None
-
-
-# ====================================================================== the live view
 class LiveView:
     """Frames to the rerun viewer, off the loop thread (see the module docstring).
 
@@ -586,8 +134,8 @@ class LiveView:
         self._closed = False
         self._close_lock = threading.Lock()
         self._stop = threading.Event()
-        mc = _model_dict(model_config)
-        self._film = _FilmImager(mc, 1.0 / film_images_hz) if (mc is not None and film_images_hz > 0) else None
+        mc = model_dict(model_config)
+        self._film = FilmImager(mc, 1.0 / film_images_hz) if (mc is not None and film_images_hz > 0) else None
         bp = None
         if blueprint is True:
             bp = default_blueprint(sim=True, film=self._film is not None)
@@ -735,8 +283,6 @@ class LiveView:
         self._last_t = float(arr[-1, _I_T])
 
     def _status(self, t_s: float, text: str, level: str = "INFO") -> None:
-        import rerun as rr
-
         self.rec.set_time("t", duration=float(t_s))
         self.rec.log(STATUS_PATH, rr.TextLog(text, level=level))
 
@@ -755,8 +301,6 @@ class LiveView:
                f"the hand-off, {self.thinned_under_load} thinned under load in total); the loop and the "
                "recording are not affected")
         log.warning(msg)
-        import rerun as rr
-
         self._status(t, msg, "WARN")
         self.rec.log(DROPPED_PATH, rr.Scalars(float(lost)))
 
@@ -818,99 +362,3 @@ def _positive(name: str, value: Any, unit: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise LiveViewError(f"{name}={value!r} {unit}; allowed: a positive, finite number")
     return v
-
-
-def fan_out(*sinks: Callable[..., Any] | None) -> Callable[..., None] | None:
-    """One callable calling each non-None sink in order (for the loop's publish/on_event)."""
-    live = [s for s in sinks if s is not None]
-    if not live:
-        return None
-    if len(live) == 1:
-        return live[0]
-    if len(live) == 2:
-        a, b = live
-
-        def two(*args: Any) -> None:
-            a(*args)
-            b(*args)
-        return two
-
-    def many(*args: Any) -> None:
-        for s in live:
-            s(*args)
-    return many
-
-
-# ====================================================================== command line
-class _ViewerAction(argparse.Action):
-    """``--viewer spawn``, ``--viewer serve [HOST:]PORT``, ``--viewer connect URL`` (repeatable)."""
-
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
-                 values: Any, option_string: str | None = None) -> None:
-        vals = list(values)
-        kind = vals[0]
-        if kind not in ("spawn", "connect", "serve"):
-            parser.error(f"--viewer {kind}: allowed: spawn, connect [URL], serve [[HOST:]PORT]")
-        if len(vals) > 2 or (kind == "spawn" and len(vals) > 1):
-            parser.error(f"--viewer {' '.join(vals)}: too many values (spawn takes none, connect a URL, "
-                         "serve a [HOST:]PORT)")
-        spec = kind if len(vals) == 1 else f"{kind}:{vals[1]}"
-        try:
-            parse_sink(spec)
-        except LiveViewError as exc:
-            parser.error(str(exc))
-        items = list(getattr(namespace, self.dest, None) or [])
-        items.append(spec)
-        setattr(namespace, self.dest, items)
-
-
-def add_viewer_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--viewer spawn|connect [URL]|serve [[HOST:]PORT]`` (repeatable) and ``--rrd FILE``."""
-    g = parser.add_argument_group(
-        "live view (rerun)",
-        "Show the run in the rerun viewer while it runs; several sinks at once are fine. The loop never "
-        "waits for the viewer: a slow viewer gets thinned data, the recording gets everything.")
-    g.add_argument("--viewer", dest="viewer", action=_ViewerAction, nargs="+", metavar="KIND",
-                   default=[],
-                   help="spawn: a viewer window on this machine; connect [URL]: a running viewer "
-                        f"(default {DEFAULT_CONNECT_URL}); serve [[HOST:]PORT]: serve the data for a viewer "
-                        "on a second screen (127.0.0.1:9876 unless told; use 0.0.0.0:PORT for the network; "
-                        "connect with `rerun rerun+http://HOST:PORT/proxy`). Repeatable.")
-    g.add_argument("--rrd", dest="rrd", metavar="FILE", default=None,
-                   help="also write the live view to an .rrd file (open it later with `rerun FILE`)")
-    g.add_argument("--viewer-hz", dest="viewer_hz", type=float, default=None, metavar="HZ",
-                   help="show at most this many frames per second of rig time (default: every frame)")
-
-
-def viewer_sinks(args: argparse.Namespace) -> list[str]:
-    """The sink specs of parsed ``--viewer`` / ``--rrd`` arguments."""
-    sinks = list(getattr(args, "viewer", None) or [])
-    rrd = getattr(args, "rrd", None)
-    if rrd:
-        sinks.append(f"rrd:{rrd}")
-    return sinks
-
-
-def liveview_from_args(args: argparse.Namespace, rate_hz: float, model_config: Any = None) -> LiveView | None:
-    """A :class:`LiveView` for the parsed arguments, or None when none was asked for or
-    none of the asked sinks can open (the reason is printed to stderr)."""
-    sinks = viewer_sinks(args)
-    if not sinks:
-        return None
-    hz = getattr(args, "viewer_hz", None)
-    view = LiveView(sinks, rate_hz=rate_hz, thin_to_hz=hz, model_config=model_config)
-    for m in view.messages:
-        print(f"live view: {m}", file=sys.stderr)
-    if not view.enabled:
-        print("live view: off (no sink could be opened); the run goes on", file=sys.stderr)
-        return None
-    for s in view.sinks:
-        print(f"live view: {s}", file=sys.stderr)
-    return view
-
-
-__all__ = [
-    "LiveView", "LiveViewError", "add_viewer_arguments", "liveview_from_args", "viewer_sinks",
-    "default_blueprint", "open_stream", "parse_sink", "fan_out", "has_display", "send_frame_columns",
-    "send_events", "send_static_names", "SERIES", "SCALAR_PATHS", "SIM_PATHS",
-]

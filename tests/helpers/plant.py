@@ -12,7 +12,7 @@ from rigctl.config import validate
 from rigctl.data.writer import create_run
 from rigctl.rig_config import RigConfig
 from rigctl.session import build_loop, build_rig
-from rigctl.view.liveview import fan_out
+from rigctl.fanout import fan_out
 
 UM = 1e-6
 PLANT = "replaytest_plant"

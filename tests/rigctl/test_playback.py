@@ -12,7 +12,7 @@ import pytest
 from drivers.registry import register_backend, unregister_backend
 from rigctl.cli import build_parser
 from rigctl.control.frame import FIELD_NAMES
-from rigctl.view.liveview import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
+from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
 from rigctl.playback import ReplayError, read_compare, replay_through_controller, replay_to_viewer
 from rigctl.data.runs import open_run
 

@@ -13,18 +13,11 @@ import numpy as np
 import pytest
 
 from rigctl.control.frame import FIELD_NAMES
-from rigctl.view.liveview import (
-    EVENTS_PATH,
-    SCALAR_PATHS,
-    SIM_PATHS,
-    LiveView,
-    LiveViewError,
-    add_viewer_arguments,
-    fan_out,
-    liveview_from_args,
-    parse_sink,
-    viewer_sinks,
-)
+from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args, viewer_sinks
+from rigctl.fanout import fan_out
+from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
+from rigctl.view.liveview import LiveView
+from rigctl.view.sinks import LiveViewError, parse_sink
 
 rr_chunk = pytest.importorskip("rerun.chunk")
 

@@ -1,0 +1,137 @@
+"""Frames and events as rerun data: the entity paths, their units, and the senders.
+
+Entity paths carry the display unit (the recording stays SI); both timelines are set
+on everything: ``t`` the rig's acquisition time (a duration in s), ``tick`` the tick.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import rerun as rr
+
+from rigctl.control.frame import FIELD_NAMES, INDEX, EventKind
+
+N_FIELDS = len(FIELD_NAMES)
+
+#: (entity path, ((frame field, scale to the display unit, series name), ...), sim only)
+SERIES: tuple[tuple[str, tuple[tuple[str, float, str], ...], bool], ...] = (
+    ("gap/sensors_um", tuple((f"gap_{i}_m", 1e6, f"sensor {i}") for i in range(1, 5)), False),
+    ("gap/estimate_um", (("gap_m", 1e6, "estimated gap"), ("set_point_m", 1e6, "set point")), False),
+    ("gap/true_um", (("true_gap_m", 1e6, "true gap (sim)"),), True),
+    ("error/gap_error_um", (("error_m", 1e6, "set point - gap"),), False),
+    ("supply/pressure_kPa", (("supply_pressure_Pa", 1e-3, "supply pressure"),), False),
+    ("valve/voltage_V", (("valve_voltage_V", 1.0, "valve voltage"),), False),
+    ("pid/terms_V", (("p_term_V", 1.0, "P"), ("i_term_V", 1.0, "I"), ("d_term_V", 1.0, "D")), False),
+    ("disk/tilt_urad", (("tilt_x_rad", 1e6, "tilt x"), ("tilt_y_rad", 1e6, "tilt y")), False),
+    ("disk/runout_um", (("runout_m", 1e6, "runout"),), False),
+    ("timing/tick_us", (("period_s", 1e6, "period"), ("lateness_s", 1e6, "lateness"),
+                        ("compute_s", 1e6, "compute")), False),
+    ("timing/missed_ticks", (("missed_ticks", 1.0, "missed ticks"),), False),
+    ("state/codes", (("mode", 1.0, "mode (0 passive, 1 manual, 2 active)"),
+                     ("safety", 1.0, "safety (0 ok, 1 warning, 2 tripped)")), False),
+    ("sim/force_N", (("external_force_N", 1.0, "external load"), ("film_force_N", 1.0, "film force")), True),
+    ("sim/power_loss_W", (("power_loss_W", 1.0, "friction power loss"),), True),
+)
+#: Entity paths of the scalar series, and of the sim-only ones.
+SCALAR_PATHS: tuple[str, ...] = tuple(p for p, _, _ in SERIES)
+SIM_PATHS: tuple[str, ...] = tuple(p for p, _, sim in SERIES if sim)
+FILM_PRESSURE_PATH = "film/pressure_kPa"
+FILM_TEMPERATURE_PATH = "film/temperature_C"
+EVENTS_PATH = "events"
+STATUS_PATH = "liveview/status"
+DROPPED_PATH = "liveview/dropped_frames"
+
+_I_T = INDEX["t_s"]
+_I_TICK = INDEX["tick"]
+_I_TRUE = INDEX["true_gap_m"]
+_I_PS = INDEX["supply_pressure_Pa"]
+_SERIES_IDX = tuple((path, np.array([INDEX[f] for f, _, _ in s]), np.array([k for _, k, _ in s]), sim)
+                    for path, s, sim in SERIES)
+
+# Event kinds shown as warnings / errors in the text log.
+_ERROR_KINDS = {EventKind.FAULT.label, EventKind.ERROR.label, EventKind.TRIP.label}
+_WARN_KINDS = {EventKind.SAFETY.label, EventKind.FALLBACK.label, EventKind.DROPPED.label}
+
+
+def send_static_names(rec: Any, sim: bool = True) -> None:
+    """Series names (with units) for every scalar entity, as static data."""
+    for path, series, is_sim in SERIES:
+        if is_sim and not sim:
+            continue
+        rec.log(path, rr.SeriesLines(names=[name for _, _, name in series]), static=True)
+
+
+def send_frame_columns(rec: Any, column: Callable[[int], np.ndarray], n: int,
+                       *, include_sim: bool | None = None) -> list[str]:
+    """Log ``n`` frames given column-wise: ``column(field_index) -> float array (n,)``.
+
+    One ``send_columns`` per entity. Sim-only entities are sent when ``include_sim`` is
+    True, or (None) when any true gap in the batch is finite. Returns the paths sent.
+    """
+    if n == 0:
+        return []
+    t = np.asarray(column(_I_T), dtype=np.float64)
+    tick = np.asarray(column(_I_TICK)).astype(np.int64)
+    indexes = [rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)]
+    if include_sim is None:
+        include_sim = bool(np.isfinite(np.asarray(column(_I_TRUE), dtype=np.float64)).any())
+    sent = []
+    for path, idx, scale, sim in _SERIES_IDX:
+        if sim and not include_sim:
+            continue
+        if len(idx) == 1:
+            values = np.asarray(column(int(idx[0])), dtype=np.float64) * scale[0]
+        else:
+            values = np.column_stack([np.asarray(column(int(i)), dtype=np.float64) for i in idx]) * scale
+        rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+        sent.append(path)
+    return sent
+
+
+def event_text(kind: str, detail: dict) -> tuple[str, str]:
+    """An event as one text-log line and its level (INFO, WARN, ERROR)."""
+    level = "INFO"
+    if kind in _ERROR_KINDS:
+        level = "ERROR"
+    elif kind in _WARN_KINDS:
+        level = "WARN"
+        if kind == EventKind.SAFETY.label and detail.get("to") == "tripped":
+            level = "ERROR"
+    if kind == EventKind.MODE.label and "to" in detail:
+        text = f"mode {detail.get('from')} -> {detail['to']}"
+    elif kind == EventKind.SAFETY.label:
+        text = f"safety {detail.get('from')} -> {detail.get('to')}: {detail.get('reason') or ''}".rstrip(": ")
+    elif kind == EventKind.SET_POINT.label and "set_point_m" in detail:
+        text = f"set point {float(detail['set_point_m']) * 1e6:.3f} um"
+        if detail.get("ramp_rate_m_s"):
+            text += f" (ramp {float(detail['ramp_rate_m_s']) * 1e6:g} um/s)"
+    else:
+        parts = ", ".join(f"{k}={v}" for k, v in detail.items() if k not in ("wall_utc",))
+        text = f"{kind}: {parts}" if parts else kind
+    return text, level
+
+
+def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: float) -> None:
+    """Log ``(t_s, kind, detail)`` events as TextLog rows on both timelines.
+
+    The ``tick`` of an event is ``round(t_s * rate_hz)`` (exact on the virtual clock,
+    the nearest tick on the real one).
+    """
+    if not events:
+        return
+    t = np.array([float(e[0]) for e in events])
+    texts, levels = zip(*(event_text(k, d) for _, k, d in events))
+    tick = np.round(t * rate_hz).astype(np.int64)
+    rec.send_columns(EVENTS_PATH,
+                     indexes=[rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)],
+                     columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
+
+
+def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperature_C: np.ndarray) -> None:
+    """Log one pad's pressure (as kPa) and temperature (deg C) fields at rig time ``t_s``."""
+    rec.set_time("t", duration=float(t_s))
+    rec.set_time("tick", sequence=int(tick))
+    names = ["radius", "angle"]
+    rec.log(FILM_PRESSURE_PATH, rr.Tensor(np.asarray(pressure_Pa, dtype=np.float32) * 1e-3, dim_names=names))
+    rec.log(FILM_TEMPERATURE_PATH, rr.Tensor(np.asarray(temperature_C, dtype=np.float32), dim_names=names))
