@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Protocol, TypeVar
+from typing import Any, Mapping, Protocol, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -113,9 +113,32 @@ class SafeStateConfig(BaseModel):
     safe_pump_on: bool = Field(DEFAULT_SAFE_COMMAND.pump_on, description="pump in the safe state")
 
     @property
+    def reads_left(self) -> int | None:
+        """How many more reads the rig can serve: a count for a recording played back in
+        order (a session stops there instead of failing), None for a rig without an end."""
+        return None
+
+    @property
     def safe_command(self) -> Command:
         """What the rig's safe state drives."""
         return Command(self.safe_valve_voltage_V, self.safe_pump_on)
+
+
+@dataclass(frozen=True)
+class RigContext:
+    """What the application knows of a rig beyond its backend's own section.
+
+    Attributes:
+        channel_map: the rig configuration's channel map (a simulated rig emits its
+            volts through it), or None.
+        model_config: the film model of the rig's bearing (a ``model.ModelConfig``),
+            for a simulated rig, or None.
+        seed: a noise seed that overrides the section's, for a deterministic run, or None.
+    """
+
+    channel_map: Any = None
+    model_config: Any = None
+    seed: int | None = None
 
 
 class Rig(ABC):
@@ -128,6 +151,17 @@ class Rig(ABC):
 
     #: Name in the backend registry.
     name: str = "base"
+    #: The backend's validated configuration (its section with the defaults filled in:
+    #: what a run records as the rig's), or None for a rig without one.
+    config: BaseModel | None = None
+
+    @classmethod
+    def from_config(cls, section: Mapping[str, Any] | BaseModel | None, context: RigContext) -> "Rig":
+        """The rig of a rig configuration: its backend ``section`` and the application's
+        ``context``. The default passes the section alone; a backend that needs more of
+        the configuration (a simulated rig: the channel map, the film model, the seed)
+        overrides this and takes it from ``context``."""
+        return cls(section)  # type: ignore[call-arg]
 
     @abstractmethod
     def open(self, clock: Clock) -> None:
@@ -148,6 +182,12 @@ class Rig(ABC):
     @abstractmethod
     def close(self) -> None:
         """Release the hardware (after going to the safe state)."""
+
+    @property
+    def reads_left(self) -> int | None:
+        """How many more reads the rig can serve: a count for a recording played back in
+        order (a session stops there instead of failing), None for a rig without an end."""
+        return None
 
     @property
     def safe_command(self) -> Command:

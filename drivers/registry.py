@@ -33,7 +33,7 @@ import warnings
 from collections.abc import Callable
 from typing import Any
 
-from drivers.base import Rig
+from drivers.base import Rig, RigContext
 from drivers.errors import BackendUnavailableError, DriverError, UnknownBackendError
 
 #: Entry-point group third-party backends register under.
@@ -160,19 +160,27 @@ def load_backend(name: str) -> BackendFactory:
     return factory
 
 
-def create_rig(name: str, config: Any = None, **kwargs: Any) -> Rig:
-    """Build the rig of backend ``name``: ``factory(config, **kwargs)``.
+def create_rig(name: str, config: Any = None, *, context: RigContext | None = None, **kwargs: Any) -> Rig:
+    """Build the rig of backend ``name``.
 
     ``config`` is the backend's configuration (mapping, its pydantic model, or
-    ``None`` for defaults); ``kwargs`` are passed through for backends that take
-    more than a configuration (e.g. a simulated rig's channel map).
+    ``None`` for defaults). With a ``context`` (what a rig configuration says beyond
+    the backend's section) a :class:`~drivers.base.Rig` class builds itself with
+    :meth:`~drivers.base.Rig.from_config`; a plain factory function gets
+    ``factory(config)``. Without one it is ``factory(config, **kwargs)`` (tests,
+    scripts: e.g. a simulated rig with a prebuilt film table).
 
     Raises:
         UnknownBackendError, BackendUnavailableError: see :func:`load_backend`.
         pydantic.ValidationError: the configuration is invalid (names the key).
     """
     factory = load_backend(name)
-    rig = factory(config, **kwargs)
+    if context is not None and kwargs:
+        raise TypeError(f"create_rig({name!r}): give a context or keyword arguments, not both")
+    if context is not None and isinstance(factory, type) and issubclass(factory, Rig):
+        rig = factory.from_config(config, context)
+    else:
+        rig = factory(config, **kwargs)
     if not isinstance(rig, Rig):
         raise DriverError(
             f"backend {name!r} returned {type(rig).__name__}, which is not a drivers.base.Rig"

@@ -8,25 +8,25 @@ closed, the recording is drained and closed cleanly, ``summary.json`` is written
 """
 from __future__ import annotations
 
-import math
 import signal
 import sys
 import threading
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from pydantic import ValidationError
+from tqdm import tqdm
 
-from drivers.base import Rig
+from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig
 from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.control.estimate import GapEstimator
+from rigctl.control.frame import INDEX
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.rig_config import RigConfig
@@ -36,6 +36,8 @@ from rigctl.data.stats import RunStats
 
 #: The PID's error unit: gains are per millimetre of gap error (see rigctl.rig_config).
 ERROR_SCALE_PER_M = 1e3
+
+_I_GAP, _I_SET_POINT, _I_VALVE = INDEX["gap_m"], INDEX["set_point_m"], INDEX["valve_voltage_V"]
 
 
 @dataclass
@@ -50,15 +52,9 @@ class SessionResult:
 def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) -> Rig:
     """The configured backend, with configuration errors named by their section."""
     name = cfg.rig.backend
-    section = cfg.backend_section()
-    kwargs: dict[str, Any] = {}
-    if name == "sim":
-        kwargs["channel_map"] = channel_map
-        kwargs["model_config"] = cfg.model_part()
-        if seed is not None:
-            section["seed"] = seed
+    context = RigContext(channel_map=channel_map, model_config=cfg.model_part(), seed=seed)
     try:
-        return create_rig(name, section, **kwargs)
+        return create_rig(name, cfg.backend_section(), context=context)
     except ValidationError as e:
         raise ConfigError(format_validation_error(e, prefix=f"{name}.")) from None
 
@@ -114,40 +110,30 @@ def sigterm_as_interrupt() -> Iterator[None]:
 
 
 class Progress:
-    """A one-line live status on stderr, at most ``hz`` times a second of wall time."""
+    """The session's progress on stderr: a tqdm bar over the run's rig time, with the
+    gap, set point, valve voltage and missed ticks beside it (at most ``hz`` updates a
+    second of wall time; once a second when the stream is not a terminal)."""
 
     def __init__(self, duration_s: float, loop: ControlLoop, stream: Any = None, hz: float = 5.0) -> None:
-        self.duration_s = duration_s
         self.loop = loop
-        self.stream = stream or sys.stderr
-        self.min_wall = 1.0 / hz
-        self._last = -math.inf
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        if not self.tty:
-            self.min_wall = 1.0
+        self._t = 0.0
+        out = stream or sys.stderr
+        tty = bool(getattr(out, "isatty", lambda: False)())
+        self.bar = tqdm(total=float(duration_s), unit="s", file=out, leave=tty, dynamic_ncols=True,
+                        mininterval=1.0 / hz if tty else 1.0,
+                        bar_format="{l_bar}{bar:20}| {n:.2f}/{total:g} s{postfix}")
 
     def __call__(self, tick: int, t_s: float) -> None:
-        now = time.monotonic()
-        if now - self._last < self.min_wall:
-            return
-        self._last = now
         f = self.loop.last_frame
-        from rigctl.control.frame import INDEX
-
-        gap = f[INDEX["gap_m"]] * 1e6 if f else math.nan
-        sp = f[INDEX["set_point_m"]] * 1e6 if f else math.nan
-        v = f[INDEX["valve_voltage_V"]] if f else math.nan
-        frac = min(1.0, t_s / self.duration_s) if self.duration_s else 0.0
-        bar = "#" * int(frac * 20)
-        line = (f"[{bar:<20s}] {t_s:7.2f}/{self.duration_s:g} s  gap {gap:7.2f} um  set point {sp:6.1f} um  "
-                f"valve {v:5.2f} V  missed {self.loop.clock.missed_total}")
-        self.stream.write(("\r" + line) if self.tty else (line + "\n"))
-        self.stream.flush()
+        if f:
+            self.bar.set_postfix_str(
+                f"gap {f[_I_GAP] * 1e6:7.2f} um  set point {f[_I_SET_POINT] * 1e6:6.1f} um  "
+                f"valve {f[_I_VALVE]:5.2f} V  missed {self.loop.clock.missed_total}", refresh=False)
+        self.bar.update(max(0.0, min(t_s, self.bar.total) - self._t))
+        self._t = min(t_s, self.bar.total)
 
     def done(self) -> None:
-        if self.tty and self._last > -math.inf:
-            self.stream.write("\n")
-            self.stream.flush()
+        self.bar.close()
 
 
 def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
@@ -160,11 +146,10 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
     try:
-        sim_cfg = getattr(rig, "config", None)
         record = dict(raw)
-        if hasattr(sim_cfg, "model_dump"):
+        if rig.config is not None:
             # The backend's own section with its defaults filled in: exactly what ran.
-            record[cfg.rig.backend] = sim_cfg.model_dump(mode="json", exclude_none=True)
+            record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
         stats = RunStats(cfg.loop.rate_hz, cfg.loop.settle_s)
         run: RunFolder = create_run(
             cfg.recording.root, cfg.recording.name, record,
@@ -186,9 +171,8 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 bar = Progress(cfg.loop.duration_s, loop, stream) if progress else None
                 with sigterm_as_interrupt():
                     # A replayed recording ends by itself: stop at its last row, not on an error.
-                    remaining = getattr(rig, "remaining", None)
                     try:
-                        loop_summary = loop.run(cfg.loop.duration_s, n_ticks=remaining, progress=bar)
+                        loop_summary = loop.run(cfg.loop.duration_s, n_ticks=rig.reads_left, progress=bar)
                     finally:
                         if bar is not None:
                             bar.done()

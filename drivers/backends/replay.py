@@ -241,6 +241,11 @@ class ReplayRig(Rig):
         return self._row
 
     @property
+    def reads_left(self) -> int | None:
+        """Rows left in tick order (None when looping or in time order)."""
+        return self.remaining
+
+    @property
     def remaining(self) -> int | None:
         """Rows left in tick order (None when looping or in time order)."""
         if self.config.loop or self.config.speed is not None:

@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from drivers.base import Clock, Command, RawSample, Rig, SafeStateConfig, Truth, as_config
+from drivers.base import Clock, Command, RawSample, Rig, RigContext, SafeStateConfig, Truth, as_config
 from drivers.channels import ChannelMap
 from drivers.errors import DriverError
 from drivers.film_cache import load_or_build
@@ -242,6 +242,15 @@ class SimRig(Rig):
 
     name = "sim"
     Config = SimConfig
+
+    @classmethod
+    def from_config(cls, section: SimConfig | dict | None, context: RigContext) -> "SimRig":
+        """The simulated rig of a rig configuration: its ``[sim]`` section, the channel map
+        and film model of the configuration, and the context's seed if it has one."""
+        config = as_config(SimConfig, section)
+        if context.seed is not None:
+            config = config.model_copy(update={"seed": int(context.seed)})
+        return cls(config, context.channel_map, model_config=context.model_config)
 
     def __init__(self, config: SimConfig | dict | None = None, channel_map: ChannelMap | None = None, *,
                  model_config: ModelConfig | dict | None = None, table: FilmTable | None = None,
