@@ -95,10 +95,11 @@ class FluidConfig(_Section):
 
 
 class OperatingConfig(_Section):
-    """Operating point."""
+    """Operating point. Defaults: the paper's case (a 100 um land film at 5 kPa, 500 rad/s),
+    as in ``rigctl/defaults/paper.toml``."""
 
     speed_rad_s: float = Field(500.0, ge=0, le=1e5, description="shaft angular speed, rad/s")
-    film_thickness_m: float = Field(30e-6, gt=0, le=0.01, description="land film thickness h0, m")
+    film_thickness_m: float = Field(100e-6, gt=0, le=0.01, description="land film thickness h0, m")
     supply_pressure_Pa: float = Field(5000.0, ge=-1e5, le=1e8, description="supply (chamber) pressure, gauge, Pa")
     ambient_pressure_Pa: float = Field(0.0, ge=-1e5, le=1e8, description="pressure at r_out, gauge, Pa")
     squeeze_velocity_m_s: float = Field(0.0, ge=-10, le=10, description="dh0/dt, m/s (positive opens the gap)")

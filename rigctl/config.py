@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -16,8 +17,8 @@ from pydantic import BaseModel, ValidationError
 
 from model.config import ModelConfig
 
-#: The repository's config folder (the package is installed editable from the checkout).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+#: The package holding the default configurations (``sim.toml``, ``paper.toml``).
+DEFAULTS_PACKAGE = "rigctl.defaults"
 MODEL_SECTIONS = ("bearing", "fluid", "operating", "solver")
 
 
@@ -67,6 +68,16 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
 
 
+def read_default(name: str) -> dict[str, Any]:
+    """A packaged default configuration: ``sim.toml`` (a session) or ``paper.toml`` (the film model)."""
+    return tomllib.loads(resources.files(DEFAULTS_PACKAGE).joinpath(name).read_text(encoding="utf-8"))
+
+
+def read_config(path: str | Path | None, default: str) -> dict[str, Any]:
+    """The configuration file at ``path``, or the packaged ``default`` when ``path`` is None."""
+    return read_default(default) if path is None else read_toml(path)
+
+
 def format_validation_error(err: ValidationError, prefix: str = "") -> str:
     """One line per problem: ``key = value: what is allowed``."""
     lines = []
@@ -108,12 +119,12 @@ def validate(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> 
 
 
 def load_model_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> ModelConfig:
-    """The film-model configuration from a file (default ``config/paper.toml``) and overrides.
+    """The film-model configuration from a file (default: the packaged ``paper.toml``) and overrides.
 
     Sections of a whole rig configuration that are not the model's are ignored here;
     unknown keys inside the model's sections are errors.
     """
-    data = read_toml(path or CONFIG_DIR / "paper.toml")
+    data = read_config(path, "paper.toml")
     data = apply_overrides(data, overrides, MODEL_SECTIONS + tuple(k for k in data if k not in MODEL_SECTIONS))
     model_part = {k: v for k, v in data.items() if k in MODEL_SECTIONS}
     return validate(ModelConfig, model_part)  # type: ignore[return-value]

@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
-from rigctl.config import CONFIG_DIR, apply_overrides, read_toml, validate
+from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.safety import DEFAULTS as SAFETY
 
@@ -163,12 +163,12 @@ SECTIONS = tuple(RigConfig.model_fields)
 
 
 def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> tuple[RigConfig, dict[str, Any]]:
-    """The rig configuration (default ``config/sim.toml``) with ``--set`` overrides.
+    """The rig configuration (default: the packaged ``sim.toml``) with ``--set`` overrides.
 
     Returns the validated configuration and the plain dict it came from (what the run
     folder records as the exact configuration used).
     """
-    data = read_toml(path or CONFIG_DIR / "sim.toml")
+    data = read_config(path, "sim.toml")
     data = apply_overrides(data, overrides, SECTIONS)
     cfg = validate(RigConfig, data)
     return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]

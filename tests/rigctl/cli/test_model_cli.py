@@ -5,6 +5,7 @@ import sys
 
 import pytest
 
+from model import ModelConfig
 from rigctl.cli import main
 from rigctl.config import ConfigError, apply_overrides, load_model_config, parse_value
 
@@ -87,3 +88,8 @@ def test_console_script_help_teaches():
     out = subprocess.run([sys.executable, "-m", "rigctl.cli", "model", "solve", "--help"], capture_output=True, text=True)
     assert out.returncode == 0
     assert "--set" in out.stdout and "operating.film_thickness_m" in out.stdout and "config/paper.toml" in out.stdout
+
+
+def test_the_packaged_paper_case_is_the_models_defaults():
+    # One source for "the paper's case": ModelConfig() and rigctl model solve agree.
+    assert load_model_config() == ModelConfig()
