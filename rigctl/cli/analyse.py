@@ -8,6 +8,7 @@ import json
 import math
 from typing import Any, Sequence
 
+from rigctl.cli.table import format_table
 from rigctl.config import ConfigError
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.analysis import analyse
@@ -96,13 +97,12 @@ def format_analysis(r: dict[str, Any]) -> str:
         if im >= 0:
             lines.append(f"    {re_:12.1f} {'+-' if im > 0 else '  '} {abs(im):10.1f}j"
                          f"   ({math.hypot(re_, im) / (2 * math.pi):8.1f} Hz)")
+    rows = [[f"{t['rate_hz']:g}", f"{t['valve_time_constant_s'] * 1e3:g}", _db(t["gain_margin_dB"]),
+             f"{t['phase_margin_deg']:.1f}", "yes" if t["stable"] else "NO", f"{t['least_damping']:.3f}",
+             f"{t['sensitivity'][0]:.3f}", f"{t['sensitivity'][1]:.3f}"] for t in r["table"]]
     lines += ["", "margins against loop rate and valve time constant",
-              f"  {'rate Hz':>8s} {'T_sv ms':>8s} {'GM dB':>7s} {'PM deg':>7s} {'stable':>6s} {'zeta min':>8s} "
-              f"{'|S| ' + format(f1, '.0f') + ' Hz':>9s} {'|S| ' + format(f2, '.0f') + ' Hz':>9s}"]
-    for t in r["table"]:
-        lines.append(f"  {t['rate_hz']:8g} {t['valve_time_constant_s'] * 1e3:8g} {_db(t['gain_margin_dB']):>7s} "
-                     f"{t['phase_margin_deg']:7.1f} {'yes' if t['stable'] else 'NO':>6s} "
-                     f"{t['least_damping']:8.3f} {t['sensitivity'][0]:9.3f} {t['sensitivity'][1]:9.3f}")
+              format_table(("rate Hz", "T_sv ms", "GM dB", "PM deg", "stable", "zeta min", f"|S| {f1:.0f} Hz",
+                            f"|S| {f2:.0f} Hz"), rows, align="rrrrrrrr", indent="  ")]
     return "\n".join(lines)
 
 

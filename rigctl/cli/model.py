@@ -9,6 +9,7 @@ import time
 from typing import Any
 
 from model import EquilibriumError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
+from rigctl.cli.table import format_table
 from rigctl.config import ConfigError, load_model_config
 
 _ROWS = (
@@ -176,9 +177,8 @@ def cmd_map(args: argparse.Namespace) -> int:
         return 0
     for title, key in (("total axial force (pads + chamber), N", "total_force_N"), ("friction power loss, W", "power_loss_W")):
         print(title)
-        print("  p_s kPa \\ h0 um " + "".join(f"{h:>10g}" for h in args.h_um))
-        for ps in args.ps_kPa:
-            vals = [r[key] for r in rows if r["ps_kPa"] == ps]
-            print(f"  {ps:>16g}" + "".join(f"{v:>10.4g}" for v in vals))
+        grid = [[f"{ps:g}"] + [f"{r[key]:.4g}" for r in rows if r["ps_kPa"] == ps] for ps in args.ps_kPa]
+        print(format_table(["p_s kPa \\ h0 um"] + [f"{h:g}" for h in args.h_um], grid,
+                           align="r" * (1 + len(args.h_um)), indent="  "))
         print()
     return 0

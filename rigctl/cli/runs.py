@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any, Iterable
 
-from rigctl.data.listing import format_runs_table, list_runs
+from rigctl.cli.table import format_table
+from rigctl.data.listing import RunInfo, list_runs
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -20,3 +22,41 @@ def cmd_runs(args: argparse.Namespace) -> int:
         return 0
     print(format_runs_table(runs))
     return 0
+
+
+def _fmt_num(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+#: Summary figures ``rigctl runs`` shows, with their display scale and unit.
+HEADLINE = (("gap_mean_m", 1e6, "um", "gap"), ("gap_rms_error_m", 1e6, "um", "rms err"),
+            ("gap_peak_to_peak_m", 1e6, "um", "p-p"), ("power_loss_mean_W", 1.0, "W", "loss"),
+            ("missed_ticks", 1, "", "missed"))
+
+
+def _headline(figures: dict) -> str:
+    """The headline figures of a run summary (all of them when none is known)."""
+    parts = [f"{label} {_fmt_num(figures[k] * scale)}{(' ' + unit) if unit else ''}"
+             for k, scale, unit, label in HEADLINE if isinstance(figures.get(k), (int, float))]
+    if not parts:
+        return " ".join(f"{k}={_fmt_num(v)}" for k, v in figures.items())
+    return ", ".join(parts)
+
+
+def format_runs_table(runs: Iterable[RunInfo]) -> str:
+    """Plain-text table of runs: name, start (UTC), duration (s), frames, closed
+    cleanly, dropped frames, and the caller's summary figures as ``key=value``."""
+    header = ("run", "start (UTC)", "duration s", "frames", "clean", "dropped", "figures")
+    rows = []
+    for r in runs:
+        start = (r.start_utc or "?").replace("T", " ")[:19]
+        rows.append((r.name, start, f"{r.duration_s:.3f}", str(r.frames),
+                     "yes" if r.clean_close else "NO (crashed)" if r.dropped_frames is None
+                     else "no",
+                     "?" if r.dropped_frames is None else str(r.dropped_frames),
+                     _headline(r.figures)))
+    if not rows:
+        return "no runs"
+    return format_table(header, rows, align="llrrlrl", rule=True)

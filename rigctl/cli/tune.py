@@ -8,8 +8,11 @@ import math
 import sys
 from pathlib import Path
 
+from rigctl.cli.table import format_table
 from rigctl.config import ConfigError
+from rigctl.rig_config import load_rig_config
 from rigctl.studies.sweep import QUICK_SETS
+from rigctl.studies.tune import Evaluation, Objective, TuneResult, run_tune
 
 
 
@@ -70,9 +73,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
-    from rigctl.rig_config import load_rig_config
-    from rigctl.studies.tune import Objective, run_tune
-
     overrides = (list(QUICK_SETS) if args.quick else []) + list(args.overrides)
     cfg, _ = load_rig_config(args.config, overrides)
     duration = args.duration if args.duration is not None else (2.0 if args.quick else 4.0)
@@ -95,8 +95,6 @@ def cmd_tune(args: argparse.Namespace) -> int:
 
     res = run_tune(cfg, start=args.start, duration_s=duration, budget=budget, objective=objective,
                    seed=args.seed, scan=not args.no_scan, progress=not quiet, on_eval=on_eval)
-    from rigctl.studies.tune import format_result
-
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -126,3 +124,29 @@ def _as_json(res, args: argparse.Namespace, overrides: list[str]) -> dict:
             "paper": clean(res.paper.as_dict()), "sessions": res.sessions, "duration_s": res.duration_s,
             "objective": res.objective.__dict__, "set_lines": res.set_lines(),
             "config": args.config, "overrides": overrides}
+
+
+def format_result(res: TuneResult) -> str:
+    """The tuned, start and paper gains with their scores, as a text table."""
+    def row(name: str, e: Evaluation) -> list[str]:
+        kp, ki, kd = e.gains
+        head = [name, f"{kp:.4g}", f"{ki:.4g}", f"{kd:.4g}", f"{e.J:.4g}"]
+        if e.failed:
+            return head + [""] * 6 + [f"failed: {e.failed} at {e.t_end_s:.3g} s"]
+        return head + [f"{e.mean_abs_error_m * 1e6:.3f}", f"{e.rms_error_m * 1e6:.3f}", f"{e.effort_V_per_s:.3f}",
+                       f"{100 * e.saturated_fraction:.1f}", f"{e.peak_to_peak_m * 1e6:.2f}",
+                       f"{e.gain_margin_dB:.1f}", ""]
+    o = res.objective
+    gm = (f" + {o.margin_weight:g} x max(0, {o.min_gain_margin_dB:g} dB - GM)"
+          if o.min_gain_margin_dB is not None else "")
+    head = (f"objective J = {'mean |e|' if o.error == 'abs' else 'RMS e'}/{o.error_ref_m * 1e6:g} um + "
+            f"{o.effort_weight:g} x mean|du/dt| [V/s] + {o.saturation_weight:g} x saturated fraction{gm}; "
+            f"{res.duration_s:g} s sessions, {res.sessions} sessions")
+    table = format_table(("gains", "Kp V/mm", "Ki V/mm/s", "Kd Vs/mm", "J", "|e| um", "rms e um", "du/dt V/s",
+                          "sat %", "p-p um", "GM dB", ""),
+                         [row("tuned", res.best), row("start", res.start), row("paper", res.paper)],
+                         align="lrrrrrrrrrrl")
+    lines = [head, table]
+    if not res.paper.failed and not res.best.failed and res.best.J > 0:
+        lines.append(f"J(paper) / J(tuned) = {res.paper.J / res.best.J:.3g}")
+    return "\n".join(lines)

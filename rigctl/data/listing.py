@@ -1,4 +1,4 @@
-"""Listing recorded runs: one line per run folder with its headline figures (``rigctl runs``)."""
+"""Listing recorded runs: one :class:`RunInfo` per run folder, with its summary figures."""
 from __future__ import annotations
 
 import datetime as _dt
@@ -6,7 +6,7 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Optional
+from typing import Optional
 
 from rigctl.data.files import iso_utc
 from rigctl.data.reading import read_recording
@@ -73,49 +73,3 @@ def list_runs(root: str | os.PathLike = "runs") -> list[RunInfo]:
         except NotARunError:
             continue
     return out
-
-
-def _fmt_num(v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
-
-
-#: Summary figures ``rigctl runs`` shows, with their display scale and unit.
-HEADLINE = (("gap_mean_m", 1e6, "um", "gap"), ("gap_rms_error_m", 1e6, "um", "rms err"),
-            ("gap_peak_to_peak_m", 1e6, "um", "p-p"), ("power_loss_mean_W", 1.0, "W", "loss"),
-            ("missed_ticks", 1, "", "missed"))
-
-
-def _headline(figures: dict) -> str:
-    """The headline figures of a run summary (all of them when none is known)."""
-    parts = [f"{label} {_fmt_num(figures[k] * scale)}{(' ' + unit) if unit else ''}"
-             for k, scale, unit, label in HEADLINE if isinstance(figures.get(k), (int, float))]
-    if not parts:
-        return " ".join(f"{k}={_fmt_num(v)}" for k, v in figures.items())
-    return ", ".join(parts)
-
-
-def format_runs_table(runs: Iterable[RunInfo]) -> str:
-    """Plain-text table of runs: name, start (UTC), duration (s), frames, closed
-    cleanly, dropped frames, and the caller's summary figures as ``key=value``."""
-    header = ("run", "start (UTC)", "duration s", "frames", "clean", "dropped", "figures")
-    rows = []
-    for r in runs:
-        start = (r.start_utc or "?").replace("T", " ")[:19]
-        rows.append((r.name, start, f"{r.duration_s:.3f}", str(r.frames),
-                     "yes" if r.clean_close else "NO (crashed)" if r.dropped_frames is None
-                     else "no",
-                     "?" if r.dropped_frames is None else str(r.dropped_frames),
-                     _headline(r.figures)))
-    if not rows:
-        return "no runs"
-    widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
-    right = {2, 3, 5}
-
-    def line(cells):
-        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
-                         for i, (c, w) in enumerate(zip(cells, widths))).rstrip()
-
-    return "\n".join([line(header), line(["-" * w for w in widths])]
-                     + [line(r) for r in rows])

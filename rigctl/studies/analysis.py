@@ -32,14 +32,11 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
-from pydantic import ValidationError
-
-from drivers.backends.sim import SimConfig
-from drivers.film_cache import load_or_build
 from drivers.loads import LoadProfile
 from model.film_table import NoSupplyPressure
-from rigctl.config import ConfigError, format_validation_error
+from rigctl.config import ConfigError
 from rigctl.session import ERROR_SCALE_PER_M
+from rigctl.studies.simulated import film_table, sim_config
 
 
 @dataclass(frozen=True)
@@ -179,14 +176,8 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
             gains: Sequence[float] | None = None, rates_hz: Sequence[float] = (500, 1000, 2000, 5000),
             valve_tau_s: Sequence[float] = (2e-3, 5e-3, 10e-3), progress: bool = False) -> dict[str, Any]:
     """The linear analysis of a configuration's loop at an operating point (SI; see module docstring)."""
-    if cfg.rig.backend != "sim":
-        raise ConfigError(f"rig.backend = {cfg.rig.backend!r}: rigctl analyse linearises the simulated rig's film "
-                          "(rig.backend = \"sim\")")
-    try:
-        sim = SimConfig.model_validate(cfg.backend_section())
-    except ValidationError as e:
-        raise ConfigError(format_validation_error(e, prefix="sim.")) from None
-    table = load_or_build(cfg.model_part(), sim.table, cache_dir=sim.table_cache_dir, progress=progress)
+    sim = sim_config(cfg, needs="rigctl analyse linearises the simulated rig's film")
+    table = film_table(cfg, sim, progress)
     h = float(cfg.control.set_point_m if gap_m is None else gap_m)
     h_lo, h_hi = float(table.h_m[0]), float(table.h_m[-1])
     if not (h_lo <= h <= h_hi):

@@ -13,6 +13,7 @@ through ``Client.get_executor()``.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import itertools
 import json
 import multiprocessing
 import os
@@ -21,7 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
 
+from tqdm import tqdm
+
 from rigctl.config import ConfigError
+from rigctl.rig_config import load_rig_config
+from rigctl.session import run_session
+from rigctl.studies.simulated import film_table, sim_config
 
 #: ``--quick`` overrides shared by the studies, ``tune`` and ``analyse``: a coarse film grid
 #: and a small film table (seconds to build); the same loop and the same physics.
@@ -88,9 +94,6 @@ def _clean_run(case_root: Path) -> Path | None:
 
 def run_case(config_path: str | None, case: Case, out_root: str) -> tuple[str, dict[str, Any]]:
     """Run one case (in a worker process); returns (run folder, summary)."""
-    from rigctl.rig_config import load_rig_config
-    from rigctl.session import run_session
-
     root = Path(out_root) / case.name
     sets = list(case.overrides) + ['loop.clock="virtual"', f"recording.root={json.dumps(str(root))}"]
     cfg, raw = load_rig_config(config_path, sets)
@@ -105,7 +108,7 @@ def make_executor(spec: str | None = None, max_workers: int | None = None) -> cf
     spec = spec or "local"
     if spec.startswith("dask://"):
         try:
-            from distributed import Client
+            from distributed import Client  # optional: the cluster extra
         except ImportError:
             raise ConfigError(
                 f"--executor {spec}: needs dask distributed (pip install -e '.[cluster]')"
@@ -135,21 +138,17 @@ def make_executor(spec: str | None = None, max_workers: int | None = None) -> cf
 
 def prepare_tables(config_path: str | None, cases: Sequence[Case]) -> None:
     """Build each distinct film table once, here, before the workers would race to build it."""
-    from drivers.film_cache import load_or_build
-    from drivers.backends.sim import SimConfig
-    from rigctl.rig_config import load_rig_config
-
     seen = set()
     for case in cases:
         cfg, _ = load_rig_config(config_path, list(case.overrides))
         if cfg.rig.backend != "sim":
             continue
-        sim = SimConfig.model_validate(cfg.sim)
+        sim = sim_config(cfg)
         key = (cfg.model_part().model_dump_json(exclude={"bearing": {"roughness_m"}}), sim.table.model_dump_json())
         if key in seen:
             continue
         seen.add(key)
-        load_or_build(cfg.model_part(), sim.table, cache_dir=sim.table_cache_dir, progress=True)
+        film_table(cfg, sim, progress=True)
 
 
 def run_sweep(
@@ -183,8 +182,6 @@ def run_sweep(
             todo.append(c)
     bar = None
     if progress:
-        from tqdm import tqdm
-
         bar = tqdm(total=len(cases), initial=len(cases) - len(todo), desc=desc, unit="case", file=sys.stderr)
     if todo:
         prepare_tables(config_path, todo)
@@ -220,8 +217,6 @@ def run_sweep(
 
 def cases_grid(prefix: str, axes: dict[str, Iterable[Any]], fixed: Sequence[str] = (), seed: int | None = None) -> list[Case]:
     """The Cartesian product of ``axes`` (dotted key -> values) as cases."""
-    import itertools
-
     keys = list(axes)
     out = []
     for values in itertools.product(*(list(axes[k]) for k in keys)):

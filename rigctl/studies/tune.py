@@ -40,10 +40,16 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from scipy.optimize import minimize
 
+from drivers.backends.sim import SimRig
+from drivers.channels import ChannelMap
 from rigctl.config import ConfigError
+from rigctl.control.frame import DTYPE, INDEX, SafetyState
 from rigctl.rig_config import RigConfig
+from rigctl.session import build_loop
 from rigctl.studies.analysis import film_loads, loop_model, operating_point
+from rigctl.studies.simulated import film_table, sim_config
 
 #: The paper's gains, read per millimetre of gap error (docs/control.md).
 PAPER_GAINS = (7.5, 15.0, 0.05)
@@ -185,12 +191,7 @@ class SimEvaluator:
 
     def __init__(self, cfg: RigConfig, duration_s: float, objective: Objective | None = None,
                  seed: int | None = None, progress: Any = True) -> None:
-        from drivers.film_cache import load_or_build
-        from drivers.backends.sim import SimConfig
-
-        if cfg.rig.backend != "sim":
-            raise ConfigError(f"rig.backend = {cfg.rig.backend!r}: rigctl tune runs on the simulated rig only "
-                              "(rig.backend = \"sim\")")
+        sim = sim_config(cfg, needs="rigctl tune runs on the simulated rig only", seed=seed)
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ConfigError(f"--duration {duration_s!r}: must be a positive number of seconds")
         self.cfg = cfg.model_copy(update={
@@ -199,20 +200,8 @@ class SimEvaluator:
         })
         self.duration_s = float(duration_s)
         self.objective = objective or Objective()
-        section = cfg.backend_section()
-        if seed is not None:
-            section["seed"] = int(seed)
-        try:
-            self.sim_config = SimConfig.model_validate(section)
-        except Exception as e:  # pydantic's message names the key
-            from pydantic import ValidationError
-            from rigctl.config import format_validation_error
-
-            if isinstance(e, ValidationError):
-                raise ConfigError(format_validation_error(e, prefix="sim.")) from None
-            raise
-        self.table = load_or_build(cfg.model_part(), self.sim_config.table,
-                                   cache_dir=self.sim_config.table_cache_dir, progress=progress)
+        self.sim_config = sim
+        self.table = film_table(cfg, sim, progress)
         self.sessions = 0
         self.operating_points = self._operating_points() if self.objective.min_gain_margin_dB is not None else []
 
@@ -241,11 +230,6 @@ class SimEvaluator:
 
     def frames(self, gains: Sequence[float]) -> tuple[np.ndarray, str]:
         """Run one session with ``gains``; its frames and why it failed ("" if it did not)."""
-        from drivers.channels import ChannelMap
-        from drivers.backends.sim import SimRig
-        from rigctl.control.frame import DTYPE, INDEX, SafetyState
-        from rigctl.session import build_loop
-
         kp, ki, kd = (float(v) for v in gains)
         cfg = self.cfg.model_copy(update={"control": self.cfg.control.model_copy(
             update={"kp_V_per_mm": kp, "ki_V_per_mm_s": ki, "kd_V_s_per_mm": kd})})
@@ -321,8 +305,6 @@ def tune(evaluate: Callable[[Sequence[float]], Evaluation], start: Sequence[floa
 
     Returns the best evaluation, every evaluation in order, and the sessions run.
     """
-    from scipy.optimize import minimize
-
     if not (isinstance(budget, int) and budget >= 1):
         raise ConfigError(f"--budget {budget!r}: must be a positive integer (sessions)")
     for name, g in zip(("Kp", "Ki", "Kd"), start):
@@ -387,26 +369,3 @@ def run_tune(cfg: RigConfig, *, start: Sequence[float] | None = None, duration_s
     start_ev = history[0]
     paper = next((h for h in history if h.gains == PAPER_GAINS), None) or evaluator(PAPER_GAINS)
     return TuneResult(best, start_ev, paper, history, n, float(duration_s), evaluator.objective)
-
-
-def format_result(res: TuneResult) -> str:
-    """The best, start and paper gains with their scores, as a text table."""
-    def row(name: str, e: Evaluation) -> str:
-        kp, ki, kd = e.gains
-        if e.failed:
-            return f"{name:<7s} {kp:9.4g} {ki:9.4g} {kd:9.4g} {e.J:10.4g}   failed: {e.failed} at {e.t_end_s:.3g} s"
-        return (f"{name:<7s} {kp:9.4g} {ki:9.4g} {kd:9.4g} {e.J:10.4g} {e.mean_abs_error_m * 1e6:10.3f} "
-                f"{e.rms_error_m * 1e6:9.3f} {e.effort_V_per_s:9.3f} {100 * e.saturated_fraction:6.1f} "
-                f"{e.peak_to_peak_m * 1e6:8.2f} {e.gain_margin_dB:6.1f}")
-    o = res.objective
-    gm = (f" + {o.margin_weight:g} x max(0, {o.min_gain_margin_dB:g} dB - GM)"
-          if o.min_gain_margin_dB is not None else "")
-    head = (f"objective J = {'mean |e|' if o.error == 'abs' else 'RMS e'}/{o.error_ref_m * 1e6:g} um + "
-            f"{o.effort_weight:g} x mean|du/dt| [V/s] + {o.saturation_weight:g} x saturated fraction{gm}; "
-            f"{res.duration_s:g} s sessions, {res.sessions} sessions")
-    cols = (f"{'gains':<7s} {'Kp V/mm':>9s} {'Ki V/mm/s':>9s} {'Kd Vs/mm':>9s} {'J':>10s} {'|e| um':>10s} "
-            f"{'rms e um':>9s} {'du/dt V/s':>9s} {'sat %':>6s} {'p-p um':>8s} {'GM dB':>6s}")
-    lines = [head, cols, row("tuned", res.best), row("start", res.start), row("paper", res.paper)]
-    if not res.paper.failed and not res.best.failed and res.best.J > 0:
-        lines.append(f"J(paper) / J(tuned) = {res.paper.J / res.best.J:.3g}")
-    return "\n".join(lines)

@@ -10,7 +10,6 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from drivers.backends.sim import SimConfig
 from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.rig_config import load_rig_config
@@ -20,6 +19,7 @@ from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, QUICK, SENSITIVITY_AM
                                        variants)
 from rigctl.studies.paper.report import write_report
 from rigctl.studies.paper.results import claims, headline, sensitivity
+from rigctl.studies.simulated import sim_config
 from rigctl.studies.sweep import QUICK_SETS, Case, run_sweep
 
 
@@ -92,7 +92,7 @@ def run_paper_study(out: str | Path, quick: bool = False, executor: str | None =
     base_cfg, _ = load_rig_config(config_path, common)
     c = base_cfg.control
     sp0 = c.set_point_m
-    sim0 = SimConfig.model_validate(base_cfg.sim)
+    sim0 = sim_config(base_cfg)
     ksv = sim0.valve_gain_Pa_per_V
 
     def voltage(p_Pa: float) -> float:

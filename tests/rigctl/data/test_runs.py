@@ -16,7 +16,8 @@ from rigctl.control.frame import DTYPE, FIELD_NAMES
 from drivers.recording import RECORDING_NAME
 from rigctl.data.config_toml import dumps_toml
 from rigctl.data.events import EVENTS_NAME, EventLog, read_events
-from rigctl.data.listing import format_runs_table, list_runs
+from rigctl.cli.runs import format_runs_table
+from rigctl.data.listing import list_runs
 from rigctl.data.reading import read_recording
 from rigctl.data.recorder import Recorder
 from rigctl.data.runs import SUMMARY_NAME, NotARunError, open_run
