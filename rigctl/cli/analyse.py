@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         epilog=(
             "examples:\n"
             "  rigctl analyse                                    # default config at its 99 um set point\n"
-            "  rigctl analyse --gap-um 60 --rates-hz 1000 2000   # a thinner film\n"
-            "  rigctl analyse --gains 68.5 237 0.159 --json       # tuned gains (rigctl tune), as JSON\n"
+            "  rigctl analyse --gap-um 80 --rates-hz 1000 2000   # a thinner film\n"
+            "  rigctl analyse --gains 28.26 110 0.0666 --json     # the gains rigctl tune finds (docs/tune.md), as JSON\n"
             "  rigctl analyse --load-N 54                         # the rotor's weight alone"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,

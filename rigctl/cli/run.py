@@ -26,8 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  rigctl run --clock virtual --duration 20          # as fast as the CPU allows\n"
             "  rigctl run --mode passive                         # the passive bearing (constant supply pressure)\n"
-            "  rigctl run --set sim.load.amplitude_N=75 --set control.kp=5\n"
-            "  rigctl run --config config/sim.toml --out /data/runs --seed 7"
+            "  rigctl run --set sim.load.amplitude_N=75 --set control.kp_V_per_mm=5\n"
+            "  rigctl run --config config/sim.toml --out runs/seed7 --seed 7"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -49,7 +49,8 @@ examples:
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
-  rigctl study paper --set sim.valve_time_constant_s=0.001   # what a faster valve would do
+  rigctl study paper --set sim.valve_time_constant_s=0.001 --out studies/paper-fast-valve
+                                             # what a faster valve would do (a study of its own)
 
 definitions: magnitude of oscillation = peak-to-peak of the true gap over the analysis window
 (the headline), and the largest deviation from the set point; power loss = mean of the friction
