@@ -16,7 +16,8 @@ import numpy as np
 from tqdm import tqdm
 
 from model.config import ModelConfig
-from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, build_table, table_key
+from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, table_key
+from model.table_build import build_table
 
 
 def default_cache_dir() -> Path:
@@ -72,7 +73,7 @@ def load_table(path: Path, key: str) -> FilmTable | None:
 
 def _build(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None,
            progress: ProgressCallback | bool | None) -> FilmTable:
-    """:func:`model.film_table.build_table`, with a tqdm bar on stderr for ``progress=True``."""
+    """:func:`model.table_build.build_table`, with a tqdm bar on stderr for ``progress=True``."""
     if progress is not True:
         return build_table(model_config, spec, speed_rad_s, progress or None)
     with tqdm(total=spec.n_h * spec.n_p, desc="film table", unit="pt", file=sys.stderr, leave=False) as bar:

@@ -21,9 +21,9 @@ Axes (all uniform in their own coordinate):
   same z at every h and the same number of points resolves it everywhere. The z
   range covers ``|hdot| <= squeeze_velocity_max_m_s`` at h_min and more at larger h.
 
-Values: at each (h, p_s) one THD solve at hdot = 0 (warm-started from the previous
-h), then one frozen-viscosity solve per hdot node (warm-started from the
-neighbouring hdot): the film's temperature cannot follow the rotor's vibration,
+Values (built by :func:`model.table_build.build_table`): at each (h, p_s) one THD
+solve at hdot = 0 (warm-started from the previous h), then one frozen-viscosity
+solve per hdot node: the film's temperature cannot follow the rotor's vibration,
 the same convention as :func:`model.stiffness_damping`.
 
 Interpolation: a uniform cubic B-spline per axis with not-a-knot ends (C2, fourth
@@ -50,7 +50,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,8 +63,6 @@ from scipy.optimize import brentq
 from model.config import ModelConfig
 from model.spline import (KIND_POWER, N_PARAMS, P_DX, P_DY, P_DZ, P_HMAX, P_HMIN, P_HS0, P_HS1, P_KIND, P_OMEGA_S,
                           P_P0, P_PMAX, P_X0, P_Y0, P_Z0, spline3, spline3_value, spline_coefficients)
-from model.film import solve
-from model.problem import Problem
 
 #: Bump when the table's layout or the way it is built changes (invalidates caches).
 FORMAT_VERSION = 1
@@ -369,77 +366,17 @@ def squeeze_scale_rad_s(spec: FilmTableSpec, speed_rad_s: float) -> float:
     return spec.squeeze_scale_fraction * max(abs(speed_rad_s), spec.min_squeeze_scale_rad_s)
 
 
-def reference_force(problem: Problem, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float,
-                    speed_rad_s: float, thermal: bool = True) -> tuple[float, float]:
-    """What the table stands for, from the full solver: (force N, power loss W).
+def table_axes(spec: FilmTableSpec, omega_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The nodes of the three axes: h (m), p_s (Pa, gauge), z = asinh(hdot / v0(h)).
 
-    A THD (or isoviscous) solve at hdot = 0, then a frozen-viscosity solve at hdot.
+    ``omega_s`` is :func:`squeeze_scale_rad_s`; z spans +-asinh(squeeze_velocity_max_m_s /
+    (h_min omega_s)) with z = 0 exactly at the middle node.
     """
-    base = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
-                 squeeze_velocity_m_s=0.0, speed_rad_s=speed_rad_s, thermal=thermal)
-    if squeeze_velocity_m_s == 0.0:
-        return base.total_force_N, base.power_loss_W
-    r = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
-              squeeze_velocity_m_s=squeeze_velocity_m_s, speed_rad_s=speed_rad_s,
-              viscosity_Pa_s=base.viscosity_Pa_s, initial=base)
-    return r.total_force_N, r.power_loss_W
-
-
-def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
-                progress: ProgressCallback | None = None) -> FilmTable:
-    """Build the table from the full solver. ``progress``: a callback ``(done, total)``
-    after each (h, p_s) node, or None."""
-    t0 = time.perf_counter()
-    speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
-    problem = Problem.from_config(model_config)
-    omega_s = squeeze_scale_rad_s(spec, speed)
     h = np.exp(np.linspace(math.log(spec.h_min_m), math.log(spec.h_max_m), spec.n_h))
     ps = spec.pressure_scale_Pa * np.sinh(
         np.linspace(0.0, math.asinh(spec.supply_pressure_max_Pa / spec.pressure_scale_Pa), spec.n_p))
     ps[-1] = spec.supply_pressure_max_Pa
     z_max = math.asinh(spec.squeeze_velocity_max_m_s / (spec.h_min_m * omega_s))
     z = np.linspace(-z_max, z_max, spec.n_v)
-    mid = spec.n_v // 2
-    z[mid] = 0.0
-    force = np.empty((spec.n_h, spec.n_p, spec.n_v))
-    power = np.empty_like(force)
-    tmax = np.empty((spec.n_h, spec.n_p))
-    total = spec.n_h * spec.n_p
-    not_converged = 0
-    prev: list[Any] = [None] * spec.n_p
-    done = 0
-    for i, hi in enumerate(h):
-        v0 = hi * omega_s
-        for j, pj in enumerate(ps):
-            base = solve(problem, film_thickness_m=float(hi), supply_pressure_Pa=float(pj),
-                         squeeze_velocity_m_s=0.0, speed_rad_s=speed, thermal=spec.thermal,
-                         initial=prev[j])
-            prev[j] = base
-            not_converged += not base.converged
-            force[i, j, mid] = base.total_force_N
-            power[i, j, mid] = base.power_loss_W
-            tmax[i, j] = base.max_temperature_C
-            for step in (1, -1):
-                last = base
-                for k in range(mid + step, -1 if step < 0 else spec.n_v, step):
-                    r = solve(problem, film_thickness_m=float(hi), supply_pressure_Pa=float(pj),
-                              squeeze_velocity_m_s=float(v0 * math.sinh(z[k])), speed_rad_s=speed,
-                              viscosity_Pa_s=base.viscosity_Pa_s, initial=last)
-                    last = r
-                    not_converged += not r.converged
-                    force[i, j, k] = r.total_force_N
-                    power[i, j, k] = r.power_loss_W
-            done += 1
-            if progress is not None:
-                progress(done, total)
-    # Hydrostatic line F_hs(p) = a0 + a1 p: the force of a very thick film at rest.
-    h_inf = 100.0 * spec.h_max_m
-    f0 = solve(problem, film_thickness_m=h_inf, supply_pressure_Pa=0.0, speed_rad_s=0.0, thermal=False).total_force_N
-    f1 = solve(problem, film_thickness_m=h_inf, supply_pressure_Pa=spec.supply_pressure_max_Pa,
-               speed_rad_s=0.0, thermal=False).total_force_N
-    hs = (f0, (f1 - f0) / spec.supply_pressure_max_Pa)
-    return FilmTable(
-        spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=h, supply_pressure_Pa=ps,
-        z=z, force_N=force, power_loss_W=power, max_temperature_C=tmax, hydrostatic_N=hs, omega_s=omega_s,
-        built=True, build_time_s=time.perf_counter() - t0, not_converged=not_converged,
-    )
+    z[spec.n_v // 2] = 0.0
+    return h, ps, z

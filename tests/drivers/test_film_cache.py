@@ -7,7 +7,8 @@ import pytest
 import drivers.film_cache as film_cache
 from drivers.film_cache import load_or_build
 from model import ModelConfig
-from model.film_table import FilmTableSpec, build_table, table_key
+from model.film_table import FilmTableSpec, table_key
+from model.table_build import build_table
 
 
 @pytest.fixture(scope="module")

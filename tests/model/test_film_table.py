@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from drivers.film_cache import load_or_build
-from model.film_table import FilmTableSpec, reference_force
+from model.film_table import FilmTableSpec
+from model.table_build import reference_force
 from model import ModelConfig, Problem
 
 FLOOR_N = 1.0

@@ -22,7 +22,8 @@ from numba import njit  # noqa: E402
 
 from drivers.base import Command  # noqa: E402
 from drivers.film_cache import load_or_build  # noqa: E402
-from model.film_table import FilmTableSpec, film_eval, film_value, reference_force  # noqa: E402
+from model.film_table import FilmTableSpec, film_eval, film_value  # noqa: E402
+from model.table_build import reference_force  # noqa: E402
 from drivers.backends.sim import SimRig  # noqa: E402
 from model import ModelConfig, Problem  # noqa: E402
 

@@ -1,0 +1,246 @@
+"""All squeeze-velocity nodes of one (h, p_s) of the film table in one pass.
+
+At a table node (h, p_s) the film table needs the force and the friction power loss
+at every squeeze velocity hdot_k with the viscosity field frozen at the THD solution
+at rest. With the viscosity frozen, the Reynolds equation's coefficients (the face
+conductances and Couette fluxes of :func:`model.reynolds.assemble`) do not depend
+on hdot: hdot enters only the right-hand side, as ``-hdot * area``. So the m solves
+share one assembled operator, and :func:`psor_batch` runs them together: the same
+red-black projected SOR as :func:`model.reynolds.psor`, with the m right-hand sides
+on the innermost axis, where the compiler vectorises the update over them (the
+coefficients are loaded once per cell for all m). Each right-hand side keeps its
+own convergence test and stops changing once it has met it, so its result is what
+:func:`model.reynolds.psor` gives from the same start (to round-off).
+
+Only the full-film and Reynolds cavitation conditions take this path; the
+mass-conserving JFO model (a switching Gauss-Seidel in the direction of the
+Couette flow) is solved node by node by :func:`model.film.solve`.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from model.reynolds import _rhs, assemble
+
+
+@njit(cache=True, nogil=True)
+def psor_batch(
+    gth: np.ndarray,
+    cth: np.ndarray,
+    gr: np.ndarray,
+    area: np.ndarray,
+    hdot: np.ndarray,
+    p_in: float,
+    p_out: float,
+    grooved: bool,
+    p_groove: float,
+    cavitation: bool,
+    p_cav: float,
+    omega_sor: float,
+    tol: float,
+    max_sweeps: int,
+    p: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`model.reynolds.psor` for m squeeze velocities at once, in place.
+
+    Args:
+        gth, cth, gr: face coefficients from :func:`model.reynolds.assemble`.
+        area: cell areas, m^2, shape (n_r, n_theta).
+        hdot: squeeze velocities, m/s, shape (m,).
+        p_in, p_out, grooved, p_groove, cavitation, p_cav, omega_sor, tol, max_sweeps:
+            as for :func:`model.reynolds.psor` (pressures in Pa).
+        p: initial guesses, shape (m, n_r, n_theta), Pa; overwritten with the solutions.
+
+    Returns:
+        (sweeps, converged) per right-hand side, shape (m,): the sweep at which each
+        met its test (``max_sweeps`` if it never did).
+    """
+    nr, nt = area.shape
+    m = hdot.size
+    diag, b = _rhs(gth, cth, gr, area, 0.0, p_in, p_out, grooved, p_groove)
+    # Padded, right-hand sides innermost: ghost rows carry zero coefficients (Dirichlet
+    # folded into b), ghost columns the periodic neighbours (refreshed every half sweep).
+    q = np.zeros((nr + 2, nt + 2, m))
+    cw = np.empty((nr, nt))
+    ce = np.empty((nr, nt))
+    cs = np.empty((nr, nt))
+    cn = np.empty((nr, nt))
+    bb = np.empty((nr, nt))
+    ar = np.empty((nr, nt))
+    wrap = 0.0 if grooved else 1.0
+    floor = p_cav if cavitation else -np.inf
+    scale = np.full(m, max(abs(p_in), abs(p_out), abs(p_groove), 1.0))
+    for i in range(nr):
+        for j in range(nt):
+            inv = 1.0 / diag[i, j]
+            cw[i, j] = gth[i, j] * inv * (wrap if j == 0 else 1.0)
+            ce[i, j] = gth[i, j + 1] * inv * (wrap if j == nt - 1 else 1.0)
+            cs[i, j] = gr[i, j] * inv if i > 0 else 0.0
+            cn[i, j] = gr[i + 1, j] * inv if i < nr - 1 else 0.0
+            bb[i, j] = b[i, j] * inv
+            ar[i, j] = area[i, j] * inv
+            for k in range(m):
+                v = max(p[k, i, j], floor)
+                q[i + 1, j + 1, k] = v
+                scale[k] = max(scale[k], abs(v))
+    # Relaxation factor per right-hand side: 0 once converged, so it stops changing.
+    w = np.full(m, omega_sor)
+    dmax = np.zeros(m)
+    pmax = np.zeros(m)
+    sweeps = np.full(m, max_sweeps)
+    converged = np.zeros(m, dtype=np.bool_)
+    remaining = m
+    n = 0
+    while n < max_sweeps and remaining > 0:
+        n += 1
+        dmax[:] = 0.0
+        pmax[:] = 0.0
+        for colour in range(2):
+            for i in range(nr):
+                row = q[i + 1]
+                up = q[i]
+                dn = q[i + 2]
+                for k in range(m):
+                    row[0, k] = row[nt, k]
+                    row[nt + 1, k] = row[1, k]
+                for j in range((i + colour) % 2, nt, 2):
+                    a_w = cw[i, j]
+                    a_e = ce[i, j]
+                    a_s = cs[i, j]
+                    a_n = cn[i, j]
+                    b0 = bb[i, j]
+                    a_r = ar[i, j]
+                    west = row[j]
+                    east = row[j + 2]
+                    cell = row[j + 1]
+                    south = up[j + 1]
+                    north = dn[j + 1]
+                    for k in range(m):
+                        old = cell[k]
+                        gs = b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k] + a_n * north[k]
+                        new = max(old + w[k] * (gs - old), floor)
+                        cell[k] = new
+                        dmax[k] = max(dmax[k], abs(new - old))
+                        pmax[k] = max(pmax[k], abs(new))
+        for k in range(m):
+            if converged[k]:
+                continue
+            scale[k] = max(scale[k], pmax[k])
+            if dmax[k] <= tol * scale[k]:
+                converged[k] = True
+                sweeps[k] = n
+                w[k] = 0.0
+                remaining -= 1
+    for k in range(m):
+        for i in range(nr):
+            for j in range(nt):
+                p[k, i, j] = q[i + 1, j + 1, k]
+    return sweeps, converged
+
+
+@njit(cache=True, nogil=True)
+def friction_torque(
+    p: np.ndarray,
+    gth: np.ndarray,
+    cth: np.ndarray,
+    f0: np.ndarray,
+    f1: np.ndarray,
+    f2: np.ndarray,
+    r: np.ndarray,
+    dth: float,
+    dr: float,
+    omega: float,
+    grooved: bool,
+    p_groove: float,
+    pads: int,
+) -> float:
+    """Friction torque on the runner of a full (unruptured) film, N m.
+
+    What :func:`model.film.solve` computes from :func:`model.reynolds.face_fluxes` and
+    :func:`model.reynolds.pressure_gradients` with film fraction 1:
+    ``pads * sum (omega r / F0 + (F1/F0) dp/(r dtheta)) r A`` with the theta-gradient
+    from the face pressures of each cell's own half-cell flux law.
+    """
+    nr, nt = p.shape
+    total = 0.0
+    for i in range(nr):
+        ri = r[i]
+        for j in range(nt):
+            # theta-face fluxes of this cell (west face j, east face j + 1).
+            if j == 0:
+                left = p_groove if grooved else p[i, nt - 1]
+            else:
+                left = p[i, j - 1]
+            if j == nt - 1:
+                right = p_groove if grooved else p[i, 0]
+            else:
+                right = p[i, j + 1]
+            q_w = -gth[i, j] * (p[i, j] - left) + cth[i, j]
+            q_e = -gth[i, j + 1] * (right - p[i, j]) + cth[i, j + 1]
+            ratio = f1[i, j] / f0[i, j]
+            g = f2[i, j] / (ri * 0.5 * dth)
+            c = omega * ri * ratio
+            pe = p[i, j] + (c - q_e / dr) / g
+            pw = p[i, j] - (c - q_w / dr) / g
+            dpt = (pe - pw) / (ri * dth)
+            tau = omega * ri / f0[i, j] + ratio * dpt
+            total += tau * ri * (ri * dr * dth)
+    return pads * total
+
+
+@njit(cache=True, nogil=True)
+def squeeze_nodes(
+    gap: np.ndarray,
+    mu: np.ndarray,
+    r: np.ndarray,
+    dr: float,
+    dth: float,
+    area: np.ndarray,
+    omega: float,
+    grooved: bool,
+    hdot: np.ndarray,
+    p_s: float,
+    p_a: float,
+    p_groove: float,
+    cavitation: bool,
+    p_cav: float,
+    omega_sor: float,
+    tol: float,
+    max_sweeps: int,
+    p_start: np.ndarray,
+    pads: int,
+    chamber_area: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Total axial force and power loss at each squeeze velocity, viscosity frozen.
+
+    Args:
+        gap: film gap h at cell centres, m; mu: the frozen viscosity field, Pa s.
+        r, dr, dth, area: the pad's grid (:class:`model.problem.Problem`).
+        omega: runner speed, rad/s. hdot: squeeze velocities, m/s, shape (m,).
+        p_s, p_a, p_groove: supply, ambient and groove pressures, gauge, Pa.
+        cavitation, p_cav: the Reynolds condition p >= p_cav (Pa), or a full film.
+        omega_sor, tol, max_sweeps: the SOR controls of :func:`model.reynolds.psor`.
+        p_start: the initial guess of every solve (the film at rest), Pa.
+        pads: number of pads; chamber_area: pi R_in^2, m^2.
+
+    Returns:
+        force (N, pads + chamber), power loss (W), sweeps, converged; each shape (m,).
+    """
+    f0 = gap / mu
+    f1 = gap * gap / (2.0 * mu)
+    f2 = gap * gap * gap / (12.0 * mu)
+    gth, cth, gr = assemble(f2, f1 / f0, r, dr, dth, omega, grooved)
+    m = hdot.size
+    nr, nt = gap.shape
+    p = np.empty((m, nr, nt))
+    for k in range(m):
+        p[k] = p_start
+    sweeps, converged = psor_batch(gth, cth, gr, area, hdot, p_s, p_a, grooved, p_groove, cavitation, p_cav,
+                                   omega_sor, tol, max_sweeps, p)
+    force = np.empty(m)
+    power = np.empty(m)
+    for k in range(m):
+        force[k] = pads * np.sum(p[k] * area) + chamber_area * p_s
+        power[k] = omega * friction_torque(p[k], gth, cth, f0, f1, f2, r, dth, dr, omega, grooved, p_groove, pads)
+    return force, power, sweeps, converged

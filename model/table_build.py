@@ -1,0 +1,163 @@
+"""Building the film table from the full solver.
+
+At each table node (h, p_s): one THD solve at rest (warm-started from the previous h
+at the same p_s), then the frozen-viscosity solves at every squeeze-velocity node,
+all at once from the one assembled operator (:func:`model.squeeze_nodes.squeeze_nodes`;
+node by node for the JFO cavitation model). Where the time goes, on the default
+29 x 13 x 33 table and 41 x 64 grid: the frozen solves were 85 % of a node-by-node
+build (12,064 projected SOR solves of about 140 sweeps each; a warm start from the
+neighbouring node saves few sweeps at a tolerance of 1e-8), the THD solves the rest.
+
+The p_s columns are independent chains in h, so the nodes are solved by a pool of
+threads (the kernels release the GIL): a node is submitted when the one below it
+in h is done. Every node's inputs are fixed by its position, so the table does not
+depend on the number of threads or their timing (tested bit for bit).
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+
+import numpy as np
+
+from model.config import ModelConfig
+from model.film import SolveResult, solve
+from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, squeeze_scale_rad_s, table_axes, table_key
+from model.problem import Problem
+from model.squeeze_nodes import squeeze_nodes
+
+
+def reference_force(problem: Problem, h_m: float, supply_pressure_Pa: float, squeeze_velocity_m_s: float,
+                    speed_rad_s: float, thermal: bool = True) -> tuple[float, float]:
+    """What the table stands for, from the full solver: (force N, power loss W).
+
+    A THD (or isoviscous) solve at hdot = 0, then a frozen-viscosity solve at hdot.
+    """
+    base = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
+                 squeeze_velocity_m_s=0.0, speed_rad_s=speed_rad_s, thermal=thermal)
+    if squeeze_velocity_m_s == 0.0:
+        return base.total_force_N, base.power_loss_W
+    r = solve(problem, film_thickness_m=h_m, supply_pressure_Pa=supply_pressure_Pa,
+              squeeze_velocity_m_s=squeeze_velocity_m_s, speed_rad_s=speed_rad_s,
+              viscosity_Pa_s=base.viscosity_Pa_s, initial=base)
+    return r.total_force_N, r.power_loss_W
+
+
+def default_workers() -> int:
+    """Threads for a build: the CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _squeeze_jfo(problem: Problem, base: SolveResult, h: float, p_s: float, hdot: np.ndarray,
+                 speed: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Frozen-viscosity JFO solves marching out from hdot = 0 (warm-started from the
+    neighbouring node); ``hdot`` ordered as the table's nodes without the middle one."""
+    m = hdot.size
+    force, power = np.empty(m), np.empty(m)
+    bad = 0
+    half = m // 2
+    for ks in (range(half, m), range(half - 1, -1, -1)):
+        last = base
+        for k in ks:
+            r = solve(problem, film_thickness_m=h, supply_pressure_Pa=p_s, squeeze_velocity_m_s=float(hdot[k]),
+                      speed_rad_s=speed, viscosity_Pa_s=base.viscosity_Pa_s, initial=last)
+            last = r
+            bad += not r.converged
+            force[k], power[k] = r.total_force_N, r.power_loss_W
+    return force, power, bad
+
+
+class _Builder:
+    """The solves of one table; :meth:`node` fills one (h, p_s) column of hdot values."""
+
+    def __init__(self, model_config: ModelConfig, spec: FilmTableSpec, speed: float) -> None:
+        self.cfg, self.spec, self.speed = model_config, spec, speed
+        self.problem = Problem.from_config(model_config)
+        self.omega_s = squeeze_scale_rad_s(spec, speed)
+        self.h, self.ps, self.z = table_axes(spec, self.omega_s)
+        shape = (spec.n_h, spec.n_p, spec.n_v)
+        self.force, self.power = np.empty(shape), np.empty(shape)
+        self.tmax = np.empty(shape[:2])
+
+    def node(self, i: int, j: int, below: SolveResult | None) -> tuple[SolveResult, int]:
+        """Solve node (i, j) from the THD solution ``below`` it in h; returns its own
+        THD solution (the next node's start) and the count of unconverged solves."""
+        pr, sv, b, op = self.problem, self.cfg.solver, self.cfg.bearing, self.cfg.operating
+        h, p_s, mid = float(self.h[i]), float(self.ps[j]), self.spec.n_v // 2
+        base = solve(pr, film_thickness_m=h, supply_pressure_Pa=p_s, squeeze_velocity_m_s=0.0,
+                     speed_rad_s=self.speed, thermal=self.spec.thermal, initial=below)
+        hdot = h * self.omega_s * np.sinh(np.delete(self.z, mid))
+        if sv.cavitation == "jfo":
+            f, w, bad = _squeeze_jfo(pr, base, h, p_s, hdot, self.speed)
+        else:
+            p_a = op.ambient_pressure_Pa
+            p_g = p_s if b.groove_pressure == "supply" else p_a
+            f, w, _, ok = squeeze_nodes(
+                pr.gap(h), base.viscosity_Pa_s, pr.r, pr.dr, pr.dtheta, pr.area, self.speed,
+                b.pad_boundary == "groove", hdot, p_s, p_a, p_g, sv.cavitation == "reynolds",
+                sv.cavitation_pressure_Pa, pr.omega_sor, sv.pressure_tolerance, sv.max_sweeps,
+                base.pressure_Pa, pr.pads, pr.chamber_area_m2)
+            bad = int(np.count_nonzero(~ok))
+        self.force[i, j] = np.insert(f, mid, base.total_force_N)
+        self.power[i, j] = np.insert(w, mid, base.power_loss_W)
+        self.tmax[i, j] = base.max_temperature_C
+        return base, bad + (not base.converged)
+
+    def hydrostatic_line(self) -> tuple[float, float]:
+        """F_hs(p) = a0 + a1 p, N and N/Pa: the force of a very thick film at rest."""
+        h_inf = 100.0 * self.spec.h_max_m
+        p_max = self.spec.supply_pressure_max_Pa
+        f0 = solve(self.problem, film_thickness_m=h_inf, supply_pressure_Pa=0.0, speed_rad_s=0.0,
+                   thermal=False).total_force_N
+        f1 = solve(self.problem, film_thickness_m=h_inf, supply_pressure_Pa=p_max, speed_rad_s=0.0,
+                   thermal=False).total_force_N
+        return f0, (f1 - f0) / p_max
+
+
+def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
+                progress: ProgressCallback | None = None, workers: int | None = None) -> FilmTable:
+    """Build the table from the full solver.
+
+    Args:
+        model_config: the film model (bearing, fluid, solver).
+        spec: the table's axes.
+        speed_rad_s: shaft speed, rad/s (default ``model_config.operating.speed_rad_s``).
+        progress: a callback ``(done, total)`` after each (h, p_s) node (called on this
+            thread), or None.
+        workers: solver threads (default :func:`default_workers`); the table does not
+            depend on it.
+    """
+    t0 = time.perf_counter()
+    speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
+    bld = _Builder(model_config, spec, speed)
+    total = spec.n_h * spec.n_p
+    n_workers = max(1, min(workers or default_workers(), spec.n_p))
+    not_converged = 0
+    done = 0
+    pool = ThreadPoolExecutor(max_workers=n_workers, thread_name_prefix="film-table")
+    try:
+        pending: dict[Future, tuple[int, int]] = {pool.submit(bld.node, 0, j, None): (0, j)
+                                                  for j in range(spec.n_p)}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i, j = pending.pop(fut)
+                base, bad = fut.result()
+                not_converged += bad
+                done += 1
+                if i + 1 < spec.n_h:
+                    pending[pool.submit(bld.node, i + 1, j, base)] = (i + 1, j)
+                if progress is not None:
+                    progress(done, total)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return FilmTable(
+        spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=bld.h,
+        supply_pressure_Pa=bld.ps, z=bld.z, force_N=bld.force, power_loss_W=bld.power,
+        max_temperature_C=bld.tmax, hydrostatic_N=bld.hydrostatic_line(), omega_s=bld.omega_s,
+        built=True, build_time_s=time.perf_counter() - t0, not_converged=not_converged,
+    )
