@@ -24,6 +24,116 @@ from numba import njit
 from model.reynolds import _rhs, assemble
 
 
+#: The float32 phase stops at this relative update, or after SINGLE_MAX_SWEEPS (its rounding,
+#: amplified by over-relaxation, sets a floor near 1e-6).
+SINGLE_TOL = 1e-5
+SINGLE_MAX_SWEEPS = 400
+
+
+@njit(cache=True, nogil=True)
+def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, converged, n, max_sweeps, quota):
+    """Red-black projected SOR sweeps over a batch (right-hand sides on the last axis of
+    the padded ``q``) until ``quota`` more of them have met ``update <= tol * scale``,
+    all have, or ``max_sweeps`` is reached; returns the sweep count ``n`` reached.
+
+    ``w`` is each right-hand side's relaxation factor, set to 0 once it converges (it
+    then stops changing); works in the dtype of ``q`` (float32 or float64).
+    """
+    nr, nt = cw.shape
+    m = hdot.size
+    dmax = np.zeros(m, q.dtype)
+    pmax = np.zeros(m, q.dtype)
+    left = 0
+    for k in range(m):
+        left += not converged[k]
+    target = max(left - quota, 0)
+    while n < max_sweeps and left > target:
+        n += 1
+        dmax[:] = 0
+        pmax[:] = 0
+        for colour in range(2):
+            for i in range(nr):
+                row = q[i + 1]
+                up = q[i]
+                dn = q[i + 2]
+                for k in range(m):
+                    row[0, k] = row[nt, k]
+                    row[nt + 1, k] = row[1, k]
+                for j in range((i + colour) % 2, nt, 2):
+                    a_w = cw[i, j]
+                    a_e = ce[i, j]
+                    a_s = cs[i, j]
+                    a_n = cn[i, j]
+                    b0 = bb[i, j]
+                    a_r = ar[i, j]
+                    west = row[j]
+                    east = row[j + 2]
+                    cell = row[j + 1]
+                    south = up[j + 1]
+                    north = dn[j + 1]
+                    for k in range(m):  # vectorised over the right-hand sides
+                        old = cell[k]
+                        gs = b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k] + a_n * north[k]
+                        new = max(old + w[k] * (gs - old), floor)
+                        cell[k] = new
+                        dmax[k] = max(dmax[k], abs(new - old))
+                        pmax[k] = max(pmax[k], abs(new))
+        for k in range(m):
+            if converged[k]:
+                continue
+            scale[k] = max(scale[k], pmax[k])
+            if dmax[k] <= tol * scale[k]:
+                converged[k] = True
+                sweeps[k] = n
+                w[k] = 0
+                left -= 1
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _solve(q, cw, ce, cs, cn, bb, ar, hdot, omega_sor, floor, tol, scale, max_sweeps, cols, out, sweeps_out,
+           converged_out, n0):
+    """:func:`_sweeps` to convergence, dropping converged right-hand sides from the batch
+    as they accumulate (a copy of the batch costs about one sweep). ``cols`` maps the
+    batch's columns to the output's; results go to ``out[cols[k]]`` (padded layout
+    stripped), their sweep counts (plus ``n0``) and flags to ``sweeps_out``, ``converged_out``."""
+    nr, nt = cw.shape
+    n = 0
+    while True:
+        m = hdot.size
+        w = np.full(m, omega_sor).astype(q.dtype)
+        sweeps = np.full(m, max_sweeps)
+        converged = np.zeros(m, dtype=np.bool_)
+        n = _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, q.dtype.type(floor), tol, scale, sweeps, converged, n,
+                    max_sweeps, max(1, m // 8))
+        keep = 0
+        for k in range(m):
+            if converged[k] or n >= max_sweeps:
+                c = cols[k]
+                for i in range(nr):
+                    for j in range(nt):
+                        out[c, i, j] = q[i + 1, j + 1, k]
+                sweeps_out[c] = n0 + sweeps[k]
+                converged_out[c] = converged[k]
+            else:
+                keep += 1
+        if keep == 0:
+            return
+        q2 = np.empty((nr + 2, nt + 2, keep), q.dtype)
+        hdot2 = np.empty(keep, hdot.dtype)
+        scale2 = np.empty(keep)
+        cols2 = np.empty(keep, np.int64)
+        kk = 0
+        for k in range(m):
+            if not converged[k]:
+                q2[:, :, kk] = q[:, :, k]
+                hdot2[kk] = hdot[k]
+                scale2[kk] = scale[k]
+                cols2[kk] = cols[k]
+                kk += 1
+        q, hdot, scale, cols = q2, hdot2, scale2, cols2
+
+
 @njit(cache=True, nogil=True)
 def psor_batch(
     gth: np.ndarray,
@@ -44,6 +154,11 @@ def psor_batch(
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`model.reynolds.psor` for m squeeze velocities at once, in place.
 
+    Two phases: sweeps in float32 (twice the SIMD lanes and half the memory traffic of
+    float64) until the update is below :data:`SINGLE_TOL`, then in float64 from there
+    to the test of :func:`model.reynolds.psor`; so the result meets the same test as a
+    float64 solve (its rounding is float64's), and the float32 phase only warm-starts it.
+
     Args:
         gth, cth, gr: face coefficients from :func:`model.reynolds.assemble`.
         area: cell areas, m^2, shape (n_r, n_theta).
@@ -53,8 +168,8 @@ def psor_batch(
         p: initial guesses, shape (m, n_r, n_theta), Pa; overwritten with the solutions.
 
     Returns:
-        (sweeps, converged) per right-hand side, shape (m,): the sweep at which each
-        met its test (``max_sweeps`` if it never did).
+        (sweeps, converged) per right-hand side, shape (m,): the sweeps of both phases
+        to its convergence (``max_sweeps`` if the float64 phase never met its test).
     """
     nr, nt = area.shape
     m = hdot.size
@@ -84,59 +199,24 @@ def psor_batch(
                 v = max(p[k, i, j], floor)
                 q[i + 1, j + 1, k] = v
                 scale[k] = max(scale[k], abs(v))
-    # Relaxation factor per right-hand side: 0 once converged, so it stops changing.
-    w = np.full(m, omega_sor)
-    dmax = np.zeros(m)
-    pmax = np.zeros(m)
-    sweeps = np.full(m, max_sweeps)
-    converged = np.zeros(m, dtype=np.bool_)
-    remaining = m
-    n = 0
-    while n < max_sweeps and remaining > 0:
-        n += 1
-        dmax[:] = 0.0
-        pmax[:] = 0.0
-        for colour in range(2):
-            for i in range(nr):
-                row = q[i + 1]
-                up = q[i]
-                dn = q[i + 2]
-                for k in range(m):
-                    row[0, k] = row[nt, k]
-                    row[nt + 1, k] = row[1, k]
-                for j in range((i + colour) % 2, nt, 2):
-                    a_w = cw[i, j]
-                    a_e = ce[i, j]
-                    a_s = cs[i, j]
-                    a_n = cn[i, j]
-                    b0 = bb[i, j]
-                    a_r = ar[i, j]
-                    west = row[j]
-                    east = row[j + 2]
-                    cell = row[j + 1]
-                    south = up[j + 1]
-                    north = dn[j + 1]
-                    for k in range(m):
-                        old = cell[k]
-                        gs = b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k] + a_n * north[k]
-                        new = max(old + w[k] * (gs - old), floor)
-                        cell[k] = new
-                        dmax[k] = max(dmax[k], abs(new - old))
-                        pmax[k] = max(pmax[k], abs(new))
+    cols = np.arange(m)
+    first = np.zeros(m, np.int64)
+    ok = np.zeros(m, dtype=np.bool_)
+    if tol < SINGLE_TOL:
+        f32 = np.float32
+        _solve(q.astype(f32), cw.astype(f32), ce.astype(f32), cs.astype(f32), cn.astype(f32), bb.astype(f32),
+               ar.astype(f32), hdot.astype(f32), omega_sor, floor, SINGLE_TOL, scale.copy(),
+               min(max_sweeps, SINGLE_MAX_SWEEPS), cols, p,
+               first, ok, 0)
         for k in range(m):
-            if converged[k]:
-                continue
-            scale[k] = max(scale[k], pmax[k])
-            if dmax[k] <= tol * scale[k]:
-                converged[k] = True
-                sweeps[k] = n
-                w[k] = 0.0
-                remaining -= 1
-    for k in range(m):
-        for i in range(nr):
-            for j in range(nt):
-                p[k, i, j] = q[i + 1, j + 1, k]
-    return sweeps, converged
+            for i in range(nr):
+                for j in range(nt):
+                    q[i + 1, j + 1, k] = max(p[k, i, j], floor)
+    sweeps = np.zeros(m, np.int64)
+    converged = np.zeros(m, dtype=np.bool_)
+    _solve(q, cw, ce, cs, cn, bb, ar, hdot.astype(np.float64), omega_sor, floor, tol, scale, max_sweeps, cols, p,
+           sweeps, converged, 0)
+    return sweeps + first, converged
 
 
 @njit(cache=True, nogil=True)
