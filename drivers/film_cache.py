@@ -72,17 +72,18 @@ def load_table(path: Path, key: str) -> FilmTable | None:
 
 
 def _build(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None,
-           progress: ProgressCallback | bool | None) -> FilmTable:
+           progress: ProgressCallback | bool | None, workers: int | None) -> FilmTable:
     """:func:`model.table_build.build_table`, with a tqdm bar on stderr for ``progress=True``."""
     if progress is not True:
-        return build_table(model_config, spec, speed_rad_s, progress or None)
+        return build_table(model_config, spec, speed_rad_s, progress or None, workers)
     with tqdm(total=spec.n_h * spec.n_p, desc="film table", unit="pt", file=sys.stderr, leave=False) as bar:
-        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1))
+        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1), workers)
 
 
 def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec | None = None, *,
                   speed_rad_s: float | None = None, cache_dir: str | Path | None = None,
-                  use_cache: bool = True, progress: ProgressCallback | bool | None = True) -> FilmTable:
+                  use_cache: bool = True, progress: ProgressCallback | bool | None = True,
+                  workers: int | None = None) -> FilmTable:
     """The film table for this configuration: from the cache, or built and cached.
 
     Args:
@@ -93,6 +94,8 @@ def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec |
         use_cache: False builds without reading or writing the cache.
         progress: a callback ``(done, total)``, True for a tqdm bar on stderr,
             False/None for silence.
+        workers: solver threads of a build (default: one per CPU); the table does not
+            depend on it, so it is not part of the key.
     """
     model_config = model_config or ModelConfig()
     spec = spec or FilmTableSpec()
@@ -103,7 +106,7 @@ def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec |
         table = load_table(path, key)
         if table is not None:
             return table
-    table = _build(model_config, spec, speed_rad_s, progress)
+    table = _build(model_config, spec, speed_rad_s, progress, workers)
     if use_cache:
         try:
             save_table(table, path)

@@ -65,7 +65,7 @@ from model.spline import (KIND_POWER, N_PARAMS, P_DX, P_DY, P_DZ, P_HMAX, P_HMIN
                           P_P0, P_PMAX, P_X0, P_Y0, P_Z0, spline3, spline3_value, spline_coefficients)
 
 #: Bump when the table's layout or the way it is built changes (invalidates caches).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 ProgressCallback = Callable[[int, int], None]
 
