@@ -222,7 +222,7 @@ def _operator_events(run: Run, rate_hz: float) -> list[tuple[int, EventKind, dic
 
 def _apply(loop: Any, kind: EventKind, d: dict, applied_V: float | None = None) -> None:
     if kind == EventKind.SET_POINT:
-        loop.set_set_point(d["set_point_m"], d.get("ramp_rate_m_s", "keep"))
+        loop.set_set_point(d["set_point_m"], d.get("ramp_rate_m_s", "keep"), source="replay")
     elif kind == EventKind.MODE:
         # The mode event carries the requested manual voltage (None: hold the applied
         # one, as set_mode does). A recording without the key falls back to the voltage
@@ -230,19 +230,21 @@ def _apply(loop: Any, kind: EventKind, d: dict, applied_V: float | None = None) 
         v = d.get("manual_valve_voltage_V")
         if v is None and d["to"] == Mode.MANUAL.label:
             v = applied_V
-        loop.set_mode(d["to"], v)
+        loop.set_mode(d["to"], v, source="replay")
     elif kind == EventKind.MANUAL_VOLTAGE:
-        loop.set_manual_voltage(d["valve_voltage_V"])
+        loop.set_manual_voltage(d["valve_voltage_V"], source="replay")
     elif kind == EventKind.GAINS:
-        loop.set_gains(d.get("kp"), d.get("ki"), d.get("kd"))
+        loop.set_gains(d.get("kp"), d.get("ki"), d.get("kd"), source="replay")
     elif kind == EventKind.PUMP:
-        loop.set_pump(d["pump_on"])
+        loop.set_pump(d["pump_on"], source="replay")
     elif kind == EventKind.RESET:
-        loop.reset_safety()
+        loop.reset_safety(source="replay")
     elif kind == EventKind.TRIP:
-        loop.trip(d.get("reason", "operator trip"))
+        loop.trip(d.get("reason", "operator trip"), source="replay")
     elif kind == EventKind.MARK:
-        loop.mark(d.get("text", ""))
+        loop.mark(d.get("text", ""), source="replay")
+    elif kind == EventKind.DISARM:
+        loop.disarm(source="replay")
 
 
 def replay_config(run: Run, overrides: Sequence[str] = (), out_root: str | os.PathLike | None = None

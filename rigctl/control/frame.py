@@ -114,11 +114,17 @@ class EventKind(_Named):
     TRIP = 12
     SAFETY = 13         # a safety state transition
     FALLBACK = 14       # the estimator fell back from its chosen sensor (or came back)
+    STATE = 15          # a session state transition (rigctl.control.states)
+    REFUSED = 16        # an operator command the session state did not allow
+    DISARM = 17         # running -> armed: outputs back to the safe state
+    PLAN = 18           # a session plan's step started, finished or aborted
+    SESSION = 19        # session metadata: operator, rig, notes, calibration files
 
 
 #: Events that are operator commands (a controller replay applies them again).
 OPERATOR_EVENTS = frozenset({EventKind.SET_POINT, EventKind.MODE, EventKind.MANUAL_VOLTAGE, EventKind.GAINS,
-                             EventKind.PUMP, EventKind.RESET, EventKind.TRIP, EventKind.MARK})
+                             EventKind.PUMP, EventKind.RESET, EventKind.TRIP, EventKind.MARK,
+                             EventKind.DISARM})
 
 
 def to_columns(frames: Sequence[tuple]) -> np.ndarray:

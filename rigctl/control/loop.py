@@ -59,6 +59,9 @@ from rigctl.control.checks import number
 from rigctl.control.frame import FIELD_NAMES, EventKind, Mode, SafetyState
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
+# Session states and command tickets (operator commands; see rigctl.control.states).
+from rigctl.control.commands import Ticket
+from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused, SessionState, after, refusal
 
 #: Default loop rate, Hz (see the module docstring).
 DEFAULT_RATE_HZ = 2000.0
@@ -166,6 +169,7 @@ class ControlLoop:
         pump_on: bool = True,
         on_event: EventCallback | None = None,
         open_rig: bool = True,
+        start: str = "running",
     ) -> None:
         self.rig = rig
         self.channel_map = channel_map
@@ -209,6 +213,13 @@ class ControlLoop:
         self._fallback = False
         self._safety_state = -1
         self._period = float(clock.period_s)
+        # --- session state (rigctl.control.states): idle until run() opens the rig, then
+        # armed, then running straight away unless start="armed".
+        if start not in ("armed", "running"):
+            raise ValueError(f"start={start!r}; allowed: armed, running")
+        self._start = ARMED if start == "armed" else RUNNING
+        self._state = IDLE
+        self._resume = RUNNING  # where a reset returns: the state a trip interrupted
 
     # ---------------------------------------------------------------- checks
     @staticmethod
@@ -237,53 +248,83 @@ class ControlLoop:
         """Current mode name."""
         return self._mode.label
 
-    def set_set_point(self, set_point_m: float, ramp_rate_m_s: float | None | str = "keep") -> None:
+    @property
+    def state(self) -> str:
+        """Session state name (:class:`rigctl.control.states.SessionState` label)."""
+        return self._state.label
+
+    def _queue(self, kind: EventKind, detail: dict, source: str) -> Ticket:
+        """Queue a validated command with its ticket; refuse it now if the state already does.
+
+        Commands queued before the session starts (idle) are checked when it starts."""
+        ticket = Ticket(kind.label, source)
+        state = self._state
+        if state != IDLE:
+            why = refusal(state, kind.label, self.safety.reason)
+            if why is not None:
+                raise CommandRefused(f"{kind.label} refused: {why}")
+        self._cmds.append((kind, detail, ticket))
+        return ticket
+
+    def set_set_point(self, set_point_m: float, ramp_rate_m_s: float | None | str = "keep",
+                      source: str = "python") -> Ticket:
         """Request a new gap set point, m; optionally a new ramp rate, m/s (None = step)."""
         sp = self._check_set_point(set_point_m)
         if ramp_rate_m_s != "keep" and ramp_rate_m_s is not None:
             ramp_rate_m_s = _finite("ramp_rate_m_s", ramp_rate_m_s, "m/s")
             if ramp_rate_m_s <= 0:
                 raise ValueError(f"ramp_rate_m_s={ramp_rate_m_s!r} m/s; allowed: > 0 m/s or None")
-        self._cmds.append((_E.SET_POINT, {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}))
+        return self._queue(_E.SET_POINT, {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}, source)
 
-    def set_mode(self, mode: str, manual_valve_voltage_V: float | None = None) -> None:
+    def set_mode(self, mode: str, manual_valve_voltage_V: float | None = None, source: str = "python") -> Ticket:
         """Switch to ``"active"``, ``"passive"`` or ``"manual"`` (bumpless into active and manual)."""
         self._check_mode(mode)
         v = None if manual_valve_voltage_V is None else self._check_voltage(
             "manual_valve_voltage_V", manual_valve_voltage_V)
-        self._cmds.append((_E.MODE, {"mode": mode, "manual_valve_voltage_V": v}))
+        return self._queue(_E.MODE, {"mode": mode, "manual_valve_voltage_V": v}, source)
 
-    def set_manual_voltage(self, valve_voltage_V: float) -> None:
+    def set_manual_voltage(self, valve_voltage_V: float, source: str = "python") -> Ticket:
         """Set the manual-mode valve voltage, V."""
         v = self._check_voltage("valve_voltage_V", valve_voltage_V)
-        self._cmds.append((_E.MANUAL_VOLTAGE, {"valve_voltage_V": v}))
+        return self._queue(_E.MANUAL_VOLTAGE, {"valve_voltage_V": v}, source)
 
-    def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None) -> None:
+    def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None,
+                  source: str = "python") -> Ticket:
         """Change PID gains (V/um, V/(um s), V s/um) without a bump."""
         for name, g in (("kp", kp), ("ki", ki), ("kd", kd)):
             if g is not None and not (_finite(name, g, "") >= 0.0):
                 raise ValueError(f"{name}={g!r}; allowed: >= 0")
-        self._cmds.append((_E.GAINS, {"kp": kp, "ki": ki, "kd": kd}))
+        return self._queue(_E.GAINS, {"kp": kp, "ki": ki, "kd": kd}, source)
 
-    def set_pump(self, on: bool) -> None:
-        """Pump output on or off."""
-        self._cmds.append((_E.PUMP, {"pump_on": bool(on)}))
+    def set_pump(self, on: bool, source: str = "python") -> Ticket:
+        """Pump output on or off (running only)."""
+        return self._queue(_E.PUMP, {"pump_on": bool(on)}, source)
 
-    def reset_safety(self) -> None:
-        """Clear a latched trip (control resumes bumplessly from the safe voltage)."""
-        self._cmds.append((_E.RESET, {}))
+    def reset_safety(self, source: str = "python") -> Ticket:
+        """Clear a latched trip: back to the state the trip interrupted (running resumes
+        bumplessly from the safe voltage)."""
+        return self._queue(_E.RESET, {}, source)
 
-    def trip(self, reason: str = "operator trip") -> None:
+    def trip(self, reason: str = "operator trip", source: str = "python") -> Ticket:
         """Trip the safety monitor (latched; the rig goes to its safe state)."""
-        self._cmds.append((_E.TRIP, {"reason": str(reason)}))
+        return self._queue(_E.TRIP, {"reason": str(reason)}, source)
 
-    def mark(self, text: str) -> None:
+    def mark(self, text: str, source: str = "python") -> Ticket:
         """Put a mark in the event log."""
-        self._cmds.append((_E.MARK, {"text": str(text)}))
+        return self._queue(_E.MARK, {"text": str(text)}, source)
 
-    def stop(self) -> None:
-        """Stop ``run`` after the current tick."""
-        self._cmds.append((_E.STOP, {}))
+    def disarm(self, source: str = "python") -> Ticket:
+        """Running -> armed: the outputs go back to the safe state, the probes are still read."""
+        return self._queue(_E.DISARM, {}, source)
+
+    def stop(self, source: str = "python") -> Ticket:
+        """Stop ``run`` after the current tick; the session state becomes stopped."""
+        return self._queue(_E.STOP, {}, source)
+
+    def end(self, t_s: float, reason: str) -> None:
+        """The session is over (its duration reached, or an error): the state becomes stopped."""
+        if self._state != STOPPED:
+            self._transition(t_s, STOPPED, "loop", reason)
 
     # ---------------------------------------------------------------- internals
     def _event(self, t: float, kind: EventKind, detail: dict) -> None:
@@ -291,11 +332,25 @@ class ControlLoop:
         if cb is not None:
             cb(t, kind.label, detail)
 
+    def _transition(self, t: float, new: SessionState, source: str, reason: str = "") -> None:
+        old = self._state
+        self._state = new
+        self._event(t, _E.STATE, {"from": old.label, "to": new.label, "source": source, "reason": reason})
+
     def _drain(self, t: float) -> None:
         cmds = self._cmds
         pid = self.pid
         while cmds:
-            kind, d = cmds.popleft()
+            kind, d, ticket = cmds.popleft()
+            state = self._state
+            # The state check (rigctl.control.states): the state may have changed since
+            # the command was queued, so this one is the one that counts.
+            why = refusal(state, kind.label, self.safety.reason)
+            if why is not None:
+                ticket.settle(False, t, why)
+                self._event(t, _E.REFUSED, {"command": kind.label, "source": ticket.source,
+                                            "state": state.label, "reason": why})
+                continue
             if kind == _E.SET_POINT:
                 self.set_point_m = d["set_point_m"]
                 if d["ramp_rate_m_s"] != "keep":
@@ -333,7 +388,24 @@ class ControlLoop:
                 self.safety.trip(d["reason"])
             elif kind == _E.STOP:
                 self._stop = True
+            elif kind == _E.DISARM:
+                pid.set_auto(False)
+            d = dict(d, source=ticket.source)
             self._event(t, kind, d)
+            new = after(state, kind.label, self._resume)
+            if new != state:
+                if new == TRIPPED:
+                    self._resume = state
+                elif state == ARMED and new == RUNNING:
+                    # Out of armed nothing changes but the valve's mode: the pump stays as
+                    # the safe state left it until a pump command; the interlocks start
+                    # afresh, and the PID takes over bumplessly from the safe voltage.
+                    self._pump_on = self.safe_pump_on
+                    self._last_V = self.safe_valve_voltage_V
+                    if not self.safety.tripped:
+                        self.safety.reset()
+                self._transition(t, new, ticket.source, d.get("reason", "") if kind == _E.TRIP else "")
+            ticket.settle(True, t)
 
     # ---------------------------------------------------------------- the tick
     def step(self) -> tuple:
@@ -362,15 +434,23 @@ class ControlLoop:
             self._event(tick_start, _E.FALLBACK, {"active": est.fallback, "sensor_ok": est.sensor_ok})
 
         safety = self.safety
-        state = safety.update(gap, si[_I_P], est.n_healthy, lateness, missed)
+        # Session state: the interlocks watch a running session only (armed drives nothing).
+        session = self._state
+        if session == RUNNING:
+            state = safety.update(gap, si[_I_P], est.n_healthy, lateness, missed)
+        else:
+            state = safety.state
         if state != self._safety_state:
             self._on_safety(tick_start, state)
+        if state == SAFETY_TRIPPED and session == RUNNING:
+            self._resume = RUNNING
+            self._transition(tick_start, TRIPPED, "interlock", safety.reason)
 
         # Control.
         pid = self.pid
         mode = self._mode
         sp = self.set_point_m
-        if state == SAFETY_TRIPPED:
+        if state == SAFETY_TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
             if gap == gap:
                 pid.update(sp, gap, dt)  # keep tracking for a bumpless restart
             u = self.safe_valve_voltage_V
@@ -483,6 +563,11 @@ class ControlLoop:
                 self.pid.set_auto(False)  # start bumplessly from the initial voltage
             self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
                                        "period_s": period})
+            if self._state in (IDLE, STOPPED):
+                self._stop = False
+                self._transition(0.0, ARMED, "loop", "rig open")
+                if self._start == RUNNING:
+                    self._transition(0.0, RUNNING, "config", f"mode {self.mode}")
             step = self.step
             while not self._stop and (n_ticks is None or done < n_ticks):
                 frame = step()

@@ -141,7 +141,7 @@ def test_frames_every_tick_schema_and_timing():
     # Truth absent on this rig: NaN / 0.
     assert np.all(np.isnan(arr["true_gap_m"])) and np.all(arr["contact"] == 0)
     assert rig.opened and rig.in_safe_state  # left in the safe state
-    assert [k for _, k, _ in ev] == ["start", "stop"]
+    assert [k for _, k, _ in ev if k != "state"] == ["start", "stop"]
 
 
 def test_truth_fields_when_the_rig_has_them():
@@ -257,7 +257,7 @@ def test_commands_from_another_thread_are_applied_at_tick_start():
     assert done.is_set()
     loop.run(n_ticks=2)
     assert frames[0][INDEX["set_point_m"]] == 45 * UM
-    kinds = [k for _, k, _ in ev]
+    kinds = [k for _, k, _ in ev if k != "state"]
     assert kinds == ["start", "set_point", "mark", "stop"]
 
 
