@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Iterable, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
@@ -130,6 +130,35 @@ class RecordingSection(_Section):
     fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
 
 
+class SessionSection(_Section):
+    """The operator's side of a session: its start, who runs it, the control socket, the verdict."""
+
+    start: Literal["running", "armed"] = Field(
+        "running", description="running: control from the first tick; armed: outputs held safe until a mode command")
+    operator: str = Field("", description="who runs the session (recorded in the run folder)")
+    rig: str = Field("", description="which rig (recorded in the run folder)")
+    notes: str = Field("", description="free text recorded in the run folder")
+    control_socket: bool = Field(True, description="serve control.sock (mode 0600) in the run folder")
+    control_listen: str | None = Field(
+        None, description="HOST:PORT: also listen for control commands on TCP (unauthenticated; off by default)")
+    gap_tolerance_m: float = Field(
+        5e-6, gt=0, description="the gap is held when its mean is within this of the set point, m")
+    gap_peak_to_peak_max_m: float = Field(
+        20e-6, gt=0, description="... and its steady peak-to-peak oscillation is at most this, m")
+    missed_ticks_warn_fraction: float = Field(
+        1e-3, ge=0, le=1, description="warn when more than this fraction of the deadlines were missed")
+
+    @field_validator("control_listen")
+    @classmethod
+    def _listen(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        host, sep, port = v.rpartition(":")
+        if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise ValueError(f"control_listen = {v!r}: must be HOST:PORT, e.g. 127.0.0.1:7600")
+        return v
+
+
 class RigConfig(_Section):
     """The whole configuration of a session."""
 
@@ -139,6 +168,7 @@ class RigConfig(_Section):
     safety: SafetySection = Field(default_factory=SafetySection)
     loop: LoopSection = Field(default_factory=LoopSection)
     recording: RecordingSection = Field(default_factory=RecordingSection)
+    session: SessionSection = Field(default_factory=SessionSection)
     channels: ChannelMapConfig = Field(default_factory=ChannelMapConfig)
     bearing: BearingConfig = Field(default_factory=BearingConfig)
     fluid: FluidConfig = Field(default_factory=FluidConfig)

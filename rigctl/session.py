@@ -11,10 +11,10 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, ContextManager, Iterator, Mapping, Sequence
 
 from pydantic import ValidationError
 from tqdm import tqdm
@@ -26,7 +26,10 @@ from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.control.estimate import GapEstimator
-from rigctl.control.frame import INDEX
+from rigctl.control.frame import INDEX, EventKind
+from rigctl.control.states import CommandRefused
+from rigctl.data.metadata import write_session_files
+from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.rig_config import RigConfig
@@ -89,6 +92,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         publish=publish, mode=c.mode, passive_valve_voltage_V=c.passive_valve_voltage_V,
         manual_valve_voltage_V=c.manual_valve_voltage_V, valve_limits_V=(c.valve_min_V, c.valve_max_V),
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
+        start=cfg.session.start,
     )
 
 
@@ -136,12 +140,68 @@ class Progress:
         self.bar.close()
 
 
+#: Opens something beside the loop for the session's length (a control socket, a plan):
+#: called with the loop and the run folder once both exist, before the first tick.
+Attachment = Callable[[ControlLoop, RunFolder], ContextManager[Any]]
+#: Runs in the calling thread while the loop runs in its own (a console); returns when
+#: ``done`` is set or the operator quits (after asking the loop to stop).
+Foreground = Callable[[ControlLoop, threading.Event], None]
+
+
+def _halt(loop: ControlLoop, source: str) -> None:
+    """Ask the loop to stop, whatever its state (a stopped loop needs nothing)."""
+    try:
+        loop.stop(source=source)
+    except CommandRefused:
+        pass
+
+
+def _run_loop(loop: ControlLoop, duration_s: float, n_ticks: int | None, bar: Progress | None,
+              foreground: Foreground | None) -> dict[str, Any]:
+    """The loop in this thread, or in its own while ``foreground`` holds this one."""
+    if foreground is None:
+        try:
+            return loop.run(duration_s, n_ticks=n_ticks, progress=bar)
+        finally:
+            if bar is not None:
+                bar.done()
+    done = threading.Event()
+    out: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            out["summary"] = loop.run(duration_s, n_ticks=n_ticks)
+        except BaseException as exc:  # handed to the calling thread below
+            out["error"] = exc
+        finally:
+            done.set()
+
+    thread = threading.Thread(target=target, name="rig-loop", daemon=True)
+    thread.start()
+    try:
+        foreground(loop, done)
+    finally:
+        # However the foreground ended (quit, Ctrl-C, SIGTERM, an error), the loop stops.
+        if not done.is_set():
+            _halt(loop, "console")
+        thread.join()
+    if "error" in out:
+        raise out["error"]
+    return out["summary"]
+
+
 def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
-                progress: bool = True, stream: Any = None, liveview: Any = None) -> SessionResult:
+                progress: bool = True, stream: Any = None, liveview: Any = None,
+                attachments: Sequence[Attachment] = (), foreground: Foreground | None = None,
+                files: Mapping[str, bytes] | None = None) -> SessionResult:
     """Run one recorded session of ``cfg`` (``raw`` is recorded as its configuration).
 
     ``liveview`` (a :class:`rigctl.view.liveview.LiveView`) is fed from the recorder's batches,
     off the loop thread, and gets every event; the caller closes it after this returns.
+    ``attachments`` open beside the loop (see :data:`Attachment`); ``foreground`` takes the
+    calling thread while the loop runs in its own (see :data:`Foreground`). ``files``
+    (name -> content) are written into the run folder and listed with their SHA-256 in
+    ``session.json`` beside the operator, rig and notes of ``[session]``.
     """
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
@@ -159,24 +219,37 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
             start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
         )
         run.summary_sources.append(stats.result)
+        ss = cfg.session
+        run.summary_sources.append(lambda: judge(
+            run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
+            missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
         interrupted = False
         try:
             with run:
                 run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
                                     "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
                                     "clock": cfg.loop.clock})
+                meta = write_session_files(run.path, cfg.session, files or {})
+                run.event(EventKind.SESSION, 0.0, **meta)
                 on_event = fan_out(lambda t, kind, detail: run.event(kind, t, **detail),
                                    liveview.event if liveview is not None else None)
                 loop = build_loop(cfg, rig, channel_map, run.publish, on_event)
-                bar = Progress(cfg.loop.duration_s, loop, stream) if progress else None
-                with sigterm_as_interrupt():
-                    # A replayed recording ends by itself: stop at its last row, not on an error.
-                    try:
-                        loop_summary = loop.run(cfg.loop.duration_s, n_ticks=rig.reads_left, progress=bar)
-                    finally:
-                        if bar is not None:
-                            bar.done()
+                bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
+                end = "error"
+                try:
+                    with ExitStack() as stack, sigterm_as_interrupt():
+                        for attach in attachments:
+                            stack.enter_context(attach(loop, run))
+                        # A replayed recording ends by itself: stop at its last row, not on an error.
+                        loop_summary = _run_loop(loop, cfg.loop.duration_s, rig.reads_left, bar, foreground)
+                        end = "duration reached"
+                except KeyboardInterrupt:
+                    end = "interrupted"
+                    raise
+                finally:
+                    loop.end(loop.clock.now(), end)
                 run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
+                run.summary["state"] = loop.state
         except KeyboardInterrupt:
             interrupted = True  # the run folder is closed: summary.json says "interrupted"
         return SessionResult(run.path, dict(run.summary), interrupted)

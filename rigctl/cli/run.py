@@ -82,7 +82,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("ticks / missed / late", f"{summary.get('frames', 0)} / {summary.get('missed_ticks', 0)} / {summary.get('late_ticks', 0)}"),
         ("lateness p99", num("lateness_p99_s", 1e6, "us", ".1f")),
         ("safety", str(summary.get("loop_safety", "n/a"))),
+        ("state at the end", str(summary.get("state", "n/a"))),
         ("exit", str(summary.get("exit"))),
+        ("gap", str(summary.get("gap_verdict", "n/a"))),
+        ("timing", str(summary.get("timing_verdict", "n/a"))),
     ]
     w = max(len(k) for k, _ in rows)
     note = f"(steady-state figures from t = {summary.get('settle_s', 0)} s)"

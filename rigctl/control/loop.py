@@ -220,6 +220,11 @@ class ControlLoop:
         self._start = ARMED if start == "armed" else RUNNING
         self._state = IDLE
         self._resume = RUNNING  # where a reset returns: the state a trip interrupted
+        # A timer for session plans (rigctl.operator.plan): on_due(t_s) is called on the loop
+        # thread at the first tick starting at or after due_s, before the command queue is
+        # drained; it may queue commands (applied on that tick) and returns the next due_s.
+        self.on_due: Callable[[float], float] | None = None
+        self.due_s = math.inf
 
     # ---------------------------------------------------------------- checks
     @staticmethod
@@ -413,6 +418,8 @@ class ControlLoop:
         clock = self.clock
         tick_start, deadline, missed = clock.wait_next()
         c0 = time.perf_counter_ns()
+        if tick_start >= self.due_s:
+            self.due_s = self.on_due(tick_start)
         if self._cmds:
             self._drain(tick_start)
         prev = self._prev_start

@@ -36,6 +36,7 @@ class RunStats:
         self.steady = 0
         self._sum_gap = 0.0
         self._sum_err2 = 0.0
+        self._sum_err = 0.0
         self._gap_min = math.inf
         self._gap_max = -math.inf
         self._true_min = math.inf
@@ -62,6 +63,7 @@ class RunStats:
             gap = s["gap_m"]
             self._sum_gap += float(gap.sum())
             self._sum_err2 += float(np.square(s["error_m"]).sum())
+            self._sum_err += float(s["error_m"].sum())
             self._gap_min = min(self._gap_min, float(gap.min()))
             self._gap_max = max(self._gap_max, float(gap.max()))
             tg = s["true_gap_m"]
@@ -85,6 +87,7 @@ class RunStats:
                 "settle_s": self.settle_s,
                 "gap_mean_m": self._sum_gap / n if n else nan,
                 "gap_rms_error_m": math.sqrt(self._sum_err2 / n) if n else nan,
+                "gap_mean_error_m": self._sum_err / n if n else nan,
                 "gap_peak_to_peak_m": self._gap_max - self._gap_min if n else nan,
                 "true_gap_peak_to_peak_m": (self._true_max - self._true_min) if math.isfinite(self._true_min) else nan,
                 "power_loss_mean_W": self._power_sum / self._power_n if self._power_n else nan,
