@@ -8,6 +8,7 @@ import pytest
 # Shared test helpers (a plant backend, synthetic frames, an .rrd reader) are plain
 # modules in tests/helpers, imported by name from test files in any folder.
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
+sys.path.insert(0, str(Path(__file__).parent / "rigctl"))
 
 
 @pytest.fixture(scope="session", autouse=True)

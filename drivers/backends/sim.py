@@ -280,6 +280,8 @@ class SimRig(Rig):
         self._t = 0.0  # plant time since open, s
         self._t0 = 0.0  # clock time at open, s
         self._substeps = 0
+        # Probe faults for session plans (set_probe_fault): probe index -> (kind, offset m, held m).
+        self._faults: dict[int, tuple[str, float, float]] = {}
         self._reset()
 
     # --- state --------------------------------------------------------------
@@ -367,10 +369,40 @@ class SimRig(Rig):
                  c.probe_radius_m, math.tan(c.tilt_x_rad), math.tan(c.tilt_y_rad), c.runout_m,
                  c.runout_phase_rad, z, c.gap_noise_m, c.pressure_noise_Pa, self._temp_supply,
                  c.temperature_noise_K)
+        faults = self._faults
+        for k, (kind, offset, held) in faults.items():
+            if kind == "offset":
+                self._si[k] += offset
+            elif kind == "stuck":
+                if held != held:
+                    faults[k] = (kind, offset, float(self._si[k]))
+                else:
+                    self._si[k] = held
         volts = self.channel_map.to_volts(self._si)
         if self._levels:
             _quantise(volts, self.channel_map.min_V, self.channel_map.max_V, self._levels)
+        for k, (kind, _, _) in faults.items():
+            if kind == "dead":
+                volts[k] = self.channel_map.min_V[k] - 1.0  # below the probe's span: out of range
         return RawSample(t, volts)
+
+    def set_load(self, config: Any) -> None:
+        """Replace the external load profile (a load configuration, see :mod:`drivers.loads`)
+        from the next read on; its time is still the time since open."""
+        self.load = LoadProfile(config, speed_rad_s=self.speed_rad_s)
+
+    def set_probe_fault(self, probe: int, kind: str, offset_m: float = 0.0) -> None:
+        """A fault on gap probe ``probe`` (1..4) from the next read on: ``stuck`` (holds its
+        reading), ``offset`` (reads ``offset_m`` more, m), ``dead`` (out of its raw range)
+        or ``none`` (healthy again)."""
+        if probe not in (1, 2, 3, 4):
+            raise ValueError(f"probe={probe!r}; allowed: 1, 2, 3, 4")
+        if kind not in ("stuck", "offset", "dead", "none"):
+            raise ValueError(f"kind={kind!r}; allowed: stuck, offset, dead, none")
+        if kind == "none":
+            self._faults.pop(probe - 1, None)
+        else:
+            self._faults[probe - 1] = (kind, float(offset_m), math.nan)
 
     def write(self, command: Command) -> None:
         """Hold the valve voltage (clamped; NaN -> safe voltage) and pump output until the next write."""

@@ -7,6 +7,8 @@ import sys
 from typing import Any
 
 from rigctl.config import ConfigError
+from rigctl.operator.control_socket import serve_control
+from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.rig_config import load_rig_config
 from rigctl.session import run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
@@ -40,6 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", metavar="DIR", help="folder for run folders (recording.root, default runs/)")
     r.add_argument("--seed", type=int, help="seed of the simulated rig's noise (deterministic runs)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--plan", dest="plans", action="append", default=[], metavar="FILE",
+                   help="a session plan ([[step]] tables, e.g. config/plans/startup.toml); repeatable: "
+                        "the plans run one after another; copied into the run folder")
+    r.add_argument("--operator", metavar="NAME", help="who runs the session (session.operator)")
+    r.add_argument("--notes", metavar="TEXT", help="notes recorded with the run (session.notes)")
+    r.add_argument("--armed", action="store_true",
+                   help="start armed: probes read and recorded, outputs safe until a mode command (session.start)")
     add_viewer_arguments(r)
     r.set_defaults(func=cmd_run)
 
@@ -56,6 +65,12 @@ def _overrides(args: argparse.Namespace) -> list[str]:
         extra.append(f'control.mode="{args.mode}"')
     if args.out:
         extra.append(f"recording.root={_toml_str(args.out)}")
+    if args.operator is not None:
+        extra.append(f"session.operator={_toml_str(args.operator)}")
+    if args.notes is not None:
+        extra.append(f"session.notes={_toml_str(args.notes)}")
+    if args.armed:
+        extra.append('session.start="armed"')
     return list(args.overrides) + extra
 
 
@@ -92,11 +107,29 @@ def format_summary(summary: dict[str, Any]) -> str:
     return "\n".join(f"  {k:<{w}s}  {v}" for k, v in rows) + f"\n  {note}"
 
 
+def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, bytes]]:
+    """The session plans of --plan, checked before anything is driven, and their copies."""
+    plans: list[Plan] = []
+    for path in args.plans:
+        first = sum(len(p.steps) for p in plans) + 1
+        plans.append(load_plan(path, backend=cfg.rig.backend, first_step=first,
+                               valve_limits_V=(cfg.control.valve_min_V, cfg.control.valve_max_V)))
+    files = {f"plan/{i + 1}_{p.name}": p.content for i, p in enumerate(plans)}
+    return (join_plans(plans) if plans else None), files
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     cfg, raw = load_rig_config(args.config, _overrides(args))
+    plan, files = _plan(args, cfg)
+    attachments: list[Any] = []
+    if cfg.session.control_socket:
+        attachments.append(lambda loop, run: serve_control(loop, run, cfg.session.control_listen))
+    if plan is not None:
+        attachments.append(lambda loop, run: run_plan(plan, loop, run))
     view = liveview_from_args(args, cfg.loop.rate_hz, cfg.model_part() if cfg.rig.backend == "sim" else None)
     try:
-        res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet, liveview=view)
+        res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet, liveview=view,
+                          attachments=attachments, files=files)
     finally:
         if view is not None:
             view.close()
