@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from rigctl.config import ConfigError
+from rigctl.operator.console import ConsoleSession, has_terminal
 from rigctl.operator.control_socket import serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.rig_config import load_rig_config
@@ -42,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", metavar="DIR", help="folder for run folders (recording.root, default runs/)")
     r.add_argument("--seed", type=int, help="seed of the simulated rig's noise (deterministic runs)")
     r.add_argument("--quiet", action="store_true", help="no progress line")
+    r.add_argument("--no-console", action="store_true",
+                   help="no live console even in a terminal (the progress line instead); without a terminal "
+                        "there is never a console")
     r.add_argument("--plan", dest="plans", action="append", default=[], metavar="FILE",
                    help="a session plan ([[step]] tables, e.g. config/plans/startup.toml); repeatable: "
                         "the plans run one after another; copied into the run folder")
@@ -126,10 +130,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         attachments.append(lambda loop, run: serve_control(loop, run, cfg.session.control_listen))
     if plan is not None:
         attachments.append(lambda loop, run: run_plan(plan, loop, run))
+    console = ConsoleSession() if has_terminal() and not (args.no_console or args.quiet) else None
+    if console is not None:
+        attachments.append(console.attach)
     view = liveview_from_args(args, cfg.loop.rate_hz, cfg.model_part() if cfg.rig.backend == "sim" else None)
     try:
         res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet, liveview=view,
-                          attachments=attachments, files=files)
+                          attachments=attachments, files=files,
+                          foreground=console.foreground if console is not None else None)
     finally:
         if view is not None:
             view.close()
