@@ -1,0 +1,187 @@
+"""The CAN backend's frame layout answered by an emulated device, on a python-can bus or as an
+slcan adapter on a pseudo-terminal.
+
+The device (:class:`CanDevice`) answers each SYNC with GAPS and AUX frames of that sequence
+number and drives its signals from each CMD frame, with the layout and scaling of
+:mod:`drivers.backends.can` (its configuration: ids, input and valve ranges). Transports:
+
+* :meth:`CanDevice.serve_bus`: any python-can bus (``virtual`` in one process; ``socketcan``
+  on a ``vcan`` interface across processes, where the kernel has one);
+* :class:`SlcanPty`: a pseudo-terminal speaking the slcan (Lawicel) ASCII protocol, which
+  python-can's ``slcan`` interface opens as a CAN adapter: across processes with no kernel
+  module (``rigctl emulate can``; the host: ``can.interface = "slcan"``,
+  ``can.channel = "/dev/pts/N"``).
+"""
+from __future__ import annotations
+
+import os
+import select
+import struct
+import threading
+import time
+import tty
+from typing import Any
+
+import can
+import numpy as np
+
+from drivers.backends.can import FLAG_SAFE, CanConfig
+from drivers.emulators.signals import Signals
+
+_GAPS = struct.Struct("<4H")
+_AUX = struct.Struct("<HHBBH")
+_CMD = struct.Struct("<hBB")
+
+
+class CanDevice:
+    """The device's side of the frame layout.
+
+    Args:
+        signals: what the device reads and drives.
+        config: the CAN backend's configuration the host uses (ids, scaling).
+        watchdog_s: with no SYNC for this long, drive the safe outputs of the last safe-state
+            request, s; None: no watchdog.
+    """
+
+    def __init__(self, signals: Signals, config: CanConfig | None = None, watchdog_s: float | None = None) -> None:
+        self.signals = signals
+        self.config = config or CanConfig(interface="virtual", channel="emulated")
+        self.watchdog_s = watchdog_s
+        self.safe: tuple[float, bool] | None = None
+        self.syncs = 0
+        self.commands = 0
+        self._last_sync = time.monotonic()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _counts(self, volts: np.ndarray) -> list[int]:
+        c = self.config
+        n = np.rint((volts - c.input_min_V) / (c.input_max_V - c.input_min_V) * 65535.0)
+        return [int(x) for x in np.clip(n, 0, 65535)]
+
+    def handle(self, msg: Any) -> list[can.Message]:
+        """The frames the device sends in answer to ``msg`` (none for a command)."""
+        c = self.config
+        if msg.arbitration_id == c.sync_id and len(msg.data) >= 1:
+            seq = msg.data[0]
+            self.syncs += 1
+            self._last_sync = time.monotonic()
+            n = self._counts(self.signals.volts())
+            t_ms = int(time.monotonic() * 1000) & 0xFFFF
+            return [can.Message(arbitration_id=c.gaps_id, data=_GAPS.pack(*n[:4]), is_extended_id=c.extended_id),
+                    can.Message(arbitration_id=c.aux_id, data=_AUX.pack(n[4], n[5], seq, 0, t_ms),
+                                is_extended_id=c.extended_id)]
+        if msg.arbitration_id == c.command_id and len(msg.data) == 4:
+            counts, pump, flags = _CMD.unpack(bytes(msg.data))
+            valve = counts * c.valve_full_scale_V / 32767.0
+            self.signals.drive(valve, bool(pump))
+            self.commands += 1
+            if flags & FLAG_SAFE:
+                self.safe = (valve, bool(pump))
+        return []
+
+    def watchdog(self) -> None:
+        """Drive the remembered safe outputs after watchdog_s without a SYNC (once per silence)."""
+        if self.watchdog_s is not None and self.safe is not None and \
+                time.monotonic() - self._last_sync > self.watchdog_s:
+            self.signals.drive(*self.safe)
+            self._last_sync = float("inf")  # until the next SYNC
+
+    def serve_bus(self, bus: Any) -> None:
+        """Answer on ``bus`` in a daemon thread until :meth:`stop`."""
+
+        def serve() -> None:
+            while not self._stop.is_set():
+                msg = bus.recv(timeout=0.05)
+                if msg is None:
+                    self.watchdog()
+                    continue
+                for reply in self.handle(msg):
+                    bus.send(reply)
+
+        self._thread = threading.Thread(target=serve, name="can-device", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
+def _slcan_frame(msg: can.Message) -> bytes:
+    head = f"T{msg.arbitration_id:08X}" if msg.is_extended_id else f"t{msg.arbitration_id:03X}"
+    return (head + f"{len(msg.data):d}" + bytes(msg.data).hex().upper() + "\r").encode("ascii")
+
+
+def _slcan_message(line: str) -> can.Message | None:
+    """A data frame of an slcan line (``tIIIL...``, ``TIIIIIIIIL...``), else None."""
+    try:
+        if line[:1] == "t":
+            return can.Message(arbitration_id=int(line[1:4], 16), is_extended_id=False,
+                               data=bytes.fromhex(line[5:5 + 2 * int(line[4])]))
+        if line[:1] == "T":
+            return can.Message(arbitration_id=int(line[1:9], 16), is_extended_id=True,
+                               data=bytes.fromhex(line[10:10 + 2 * int(line[9])]))
+    except (ValueError, IndexError):
+        pass
+    return None
+
+
+class SlcanPty:
+    """An slcan adapter on a pseudo-terminal with the device behind it.
+
+    ``port`` is the terminal the host opens (``can.Bus(interface="slcan", channel=port)``).
+    Configuration commands (``S``, ``O``, ``C``, ``V``, ...) are acknowledged with ``\\r``;
+    data frames go to the device, its answers come back as slcan frames.
+    """
+
+    def __init__(self, device: CanDevice) -> None:
+        self.device = device
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self.open = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="slcan-pty", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        buf = b""
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 0.05)
+            if not ready:
+                self.device.watchdog()
+                continue
+            try:
+                buf += os.read(self._master, 4096)
+            except OSError:
+                return
+            while b"\r" in buf:
+                raw, buf = buf.split(b"\r", 1)
+                out = self._line(raw.decode("ascii", "replace"))
+                if out:
+                    os.write(self._master, out)
+
+    def _line(self, line: str) -> bytes:
+        msg = _slcan_message(line)
+        if msg is None:  # a configuration command
+            if line[:1] == "O":
+                self.open = True
+            elif line[:1] == "C":
+                self.open = False
+            if line[:1] == "V":
+                return b"V1013\r"
+            return b"\r"
+        if not self.open:
+            return b"\a"
+        return b"".join(_slcan_frame(r) for r in self.device.handle(msg))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
