@@ -18,8 +18,9 @@ def test_without_a_terminal_there_is_no_console():
 
 def test_keys_drive_the_loop_and_escape_trips_it_from_a_dialog():
     loop, rig, frames, ev = make_loop(mode="active", set_point_m=40 * UM)
-    # A real clock at 1 kHz that sleeps: the loop leaves the GIL to the console as on the rig.
-    loop.clock = RealClock(1e-3, wait="sleep")
+    # A real clock that sleeps, at 100 Hz: a loop thread that ticks, but leaves textual's
+    # pilot (which waits for the app to be idle after each key) time to be idle.
+    loop.clock = RealClock(1e-2, wait="sleep")
     session = ConsoleSession()
     done = threading.Event()
 
