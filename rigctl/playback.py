@@ -40,12 +40,19 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
+from drivers.channels import ChannelMap
+from drivers.registry import create_rig
+from model.config import ModelConfig
+from rigctl.config import apply_overrides, validate
 from rigctl.control.frame import FIELD_NAMES, INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
+from rigctl.data.runs import Run, open_run
+from rigctl.data.writer import create_run
+from rigctl.rig_config import SAFE_STATE_KEYS, SECTIONS, RigConfig
+from rigctl.session import build_loop
 from rigctl.view.blueprint import default_blueprint
 from rigctl.view.encoding import send_events, send_film, send_frame_columns, send_static_names
 from rigctl.view.film_worker import solve_film
 from rigctl.view.sinks import open_stream
-from rigctl.data.runs import Run, open_run
 
 COMPARE_NAME = "compare.arrow"
 
@@ -68,8 +75,6 @@ def _window(t: np.ndarray, t_from: float | None, t_to: float | None) -> tuple[in
 
 def model_config_of(run: Run) -> Any:
     """The film model's configuration recorded with a run (None if it has none)."""
-    from model.config import ModelConfig
-
     parts = {k: run.config[k] for k in ("bearing", "fluid", "operating", "solver") if k in run.config}
     if not parts:
         return None
@@ -252,9 +257,6 @@ def replay_config(run: Run, overrides: Sequence[str] = (), out_root: str | os.Pa
     """The configuration of a controller replay of ``run``: its recorded configuration
     with ``overrides``, then the replay backend on the run, a virtual clock, and the
     output root. Returns ``(RigConfig, plain dict)``."""
-    from rigctl.config import apply_overrides, validate
-    from rigctl.rig_config import SAFE_STATE_KEYS, SECTIONS, RigConfig
-
     data = copy.deepcopy(dict(run.config))
     # What the recorded rig's safe state drove: runs recorded before the safe state moved
     # into the backend's section have it in [control] (and their frames record that).
@@ -281,11 +283,6 @@ def replay_through_controller(run_path: str | os.PathLike, overrides: Sequence[s
     recorded configuration; ``out_root`` is where the new run folder goes (default:
     beside the recorded run). See the module docstring for what is compared.
     """
-    from drivers.channels import ChannelMap
-    from drivers.registry import create_rig
-    from rigctl.data.writer import create_run
-    from rigctl.session import build_loop
-
     run = open_run(run_path)
     recorded = run.table
     if recorded.num_rows == 0:

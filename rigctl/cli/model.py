@@ -11,6 +11,7 @@ from typing import Any
 from model import EquilibriumError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError, load_model_config
+from rigctl.studies.plots import film_maps
 
 _ROWS = (
     ("film_thickness_m", "land film thickness h0", 1e6, "um"),
@@ -135,8 +136,6 @@ def cmd_solve(args: argparse.Namespace) -> int:
     stiffness_damping(pr, res)
     _report(res, args.json, {"solve_time_s": t_solve})
     if args.plot:
-        from rigctl.studies.plots import film_maps
-
         for p in film_maps(pr, res, args.plot):
             print(f"wrote {p}", file=sys.stderr)
     return 0

@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from rigctl.data.runs import open_run
 
@@ -41,8 +42,6 @@ def export_run(run_path: str | os.PathLike, format: str = "csv", out: str | os.P
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".part")
     if fmt == "parquet":
-        import pyarrow.parquet as pq
-
         pq.write_table(table, str(tmp), compression="zstd")
     else:
         _write_csv(table, tmp)

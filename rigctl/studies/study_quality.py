@@ -40,8 +40,10 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from rigctl.config import ConfigError
+from rigctl.data.runs import open_run
+from rigctl.rig_config import load_rig_config
 from rigctl.studies.quality import QualityParams, quality_index
-from rigctl.studies.sweep import QUICK_SETS
+from rigctl.studies.sweep import QUICK_SETS, cases_grid, run_sweep
 
 
 FULL = dict(set_points_um=(50.0, 70.0, 85.0, 99.0, 115.0, 130.0, 150.0),
@@ -114,9 +116,6 @@ def run_quality_study(
         seed: the simulated rig's noise seed of every case (common noise: the cases
             differ only by what is swept).
     """
-    from rigctl.data.runs import open_run
-    from rigctl.studies.sweep import cases_grid, run_sweep
-
     d = QUICK if quick else FULL
     sps = _positive("--set-points-um", set_points_um or d["set_points_um"], "um")
     rus = _positive("--roughness-um", roughness_um or d["roughness_um"], "um")
@@ -136,8 +135,6 @@ def run_quality_study(
     }
     cases = cases_grid("q", axes, fixed=fixed, seed=seed)
     # A bad base configuration or override fails here, before any worker starts.
-    from rigctl.rig_config import load_rig_config
-
     load_rig_config(config_path, list(cases[0].overrides))
     results = run_sweep(cases, out / "runs", config_path=config_path, executor=executor,
                         max_workers=max_workers, progress=progress, desc="quality")

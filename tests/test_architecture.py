@@ -1,0 +1,44 @@
+"""The rule of the house (docs/architecture.md), checked on every run of the suite.
+
+The import contracts live in pyproject.toml ([tool.importlinter]); a module that
+imports against the direction of the layers, or a tick that reaches past the rig
+interface, breaks them. Imports sit at the top of a module, where they show the graph:
+inside a function only to keep an optional dependency optional, marked as such.
+"""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from importlinter.cli import lint_imports
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("rigctl", "drivers", "model")
+#: The tick's room is being rewritten (a compiled tick); its imports are its own business.
+EXEMPT = (ROOT / "rigctl" / "control",)
+
+
+def test_the_import_contracts_hold():
+    assert lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True) == 0
+
+
+def _function_imports(path: Path) -> list[tuple[int, str]]:
+    lines = path.read_text().splitlines()
+    found = []
+    for node in ast.walk(ast.parse("\n".join(lines))):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            for sub in ast.walk(node):
+                if isinstance(sub, (ast.Import, ast.ImportFrom)) and "optional" not in lines[sub.lineno - 1]:
+                    found.append((sub.lineno, lines[sub.lineno - 1].strip()))
+    return found
+
+
+def test_imports_sit_at_the_top_of_modules():
+    bad = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            if any(path.is_relative_to(d) for d in EXEMPT):
+                continue
+            bad += [f"{path.relative_to(ROOT)}:{n}: {text}" for n, text in _function_imports(path)]
+    assert not bad, ("imports inside functions (move them to the top, or mark an optional dependency "
+                     "with a comment saying so):\n" + "\n".join(bad))
