@@ -26,3 +26,13 @@ def film_table_cache(tmp_path_factory):
         os.environ.pop("RIGCTL_CACHE_DIR", None)
     else:
         os.environ["RIGCTL_CACHE_DIR"] = old
+
+
+@pytest.fixture(scope="session")
+def quick_paper_study(tmp_path_factory, film_table_cache):
+    """One quick paper study for the suite: (its folder, its result). The study tests read
+    it; the documented `rigctl study paper --quick` resumes it instead of running again."""
+    from rigctl.studies.paper.study import run_paper_study  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("paper")
+    return out, run_paper_study(out, quick=True, executor="local:2", progress=False)

@@ -20,9 +20,8 @@ SP = 99e-6  # config/sim.toml's set point, m
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper")
-    return out, run_paper_study(out, quick=True, executor="local:2", progress=False)
+def study(quick_paper_study):
+    return quick_paper_study
 
 
 def col(res, mode, key):
