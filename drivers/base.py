@@ -113,12 +113,6 @@ class SafeStateConfig(BaseModel):
     safe_pump_on: bool = Field(DEFAULT_SAFE_COMMAND.pump_on, description="pump in the safe state")
 
     @property
-    def reads_left(self) -> int | None:
-        """How many more reads the rig can serve: a count for a recording played back in
-        order (a session stops there instead of failing), None for a rig without an end."""
-        return None
-
-    @property
     def safe_command(self) -> Command:
         """What the rig's safe state drives."""
         return Command(self.safe_valve_voltage_V, self.safe_pump_on)
