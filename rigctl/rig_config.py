@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
+from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.safety import DEFAULTS as SAFETY
@@ -159,6 +160,12 @@ class SessionSection(_Section):
         return v
 
 
+class CalibrationSection(_Section):
+    """Calibration files, one per sensor (rigctl.calibration), applied to ``[channels]``."""
+
+    files: list[str] = Field(default_factory=list, description="calibration files (beside the configuration file first)")
+
+
 class RigConfig(_Section):
     """The whole configuration of a session."""
 
@@ -169,6 +176,7 @@ class RigConfig(_Section):
     loop: LoopSection = Field(default_factory=LoopSection)
     recording: RecordingSection = Field(default_factory=RecordingSection)
     session: SessionSection = Field(default_factory=SessionSection)
+    calibration: CalibrationSection = Field(default_factory=CalibrationSection)
     channels: ChannelMapConfig = Field(default_factory=ChannelMapConfig)
     bearing: BearingConfig = Field(default_factory=BearingConfig)
     fluid: FluidConfig = Field(default_factory=FluidConfig)
@@ -200,5 +208,6 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     """
     data = read_config(path, "sim.toml")
     data = apply_overrides(data, overrides, SECTIONS)
+    data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)
     return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]

@@ -11,7 +11,7 @@ import sys
 
 from drivers.errors import BackendUnavailableError, DriverError, UnknownBackendError
 from rigctl import __version__
-from rigctl.cli import analyse, ctl, emulate, export, model, replay, run, runs, study, tune
+from rigctl.cli import analyse, check, ctl, devices, emulate, export, model, replay, run, runs, study, tune
 from rigctl.config import ConfigError
 
 
@@ -23,7 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rigctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in (run, ctl, runs, replay, export, emulate, model, study, tune, analyse):
+    for command in (run, ctl, runs, replay, export, devices, check, emulate, model, study, tune, analyse):
         command.register(sub)
     return parser
 

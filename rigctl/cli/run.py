@@ -6,6 +6,7 @@ import math
 import sys
 from typing import Any
 
+from rigctl.calibration import calibration_copies
 from rigctl.config import ConfigError
 from rigctl.operator.console import ConsoleSession, has_terminal
 from rigctl.operator.control_socket import serve_control
@@ -125,6 +126,7 @@ def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, by
 def cmd_run(args: argparse.Namespace) -> int:
     cfg, raw = load_rig_config(args.config, _overrides(args))
     plan, files = _plan(args, cfg)
+    files.update(calibration_copies(cfg.calibration.files))
     attachments: list[Any] = []
     if cfg.session.control_socket:
         attachments.append(lambda loop, run: serve_control(loop, run, cfg.session.control_listen))
