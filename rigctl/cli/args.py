@@ -5,14 +5,19 @@ from pathlib import Path
 
 from rigctl.config import ConfigError
 from drivers.recording import RECORDING_NAME
-from rigctl.data.runs import CONFIG_NAME
+from rigctl.data.listing import find_run
+from rigctl.data.runs import CONFIG_NAME, NotARunError
 
 
-def check_run(path: str) -> Path:
-    """The run folder named on the command line; ConfigError naming what is wrong with it."""
+def check_run(path: str, root: str = "runs") -> Path:
+    """The run folder named on the command line (a path, or a name or id as ``rigctl runs``
+    prints it, under ``root``); ConfigError naming what is wrong with it."""
     p = Path(path)
     if not p.exists():
-        raise ConfigError(f"run folder {str(p)!r} does not exist (list runs with: rigctl runs)")
+        try:
+            p = find_run(path, root)
+        except NotARunError as e:
+            raise ConfigError(str(e)) from None
     if not p.is_dir():
         raise ConfigError(f"{str(p)!r} is a file, not a run folder (a run folder holds {RECORDING_NAME} "
                           f"and {CONFIG_NAME})")

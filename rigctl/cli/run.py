@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from rigctl.calibration import calibration_copies
+from rigctl.cli.summary import format_summary
 from rigctl.config import ConfigError
 from rigctl.operator.console import ConsoleSession, has_terminal
 from rigctl.operator.control_socket import serve_control
@@ -81,35 +82,6 @@ def _overrides(args: argparse.Namespace) -> list[str]:
 
 def _toml_str(s: str) -> str:
     return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
-
-def format_summary(summary: dict[str, Any]) -> str:
-    def um(k: str) -> str:
-        v = summary.get(k)
-        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * 1e6:.3f} um"
-
-    def num(k: str, scale: float = 1.0, unit: str = "", fmt: str = ".3f") -> str:
-        v = summary.get(k)
-        return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:{fmt}} {unit}".rstrip()
-
-    rows = [
-        ("mode", str(summary.get("mode"))),
-        ("set point", um("set_point_m")),
-        ("gap mean", um("gap_mean_m")),
-        ("gap RMS error", um("gap_rms_error_m")),
-        ("peak-to-peak oscillation", um("gap_peak_to_peak_m")),
-        ("mean friction power loss (100 Hz)", num("power_loss_mean_W", 1, "W")),
-        ("ticks / missed / late", f"{summary.get('frames', 0)} / {summary.get('missed_ticks', 0)} / {summary.get('late_ticks', 0)}"),
-        ("lateness p99", num("lateness_p99_s", 1e6, "us", ".1f")),
-        ("safety", str(summary.get("loop_safety", "n/a"))),
-        ("state at the end", str(summary.get("state", "n/a"))),
-        ("exit", str(summary.get("exit"))),
-        ("gap", str(summary.get("gap_verdict", "n/a"))),
-        ("timing", str(summary.get("timing_verdict", "n/a"))),
-    ]
-    w = max(len(k) for k, _ in rows)
-    note = f"(steady-state figures from t = {summary.get('settle_s', 0)} s)"
-    return "\n".join(f"  {k:<{w}s}  {v}" for k, v in rows) + f"\n  {note}"
 
 
 def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, bytes]]:

@@ -26,6 +26,8 @@ class RunInfo:
     clean_close: bool
     dropped_frames: Optional[int]
     figures: dict = field(default_factory=dict)
+    #: The summary's verdict on the gap (True held, False not, None not judged or no summary).
+    gap_held: Optional[bool] = None
 
 
 def _start_from_name(name: str) -> Optional[str]:
@@ -47,7 +49,7 @@ def run_info(path: str | os.PathLike) -> RunInfo:
         return RunInfo(path.name, path, summary.get("start_utc"),
                        float(summary.get("duration_s") or 0.0),
                        int(summary.get("frames", 0)), bool(summary.get("clean_close")),
-                       summary.get("dropped_frames"), figures)
+                       summary.get("dropped_frames"), figures, summary.get("gap_held"))
     # Crashed (or still running): count what the recording holds.
     table = read_recording(path)
     t = table.column("t_s") if "t_s" in table.column_names else None
@@ -73,3 +75,26 @@ def list_runs(root: str | os.PathLike = "runs") -> list[RunInfo]:
         except NotARunError:
             continue
     return out
+
+
+def find_run(name: str | os.PathLike, root: str | os.PathLike = "runs") -> Path:
+    """The run folder ``name`` names: a path, a folder name under ``root`` (as ``rigctl runs``
+    prints it), or a part of one that only one run folder under ``root`` has (its id).
+
+    Raises :class:`NotARunError` naming what was looked for, and the candidates when several match.
+    """
+    p = Path(name)
+    if p.is_dir():
+        return p
+    root = Path(root)
+    if (root / p).is_dir():
+        return root / p
+    text = str(name).rstrip("/")
+    matches = sorted(q for q in root.iterdir() if q.is_dir() and text in q.name) if root.is_dir() else []
+    if len(matches) == 1:
+        return matches[0]
+    if not matches:
+        raise NotARunError(f"no run {text!r}: not a folder, and no run folder under {root}/ has it in its name "
+                           "(list runs with: rigctl runs)")
+    raise NotARunError(f"{text!r} names {len(matches)} runs under {root}/: "
+                       + ", ".join(q.name for q in matches[:5]) + ("..." if len(matches) > 5 else ""))

@@ -196,7 +196,8 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
                 parse_load({k: val for k, val in item.items() if k not in ("do", "at_s", "after_s")})
             except (ValidationError, ValueError) as e:
                 msg = format_validation_error(e) if isinstance(e, ValidationError) else str(e)
-                raise ConfigError(f"{where}: {msg.splitlines()[0]}") from None
+                # The load profiles are a union told apart by kind: drop its "<kind>." prefix.
+                raise ConfigError(f"{where}: {msg.splitlines()[0].replace(f'{step.kind}.', '', 1)}") from None
         if step.at_s is not None:
             if step.at_s < last_at:
                 raise ConfigError(f"{where}: at_s = {step.at_s} is before an earlier step's at_s = {last_at}")
