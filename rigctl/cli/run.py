@@ -25,14 +25,17 @@ def register(sub: argparse._SubParsersAction) -> None:
             "Run the fixed-rate control loop on the configured rig and record it. With no arguments: the "
             "simulated rig of config/sim.toml, active control (PID on the gap) at the configured set point, "
             "the paper's axial load with A_D = 50 N, a few seconds on the real clock; then a summary. "
-            "The run folder (recording.arrow, config.toml, events.jsonl, summary.json) goes under runs/."
+            "The run folder (recording.arrow, config.toml, events.jsonl, summary.json, session.json) goes under "
+            "runs/. In a terminal a live console shows the session and takes commands (Esc: E-STOP); without "
+            "one, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run folder."
         ),
         epilog=(
             "examples:\n"
             "  rigctl run --clock virtual --duration 20          # as fast as the CPU allows\n"
             "  rigctl run --mode passive                         # the passive bearing (constant supply pressure)\n"
             "  rigctl run --set sim.load.amplitude_N=75 --set control.kp_V_per_mm=5\n"
-            "  rigctl run --config config/sim.toml --out runs/seed7 --seed 7"
+            "  rigctl run --config config/sim.toml --out runs/seed7 --seed 7\n"
+            "  rigctl run --armed --plan config/plans/startup.toml --plan config/plans/shutdown.toml --duration 20"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
