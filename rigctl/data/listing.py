@@ -94,7 +94,7 @@ def find_run(name: str | os.PathLike, root: str | os.PathLike = "runs") -> Path:
     if len(matches) == 1:
         return matches[0]
     if not matches:
-        raise NotARunError(f"no run {text!r}: not a folder, and no run folder under {root}/ has it in its name "
+        raise NotARunError(f"no run {text!r}: it does not exist, and no run folder under {root}/ has it in its name "
                            "(list runs with: rigctl runs)")
     raise NotARunError(f"{text!r} names {len(matches)} runs under {root}/: "
                        + ", ".join(q.name for q in matches[:5]) + ("..." if len(matches) > 5 else ""))
