@@ -43,6 +43,12 @@ NOT_RUN: tuple[tuple[str, str], ...] = (
     (r"^rigctl emulate ", "serves an emulated device until stopped (tests/rigctl/operator/test_emulate.py)"),
     (r"serial\.port=/dev/pts/", "needs the emulated device of the example before it "
                                  "(tests/rigctl/operator/test_emulate.py runs the pair)"),
+    (r"can\.channel=/dev/pts/", "needs the emulated device of the example before it "
+                              "(tests/rigctl/operator/test_emulate.py runs the pair)"),
+    (r"^rigctl ctl ", "sends a command to a running session (tests/rigctl/operator/test_control_socket.py "
+                      "drives one from another process)"),
+    (r"--config config/(serial|can|nidaqmx)\.toml", "opens the rig's serial, CAN or NI-DAQmx device, which "
+                                                   "this machine has not (the backends' tests emulate them)"),
 )
 
 #: How a documented command is made short (applied in this order; see the functions below).
