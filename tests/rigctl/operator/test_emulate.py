@@ -41,7 +41,7 @@ def _emulator(kind):
     return proc, first.split()[-1], second.split("rigctl run ")[1].split()
 
 
-@pytest.mark.parametrize("kind,extra", [("serial", ["--set", "serial.timeout_s=0.5"]),
+@pytest.mark.parametrize("kind,extra", [("serial", ["--set", "serial.timeout_s=0.5", "--set", "serial.write_timeout_s=0.5"]),
                                         ("can", ["--set", "can.timeout_s=0.5"])])
 def test_a_session_holds_the_gap_of_the_emulated_rig_in_another_process(tmp_path, warm_table, kind, extra):
     emu, port, sets = _emulator(kind)
