@@ -1,0 +1,143 @@
+"""Build time of the film table, and its error against the full solver.
+
+    .venv/bin/python tools/bench/bench_table.py                  # default table: threads 1 and N, node-by-node baseline
+    .venv/bin/python tools/bench/bench_table.py --repeats 3      # interleaved repeats, medians and ratios
+    .venv/bin/python tools/bench/bench_table.py --variants       # also the paper study's taper and cavitation tables
+    .venv/bin/python tools/bench/bench_table.py --error 200      # also the error at 200 random points
+
+Builds go through :func:`model.table_build.build_table` (no cache). The baseline is the
+node-by-node build this one replaced: one :func:`model.film.solve` per table value,
+each frozen-viscosity solve warm-started from the neighbouring squeeze velocity, in one
+thread. Wall times and CPU times (all threads) per build.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import numpy as np  # noqa: E402
+
+from model import ModelConfig, Problem  # noqa: E402
+from model.film import solve  # noqa: E402
+from model.film_table import FilmTable, FilmTableSpec, squeeze_scale_rad_s, table_axes  # noqa: E402
+from model.table_build import build_table, default_workers, reference_force  # noqa: E402
+
+#: The paper study's variants that need a table of their own (rigctl.studies.paper).
+VARIANTS = {
+    "taper_0.3": {"bearing": {"taper_fraction": 0.3}},
+    "taper_0.7": {"bearing": {"taper_fraction": 0.7}},
+    "full_film": {"solver": {"cavitation": "full_film"}},
+}
+
+
+def node_by_node(cfg: ModelConfig, spec: FilmTableSpec) -> np.ndarray:
+    """The force values of the former build: every value its own solve, one thread, N."""
+    pr = Problem.from_config(cfg)
+    speed = cfg.operating.speed_rad_s
+    omega_s = squeeze_scale_rad_s(spec, speed)
+    h, ps, z = table_axes(spec, omega_s)
+    mid = spec.n_v // 2
+    force = np.empty((spec.n_h, spec.n_p, spec.n_v))
+    prev: list = [None] * spec.n_p
+    for i, hi in enumerate(h):
+        for j, pj in enumerate(ps):
+            base = solve(pr, film_thickness_m=float(hi), supply_pressure_Pa=float(pj), speed_rad_s=speed,
+                         thermal=spec.thermal, initial=prev[j])
+            prev[j] = base
+            force[i, j, mid] = base.total_force_N
+            for step in (1, -1):
+                last = base
+                for k in range(mid + step, -1 if step < 0 else spec.n_v, step):
+                    last = solve(pr, film_thickness_m=float(hi), supply_pressure_Pa=float(pj),
+                                 squeeze_velocity_m_s=float(hi * omega_s * math.sinh(z[k])), speed_rad_s=speed,
+                                 viscosity_Pa_s=base.viscosity_Pa_s, initial=last)
+                    force[i, j, k] = last.total_force_N
+    return force
+
+
+def timed(fn, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN201
+    """(result, wall s, CPU s of the process)."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - w, time.process_time() - c
+
+
+def table_error(table: FilmTable, cfg: ModelConfig, spec: FilmTableSpec, n: int, seed: int = 7) -> np.ndarray:
+    """|F_table - F_solver| / max(|F_solver|, 1 N) at n points: h log-uniform, p_s uniform,
+    hdot asinh-spread over +-0.05 m/s (the sampling of docs/sim.md and the tests)."""
+    pr = Problem.from_config(cfg)
+    rng = np.random.default_rng(seed)
+    errs = []
+    for _ in range(n):
+        h = math.exp(rng.uniform(math.log(spec.h_min_m), math.log(spec.h_max_m)))
+        p = rng.uniform(0.0, spec.supply_pressure_max_Pa)
+        v = float(np.clip(2.5e-4 * math.sinh(rng.uniform(-1, 1) * math.asinh(0.05 / 2.5e-4)), -0.05, 0.05))
+        f_ref, _ = reference_force(pr, h, p, v, cfg.operating.speed_rad_s, thermal=spec.thermal)
+        errs.append(abs(table.force(h, p, v) - f_ref) / max(abs(f_ref), 1.0))
+    return np.array(errs)
+
+
+def _stats(e: np.ndarray) -> str:
+    return (f"median {np.median(e):.2e}, p90 {np.percentile(e, 90):.2e}, p99 {np.percentile(e, 99):.2e}, "
+            f"max {e.max():.2e}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=1, help="interleaved repeats of each build")
+    ap.add_argument("--workers", type=int, default=default_workers(), help="threads of the parallel build")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the node-by-node baseline")
+    ap.add_argument("--variants", action="store_true", help="also build the paper study's variant tables")
+    ap.add_argument("--error", type=int, default=0, metavar="N", help="error vs the full solver at N points")
+    args = ap.parse_args()
+
+    cfg, spec = ModelConfig(), FilmTableSpec()
+    build_table(ModelConfig(solver={"n_r": 21, "n_theta": 32}), FilmTableSpec.quick(n_h=4, n_p=4, n_v=5))  # compile
+    print(f"default table {spec.n_h}x{spec.n_p}x{spec.n_v} on the {cfg.solver.n_r}x{cfg.solver.n_theta} grid; "
+          f"{args.repeats} interleaved repeat(s)")
+    runs: dict[str, list[tuple[float, float]]] = {}
+    table = None
+    ref = None
+    for _ in range(args.repeats):
+        if not args.no_baseline:
+            ref, w, c = timed(node_by_node, cfg, spec)
+            runs.setdefault("node by node, 1 thread (baseline)", []).append((w, c))
+        table, w, c = timed(build_table, cfg, spec, workers=1)
+        runs.setdefault("batched, 1 thread", []).append((w, c))
+        table, w, c = timed(build_table, cfg, spec, workers=args.workers)
+        runs.setdefault(f"batched, {args.workers} threads", []).append((w, c))
+    walls = {}
+    for name, v in runs.items():
+        walls[name] = statistics.median(x[0] for x in v)
+        print(f"  {name:36s} wall median {walls[name]:6.2f} s  (runs {', '.join(f'{x[0]:.2f}' for x in v)}); "
+              f"CPU median {statistics.median(x[1] for x in v):6.2f} s")
+    if ref is not None:
+        base = walls["node by node, 1 thread (baseline)"]
+        for name, w in walls.items():
+            print(f"  speed-up of '{name}' over the baseline: {base / w:.1f}x")
+        d = np.abs(table.force_N - ref) / np.maximum(np.abs(ref), 1.0)
+        print(f"  batched vs node-by-node table values: max {d.max():.1e}, median {np.median(d):.1e} (relative)")
+    if args.error:
+        print(f"  error vs the full solver at {args.error} points: {_stats(table_error(table, cfg, spec, args.error))}")
+
+    if args.variants:
+        total = 0.0
+        for name, sets in VARIANTS.items():
+            vcfg = ModelConfig(**sets)
+            vt, w, c = timed(build_table, vcfg, spec, workers=args.workers)
+            total += w
+            line = f"  variant {name:10s} {w:6.2f} s wall, {c:6.2f} s CPU"
+            if args.error:
+                line += f"; error at {args.error} points: {_stats(table_error(vt, vcfg, spec, args.error))}"
+            print(line)
+        print(f"  the three variant tables: {total:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
