@@ -81,11 +81,11 @@ class FilmTableSpec(BaseModel):
 
     h_min_m: float = Field(5e-6, gt=0, le=1e-3, description="thinnest film of the table, m")
     h_max_m: float = Field(1e-3, gt=0, le=1e-2, description="thickest film of the table, m")
-    n_h: int = Field(29, ge=4, le=400, description="film thickness nodes (log-spaced)")
+    n_h: int = Field(21, ge=4, le=400, description="film thickness nodes (log-spaced)")
     supply_pressure_max_Pa: float = Field(
         100e3, gt=0, le=1e8, description="largest supply pressure of the table, gauge, Pa (the valve's 10 V)"
     )
-    n_p: int = Field(13, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
+    n_p: int = Field(15, ge=4, le=200, description="supply pressure nodes (uniform in asinh(p_s/pressure_scale_Pa))")
     pressure_scale_Pa: float = Field(
         5000.0, gt=0, description="p0 of the pressure axis y = asinh(p_s/p0): nodes crowd below p0, Pa"
     )

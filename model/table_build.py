@@ -3,10 +3,11 @@
 At each table node (h, p_s): one THD solve at rest (warm-started from the previous h
 at the same p_s), then the frozen-viscosity solves at every squeeze-velocity node,
 all at once from the one assembled operator (:func:`model.squeeze_nodes.squeeze_nodes`;
-node by node for the JFO cavitation model). Where the time goes, on the default
-29 x 13 x 33 table and 41 x 64 grid: the frozen solves were 85 % of a node-by-node
-build (12,064 projected SOR solves of about 140 sweeps each; a warm start from the
-neighbouring node saves few sweeps at a tolerance of 1e-8), the THD solves the rest.
+node by node for the JFO cavitation model). Why: in a node-by-node build of a
+29 x 13 x 33 table on the 41 x 64 grid, projected SOR took 80 % of the time and the
+12,064 frozen solves about 140 sweeps each (a warm start from the neighbouring node
+saves few at a tolerance of 1e-8; the SOR factor is near its optimum), the THD solves
+15 %. Batching them cuts their cost about threefold (docs/sim.md).
 
 The p_s columns are independent chains in h, so the nodes are solved by a pool of
 threads (the kernels release the GIL): a node is submitted when the one below it

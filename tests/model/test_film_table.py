@@ -2,9 +2,10 @@
 
 Error bound (stated in docs/sim.md): on the coarse test table below, at 40 random
 points of the envelope (seed 7; h log-uniform, p_s uniform, hdot asinh-spread over
-+-0.05 m/s, so the squeeze term is in), the error relative to max(|F|, 1 N) is
-below 1% at 90% of the points and below 5% at every point; the largest errors sit
-where a fast-opening film has just fully cavitated (a kink of F(hdot)).
++-0.05 m/s, so the squeeze term is in), the error relative to max(|F|, 1 N) has a
+median below 0.2 %, is below 1 % at 90 % of the points and below 2 % at every point
+(measured: 7.3e-4, 2.2e-3, 3.3e-3); the largest errors sit where a fast-opening film
+has just fully cavitated (a kink of F(hdot)).
 """
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ from model.table_build import reference_force
 from model import ModelConfig, Problem
 
 FLOOR_N = 1.0
+MEDIAN_BOUND = 0.002
 P90_BOUND = 0.01
-MAX_BOUND = 0.05
+MAX_BOUND = 0.02
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +51,7 @@ def test_error_against_full_solver_with_squeeze(table, coarse_model, spec):
         f_ref, _ = reference_force(pr, h, p, v, 500.0)
         errs.append(abs(table.force(h, p, v) - f_ref) / max(abs(f_ref), FLOOR_N))
     errs = np.array(errs)
+    assert np.median(errs) < MEDIAN_BOUND, errs
     assert np.percentile(errs, 90) < P90_BOUND, errs
     assert errs.max() < MAX_BOUND, errs
 
