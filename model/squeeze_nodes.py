@@ -28,6 +28,8 @@ from model.reynolds import _rhs, assemble
 #: amplified by over-relaxation, sets a floor near 1e-6).
 SINGLE_TOL = 1e-5
 SINGLE_MAX_SWEEPS = 400
+#: Sweeps between convergence tests.
+CHECK_EVERY = 4
 
 
 @njit(cache=True, nogil=True)
@@ -36,8 +38,11 @@ def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, conve
     the padded ``q``) until ``quota`` more of them have met ``update <= tol * scale``,
     all have, or ``max_sweeps`` is reached; returns the sweep count ``n`` reached.
 
-    ``w`` is each right-hand side's relaxation factor, set to 0 once it converges (it
-    then stops changing); works in the dtype of ``q`` (float32 or float64).
+    The test is made every :data:`CHECK_EVERY` sweeps (tracking the largest update and
+    pressure per right-hand side costs as much as the update itself), so a right-hand
+    side may sweep up to ``CHECK_EVERY - 1`` times past the sweep that met it. ``w`` is
+    each right-hand side's relaxation factor, set to 0 once it converges (it then stops
+    changing); works in the dtype of ``q`` (float32 or float64).
     """
     nr, nt = cw.shape
     m = hdot.size
@@ -49,6 +54,7 @@ def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, conve
     target = max(left - quota, 0)
     while n < max_sweeps and left > target:
         n += 1
+        check = n % CHECK_EVERY == 0 or n == max_sweeps
         dmax[:] = 0
         pmax[:] = 0
         for colour in range(2):
@@ -71,13 +77,23 @@ def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, conve
                     cell = row[j + 1]
                     south = up[j + 1]
                     north = dn[j + 1]
-                    for k in range(m):  # vectorised over the right-hand sides
-                        old = cell[k]
-                        gs = b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k] + a_n * north[k]
-                        new = max(old + w[k] * (gs - old), floor)
-                        cell[k] = new
-                        dmax[k] = max(dmax[k], abs(new - old))
-                        pmax[k] = max(pmax[k], abs(new))
+                    if check:
+                        for k in range(m):  # vectorised over the right-hand sides
+                            old = cell[k]
+                            gs = (b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k]
+                                  + a_n * north[k])
+                            new = max(old + w[k] * (gs - old), floor)
+                            cell[k] = new
+                            dmax[k] = max(dmax[k], abs(new - old))
+                            pmax[k] = max(pmax[k], abs(new))
+                    else:
+                        for k in range(m):
+                            old = cell[k]
+                            gs = (b0 - hdot[k] * a_r + a_w * west[k] + a_e * east[k] + a_s * south[k]
+                                  + a_n * north[k])
+                            cell[k] = max(old + w[k] * (gs - old), floor)
+        if not check:
+            continue
         for k in range(m):
             if converged[k]:
                 continue
