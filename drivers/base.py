@@ -192,6 +192,20 @@ class Rig(ABC):
         """
         return DEFAULT_SAFE_COMMAND
 
+    def fill_truth(self, out: np.ndarray) -> None:
+        """Write the truth of the last read into ``out``: true gap (m), external force (N),
+        film force (N), power loss (W), contact (1/0); NaN (contact 0) on hardware.
+
+        Called every tick; a simulated rig overrides it to copy without allocating.
+        """
+        t = self.truth()
+        if t is None:
+            out[:4] = np.nan
+            out[4] = 0.0
+        else:
+            out[0], out[1], out[2], out[3] = t.gap_m, t.external_force_N, t.film_force_N, t.power_loss_W
+            out[4] = 1.0 if t.contact else 0.0
+
     def truth(self) -> Truth | None:
         """Ground truth of a simulated rig; ``None`` on hardware."""
         return None

@@ -220,6 +220,17 @@ class ChannelMap:
         """The default calibration (see :class:`ChannelMapConfig`)."""
         return cls(ChannelMapConfig())
 
+    # --- arrays for compiled code ------------------------------------------
+    @property
+    def coefficients(self) -> np.ndarray:
+        """Calibration polynomials of the inputs, ascending powers, shape (6, K) (SI per V**k)."""
+        return self._coef
+
+    @property
+    def valve_coefficients(self) -> np.ndarray:
+        """Valve channel polynomial DAQ volts -> valve volts, ascending powers."""
+        return self._valve_coef[0]
+
     # --- inputs -----------------------------------------------------------
     def to_si(self, volts: np.ndarray) -> np.ndarray:
         """Raw volts, shape (6,), to SI values, shape (6,) (m, Pa gauge, degC)."""

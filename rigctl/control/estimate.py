@@ -41,19 +41,42 @@ disconnected channel; real signals carry noise); or it is farther than
 sensors: with four, the median of the other three; with three, the median of
 the three (the median of the other two would be their mean, which one outlier
 drags); with one or two there is no vote. The disagreement threshold must
-exceed the spread that tilt legitimately causes, ``2 r tan(tilt_max)``.
+exceed the spread that tilt legitimately causes, ``2 r tan(tilt_max)``. A probe that
+drifts against the others (its deviation from the mean of the four, low-passed, moves
+more than ``drift_m`` from its baseline) is voted out until :meth:`GapEstimator.reset`.
+
+The arithmetic is compiled (:mod:`rigctl.control.estimate_kernel`); this module is its
+Python view, with the same numbers as the tick uses.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
 import numpy as np
 
+from rigctl.control import layout as L
+from rigctl.control.estimate_kernel import (
+    N_OUT, OUT_FALLBACK, OUT_GAP, OUT_H0, OUT_MASK, OUT_N, OUT_RESIDUAL, OUT_RUNOUT, OUT_TILT_X,
+    OUT_TILT_Y, estimate, new_event_buffer, plane_fits, reset_votes,
+)
+
 N_SENSORS = 4
 _MODES = ("sensor", "mean")
-#: popcount of a 4-bit mask.
-POPCOUNT = tuple(bin(m).count("1") for m in range(1 << N_SENSORS))
+
+
+@dataclass(frozen=True)
+class EstimatorDefaults:
+    """Defaults of :class:`GapEstimator` and of the rig configuration's ``[estimator]`` (SI)."""
+
+    stale_ticks: int = 200
+    disagreement_m: float = 50e-6
+    drift_m: float = 10e-6
+    drift_tau_s: float = 0.1
+
+
+DEFAULTS = EstimatorDefaults()
 
 
 class GapEstimate(NamedTuple):
@@ -68,6 +91,12 @@ class GapEstimate(NamedTuple):
     fallback: bool  # "sensor" mode fell back to the mean of the healthy sensors
 
 
+def probe_xy(probe_angles_deg: Sequence[float], probe_radius_m: float) -> np.ndarray:
+    """Probe positions (4, 2), m, from their angles (deg) on a circle of ``probe_radius_m`` (m)."""
+    a = np.radians(np.asarray(probe_angles_deg, dtype=float))
+    return np.column_stack((probe_radius_m * np.cos(a), probe_radius_m * np.sin(a)))
+
+
 class GapEstimator:
     """Gap, tilt, runout and health from four gap sensors.
 
@@ -80,6 +109,9 @@ class GapEstimator:
         stale_ticks: consecutive identical values that make a sensor stale (0 = off).
         disagreement_m: distance from the median of the others that makes a sensor
             unhealthy, m (None = off).
+        drift_m: drift against the others that votes a sensor out, m (None = off).
+        drift_tau_s: low-pass time constant of the drift detector, s.
+        period_s: time between two updates, s (the drift filter's step).
     """
 
     def __init__(
@@ -88,8 +120,11 @@ class GapEstimator:
         sensor: int = 1,
         probe_angles_deg: Sequence[float] = (0.0, 90.0, 180.0, 270.0),
         probe_radius_m: float = 0.05,
-        stale_ticks: int = 200,
-        disagreement_m: float | None = 50e-6,
+        stale_ticks: int = DEFAULTS.stale_ticks,
+        disagreement_m: float | None = DEFAULTS.disagreement_m,
+        drift_m: float | None = DEFAULTS.drift_m,
+        drift_tau_s: float = DEFAULTS.drift_tau_s,
+        period_s: float = 5e-4,
     ) -> None:
         if mode not in _MODES:
             raise ValueError(f"mode={mode!r}; allowed: {', '.join(_MODES)}")
@@ -103,126 +138,72 @@ class GapEstimator:
             raise ValueError(f"probe_radius_m={probe_radius_m!r} m; allowed: 0 < r < 10 m")
         if not isinstance(stale_ticks, int) or stale_ticks < 0 or stale_ticks == 1:
             raise ValueError(f"stale_ticks={stale_ticks!r}; allowed: an integer >= 2, or 0 = off")
-        if disagreement_m is not None and not float(disagreement_m) > 0.0:
-            raise ValueError(f"disagreement_m={disagreement_m!r} m; allowed: > 0 m or None")
+        for name, v in (("disagreement_m", disagreement_m), ("drift_m", drift_m)):
+            if v is not None and not (math.isfinite(float(v)) and float(v) > 0.0):
+                raise ValueError(f"{name}={v!r} m; allowed: > 0 m or None")
+        for name, v in (("drift_tau_s", drift_tau_s), ("period_s", period_s)):
+            if not (math.isfinite(float(v)) and float(v) > 0.0):
+                raise ValueError(f"{name}={v!r} s; allowed: > 0 s")
         self.mode = mode
         self.sensor = sensor
         self.probe_angles_deg = angles
         self.probe_radius_m = r
         self.stale_ticks = stale_ticks
         self.disagreement_m = None if disagreement_m is None else float(disagreement_m)
-        self._xy = [(r * math.cos(math.radians(a)), r * math.sin(math.radians(a))) for a in angles]
-        # Precomputed least-squares solutions, one per mask with >= 3 healthy
-        # probes: rows of pinv(A) as plain floats, so a tick costs ~12 multiplies.
-        self._fit: dict[int, tuple[tuple[int, ...], tuple[tuple[float, ...], ...]]] = {}
-        for mask in range(1 << N_SENSORS):
-            idx = tuple(i for i in range(N_SENSORS) if mask >> i & 1)
-            if len(idx) < 3:
-                continue
-            A = np.array([[1.0, self._xy[i][0], self._xy[i][1]] for i in idx])
-            if np.linalg.matrix_rank(A) < 3:
-                continue  # collinear probes: no plane
-            pinv = np.linalg.pinv(A)
-            self._fit[mask] = (idx, tuple(tuple(float(v) for v in row) for row in pinv))
-        if (1 << N_SENSORS) - 1 not in self._fit:
+        self.drift_m = None if drift_m is None else float(drift_m)
+        self.drift_tau_s = float(drift_tau_s)
+        self.xy = probe_xy(angles, r)
+        self.pinv, self.valid = plane_fits(self.xy)
+        if not self.valid[(1 << N_SENSORS) - 1]:
             raise ValueError(f"probe_angles_deg={probe_angles_deg!r}: the four probes are collinear; "
                              "allowed: angles that span a plane")
-        self._last = [math.nan] * N_SENSORS
-        self._same = [0] * N_SENSORS
+        self.P = np.zeros(L.N_P)
+        self.configure(self.P, float(period_s))
+        self.S = np.zeros(L.N_S)
+        init_state(self.S)
+        self._out = np.zeros(N_OUT)
+        self._ev = new_event_buffer(L.EV_CAPACITY)
         #: RMS of the plane-fit residuals at the last update, m (NaN without a fit).
         self.residual_m = math.nan
         #: Plane centre h0 at the last update, m (NaN without a fit).
         self.h0_m = math.nan
         self.last: GapEstimate | None = None
 
-    def reset(self) -> None:
-        """Forget the stale-detection history."""
-        self._last = [math.nan] * N_SENSORS
-        self._same = [0] * N_SENSORS
+    def configure(self, P: np.ndarray, period_s: float) -> None:
+        """Write this estimator's parameters into a tick parameter array ``P``."""
+        P[L.P_DT] = period_s
+        P[L.P_EST_MODE] = _MODES.index(self.mode)
+        P[L.P_SENSOR] = self.sensor - 1
+        P[L.P_STALE_TICKS] = self.stale_ticks
+        P[L.P_DISAGREE_M] = self.disagreement_m or 0.0
+        P[L.P_DRIFT_M] = self.drift_m or 0.0
+        P[L.P_DRIFT_TAU_S] = self.drift_tau_s
 
-    def health(self, gaps_m: Sequence[float], in_range: Sequence[bool]) -> int:
-        """Update the stale counters and return the health mask (bit i = sensor i+1 healthy)."""
-        last = self._last
-        same = self._same
-        stale_n = self.stale_ticks
-        cand = 0
-        for i in range(N_SENSORS):
-            g = gaps_m[i]
-            if g == last[i]:
-                same[i] += 1
-            else:
-                same[i] = 0
-                last[i] = g
-            if in_range[i] and g == g and (stale_n == 0 or same[i] + 1 < stale_n):
-                cand |= 1 << i
-        thr = self.disagreement_m
-        if thr is None or POPCOUNT[cand] < 3:
-            return cand
-        mask = cand
-        if cand == 15:
-            # Common case, all four candidates: the median of the other three is
-            # the upper middle value for the two lowest, the lower middle for the
-            # two highest (one sort instead of four).
-            g0, g1, g2, g3 = gaps_m[0], gaps_m[1], gaps_m[2], gaps_m[3]
-            srt = sorted((g0, g1, g2, g3))
-            m_lo, m_hi = srt[1], srt[2]
-            for i, g in ((0, g0), (1, g1), (2, g2), (3, g3)):
-                med = m_hi if g <= m_lo else m_lo
-                if abs(g - med) > thr:
-                    mask &= ~(1 << i)
-            return mask
-        # Three candidates: the median of the other two would be their mean, which
-        # one outlier drags; the middle value of the three is the robust reference.
-        idx = [i for i in range(N_SENSORS) if cand >> i & 1]
-        med = sorted(gaps_m[i] for i in idx)[1]
-        for i in idx:
-            if abs(gaps_m[i] - med) > thr:
-                mask &= ~(1 << i)
-        return mask
+    def reset(self) -> None:
+        """Forget the stale-detection history and the drift votes."""
+        init_state(self.S)
 
     def update(self, gaps_m: Sequence[float], in_range: Sequence[bool]) -> GapEstimate:
         """Estimate from one tick's four gaps (m) and their in-range flags."""
-        mask = self.health(gaps_m, in_range)
-        n = POPCOUNT[mask]
-        fit = self._fit.get(mask)
-        if fit is not None:
-            idx, (r0, r1, r2) = fit
-            h0 = a = b = 0.0
-            for j, i in enumerate(idx):
-                g = gaps_m[i]
-                h0 += r0[j] * g
-                a += r1[j] * g
-                b += r2[j] * g
-            tilt_x = math.atan(b)
-            tilt_y = -math.atan(a)
-            xy = self._xy
-            ss = 0.0
-            for i in idx:
-                res = gaps_m[i] - (h0 + a * xy[i][0] + b * xy[i][1])
-                ss += res * res
-            self.residual_m = math.sqrt(ss / len(idx))
-            self.h0_m = h0
-            mean = h0
-        else:
-            tilt_x = tilt_y = math.nan
-            self.residual_m = math.nan
-            self.h0_m = h0 = math.nan
-            if n:
-                mean = sum(gaps_m[i] for i in range(N_SENSORS) if mask >> i & 1) / n
-            else:
-                mean = math.nan
-        s = self.sensor - 1
-        chosen_ok = bool(mask >> s & 1)
-        runout = gaps_m[s] - h0 if chosen_ok else math.nan
-        fallback = False
-        if self.mode == "sensor":
-            if chosen_ok:
-                gap = gaps_m[s]
-            else:
-                gap = mean
-                fallback = True
-        else:
-            gap = mean
-        est = GapEstimate(gap, tilt_x, tilt_y, runout, mask, n, fallback)
+        g = np.asarray(gaps_m, dtype=float)[:N_SENSORS]
+        ok = np.asarray(in_range, dtype=float)[:N_SENSORS]
+        out = self._out
+        self.S[L.S_NEV] = 0.0
+        estimate(g, ok, self.P, self.S, self.pinv, self.valid, self.xy, out, self._ev)
+        self.residual_m = float(out[OUT_RESIDUAL])
+        self.h0_m = float(out[OUT_H0])
+        est = GapEstimate(float(out[OUT_GAP]), float(out[OUT_TILT_X]), float(out[OUT_TILT_Y]),
+                          float(out[OUT_RUNOUT]), int(out[OUT_MASK]), int(out[OUT_N]),
+                          bool(out[OUT_FALLBACK]))
         self.last = est
         return est
+
+
+def init_state(S: np.ndarray) -> None:
+    """The estimator's part of a fresh tick state: no readings seen, no votes."""
+    S[L.S_LAST_G:L.S_LAST_G + N_SENSORS] = math.nan
+    S[L.S_SAME:L.S_SAME + N_SENSORS] = 0.0
+    S[L.S_REASON:L.S_REASON + N_SENSORS] = 0.0
+    S[L.S_MASK] = 0.0
+    S[L.S_FALLBACK] = 0.0
+    reset_votes(S)

@@ -6,7 +6,7 @@ Units are SI and are part of each field's name.
 """
 from __future__ import annotations
 
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 from typing import Sequence
 
 import numpy as np
@@ -35,13 +35,18 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("sensor_ok", "i8", "bit i set when gap sensor i+1 is healthy"),
     ("set_point_m", "f8", "gap set point, m"),
     ("error_m", "f8", "set point minus estimated gap, m"),
-    ("p_term_V", "f8", "PID proportional term, V"),
-    ("i_term_V", "f8", "PID integral term, V"),
-    ("d_term_V", "f8", "PID derivative term, V"),
-    ("valve_voltage_V", "f8", "servovalve command written, V"),
+    ("p_term_V", "f8", "control law's gap term: PID proportional; observer law gap feedback, V"),
+    ("i_term_V", "f8", "control law's offset term: PID integral; observer law load feedforward and pressure feedback, V"),
+    ("d_term_V", "f8", "control law's rate term: PID derivative; observer law gap-rate feedback, V"),
+    ("gap_rate_m_s", "f8", "estimated gap rate (PID: filtered derivative; observer law: its estimate), m/s"),
+    ("load_estimate_N", "f8", "observer law: estimated force on the rotor besides the film's linear response, N (NaN for the PID)"),
+    ("valve_voltage_V", "f8", "servovalve voltage commanded, V"),
+    ("valve_output_V", "f8", "DAQ output written for it (the valve channel's calibration), V"),
     ("pump_on", "i1", "pump output written (1 on, 0 off)"),
-    ("mode", "i1", "0 passive, 1 manual, 2 active (PID)"),
+    ("mode", "i1", "0 passive, 1 manual, 2 active"),
     ("safety", "i1", "0 ok, 1 warning, 2 tripped"),
+    ("trip_cause", "i1", "why the rig tripped (TripCause code; 0 none)"),
+    ("warnings", "i1", "warning bits (WarningFlag: 1 gap, 2 pressure, 4 probes, 8 late, 16 temperature)"),
     ("true_gap_m", "f8", "simulated rig only: true gap, m (NaN on hardware)"),
     ("external_force_N", "f8", "simulated rig only: external axial force, N"),
     ("film_force_N", "f8", "simulated rig only: film force on the rotor, N"),
@@ -96,6 +101,52 @@ class SafetyState(_Named):
     TRIPPED = 2
 
 
+class Law(_Named):
+    """Control law of active mode (configuration key ``control.law``)."""
+
+    PID = 0        # the paper's PID on the gap error
+    OBSERVER = 1   # state feedback on a Kalman estimate of gap, gap rate, pressure and load
+
+
+class TripCause(_Named):
+    """Why the rig tripped (frame field ``trip_cause``); see docs/safety.md."""
+
+    NONE = 0
+    GAP_LOW = 1
+    GAP_HIGH = 2
+    NO_GAP = 3
+    FEW_PROBES = 4
+    PRESSURE_HIGH = 5
+    PRESSURE_SENSOR = 6
+    TEMPERATURE_HIGH = 7
+    TEMPERATURE_SENSOR = 8
+    READ_FAILED = 9
+    LATE = 10
+    PUMP_LOST = 11
+    OPERATOR = 12
+    RECORDING = 13
+
+
+class ProbeFault(_Named):
+    """Why a gap probe is not used (probe events)."""
+
+    OK = 0
+    RAILED = 1     # NaN, out of range or at a rail of its channel
+    STUCK = 2      # the same reading for stale_ticks ticks
+    DRIFT = 3      # voted out: drifted against the others (latched until reset)
+    DISAGREE = 4   # too far from the others' median
+
+
+class WarningFlag(IntFlag):
+    """Warning bits (frame field ``warnings``): not latched."""
+
+    GAP = 1          # near a gap limit, or beyond it pending the debounce
+    PRESSURE = 2     # near the pressure limit, or a pressure fault pending
+    PROBES = 4       # a probe is not used (enough left)
+    LATE = 8         # this tick was late
+    TEMPERATURE = 16 # an inflow temperature fault pending
+
+
 class EventKind(_Named):
     """What an event records; the event log on disk names it by :attr:`label`."""
 
@@ -119,6 +170,7 @@ class EventKind(_Named):
     DISARM = 17         # running -> armed: outputs back to the safe state
     PLAN = 18           # a session plan's step started, finished or aborted
     SESSION = 19        # session metadata: operator, rig, notes, calibration files
+    PROBE = 20          # a gap probe's health changed (ProbeFault)
 
 
 #: Events that are operator commands (a controller replay applies them again).

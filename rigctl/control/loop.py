@@ -5,13 +5,15 @@ One tick (see ``ARCHITECTURE.md``)::
     clock.wait_next()                  # absolute deadline (real) or +1 period (virtual)
     drain operator commands            # thread-safe queue -> events
     rig.read()                         # raw volts, acquisition time
-    channel_map.to_si / in_range       # volts -> m, Pa, deg C; raw range check
-    estimator.update                   # gap, tilt, runout, sensor health
-    safety.update                      # ok / warning / tripped (latched)
-    control                            # PID (active) | fixed voltage (passive) | manual
-    limit                              # clamp to valve limits, optional slew
+    tick(...)                          # compiled (rigctl.control.tick): calibrate, estimate,
+                                       # interlocks, control law, limit, valve calibration, frame
     rig.write(Command) | rig.safe_state()
+    kernel events -> on_event          # safety transitions, probe health, fallback
     frame -> publish(frame)            # plain tuple in rigctl.control.frame.FIELD_NAMES order
+
+The arithmetic of a tick is :func:`rigctl.control.tick.tick`, the same compiled code the
+batch loop on the virtual clock runs (:mod:`rigctl.control.batch`); this module is the
+Python composition around it: clock, rig, commands, events.
 
 Default rate: 2 kHz
 -------------------
@@ -30,7 +32,8 @@ Default rate: 2 kHz
   its worst case hundreds) and for the Python tick itself; and the virtual-clock
   target of 20 000 ticks/s would be only 4x real time.
 So 2 kHz: delay small against the valve and the closed-loop modes, timing
-feasible on ordinary hardware, 10x real time on the virtual clock.
+feasible on ordinary hardware. The loop runs at up to 20 kHz (``loop.rate_hz``); the
+observer law gains most from 5 kHz (docs/control.md).
 
 Operator commands (set point, mode, gains, manual voltage, pump, safety reset,
 trip, mark, stop) may be called from any thread: they are validated in the
@@ -39,8 +42,8 @@ applied at the start of the next tick, each producing an event
 ``on_event(t_s, kind, detail)`` on the loop thread (keep it quick); ``kind`` is the
 :class:`~rigctl.control.frame.EventKind` label the event log writes.
 
-Safe state: while the safety monitor is tripped the loop calls
-``rig.safe_state()`` instead of ``rig.write`` (its frames record ``rig.safe_command``); on any exception or
+Safe state: while the interlocks are tripped the loop calls ``rig.safe_state()``
+instead of ``rig.write`` (its frames record ``rig.safe_command``); on any exception or
 KeyboardInterrupt the loop calls ``rig.safe_state()`` then re-raises; ``run``
 always ends with the rig in its safe state.
 """
@@ -53,15 +56,21 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from drivers.base import INPUT_CHANNELS, Command, Rig
-from rigctl.control.estimate import GapEstimator
+from drivers.base import Command, Rig
+from rigctl.control import layout as L
 from rigctl.control.checks import number
-from rigctl.control.frame import FIELD_NAMES, EventKind, Mode, SafetyState
+from rigctl.control.estimate import GapEstimator
+from rigctl.control.estimate import init_state as init_estimator
+from rigctl.control.estimate_kernel import reset_votes
+from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
+from rigctl.control.interlocks import clear_trip
+from rigctl.control.observer_design import ObserverDesign
 from rigctl.control.pid import PID
-from rigctl.control.safety import SafetyMonitor
-# Session states and command tickets (operator commands; see rigctl.control.states).
-from rigctl.control.commands import Ticket
-from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused, SessionState, after, refusal
+from rigctl.control.pid_kernel import pid_retune
+from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
+from rigctl.control.safety import init_state as init_safety
+from rigctl.control.tick import F_COMPUTE, F_SAFETY, MAX_COEFS, N_FIELDS, N_TRUTH, TickArrays
+from rigctl.control.tick import tick as tick_kernel
 
 #: Default loop rate, Hz (see the module docstring).
 DEFAULT_RATE_HZ = 2000.0
@@ -71,38 +80,25 @@ DEFAULT_PERIOD_S = 1.0 / DEFAULT_RATE_HZ
 SET_POINT_MAX_M = 5e-3
 
 MODES = {m.label: m for m in Mode}
-# Module-level names: the tick compares against them and a global lookup is the cheapest.
-MODE_PASSIVE, MODE_MANUAL, MODE_ACTIVE = Mode.PASSIVE, Mode.MANUAL, Mode.ACTIVE
-SAFETY_TRIPPED = SafetyState.TRIPPED
+LAWS = {law.label: law for law in Law}
 _E = EventKind
-
-# The frame is built positionally for speed; fail at import if the schema moves.
-_EXPECTED_FIELDS = (
-    ("t_s", "tick", "period_s", "compute_s", "lateness_s", "missed_ticks")
-    + tuple(f"raw_{c}_V" for c in INPUT_CHANNELS)
-    + ("gap_1_m", "gap_2_m", "gap_3_m", "gap_4_m", "supply_pressure_Pa", "inflow_temperature_C",
-       "gap_m", "tilt_x_rad", "tilt_y_rad", "runout_m", "sensor_ok", "set_point_m", "error_m",
-       "p_term_V", "i_term_V", "d_term_V", "valve_voltage_V", "pump_on", "mode", "safety",
-       "true_gap_m", "external_force_N", "film_force_N", "power_loss_W", "contact")
-)
-if FIELD_NAMES != _EXPECTED_FIELDS or INPUT_CHANNELS[:4] != ("gap_1", "gap_2", "gap_3", "gap_4"):
-    raise ImportError("rigctl.control.loop builds frames positionally and is out of step with "
-                      "rigctl.control.frame.FIELD_NAMES / drivers.base.INPUT_CHANNELS; update rigctl/control/loop.py")
-
-_I_P = INPUT_CHANNELS.index("supply_pressure")
-_NAN_TRUTH = (math.nan, math.nan, math.nan, math.nan, 0)
+_TRIPPED = float(SafetyState.TRIPPED)
+_F_GAP = INDEX["gap_m"]
+_F_P = INDEX["supply_pressure_Pa"]
 
 
 class ChannelMap(Protocol):
-    """What the loop needs of the channel map (drivers.channels)."""
+    """What the loop needs of the channel map (:class:`drivers.channels.ChannelMap`)."""
 
-    def to_si(self, volts: np.ndarray) -> np.ndarray:
-        """Raw volts of every input channel -> SI values, same order."""
-        ...
-
-    def in_range(self, volts: np.ndarray) -> np.ndarray:
-        """Raw volts -> bool per channel, True when inside the sensor's raw range."""
-        ...
+    #: Calibration polynomials of the six inputs, ascending powers, shape (6, K).
+    coefficients: np.ndarray
+    #: Raw range of each input, V.
+    min_V: np.ndarray
+    max_V: np.ndarray
+    #: Valve channel: DAQ volts -> valve volts polynomial, ascending powers.
+    valve_coefficients: np.ndarray
+    #: DAQ output range of the valve channel, V.
+    valve_range_V: tuple[float, float]
 
 
 class WaitClock(Protocol):
@@ -124,31 +120,67 @@ def _finite(name: str, value: float, unit: str) -> float:
     return number(name, value, f"a finite number of {unit}")
 
 
+def load_channel_map(arrays: TickArrays, channel_map: ChannelMap) -> None:
+    """Copy a channel map's calibration into the tick's arrays."""
+    coef = np.asarray(channel_map.coefficients, dtype=float)
+    vcoef = np.asarray(channel_map.valve_coefficients, dtype=float).ravel()
+    if coef.shape[1] > MAX_COEFS or vcoef.size > MAX_COEFS:
+        raise ValueError(f"channel calibration polynomials of degree {max(coef.shape[1], vcoef.size) - 1}; "
+                         f"allowed: degree <= {MAX_COEFS - 1}")
+    arrays.cal[:] = 0.0
+    arrays.cal[:, :coef.shape[1]] = coef
+    arrays.lim[:, 0] = channel_map.min_V
+    arrays.lim[:, 1] = channel_map.max_V
+    arrays.vcal[:] = 0.0
+    arrays.vcal[:vcoef.size] = vcoef
+    arrays.vlim[:] = channel_map.valve_range_V
+
+
+def load_observer(arrays: TickArrays, design: ObserverDesign) -> None:
+    """Copy an observer law's design into the tick's arrays."""
+    P = arrays.P
+    pl = design.plant
+    arrays.ao[:] = design.a
+    arrays.bo[:] = design.b
+    arrays.lo[:] = design.l
+    arrays.kc[:] = design.k
+    P[L.P_OBS_H] = pl.gap_m
+    P[L.P_OBS_K] = pl.stiffness_N_per_m
+    P[L.P_OBS_G] = pl.force_per_Pa_m2
+    P[L.P_OBS_KSV] = pl.valve_gain_Pa_per_V
+    P[L.P_OBS_N] = design.n
+    P[L.P_OBS_DELAY] = design.delay
+
+
 class ControlLoop:
-    """Fixed-rate loop: read, estimate, safety, control, limit, write, publish.
+    """Fixed-rate loop: read, tick (estimate, interlocks, law, limit, frame), write, publish.
 
     Args:
         rig: the rig (:class:`drivers.base.Rig`); opened by ``run`` with the clock
             unless ``open_rig=False``; never closed here (use ``with rig:``).
-        channel_map: object with ``to_si(volts)`` and ``in_range(volts)``.
-        estimator: gap estimator.
-        controller: PID, output in V; its output limits should equal
-            ``valve_limits_V``.
-        safety: safety monitor.
+        channel_map: the calibration (:class:`ChannelMap`).
+        estimator: gap estimator (its settings; it becomes a view of the loop's state).
+        controller: PID (its gains; it becomes a view of the loop's state). Its output
+            limits are the loop's ``valve_limits_V``; its ramp rate the set point's.
+        safety: interlocks (their limits; the monitor becomes a view of the loop's state).
         clock: :class:`rigctl.control.clock.VirtualClock` or :class:`rigctl.control.clock.RealClock`.
         publish: non-blocking sink for each frame tuple (``deque.append``,
             ``queue.put_nowait``), or None.
-        mode: ``"active"`` (PID), ``"passive"`` (fixed valve voltage: the THB at
-            constant supply pressure) or ``"manual"`` (operator's voltage).
+        mode: ``"active"`` (the control law: the ATHB), ``"passive"`` (fixed valve voltage:
+            the THB at constant supply pressure) or ``"manual"`` (operator's voltage).
+        law: control law of active mode, ``"pid"`` or ``"observer"`` (needs ``observer``).
+        observer: the observer law's design (:func:`rigctl.control.observer_design.design_observer_law`).
+        handover_s: observer law: time constant of the bumpless handover into active mode, s.
         passive_valve_voltage_V: valve voltage in passive mode, V.
         manual_valve_voltage_V: initial manual voltage, V (default: passive voltage).
         valve_limits_V: ``(lo, hi)`` clamp on the valve command, V.
         slew_V_per_s: maximum rate of the valve command, V/s (None = none).
         set_point_m: gap set point, m.
         pump_on: initial pump output.
-        on_event: ``on_event(t_s, kind, detail)`` callback (``kind`` an
-            :class:`~rigctl.control.frame.EventKind` label), or None.
+        on_event: ``on_event(t_s, kind, detail)`` callback, or None.
         open_rig: call ``rig.open(clock)`` on the first ``run``.
+        start: session state once the rig is open: ``"running"`` (drive at once) or
+            ``"armed"`` (read and record, outputs safe, until a mode command).
     """
 
     def __init__(
@@ -161,6 +193,9 @@ class ControlLoop:
         clock: WaitClock,
         publish: Callable[[tuple], Any] | None = None,
         mode: str = "active",
+        law: str = "pid",
+        observer: ObserverDesign | None = None,
+        handover_s: float = 0.02,
         passive_valve_voltage_V: float = 5.0,
         manual_valve_voltage_V: float | None = None,
         valve_limits_V: tuple[float, float] = (0.0, 10.0),
@@ -180,6 +215,11 @@ class ControlLoop:
         self.publish = publish
         self.on_event = on_event
         self._mode = self._check_mode(mode)
+        if law not in LAWS:
+            raise ValueError(f"law={law!r}; allowed: {', '.join(LAWS)}")
+        self.law = LAWS[law]
+        if self.law == Law.OBSERVER and observer is None:
+            raise ValueError("law='observer' needs its design (observer=design_observer_law(...))")
         try:
             lo, hi = (float(v) for v in valve_limits_V)
         except (TypeError, ValueError):
@@ -188,38 +228,79 @@ class ControlLoop:
             raise ValueError(f"valve_limits_V={valve_limits_V!r} V; allowed: finite lo < hi")
         self.valve_limits_V = (lo, hi)
         self.passive_valve_voltage_V = self._check_voltage("passive_valve_voltage_V", passive_valve_voltage_V)
-        self._manual_V = self._check_voltage(
+        manual = self._check_voltage(
             "manual_valve_voltage_V",
             self.passive_valve_voltage_V if manual_valve_voltage_V is None else manual_valve_voltage_V)
         if slew_V_per_s is not None:
             slew_V_per_s = _finite("slew_V_per_s", slew_V_per_s, "V/s")
             if slew_V_per_s <= 0:
                 raise ValueError(f"slew_V_per_s={slew_V_per_s!r} V/s; allowed: > 0 V/s or None")
-        self.slew_V_per_s = slew_V_per_s
-        self.set_point_m = self._check_set_point(set_point_m)
-        self._pump_on = bool(pump_on)
+        handover_s = _finite("handover_s", handover_s, "s")
+        if handover_s <= 0:
+            raise ValueError(f"handover_s={handover_s!r} s; allowed: > 0 s")
         # What rig.safe_state() drives, for the frames recorded while tripped.
         safe = rig.safe_command
         self.safe_valve_voltage_V = float(safe.valve_voltage_V)
         self.safe_pump_on = bool(safe.pump_on)
+        self._period = float(clock.period_s)
+
+        a = self.arrays = TickArrays()
+        P, S = a.P, a.S
+        load_channel_map(a, channel_map)
+        estimator.configure(P, self._period)
+        a.pinv[:] = estimator.pinv
+        a.valid[:] = estimator.valid
+        a.xy[:] = estimator.xy
+        safety.configure(P)
+        P[L.P_KP], P[L.P_KI], P[L.P_KD] = controller.tunings
+        for slot in (L.P_SCALE, L.P_TAU_D, L.P_AW, L.P_TT):
+            P[slot] = controller.P[slot]
+        if observer is not None:
+            load_observer(a, observer)
+            P[L.P_OBS_KSV] = observer.plant.valve_gain_Pa_per_V
+        P[L.P_DT] = self._period
+        P[L.P_MODE] = self._mode
+        P[L.P_LAW] = self.law
+        P[L.P_OUTPUTS] = 1.0
+        P[L.P_SP_TARGET] = self._check_set_point(set_point_m)
+        P[L.P_RAMP] = controller.ramp_rate or 0.0
+        P[L.P_PASSIVE_V] = self.passive_valve_voltage_V
+        P[L.P_MANUAL_V] = manual
+        P[L.P_VMIN], P[L.P_VMAX] = lo, hi
+        P[L.P_SLEW] = slew_V_per_s or 0.0
+        P[L.P_PUMP] = 1.0 if pump_on else 0.0
+        P[L.P_SAFE_V] = self.safe_valve_voltage_V
+        P[L.P_SAFE_PUMP] = 1.0 if self.safe_pump_on else 0.0
+        P[L.P_HANDOVER_S] = handover_s
+        # A gap probe within 0.1 % of its span of a rail reads as railed.
+        P[L.P_RAIL_V] = 1e-3 * float(np.min(a.lim[:4, 1] - a.lim[:4, 0]))
+        S[:] = 0.0
+        init_estimator(S)
+        init_safety(S)
+        S[L.S_SP] = math.nan
+        S[L.S_T_PREV] = math.nan
+        S[L.S_LAST_V] = self.passive_valve_voltage_V if self._mode != Mode.MANUAL else manual
+        S[L.S_LAST_PUMP] = P[L.P_PUMP]
+        S[L.S_HANDOVER] = 1.0
+        # The Python objects become views of the tick's numbers: one state, two ways to read it.
+        for obj in (estimator, controller, safety):
+            obj.P, obj.S = P, S
+        self._row = np.zeros(N_FIELDS)
+        self._truth = np.zeros(N_TRUTH)
+        self._trip_reason = ""
         self.open_rig = open_rig
         self._opened = False
         self._cmds: deque = deque()
         self._stop = False
         self.tick = 0
-        self.last_frame: tuple | None = None
-        self._last_V = self.passive_valve_voltage_V if self._mode != MODE_MANUAL else self._manual_V
-        self._prev_start = math.nan
-        self._fallback = False
-        self._safety_state = -1
-        self._period = float(clock.period_s)
         # --- session state (rigctl.control.states): idle until run() opens the rig, then
         # armed, then running straight away unless start="armed".
         if start not in ("armed", "running"):
             raise ValueError(f"start={start!r}; allowed: armed, running")
-        self._start = ARMED if start == "armed" else RUNNING
+        self._start_state = ARMED if start == "armed" else RUNNING
         self._state = IDLE
         self._resume = RUNNING  # where a reset returns: the state a trip interrupted
+        P[L.P_OUTPUTS] = 0.0    # nothing driven until running
         # A timer for session plans (rigctl.operator.plan): on_due(t_s) is called on the loop
         # thread at the first tick starting at or after due_s, before the command queue is
         # drained; it may queue commands (applied on that tick) and returns the next due_s.
@@ -247,17 +328,28 @@ class ControlLoop:
             raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m <= {SET_POINT_MAX_M} m")
         return v
 
-    # ------------------------------------------------- operator commands (any thread)
+    # ---------------------------------------------------------------- views
     @property
     def mode(self) -> str:
         """Current mode name."""
-        return self._mode.label
+        return Mode(int(self.arrays.P[L.P_MODE])).label
+
+    @property
+    def set_point_m(self) -> float:
+        """Requested gap set point, m (the ramp's target)."""
+        return float(self.arrays.P[L.P_SP_TARGET])
+
+    @property
+    def last_frame(self) -> tuple | None:
+        """The latest frame, as a tuple in :data:`~rigctl.control.frame.FIELD_NAMES` order."""
+        return tuple(self._row.tolist()) if self.tick else None
 
     @property
     def state(self) -> str:
         """Session state name (:class:`rigctl.control.states.SessionState` label)."""
         return self._state.label
 
+    # ------------------------------------------------- operator commands (any thread)
     def _queue(self, kind: EventKind, detail: dict, source: str) -> Ticket:
         """Queue a validated command with its ticket; refuse it now if the state already does.
 
@@ -295,7 +387,7 @@ class ControlLoop:
 
     def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None,
                   source: str = "python") -> Ticket:
-        """Change PID gains (V/um, V/(um s), V s/um) without a bump."""
+        """Change the PID's gains (V/mm, V/(mm s), V s/mm) without a bump."""
         for name, g in (("kp", kp), ("ki", ki), ("kd", kd)):
             if g is not None and not (_finite(name, g, "") >= 0.0):
                 raise ValueError(f"{name}={g!r}; allowed: >= 0")
@@ -306,13 +398,14 @@ class ControlLoop:
         return self._queue(_E.PUMP, {"pump_on": bool(on)}, source)
 
     def reset_safety(self, source: str = "python") -> Ticket:
-        """Clear a latched trip: back to the state the trip interrupted (running resumes
-        bumplessly from the safe voltage)."""
+        """Clear a latched trip and the probes' drift votes: back to the state the trip
+        interrupted (running resumes bumplessly from the safe voltage)."""
         return self._queue(_E.RESET, {}, source)
 
-    def trip(self, reason: str = "operator trip", source: str = "python") -> Ticket:
-        """Trip the safety monitor (latched; the rig goes to its safe state)."""
-        return self._queue(_E.TRIP, {"reason": str(reason)}, source)
+    def trip(self, reason: str = "operator trip", source: str = "python",
+             cause: TripCause = TripCause.OPERATOR) -> Ticket:
+        """Trip the interlocks (latched; the rig goes to its safe state)."""
+        return self._queue(_E.TRIP, {"reason": str(reason), "cause": TripCause(cause)}, source)
 
     def mark(self, text: str, source: str = "python") -> Ticket:
         """Put a mark in the event log."""
@@ -340,11 +433,13 @@ class ControlLoop:
     def _transition(self, t: float, new: SessionState, source: str, reason: str = "") -> None:
         old = self._state
         self._state = new
+        # The tick drives the outputs (and watches them) only while running.
+        self.arrays.P[L.P_OUTPUTS] = 1.0 if new == RUNNING else 0.0
         self._event(t, _E.STATE, {"from": old.label, "to": new.label, "source": source, "reason": reason})
 
     def _drain(self, t: float) -> None:
+        P, S = self.arrays.P, self.arrays.S
         cmds = self._cmds
-        pid = self.pid
         while cmds:
             kind, d, ticket = cmds.popleft()
             state = self._state
@@ -357,44 +452,51 @@ class ControlLoop:
                                             "state": state.label, "reason": why})
                 continue
             if kind == _E.SET_POINT:
-                self.set_point_m = d["set_point_m"]
+                P[L.P_SP_TARGET] = d["set_point_m"]
                 if d["ramp_rate_m_s"] != "keep":
-                    pid.set_ramp_rate(d["ramp_rate_m_s"])
-                d = {"set_point_m": self.set_point_m, "ramp_rate_m_s": pid.ramp_rate}
+                    P[L.P_RAMP] = d["ramp_rate_m_s"] or 0.0
+                rate = float(P[L.P_RAMP])
+                d = {"set_point_m": d["set_point_m"], "ramp_rate_m_s": rate if rate > 0 else None}
             elif kind == _E.MODE:
                 new = MODES[d["mode"]]
-                old = self._mode
+                old = Mode(int(P[L.P_MODE]))
                 requested = d["manual_valve_voltage_V"]
-                if new == MODE_MANUAL:
+                last = float(S[L.S_LAST_V])
+                if new == Mode.MANUAL:
                     # Bumpless into manual: hold the command being applied.
-                    self._manual_V = self._last_V if requested is None else requested
-                self._mode = new
-                # Into active: the PID takes over from the applied voltage on
-                # the next control step (see _control).
-                pid.set_auto(False)
+                    P[L.P_MANUAL_V] = last if requested is None else requested
+                P[L.P_MODE] = new
+                S[L.S_HANDOVER] = 1.0  # into active: the law takes over from the applied voltage
                 # The requested manual voltage too (None: hold), so a replay re-applies it
                 # exactly even behind a slew limit.
-                d = {"from": old.label, "to": new.label,
-                     "valve_voltage_V": self._last_V, "manual_valve_voltage_V": requested}
+                d = {"from": old.label, "to": new.label, "valve_voltage_V": last,
+                     "manual_valve_voltage_V": requested}
             elif kind == _E.MANUAL_VOLTAGE:
-                self._manual_V = d["valve_voltage_V"]
+                P[L.P_MANUAL_V] = d["valve_voltage_V"]
             elif kind == _E.GAINS:
-                pid.set_gains(d["kp"], d["ki"], d["kd"])
-                d = {"kp": pid.kp, "ki": pid.ki, "kd": pid.kd}
+                kp, ki, kd = (float(P[s]) if d[k] is None else float(d[k])
+                              for k, s in (("kp", L.P_KP), ("ki", L.P_KI), ("kd", L.P_KD)))
+                pid_retune(P, S, kp, ki, kd)
+                d = {"kp": kp, "ki": ki, "kd": kd}
             elif kind == _E.PUMP:
-                self._pump_on = d["pump_on"]
+                P[L.P_PUMP] = 1.0 if d["pump_on"] else 0.0
             elif kind == _E.RESET:
-                was = self.safety.reason
-                self.safety.reset()
-                self._last_V = self.safe_valve_voltage_V
-                pid.set_auto(False)
-                d = {"was": was}
+                d = {"was": self.safety.reason}
+                clear_trip(S)
+                reset_votes(S)
+                self.safety.reason = ""
+                S[L.S_LAST_V] = self.safe_valve_voltage_V
+                S[L.S_HANDOVER] = 1.0
             elif kind == _E.TRIP:
-                self.safety.trip(d["reason"])
+                if S[L.S_STATE] != _TRIPPED:
+                    self._trip_reason = d["reason"]
+                    S[L.S_EXT_CAUSE] = d["cause"]
+                d = {"reason": d["reason"]}
+                self.safety.reason = d["reason"]
             elif kind == _E.STOP:
                 self._stop = True
             elif kind == _E.DISARM:
-                pid.set_auto(False)
+                S[L.S_HANDOVER] = 1.0
             d = dict(d, source=ticket.source)
             self._event(t, kind, d)
             new = after(state, kind.label, self._resume)
@@ -404,17 +506,49 @@ class ControlLoop:
                 elif state == ARMED and new == RUNNING:
                     # Out of armed nothing changes but the valve's mode: the pump stays as
                     # the safe state left it until a pump command; the interlocks start
-                    # afresh, and the PID takes over bumplessly from the safe voltage.
-                    self._pump_on = self.safe_pump_on
-                    self._last_V = self.safe_valve_voltage_V
-                    if not self.safety.tripped:
-                        self.safety.reset()
+                    # afresh, and the law takes over bumplessly from the safe voltage.
+                    P[L.P_PUMP] = 1.0 if self.safe_pump_on else 0.0
+                    S[L.S_LAST_V] = self.safe_valve_voltage_V
+                    S[L.S_LAST_PUMP] = P[L.P_PUMP]
+                    S[L.S_HANDOVER] = 1.0
+                    if S[L.S_STATE] != _TRIPPED:
+                        clear_trip(S)
                 self._transition(t, new, ticket.source, d.get("reason", "") if kind == _E.TRIP else "")
             ticket.settle(True, t)
 
+    def _kernel_events(self, t: float) -> None:
+        """Turn the tick's event rows into events (safety, probe health, fallback)."""
+        a = self.arrays
+        S = a.S
+        n = int(S[L.S_NEV])
+        for k in range(n):
+            kind, v1, v2, v3, v4, v5 = (float(x) for x in a.ev[k])
+            if kind == L.EV_SAFETY:
+                to = SafetyState(int(v2))
+                if to == SafetyState.TRIPPED:
+                    cause = TripCause(int(v3))
+                    reason = describe(cause, v4, v5, self._trip_reason)
+                    detail = {"from": SafetyState(int(v1)).label, "to": to.label, "reason": reason,
+                              "cause": cause.label, "value": v4, "limit": v5}
+                else:
+                    f = self._row
+                    reason = describe_warnings(int(v4), float(f[_F_GAP]), float(f[_F_P]), int(a.est[5]))
+                    detail = {"from": SafetyState(int(v1)).label, "to": to.label, "reason": reason}
+                self.safety.reason = reason
+                self._event(t, _E.SAFETY, detail)
+                if to == SafetyState.TRIPPED and self._state == RUNNING:
+                    self._resume = RUNNING
+                    self._transition(t, TRIPPED, "interlock", reason)
+            elif kind == L.EV_PROBE:
+                self._event(t, _E.PROBE, {"probe": int(v1) + 1, "healthy": bool(v2),
+                                          "fault": ProbeFault(int(v3)).label, "gap_m": v4})
+            elif kind == L.EV_FALLBACK:
+                self._event(t, _E.FALLBACK, {"active": bool(v1), "sensor_ok": int(v2)})
+        S[L.S_NEV] = 0.0
+
     # ---------------------------------------------------------------- the tick
-    def step(self) -> tuple:
-        """Run one tick (wait for its deadline first); return its frame."""
+    def step(self) -> tuple | None:
+        """Run one tick (wait for its deadline first); return its frame when ``publish`` is set."""
         clock = self.clock
         tick_start, deadline, missed = clock.wait_next()
         c0 = time.perf_counter_ns()
@@ -422,111 +556,34 @@ class ControlLoop:
             self.due_s = self.on_due(tick_start)
         if self._cmds:
             self._drain(tick_start)
-        prev = self._prev_start
-        period = tick_start - prev if prev == prev else self._period
-        self._prev_start = tick_start
-        dt = period if period > 0.0 else self._period
-        lateness = tick_start - deadline
-
         rig = self.rig
         sample = rig.read()
-        volts = sample.volts
-        cm = self.channel_map
-        si = cm.to_si(volts).tolist()
-        ok = cm.in_range(volts).tolist()
-        est = self.estimator.update(si, ok)
-        gap = est.gap_m
-        if est.fallback != self._fallback:
-            self._fallback = est.fallback
-            self._event(tick_start, _E.FALLBACK, {"active": est.fallback, "sensor_ok": est.sensor_ok})
-
-        safety = self.safety
-        # Session state: the interlocks watch a running session only (armed drives nothing).
-        session = self._state
-        if session == RUNNING:
-            state = safety.update(gap, si[_I_P], est.n_healthy, lateness, missed)
-        else:
-            state = safety.state
-        if state != self._safety_state:
-            self._on_safety(tick_start, state)
-        if state == SAFETY_TRIPPED and session == RUNNING:
-            self._resume = RUNNING
-            self._transition(tick_start, TRIPPED, "interlock", safety.reason)
-
-        # Control.
-        pid = self.pid
-        mode = self._mode
-        sp = self.set_point_m
-        if state == SAFETY_TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
-            if gap == gap:
-                pid.update(sp, gap, dt)  # keep tracking for a bumpless restart
-            u = self.safe_valve_voltage_V
-            pump = self.safe_pump_on
+        truth = self._truth
+        rig.fill_truth(truth)
+        row = self._row
+        u = tick_kernel(sample.volts, True, tick_start, sample.t, tick_start - deadline, float(missed),
+                        float(clock.missed_total), truth, self.arrays.arena, row)
+        if row[F_SAFETY] == _TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
             rig.safe_state()
         else:
-            if gap == gap:
-                if mode == MODE_ACTIVE:
-                    if pid.auto:
-                        u = pid.update(sp, gap, dt)
-                    else:
-                        # Handover: track this tick, then start from the applied voltage.
-                        pid.update(sp, gap, dt)
-                        pid.set_auto(True, self._last_V)
-                        u = self._last_V
-                else:
-                    pid.update(sp, gap, dt)
-                    u = self.passive_valve_voltage_V if mode == MODE_PASSIVE else self._manual_V
-            else:
-                u = self._last_V  # cannot happen untripped (NaN gap trips); hold
-            # Limit: clamp, then slew.
-            lo, hi = self.valve_limits_V
-            if u > hi:
-                u = hi
-            elif u < lo:
-                u = lo
-            slew = self.slew_V_per_s
-            if slew is not None:
-                last = self._last_V
-                step = slew * dt
-                if u > last + step:
-                    u = last + step
-                elif u < last - step:
-                    u = last - step
-            pump = self._pump_on
-            rig.write(Command(u, pump))
-        self._last_V = u
-        compute = (time.perf_counter_ns() - c0) * 1e-9
-
-        truth = rig.truth()
-        if truth is None:
-            tr = _NAN_TRUTH
-        else:
-            tr = (truth.gap_m, truth.external_force_N, truth.film_force_N, truth.power_loss_W,
-                  1 if truth.contact else 0)
-        sp_eff = pid.set_point
-        if sp_eff is None:
-            sp_eff = sp
-        frame = ((sample.t, self.tick, period, compute, lateness, clock.missed_total)
-                 + tuple(volts.tolist()) + tuple(si)
-                 + (gap, est.tilt_x_rad, est.tilt_y_rad, est.runout_m, est.sensor_ok, sp_eff, sp_eff - gap,
-                    pid.p, pid.i, pid.d, u, 1 if pump else 0, mode, state)
-                 + tr)
+            rig.write(Command(u, self.arrays.S[L.S_LAST_PUMP] != 0.0))
+        row[F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9
         self.tick += 1
-        self.last_frame = frame
+        if self.arrays.S[L.S_NEV]:
+            self._kernel_events(tick_start)
         pub = self.publish
         if pub is not None:
+            frame = tuple(row.tolist())
             pub(frame)
-        return frame
+            return frame
+        return None
 
-    def _on_safety(self, t: float, state: SafetyState) -> None:
-        old = self._safety_state
-        self._safety_state = state
-        if state == SAFETY_TRIPPED:
-            self.pid.set_auto(False)
-        if old == -1 and state == SafetyState.OK:
-            return  # first tick, ok: nothing to report
-        self._event(t, _E.SAFETY, {"from": "start" if old == -1 else SafetyState(old).label,
-                                   "to": state.label, "reason": self.safety.reason})
+    def _start(self) -> None:
+        """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""
+        S = self.arrays.S
+        S[L.S_T_PREV] = math.nan
+        if Mode(int(self.arrays.P[L.P_MODE])) == Mode.ACTIVE:
+            S[L.S_HANDOVER] = 1.0
 
     # ---------------------------------------------------------------- run
     def run(self, duration_s: float | None = None, n_ticks: int | None = None,
@@ -542,7 +599,8 @@ class ControlLoop:
             progress_every_s: progress interval, s.
 
         Returns:
-            Summary: ticks, missed ticks, loop time, final safety state and reason.
+            Summary: ticks, missed ticks, loop time, final safety state, its reason and
+            trip cause, mode.
 
         On any exception (KeyboardInterrupt included) the rig is put in its safe
         state and the exception re-raised; on every exit the rig is left in its
@@ -556,6 +614,7 @@ class ControlLoop:
             raise ValueError(f"n_ticks={n_ticks!r}; allowed: an integer >= 0 or None")
         clock = self.clock
         period = self._period = float(clock.period_s)
+        self.arrays.P[L.P_DT] = period
         every = max(1, round(progress_every_s / period))
         end_deadline = math.inf if duration_s is None else duration_s - 1e-9 * period
         self._stop = False
@@ -565,22 +624,20 @@ class ControlLoop:
                 self.rig.open(clock)
                 self._opened = True
             clock.start()
-            self._prev_start = math.nan
-            if self._mode == MODE_ACTIVE:
-                self.pid.set_auto(False)  # start bumplessly from the initial voltage
+            self._start()
             self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
-                                       "period_s": period})
+                                        "period_s": period, "law": self.law.label})
             if self._state in (IDLE, STOPPED):
                 self._stop = False
                 self._transition(0.0, ARMED, "loop", "rig open")
-                if self._start == RUNNING:
+                if self._start_state == RUNNING:
                     self._transition(0.0, RUNNING, "config", f"mode {self.mode}")
             step = self.step
             while not self._stop and (n_ticks is None or done < n_ticks):
-                frame = step()
+                step()
                 done += 1
                 if progress is not None and done % every == 0:
-                    progress(done, frame[0])
+                    progress(done, float(self._row[0]))
                 if clock.ticks * period > end_deadline:  # next deadline at/after the end
                     break
         except BaseException as exc:
@@ -595,13 +652,23 @@ class ControlLoop:
                 pass
             raise
         self.rig.safe_state()
-        summary = {
-            "ticks": done,
-            "missed_ticks": clock.missed_total,
-            "t_end_s": clock.now(),
-            "safety": self.safety.state.label,
-            "safety_reason": self.safety.reason,
-            "mode": self.mode,
-        }
+        summary = self.summary(done)
         self._event(clock.now(), _E.STOP, summary)
         return summary
+
+    def summary(self, ticks: int) -> dict:
+        """What a run ends with: ticks, missed ticks, loop time, safety state, reason and cause, mode."""
+        S = self.arrays.S
+        state = SafetyState(int(S[L.S_STATE]))
+        return {
+            "ticks": ticks,
+            "missed_ticks": self.clock.missed_total,
+            "t_end_s": self.clock.now(),
+            "safety": state.label,
+            "safety_reason": self.safety.reason,
+            "trip_cause": TripCause(int(S[L.S_CAUSE])).label if state == SafetyState.TRIPPED else None,
+            "mode": self.mode,
+            "law": self.law.label,
+            "state": self.state,
+        }
+

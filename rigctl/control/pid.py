@@ -7,15 +7,18 @@ clock of its own.
 
 Law and units
 -------------
-The paper gives the gains Kp 7.5, Ki 15, Kd 0.05 without units. Here the
-controller works on the gap error in micrometres and outputs the servovalve
-voltage in volts::
+The paper gives the gains Kp 7.5, Ki 15, Kd 0.05 without units. The rig reads them
+per millimetre of gap error (docs/control.md) and outputs the servovalve voltage in
+volts::
 
-    e_um   = (set_point_m - gap_m) * error_scale          # error_scale = 1e6 (1/m -> um)
-    p_V    = Kp * e_um                                     # Kp in V/um
-    i_V   += Ki * e_um * dt                                # Ki in V/(um s)
-    d_V    = -Kd * LPF(d(gap_m * error_scale)/dt)          # Kd in V s/um
+    e_mm   = (set_point_m - gap_m) * error_scale          # error_scale = 1e3 (1/m -> mm)
+    p_V    = Kp * e_mm                                     # Kp in V/mm
+    i_V   += Ki * e_mm * dt                                # Ki in V/(mm s)
+    d_V    = -Kd * LPF(d(gap_m * error_scale)/dt)          # Kd in V s/mm
     u_V    = clamp(p_V + i_V + d_V, output_limits)
+
+The arithmetic is compiled (:mod:`rigctl.control.pid_kernel`) and shared with the tick;
+this class is its Python view.
 
 Sign: more gap wanted -> more supply pressure -> more valve voltage, so the output
 is ``+Kp * error``.
@@ -51,28 +54,43 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
+from rigctl.control import layout as L
 from rigctl.control.checks import number
+from rigctl.control.pid_kernel import pid_output, pid_retune, pid_take_over, pid_terms, ramp
 
 _ANTI_WINDUP = ("clamp", "back_calculation")
+#: Gains per millimetre of gap error, as the rig configuration's keys say.
+ERROR_SCALE_PER_MM = 1e3
 
 
 def _check_finite(name: str, value: float, allowed: str = "a finite number") -> float:
     return number(name, value, allowed)
 
 
+def tracking_time(kp: float, ki: float, kd: float) -> float:
+    """Default back-calculation tracking time, s: sqrt(Ti Td), else Ti, else 0.01 s."""
+    if ki > 0 and kp > 0 and kd > 0:
+        return math.sqrt((kp / ki) * (kd / kp))
+    if ki > 0 and kp > 0:
+        return kp / ki
+    return 0.01
+
+
 class PID:
     """PID on a scaled error with explicit ``dt``.
 
     Args:
-        kp: proportional gain, output units per error unit (V/um by default).
-        ki: integral gain, output units per (error unit s) (V/(um s)).
-        kd: derivative gain, output units s per error unit (V s/um).
+        kp: proportional gain, output units per error unit (V/mm by default).
+        ki: integral gain, output units per (error unit s) (V/(mm s)).
+        kd: derivative gain, output units s per error unit (V s/mm).
         output_limits: ``(lo, hi)`` clamp of the output (V); either may be None.
         derivative_filter_s: time constant of the derivative low-pass filter, s
             (0 = no filter; default 1 ms: a 160 Hz corner, above the valve's
             32 Hz and below the 1 kHz Nyquist frequency of the 2 kHz loop).
         error_scale: multiplies set point and measurement before the law
-            (default 1e6: metres -> micrometres).
+            (default 1e3: metres -> millimetres).
         ramp_rate: maximum rate of the internal set point, set-point units per s
             (m/s); None = steps.
         anti_windup: ``"clamp"`` (conditional integration) or ``"back_calculation"``.
@@ -83,12 +101,6 @@ class PID:
             update's request.
     """
 
-    __slots__ = (
-        "kp", "ki", "kd", "lo", "hi", "tau", "scale", "ramp_rate", "anti_windup",
-        "tracking_time_s", "auto", "p", "i", "d", "output", "error", "set_point",
-        "target", "_last_meas", "_dfilt", "_alpha_dt", "_alpha",
-    )
-
     def __init__(
         self,
         kp: float = 7.5,
@@ -96,60 +108,69 @@ class PID:
         kd: float = 0.05,
         output_limits: tuple[float | None, float | None] = (None, None),
         derivative_filter_s: float = 1e-3,
-        error_scale: float = 1e6,
+        error_scale: float = ERROR_SCALE_PER_MM,
         ramp_rate: float | None = None,
         anti_windup: str = "clamp",
         tracking_time_s: float | None = None,
         auto: bool = True,
         set_point: float | None = None,
     ) -> None:
-        self.kp = _check_finite("kp", kp)
-        self.ki = _check_finite("ki", ki)
-        self.kd = _check_finite("kd", kd)
+        self.P = np.zeros(L.N_P)
+        self.S = np.zeros(L.N_S)
+        P = self.P
+        P[L.P_KP] = _check_finite("kp", kp)
+        P[L.P_KI] = _check_finite("ki", ki)
+        P[L.P_KD] = _check_finite("kd", kd)
         self.lo = -math.inf
         self.hi = math.inf
-        self.i = 0.0
         self.set_output_limits(output_limits)
         tau = _check_finite("derivative_filter_s", derivative_filter_s, ">= 0 s")
         if tau < 0:
             raise ValueError(f"derivative_filter_s={derivative_filter_s!r} s; allowed: >= 0 s")
-        self.tau = tau
+        P[L.P_TAU_D] = tau
         scale = _check_finite("error_scale", error_scale, "a finite number > 0")
         if scale <= 0:
             raise ValueError(f"error_scale={error_scale!r}; allowed: > 0")
-        self.scale = scale
+        P[L.P_SCALE] = scale
         self.ramp_rate: float | None = None
         self.set_ramp_rate(ramp_rate)
         if anti_windup not in _ANTI_WINDUP:
             raise ValueError(f"anti_windup={anti_windup!r}; allowed: {', '.join(_ANTI_WINDUP)}")
         self.anti_windup = anti_windup
+        P[L.P_AW] = _ANTI_WINDUP.index(anti_windup)
         if tracking_time_s is None:
-            if self.ki > 0 and self.kp > 0 and self.kd > 0:
-                tracking_time_s = math.sqrt((self.kp / self.ki) * (self.kd / self.kp))
-            elif self.ki > 0 and self.kp > 0:
-                tracking_time_s = self.kp / self.ki
-            else:
-                tracking_time_s = 0.01
+            tracking_time_s = tracking_time(self.kp, self.ki, self.kd)
         tt = _check_finite("tracking_time_s", tracking_time_s, "> 0 s")
         if tt <= 0:
             raise ValueError(f"tracking_time_s={tracking_time_s!r} s; allowed: > 0 s")
+        P[L.P_TT] = tt
         self.tracking_time_s = tt
         self.auto = bool(auto)
-        #: Last terms and output, output units (V).
-        self.p = 0.0
-        self.i = 0.0
-        self.d = 0.0
+        #: Last output, output units (V).
         self.output = 0.0
-        #: Last error in scaled units (um).
-        self.error = 0.0
         #: Internal (ramped) set point, measurement units (m); None until known.
         self.set_point: float | None = None if set_point is None else float(set_point)
         #: Requested set point (the ramp's target), measurement units (m).
         self.target: float | None = self.set_point
-        self._last_meas: float | None = None  # scaled units
-        self._dfilt = 0.0  # filtered d(measurement)/dt, scaled units per s
-        self._alpha_dt = -1.0  # dt for which _alpha was computed (cache)
-        self._alpha = 1.0
+
+    # ------------------------------------------------------------------ views
+    kp = property(lambda self: float(self.P[L.P_KP]), doc="proportional gain")
+    ki = property(lambda self: float(self.P[L.P_KI]), doc="integral gain")
+    kd = property(lambda self: float(self.P[L.P_KD]), doc="derivative gain")
+    tau = property(lambda self: float(self.P[L.P_TAU_D]), doc="derivative filter time constant, s")
+    scale = property(lambda self: float(self.P[L.P_SCALE]), doc="error scale, 1/m")
+    p = property(lambda self: float(self.S[L.S_PT]), doc="last proportional term, V")
+    d = property(lambda self: float(self.S[L.S_DT]), doc="last derivative term, V")
+    error = property(lambda self: float(self.S[L.S_E]), doc="last scaled error")
+
+    @property
+    def i(self) -> float:
+        """Integral term, V."""
+        return float(self.S[L.S_I])
+
+    @i.setter
+    def i(self, value: float) -> None:
+        self.S[L.S_I] = value
 
     # ------------------------------------------------------------------ config
     def set_output_limits(self, limits: tuple[float | None, float | None]) -> None:
@@ -179,18 +200,12 @@ class PID:
 
         The integral term is shifted by the change of ``P + D`` evaluated at the
         latest error and filtered derivative, so the output the controller would
-        give for the same inputs is unchanged. The integral term is then kept
-        unclamped, like everywhere else (see :meth:`update`).
+        give for the same inputs is unchanged.
         """
         kp_new = self.kp if kp is None else _check_finite("kp", kp)
         ki_new = self.ki if ki is None else _check_finite("ki", ki)
         kd_new = self.kd if kd is None else _check_finite("kd", kd)
-        old_pd = self.kp * self.error - self.kd * self._dfilt
-        new_pd = kp_new * self.error - kd_new * self._dfilt
-        self.kp, self.ki, self.kd = kp_new, ki_new, kd_new
-        self.p = kp_new * self.error
-        self.d = -kd_new * self._dfilt
-        self.i = self.i + old_pd - new_pd
+        pid_retune(self.P, self.S, kp_new, ki_new, kd_new)
 
     @property
     def tunings(self) -> tuple[float, float, float]:
@@ -205,23 +220,22 @@ class PID:
             last_output: the output actually applied while in manual (V); on the
                 switch to automatic the integral term becomes
                 ``last_output - P - D`` of the latest update, so the output
-                continues from it. None keeps the
-                integral as it is.
+                continues from it. None keeps the integral as it is.
         """
         on = bool(on)
         if on and not self.auto and last_output is not None:
             u = _check_finite("last_output", last_output)
-            self.i = u - self.p - self.d
+            pid_take_over(self.S, u)
             self.output = min(max(u, self.lo), self.hi)
         self.auto = on
 
     def reset(self, integral: float = 0.0) -> None:
         """Forget history: integral term (V), derivative filter, last measurement."""
-        self.i = float(integral)
-        self.p = self.d = 0.0
-        self.error = 0.0
-        self._last_meas = None
-        self._dfilt = 0.0
+        S = self.S
+        S[L.S_I] = float(integral)
+        S[L.S_PT] = S[L.S_DT] = S[L.S_E] = 0.0
+        S[L.S_HAS_MEAS] = 0.0
+        S[L.S_DFILT] = 0.0
 
     def reset_ramp(self, value: float | None = None) -> None:
         """Jump the internal set point to ``value`` (m) or to the target (end the ramp)."""
@@ -244,70 +258,14 @@ class PID:
         """
         if not dt > 0.0:
             raise ValueError(f"dt={dt!r} s; allowed: > 0 s")
-        scale = self.scale
-        # Set point ramp (in measurement units).
         self.target = set_point
-        sp = self.set_point
-        if sp is None or self.ramp_rate is None:
-            sp = set_point
-        else:
-            step = self.ramp_rate * dt
-            delta = set_point - sp
-            if delta > step:
-                sp += step
-            elif delta < -step:
-                sp -= step
-            else:
-                sp = set_point
+        sp = math.nan if self.set_point is None else self.set_point
+        sp = ramp(sp, set_point, self.ramp_rate or 0.0, dt)
         self.set_point = sp
-        m = measurement * scale
-        e = sp * scale - m
-        self.error = e
-        # Derivative on measurement, first-order filter, exact for a held input.
-        last = self._last_meas
-        if last is not None:
-            raw = (m - last) / dt
-            tau = self.tau
-            if tau > 0.0:
-                if dt != self._alpha_dt:
-                    self._alpha = 1.0 - math.exp(-dt / tau)
-                    self._alpha_dt = dt
-                self._dfilt += self._alpha * (raw - self._dfilt)
-            else:
-                self._dfilt = raw
-        self._last_meas = m
-        p = self.kp * e
-        d = -self.kd * self._dfilt
-        self.p = p
-        self.d = d
+        pid_terms(self.P, self.S, sp, measurement, dt)
         if not self.auto:
             return self.output
-        lo, hi = self.lo, self.hi
-        i_old = self.i
-        i_new = i_old + self.ki * e * dt
-        u_raw = p + i_new + d
-        if self.anti_windup == "clamp":
-            # Conditional integration: while saturated in the direction the
-            # error pushes, integrate at most up to the limit and never further.
-            if u_raw > hi and e > 0.0:
-                room = hi - p - d
-                i_new = i_old if i_old > room else room
-            elif u_raw < lo and e < 0.0:
-                room = lo - p - d
-                i_new = i_old if i_old < room else room
-        else:
-            # Back-calculation: bleed the integral by the saturation excess.
-            u_sat = hi if u_raw > hi else (lo if u_raw < lo else u_raw)
-            i_new += (u_sat - u_raw) * dt / self.tracking_time_s
-        # The integral is not clamped to the output range on its own: with a
-        # large P term that would break bumpless transfer; the scheme above is
-        # what bounds it.
-        self.i = i_new
-        u = p + i_new + d
-        if u > hi:
-            u = hi
-        elif u < lo:
-            u = lo
+        u = pid_output(self.P, self.S, dt, self.lo, self.hi)
         self.output = u
         return u
 

@@ -1,36 +1,26 @@
 """Limits and watchdog: ok / warning / tripped, latched until reset.
 
-Trip conditions (any one, on the tick it happens; gap and pressure limits after
-``limit_ticks`` consecutive ticks beyond the limit, so one noisy sample need not
-trip the rig):
-
-* estimated gap below ``min_gap_m`` (the film is about to close: rubbing) or
-  above ``max_gap_m`` (the rotor has lost the bearing or a sensor reads garbage);
-  a NaN gap (no healthy sensor) trips at once;
-* measured supply pressure above ``max_supply_pressure_Pa``;
-* fewer than ``min_healthy_sensors`` healthy gap sensors;
-* ``max_consecutive_late`` consecutive late ticks (a late tick has missed a
-  deadline, or started later than ``late_threshold_s`` when that is set): the
-  loop can no longer claim to control at its rate;
-* an external trip (:meth:`SafetyMonitor.trip`: operator stop, rig fault).
-
-Warnings (not latched; the state returns to ok when the cause goes): gap within
-``warn_gap_margin_m`` of a limit, pressure above ``warn_pressure_fraction`` of its
-maximum, some (but enough) sensors unhealthy, a late tick.
-
-A trip latches: the state stays tripped, whatever the signals do, until
-:meth:`SafetyMonitor.reset`. While tripped the loop commands the rig's safe state.
-States are :class:`rigctl.control.frame.SafetyState`.
+The interlocks are compiled (:mod:`rigctl.control.interlocks`, which lists every trip
+cause and its order) and run inside the tick; :class:`SafetyMonitor` is their Python
+view with the same numbers, and :func:`describe` turns a cause, its value and its
+limit into the sentence events and summaries carry. A trip latches: the state stays
+tripped, whatever the signals do, until :meth:`SafetyMonitor.reset`. While tripped the
+loop commands the rig's safe state. docs/safety.md is the safety model.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from rigctl.control.checks import number
-from rigctl.control.frame import SafetyState
+import numpy as np
 
-# Module-level names: update() runs every tick and a global lookup is the cheapest.
-_OK, _WARNING, _TRIPPED = SafetyState.OK, SafetyState.WARNING, SafetyState.TRIPPED
+from rigctl.control import layout as L
+from rigctl.control.checks import number
+from rigctl.control.estimate_kernel import new_event_buffer
+from rigctl.control.frame import SafetyState, TripCause, WarningFlag
+from rigctl.control.interlocks import clear_trip, interlocks
+
+_TRIPPED = SafetyState.TRIPPED
 
 
 @dataclass(frozen=True)
@@ -40,10 +30,18 @@ class SafetyDefaults:
 
     min_gap_m: float = 5e-6
     max_gap_m: float = 400e-6
-    max_supply_pressure_Pa: float = 200e3
+    # Below the default pressure transducer's 100 kPa full scale: a limit the sensor
+    # cannot see could never trip.
+    max_supply_pressure_Pa: float = 90e3
+    max_inflow_temperature_C: float = 60.0
     min_healthy_sensors: int = 2
     max_consecutive_late: int = 50
     limit_ticks: int = 3
+    max_failed_reads: int = 3
+    min_running_pressure_Pa: float = 500.0
+    pump_grace_s: float = 0.1
+    warn_gap_margin_m: float = 5e-6
+    warn_pressure_fraction: float = 0.9
 
 
 DEFAULTS = SafetyDefaults()
@@ -51,6 +49,91 @@ DEFAULTS = SafetyDefaults()
 
 def _positive(name: str, value: float, unit: str) -> float:
     return number(name, value, f"a finite number > 0 {unit}", positive=True)
+
+
+def _count(name: str, value: int, lo: int, hi: int | None = None, note: str = "") -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < lo or (hi is not None and value > hi):
+        rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
+        raise ValueError(f"{name}={value!r}; allowed: an integer {rng}{note}")
+    return value
+
+
+def describe(cause: TripCause | int, value: float, limit: float, operator_reason: str = "") -> str:
+    """The sentence for a trip: what crossed which limit, in the rig's units."""
+    c = TripCause(int(cause))
+    if c == TripCause.GAP_LOW:
+        return f"gap {value * 1e6:.2f} um beyond min_gap_m {limit * 1e6:.2f} um"
+    if c == TripCause.GAP_HIGH:
+        return f"gap {value * 1e6:.2f} um beyond max_gap_m {limit * 1e6:.2f} um"
+    if c == TripCause.NO_GAP:
+        return "no gap estimate (no healthy sensor)"
+    if c == TripCause.FEW_PROBES:
+        return f"{value:.0f} healthy gap sensors < min_healthy_sensors {limit:.0f}"
+    if c == TripCause.PRESSURE_HIGH:
+        return f"supply pressure {value:.0f} Pa above max_supply_pressure_Pa {limit:.0f} Pa"
+    if c == TripCause.PRESSURE_SENSOR:
+        return f"supply pressure sensor at a rail or out of range (reads {value:.0f} Pa)"
+    if c == TripCause.TEMPERATURE_HIGH:
+        return f"inflow temperature {value:.1f} degC above max_inflow_temperature_C {limit:.1f} degC"
+    if c == TripCause.TEMPERATURE_SENSOR:
+        return f"inflow temperature sensor at a rail or out of range (reads {value:.1f} degC)"
+    if c == TripCause.READ_FAILED:
+        return f"{value:.0f} failed reads in a row (max_failed_reads {limit:.0f})"
+    if c == TripCause.LATE:
+        return f"{value:.0f} consecutive late ticks (max_consecutive_late {limit:.0f})"
+    if c == TripCause.PUMP_LOST:
+        return (f"supply pressure {value:.0f} Pa below min_running_pressure_Pa {limit:.0f} Pa with the pump on "
+                "and the valve open (pump stopped?)")
+    if c == TripCause.RECORDING:
+        return operator_reason or "the recording failed"
+    if c == TripCause.OPERATOR:
+        return operator_reason or "operator trip"
+    return ""
+
+
+def describe_warnings(bits: int, gap_m: float, p: float, n_healthy: int) -> str:
+    """The sentence for a warning state's bits."""
+    w = WarningFlag(int(bits))
+    out = []
+    if w & WarningFlag.GAP:
+        out.append(f"gap {gap_m * 1e6:.2f} um near its limits")
+    if w & WarningFlag.PRESSURE:
+        out.append(f"supply pressure {p:.0f} Pa near max")
+    if w & WarningFlag.TEMPERATURE:
+        out.append("inflow temperature fault pending")
+    if w & WarningFlag.PROBES:
+        out.append(f"{n_healthy}/4 gap sensors healthy")
+    if w & WarningFlag.LATE:
+        out.append("late tick")
+    return "; ".join(out)
+
+
+def configure(P: np.ndarray, *, min_gap_m: float, max_gap_m: float, max_supply_pressure_Pa: float,
+              max_inflow_temperature_C: float, min_healthy_sensors: int, max_consecutive_late: int,
+              late_threshold_s: float | None, limit_ticks: int, max_failed_reads: int,
+              min_running_pressure_Pa: float, pump_grace_s: float, warn_gap_margin_m: float,
+              warn_pressure_fraction: float, valve_gain_Pa_per_V: float) -> None:
+    """Write the interlocks' limits into a tick parameter array ``P`` (SI)."""
+    P[L.P_MIN_GAP] = min_gap_m
+    P[L.P_MAX_GAP] = max_gap_m
+    P[L.P_MAX_P] = max_supply_pressure_Pa
+    P[L.P_MAX_TEMP] = max_inflow_temperature_C
+    P[L.P_MIN_HEALTHY] = min_healthy_sensors
+    P[L.P_MAX_LATE] = max_consecutive_late
+    P[L.P_LATE_THR] = late_threshold_s or 0.0
+    P[L.P_LIMIT_TICKS] = limit_ticks
+    P[L.P_MAX_FAILED_READS] = max_failed_reads
+    P[L.P_MIN_P_RUN] = min_running_pressure_Pa
+    P[L.P_PUMP_GRACE_S] = pump_grace_s
+    P[L.P_WARN_GAP] = warn_gap_margin_m
+    P[L.P_WARN_P_FRAC] = warn_pressure_fraction
+    P[L.P_OBS_KSV] = valve_gain_Pa_per_V
+
+
+def init_state(S: np.ndarray) -> None:
+    """The interlocks' part of a fresh tick state: ok, nothing pending."""
+    clear_trip(S)
+    S[L.S_PUMP_ON_T] = math.nan
 
 
 class SafetyMonitor:
@@ -64,9 +147,16 @@ class SafetyMonitor:
         max_consecutive_late: consecutive late ticks that trip (0 = watchdog off).
         late_threshold_s: a tick starting later than this is late, s (None: only
             missed deadlines count).
-        limit_ticks: consecutive ticks beyond a gap/pressure limit that trip (>= 1).
+        limit_ticks: consecutive ticks beyond a gap/pressure/temperature limit that trip (>= 1).
         warn_gap_margin_m: warning band inside the gap limits, m.
         warn_pressure_fraction: warning above this fraction of the maximum pressure.
+        max_inflow_temperature_C: maximum inflow temperature, degC.
+        max_failed_reads: failed reads in a row that trip (>= 1).
+        min_running_pressure_Pa: with the pump on and the valve asking for at least
+            twice this, a measured pressure below it for ``pump_grace_s`` trips
+            (pump lost), Pa (0 = off).
+        pump_grace_s: see ``min_running_pressure_Pa``, s.
+        valve_gain_Pa_per_V: the valve's gain, for the pump check's target pressure, Pa/V.
     """
 
     def __init__(
@@ -78,65 +168,104 @@ class SafetyMonitor:
         max_consecutive_late: int = DEFAULTS.max_consecutive_late,
         late_threshold_s: float | None = None,
         limit_ticks: int = DEFAULTS.limit_ticks,
-        warn_gap_margin_m: float = 5e-6,
-        warn_pressure_fraction: float = 0.9,
+        warn_gap_margin_m: float = DEFAULTS.warn_gap_margin_m,
+        warn_pressure_fraction: float = DEFAULTS.warn_pressure_fraction,
+        max_inflow_temperature_C: float = DEFAULTS.max_inflow_temperature_C,
+        max_failed_reads: int = DEFAULTS.max_failed_reads,
+        min_running_pressure_Pa: float = DEFAULTS.min_running_pressure_Pa,
+        pump_grace_s: float = DEFAULTS.pump_grace_s,
+        valve_gain_Pa_per_V: float = 1e5,
     ) -> None:
         self.min_gap_m = _positive("min_gap_m", min_gap_m, "m")
         self.max_gap_m = _positive("max_gap_m", max_gap_m, "m")
         if not self.min_gap_m < self.max_gap_m:
             raise ValueError(f"min_gap_m={min_gap_m!r} m, max_gap_m={max_gap_m!r} m; allowed: min_gap_m < max_gap_m")
         self.max_supply_pressure_Pa = _positive("max_supply_pressure_Pa", max_supply_pressure_Pa, "Pa")
-        if not isinstance(min_healthy_sensors, int) or not 0 <= min_healthy_sensors <= 4:
-            raise ValueError(f"min_healthy_sensors={min_healthy_sensors!r}; allowed: an integer 0..4")
-        self.min_healthy_sensors = min_healthy_sensors
-        if not isinstance(max_consecutive_late, int) or max_consecutive_late < 0:
-            raise ValueError(f"max_consecutive_late={max_consecutive_late!r}; allowed: an integer >= 0 (0 = off)")
-        self.max_consecutive_late = max_consecutive_late
+        self.max_inflow_temperature_C = number("max_inflow_temperature_C", max_inflow_temperature_C,
+                                               "a finite temperature, degC")
+        self.min_healthy_sensors = _count("min_healthy_sensors", min_healthy_sensors, 0, 4)
+        self.max_consecutive_late = _count("max_consecutive_late", max_consecutive_late, 0, note=" (0 = off)")
         self.late_threshold_s = None if late_threshold_s is None else _positive(
             "late_threshold_s", late_threshold_s, "s")
-        if not isinstance(limit_ticks, int) or limit_ticks < 1:
-            raise ValueError(f"limit_ticks={limit_ticks!r}; allowed: an integer >= 1")
-        self.limit_ticks = limit_ticks
-        m = float(warn_gap_margin_m)
+        self.limit_ticks = _count("limit_ticks", limit_ticks, 1)
+        self.max_failed_reads = _count("max_failed_reads", max_failed_reads, 1)
+        m = number("warn_gap_margin_m", warn_gap_margin_m, "a finite number of m")
         if not 0.0 <= m < 0.5 * (self.max_gap_m - self.min_gap_m):
             raise ValueError(f"warn_gap_margin_m={warn_gap_margin_m!r} m; allowed: 0 <= margin < "
                              f"(max_gap_m - min_gap_m)/2")
         self.warn_gap_margin_m = m
-        f = float(warn_pressure_fraction)
+        f = number("warn_pressure_fraction", warn_pressure_fraction, "0 < f <= 1")
         if not 0.0 < f <= 1.0:
             raise ValueError(f"warn_pressure_fraction={warn_pressure_fraction!r}; allowed: 0 < f <= 1")
         self.warn_pressure_fraction = f
-        self._warn_lo = self.min_gap_m + m
-        self._warn_hi = self.max_gap_m - m
-        self._warn_p = f * self.max_supply_pressure_Pa
-        self.state = _OK
+        p_run = number("min_running_pressure_Pa", min_running_pressure_Pa, ">= 0 Pa")
+        if p_run < 0:
+            raise ValueError(f"min_running_pressure_Pa={min_running_pressure_Pa!r} Pa; allowed: >= 0 Pa (0 = off)")
+        self.min_running_pressure_Pa = p_run
+        self.pump_grace_s = number("pump_grace_s", pump_grace_s, ">= 0 s")
+        if self.pump_grace_s < 0:
+            raise ValueError(f"pump_grace_s={pump_grace_s!r} s; allowed: >= 0 s")
+        self.valve_gain_Pa_per_V = _positive("valve_gain_Pa_per_V", valve_gain_Pa_per_V, "Pa/V")
+        self.P = np.zeros(L.N_P)
+        self.configure(self.P)
+        self.S = np.zeros(L.N_S)
+        init_state(self.S)
+        self._ev = new_event_buffer(L.EV_CAPACITY)
         #: Why the state is what it is ("" when ok).
         self.reason = ""
-        self.late_count = 0
-        self._gap_bad = 0
-        self._p_bad = 0
+        self._operator_reason = ""
+        self._t = 0.0
+
+    def configure(self, P: np.ndarray) -> None:
+        """Write these limits into a tick parameter array ``P``."""
+        configure(P, min_gap_m=self.min_gap_m, max_gap_m=self.max_gap_m,
+                  max_supply_pressure_Pa=self.max_supply_pressure_Pa,
+                  max_inflow_temperature_C=self.max_inflow_temperature_C,
+                  min_healthy_sensors=self.min_healthy_sensors, max_consecutive_late=self.max_consecutive_late,
+                  late_threshold_s=self.late_threshold_s, limit_ticks=self.limit_ticks,
+                  max_failed_reads=self.max_failed_reads, min_running_pressure_Pa=self.min_running_pressure_Pa,
+                  pump_grace_s=self.pump_grace_s, warn_gap_margin_m=self.warn_gap_margin_m,
+                  warn_pressure_fraction=self.warn_pressure_fraction,
+                  valve_gain_Pa_per_V=self.valve_gain_Pa_per_V)
+
+    @property
+    def state(self) -> SafetyState:
+        """The current state."""
+        return SafetyState(int(self.S[L.S_STATE]))
+
+    @property
+    def cause(self) -> TripCause:
+        """Why the latched trip happened (NONE while not tripped)."""
+        return TripCause(int(self.S[L.S_CAUSE]))
+
+    @property
+    def late_count(self) -> int:
+        """Late ticks in a row."""
+        return int(self.S[L.S_LATE_COUNT])
 
     @property
     def tripped(self) -> bool:
         """True while latched tripped."""
         return self.state == _TRIPPED
 
-    def trip(self, reason: str) -> None:
-        """Trip from outside (operator stop, rig fault); latches."""
-        if self.state != _TRIPPED:
-            self.state = _TRIPPED
+    def trip(self, reason: str, cause: TripCause = TripCause.OPERATOR) -> None:
+        """Trip from outside (operator stop, rig fault, the recording); latches at the next update."""
+        if not self.tripped:
+            self._operator_reason = reason
+            self.S[L.S_EXT_CAUSE] = int(cause)
+            self.S[L.S_STATE] = _TRIPPED
+            self.S[L.S_CAUSE] = int(cause)
             self.reason = reason
 
     def reset(self) -> None:
         """Clear a trip (the next update re-evaluates every condition)."""
-        self.state = _OK
+        clear_trip(self.S)
         self.reason = ""
-        self.late_count = 0
-        self._gap_bad = 0
-        self._p_bad = 0
 
     def update(self, gap_m: float, supply_pressure_Pa: float, n_healthy: int,
-               lateness_s: float = 0.0, missed: int = 0) -> SafetyState:
+               lateness_s: float = 0.0, missed: int = 0, *, inflow_temperature_C: float = 20.0,
+               pressure_ok: bool = True, temperature_ok: bool = True, read_ok: bool = True,
+               pump_on: bool = False, valve_voltage_V: float = 0.0, t_s: float | None = None) -> SafetyState:
         """Evaluate one tick; return the state.
 
         Args:
@@ -145,62 +274,24 @@ class SafetyMonitor:
             n_healthy: number of healthy gap sensors.
             lateness_s: this tick's start minus its deadline, s.
             missed: deadlines missed just before this tick.
+            inflow_temperature_C: measured inflow temperature, degC.
+            pressure_ok, temperature_ok: those channels' raw signals in range and off their rails.
+            read_ok: this tick's read succeeded.
+            pump_on: the pump output applied; valve_voltage_V: the valve voltage applied, V.
+            t_s: tick start, s (default: 1 ms after the previous update).
         """
-        thr = self.late_threshold_s
-        if missed > 0 or (thr is not None and lateness_s > thr):
-            self.late_count += 1
-            late = True
+        self._t = (self._t + 1e-3) if t_s is None else float(t_s)
+        S = self.S
+        S[L.S_NEV] = 0.0
+        st = interlocks(self.P, S, self._t, float(gap_m), float(n_healthy), float(supply_pressure_Pa),
+                        bool(pressure_ok), float(inflow_temperature_C), bool(temperature_ok), float(lateness_s),
+                        float(missed), bool(read_ok), bool(pump_on), float(valve_voltage_V), self._ev)
+        state = SafetyState(st)
+        if state == _TRIPPED:
+            if int(S[L.S_NEV]):  # tripped on this update
+                self.reason = describe(self.cause, S[L.S_CAUSE_VALUE], S[L.S_CAUSE_LIMIT], self._operator_reason)
+        elif state == SafetyState.WARNING:
+            self.reason = describe_warnings(int(S[L.S_WARN]), gap_m, supply_pressure_Pa, n_healthy)
         else:
-            self.late_count = 0
-            late = False
-        if self.state == _TRIPPED:
-            return _TRIPPED
-        reason = ""
-        if gap_m != gap_m:
-            reason = "no gap estimate (no healthy sensor)"
-        elif n_healthy < self.min_healthy_sensors:
-            reason = f"{n_healthy} healthy gap sensors < min_healthy_sensors {self.min_healthy_sensors}"
-        else:
-            if gap_m < self.min_gap_m or gap_m > self.max_gap_m:
-                self._gap_bad += 1
-                if self._gap_bad >= self.limit_ticks:
-                    which = "min_gap_m" if gap_m < self.min_gap_m else "max_gap_m"
-                    lim = self.min_gap_m if gap_m < self.min_gap_m else self.max_gap_m
-                    reason = f"gap {gap_m * 1e6:.2f} um beyond {which} {lim * 1e6:.2f} um"
-            else:
-                self._gap_bad = 0
-            if supply_pressure_Pa > self.max_supply_pressure_Pa:
-                self._p_bad += 1
-                if self._p_bad >= self.limit_ticks and not reason:
-                    reason = (f"supply pressure {supply_pressure_Pa:.0f} Pa above max_supply_pressure_Pa "
-                              f"{self.max_supply_pressure_Pa:.0f} Pa")
-            else:
-                self._p_bad = 0
-            if not reason and self.max_consecutive_late and self.late_count >= self.max_consecutive_late:
-                reason = f"{self.late_count} consecutive late ticks (max_consecutive_late {self.max_consecutive_late})"
-        if reason:
-            self.state = _TRIPPED
-            self.reason = reason
-            return _TRIPPED
-        if (gap_m < self._warn_lo or gap_m > self._warn_hi or supply_pressure_Pa > self._warn_p
-                or n_healthy < 4 or late or self._gap_bad or self._p_bad):
-            if self.state != _WARNING:
-                self.reason = self._warn_reason(gap_m, supply_pressure_Pa, n_healthy, late)
-            self.state = _WARNING
-            return _WARNING
-        self.state = _OK
-        self.reason = ""
-        return _OK
-
-    def _warn_reason(self, gap_m: float, p: float, n_healthy: int, late: bool) -> str:
-        # Only built on a transition into warning (string formatting is slow).
-        out = []
-        if gap_m < self._warn_lo or gap_m > self._warn_hi or self._gap_bad:
-            out.append(f"gap {gap_m * 1e6:.2f} um near its limits")
-        if p > self._warn_p or self._p_bad:
-            out.append(f"supply pressure {p:.0f} Pa near max")
-        if n_healthy < 4:
-            out.append(f"{n_healthy}/4 gap sensors healthy")
-        if late:
-            out.append("late tick")
-        return "; ".join(out)
+            self.reason = ""
+        return state

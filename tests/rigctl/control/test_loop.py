@@ -23,10 +23,15 @@ C_PER_V = 10.0
 
 
 class StandInChannels:
-    """Same two methods as drivers.channels: gain/offset per channel, 0..10 V range."""
+    """What the loop needs of drivers.channels: a gain per channel, 0..10 V range, identity valve."""
 
     def __init__(self):
         self.gain = np.array([M_PER_V] * 4 + [PA_PER_V, C_PER_V])
+        self.coefficients = np.column_stack((np.zeros(6), self.gain))
+        self.min_V = np.zeros(6)
+        self.max_V = np.full(6, 10.0)
+        self.valve_coefficients = np.array([0.0, 1.0])
+        self.valve_range_V = (-10.0, 10.0)
 
     def to_si(self, volts: np.ndarray) -> np.ndarray:
         return volts * self.gain
@@ -101,7 +106,8 @@ class FirstOrderRig(Rig):
 def make_loop(rig=None, mode="active", period_s=5e-4, pid=None, safety=None, events=None, **kw):
     rig = rig or FirstOrderRig()
     frames: deque = deque()
-    pid = pid or PID(kp=0.05, ki=20.0, kd=0.0, output_limits=(0.0, 10.0), derivative_filter_s=1e-3)
+    pid = pid or PID(kp=0.05, ki=20.0, kd=0.0, output_limits=(0.0, 10.0), derivative_filter_s=1e-3,
+                     error_scale=1e6)
     safety = safety or SafetyMonitor(min_gap_m=5 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6)
     ev = events if events is not None else []
     loop = ControlLoop(rig, StandInChannels(), GapEstimator(disagreement_m=20 * UM), pid, safety,
@@ -325,7 +331,7 @@ def test_exception_in_publish_still_safe():
         raise OSError("queue gone")
 
     loop = ControlLoop(rig, StandInChannels(), GapEstimator(), PID(kp=0.05, ki=20.0, kd=0.0,
-                       output_limits=(0, 10)), SafetyMonitor(), VirtualClock(5e-4),
+                       output_limits=(0, 10), error_scale=1e6), SafetyMonitor(), VirtualClock(5e-4),
                        publish=bad_publish, set_point_m=40 * UM)
     with pytest.raises(OSError):
         loop.run(n_ticks=10)

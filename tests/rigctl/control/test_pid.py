@@ -1,4 +1,4 @@
-"""PID against analytic responses (error in um, output in V)."""
+"""PID against analytic responses (error in um with error_scale=1e6, output in V)."""
 from __future__ import annotations
 
 import math
@@ -11,7 +11,7 @@ UM = 1e-6
 
 
 def test_p_only_step_output_is_kp_times_error_in_um():
-    pid = PID(kp=7.5, ki=0.0, kd=0.0)
+    pid = PID(error_scale=1e6, kp=7.5, ki=0.0, kd=0.0)
     # 2 um more gap wanted -> +15 V (more gap -> more pressure -> more voltage).
     assert pid.update(52 * UM, 50 * UM, 5e-4) == pytest.approx(15.0, rel=1e-12)
     assert pid.p == pytest.approx(15.0, rel=1e-12)
@@ -26,7 +26,7 @@ def test_error_scale_is_a_parameter():
 
 
 def test_i_only_constant_error_integral_is_exact():
-    pid = PID(kp=0.0, ki=15.0, kd=0.0)
+    pid = PID(error_scale=1e6, kp=0.0, ki=15.0, kd=0.0)
     dt = 5e-4
     e_um = 0.4
     n = 1000
@@ -38,7 +38,7 @@ def test_i_only_constant_error_integral_is_exact():
 
 
 def test_i_only_with_varying_dt():
-    pid = PID(kp=0.0, ki=2.0, kd=0.0)
+    pid = PID(error_scale=1e6, kp=0.0, ki=2.0, kd=0.0)
     total = 0.0
     for dt in (1e-3, 2e-3, 5e-4, 3e-3):
         pid.update(51 * UM, 50 * UM, dt)
@@ -47,14 +47,14 @@ def test_i_only_with_varying_dt():
 
 
 def test_derivative_on_measurement_no_kick_on_set_point_step():
-    pid = PID(kp=0.0, ki=0.0, kd=0.05)
+    pid = PID(error_scale=1e6, kp=0.0, ki=0.0, kd=0.05)
     pid.update(50 * UM, 50 * UM, 5e-4)
     u = pid.update(80 * UM, 50 * UM, 5e-4)  # set point steps, measurement steady
     assert u == 0.0 and pid.d == 0.0
 
 
 def test_derivative_of_measurement_ramp_unfiltered():
-    pid = PID(kp=0.0, ki=0.0, kd=0.05, derivative_filter_s=0.0)
+    pid = PID(error_scale=1e6, kp=0.0, ki=0.0, kd=0.05, derivative_filter_s=0.0)
     dt = 1e-3
     rate_um_s = 100.0  # gap rising at 100 um/s
     for k in range(5):
@@ -65,7 +65,7 @@ def test_derivative_of_measurement_ramp_unfiltered():
 def test_derivative_filter_time_constant():
     tau = 2e-3
     dt = 1e-4
-    pid = PID(kp=0.0, ki=0.0, kd=1.0, derivative_filter_s=tau)
+    pid = PID(error_scale=1e6, kp=0.0, ki=0.0, kd=1.0, derivative_filter_s=tau)
     rate_um_s = 10.0
     pid.update(0.0, 0.0, dt)
     d = []
@@ -87,7 +87,7 @@ def _saturating_run(anti_windup: str | None):
         # Naive: no anti-windup, no limit on the integral (clamp only the output).
         pid = _NaivePID(kp=0.5, ki=50.0, lo=0.0, hi=10.0)
     else:
-        pid = PID(kp=0.5, ki=50.0, kd=0.0, output_limits=(0.0, 10.0), anti_windup=anti_windup)
+        pid = PID(error_scale=1e6, kp=0.5, ki=50.0, kd=0.0, output_limits=(0.0, 10.0), anti_windup=anti_windup)
     y = 0.0  # plant output, um; steady state y = 2 * u (um/V)
     dt = 1e-3
     ys = []
@@ -129,7 +129,7 @@ def test_anti_windup_recovers_faster_than_naive(scheme):
 
 
 def test_clamp_holds_integral_while_saturated():
-    pid = PID(kp=0.0, ki=10.0, kd=0.0, output_limits=(0.0, 1.0))
+    pid = PID(error_scale=1e6, kp=0.0, ki=10.0, kd=0.0, output_limits=(0.0, 1.0))
     for _ in range(1000):
         pid.update(10 * UM, 0.0, 1e-3)
     assert pid.output == 1.0
@@ -140,7 +140,7 @@ def test_clamp_holds_integral_while_saturated():
 
 
 def test_bumpless_manual_to_auto():
-    pid = PID(kp=7.5, ki=15.0, kd=0.05, output_limits=(0.0, 10.0), derivative_filter_s=1e-3, auto=False)
+    pid = PID(error_scale=1e6, kp=7.5, ki=15.0, kd=0.05, output_limits=(0.0, 10.0), derivative_filter_s=1e-3, auto=False)
     dt = 5e-4
     gap = 49.0
     for k in range(100):
@@ -158,12 +158,12 @@ def test_bumpless_manual_to_auto():
     assert pid.i < 3.3 - 1.4
     assert u - manual_u == pytest.approx(15.0 * e_um * dt, abs=1e-6)
     # Without the bumpless init the P term alone would have jumped by ~7.5*0.8 V.
-    naive = PID(kp=7.5, ki=15.0, kd=0.05, output_limits=(0.0, 10.0))
+    naive = PID(error_scale=1e6, kp=7.5, ki=15.0, kd=0.05, output_limits=(0.0, 10.0))
     assert abs(naive.update(50 * UM, gap * UM, dt) - manual_u) > 1.0
 
 
 def test_bumpless_exact_with_p_and_i_only():
-    pid = PID(kp=2.0, ki=4.0, kd=0.0, auto=False)
+    pid = PID(error_scale=1e6, kp=2.0, ki=4.0, kd=0.0, auto=False)
     pid.update(51 * UM, 50 * UM, 1e-3)  # e = 1 um
     pid.set_auto(True, 6.0)
     u = pid.update(51 * UM, 50 * UM, 1e-3)
@@ -171,7 +171,7 @@ def test_bumpless_exact_with_p_and_i_only():
 
 
 def test_gain_change_without_output_jump():
-    pid = PID(kp=1.0, ki=5.0, kd=0.0, output_limits=(-100, 100))
+    pid = PID(error_scale=1e6, kp=1.0, ki=5.0, kd=0.0, output_limits=(-100, 100))
     dt = 1e-3
     for _ in range(100):
         u0 = pid.update(52 * UM, 50 * UM, dt)  # e = 2 um
@@ -184,7 +184,7 @@ def test_gain_change_without_output_jump():
 
 
 def test_gain_change_kd_continuous():
-    pid = PID(kp=1.0, ki=0.0, kd=0.1, derivative_filter_s=0.0)
+    pid = PID(error_scale=1e6, kp=1.0, ki=0.0, kd=0.1, derivative_filter_s=0.0)
     dt = 1e-3
     for k in range(10):
         u0 = pid.update(0.0, k * 1.0 * UM, dt)  # 1000 um/s
@@ -195,7 +195,7 @@ def test_gain_change_kd_continuous():
 
 
 def test_set_point_ramp():
-    pid = PID(kp=1.0, ki=0.0, kd=0.0, ramp_rate=10 * UM)  # 10 um/s
+    pid = PID(error_scale=1e6, kp=1.0, ki=0.0, kd=0.0, ramp_rate=10 * UM)  # 10 um/s
     dt = 0.01
     pid.update(50 * UM, 50 * UM, dt)
     sps = []
@@ -214,7 +214,7 @@ def test_set_point_ramp():
 
 
 def test_output_limits_clamp():
-    pid = PID(kp=7.5, ki=0.0, kd=0.0, output_limits=(0.0, 10.0))
+    pid = PID(error_scale=1e6, kp=7.5, ki=0.0, kd=0.0, output_limits=(0.0, 10.0))
     assert pid.update(60 * UM, 50 * UM, 1e-3) == 10.0
     assert pid.update(40 * UM, 50 * UM, 1e-3) == 0.0
 
@@ -235,3 +235,9 @@ def test_bad_parameters_name_themselves(kwargs, word):
 def test_bad_dt():
     with pytest.raises(ValueError, match="dt"):
         PID().update(0.0, 0.0, 0.0)
+
+
+def test_default_gains_are_per_mm_of_gap_error():
+    # The rig configuration's keys are V per mm: so is the default error scale.
+    pid = PID(kp=7.5, ki=0.0, kd=0.0)
+    assert pid.update(52 * UM, 50 * UM, 5e-4) == pytest.approx(7.5 * 2e-3, rel=1e-12)

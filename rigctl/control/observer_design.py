@@ -1,0 +1,199 @@
+"""Design of the observer law: a Kalman estimate of the rotor's state and load, and state feedback.
+
+The plant, linearised at the design gap ``h_d`` (all SI)::
+
+    m x'' = -K x - B x' + G p + d          rotor on the film, equation (3); x = h - h_d
+    T p'  = -p + K_sv u                    the servovalve, equation (4) (u = 0 with the pump off)
+
+``d`` is every force the linear film does not give: the rotor's weight, the film's
+force at zero pressure, the external load F(t). The law never needs the operating
+pressure: the estimate of ``d`` absorbs it.
+
+* **Observer** (a steady-state Kalman filter in current-estimator form) on
+  ``[x, x', p, d]`` (plus the previous command when one tick of output delay is
+  modelled), sampled exactly (zero-order hold) at the loop period, measuring the gap
+  and the supply pressure. ``d`` is a random walk of intensity
+  ``load_change_N_per_sqrt_s**2`` (N^2/s): the larger, the faster the estimate follows
+  the load and the more probe noise it lets through.
+* **Feedforward**: the pressure that holds the set point against the estimated load,
+  ``p_ss = (K x_t - d)/G``, and its voltage ``u_ss = p_ss / K_sv``.
+* **Feedback**: LQR gains on the deviation from that steady state, with the cost
+  ``sum (x - x_t)^2 + (delta p / effort)^2 * (1 um)^2`` — ``effort_Pa_per_um`` pascals of
+  supply pressure cost as much as one micrometre of gap error (Bryson's rule).
+
+Because the load is estimated and cancelled, the gap has no steady-state error
+without an integrator, and the command never winds up: the observer is propagated
+with the command actually applied (after the limiter).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+
+from rigctl.control.layout import OBS_MAX
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """What the observer law knows of the rig at its design point (SI)."""
+
+    mass_kg: float
+    stiffness_N_per_m: float
+    damping_Ns_per_m: float
+    force_per_Pa_m2: float
+    valve_gain_Pa_per_V: float
+    valve_time_constant_s: float
+    gap_m: float
+
+
+@dataclass(frozen=True)
+class ObserverWeights:
+    """Tuning of the observer law (configuration ``[control.observer]``)."""
+
+    effort_Pa_per_um: float = 1e4
+    load_change_N_per_sqrt_s: float = 141.0
+    gap_noise_m: float = 0.05e-6
+    pressure_noise_Pa: float = 20.0
+    output_delay_ticks: int = 0
+
+
+@dataclass(frozen=True)
+class ObserverDesign:
+    """Matrices of the observer law for one loop period (state size ``n``, padded to OBS_MAX)."""
+
+    a: np.ndarray       # (OBS_MAX, OBS_MAX) observer transition
+    b: np.ndarray       # (OBS_MAX,) command input
+    l: np.ndarray       # (OBS_MAX, 2) Kalman gain on (gap error, pressure)
+    k: np.ndarray       # (OBS_MAX,) feedback gains on (x - x_t, x', p - p_ss, u_prev - u_ss)
+    n: int
+    delay: int
+    plant: PlantModel
+    period_s: float
+
+    @property
+    def closed_loop_poles(self) -> np.ndarray:
+        """Poles of the state feedback on the sampled plant (z-plane)."""
+        ad, bd = _sampled(self.plant, self.period_s)
+        if self.delay:
+            a = np.zeros((4, 4))
+            a[:3, :3] = ad
+            a[:3, 3] = bd[:, 0]
+            b = np.zeros((4, 1))
+            b[3, 0] = 1.0
+        else:
+            a, b = ad, bd[:, :1]
+        m = a.shape[0]
+        return np.linalg.eigvals(a - b @ self.k[:m][None, :])
+
+    @property
+    def observer_poles(self) -> np.ndarray:
+        """Poles of the estimate's error (z-plane)."""
+        n = self.n
+        c = _measurement(n)
+        a = self.a[:n, :n]
+        return np.linalg.eigvals(a - a @ self.l[:n] @ c)
+
+
+def _sampled(pl: PlantModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold sampling of [x, x', p] with inputs (u, d)."""
+    m, k, c, g = pl.mass_kg, pl.stiffness_N_per_m, pl.damping_Ns_per_m, pl.force_per_Pa_m2
+    t, ksv = pl.valve_time_constant_s, pl.valve_gain_Pa_per_V
+    a = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, g / m], [0.0, 0.0, -1.0 / t]])
+    b = np.array([[0.0, 0.0], [0.0, 1.0 / m], [ksv / t, 0.0]])
+    e = sla.expm(np.block([[a, b], [np.zeros((2, 5))]]) * dt)
+    return e[:3, :3], e[:3, 3:]
+
+
+def _measurement(n: int) -> np.ndarray:
+    c = np.zeros((2, n))
+    c[0, 0] = 1.0
+    c[1, 2] = 1.0
+    return c
+
+
+def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWeights = ObserverWeights()
+                        ) -> ObserverDesign:
+    """Kalman gain and LQR gains of the observer law for ``plant`` sampled at ``period_s`` (s).
+
+    Raises:
+        ValueError: a parameter is not positive and finite, or a Riccati equation has no
+            stabilising solution (the message names the parameters).
+    """
+    for name in ("mass_kg", "stiffness_N_per_m", "damping_Ns_per_m", "force_per_Pa_m2", "valve_gain_Pa_per_V",
+                 "valve_time_constant_s", "gap_m"):
+        v = getattr(plant, name)
+        if not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"observer law: plant {name} = {v!r}; allowed: a finite number > 0")
+    w = weights
+    for name in ("effort_Pa_per_um", "load_change_N_per_sqrt_s", "gap_noise_m", "pressure_noise_Pa"):
+        v = getattr(w, name)
+        if not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"control.observer.{name} = {v!r}; allowed: a finite number > 0")
+    if w.output_delay_ticks not in (0, 1):
+        raise ValueError(f"control.observer.output_delay_ticks = {w.output_delay_ticks!r}; allowed: 0 or 1")
+    dt = float(period_s)
+    ad, bd = _sampled(plant, dt)
+    bu, bdist = bd[:, 0], bd[:, 1]
+    delay = int(w.output_delay_ticks)
+
+    # State feedback on [x, x', p] (+ u_prev): LQR with the gap error in um and the
+    # pressure in units of effort_Pa_per_um.
+    if delay:
+        ac = np.zeros((4, 4))
+        ac[:3, :3] = ad
+        ac[:3, 3] = bu
+        bc = np.zeros((4, 1))
+        bc[3, 0] = 1.0
+    else:
+        ac, bc = ad, bu[:, None]
+    q = np.zeros((ac.shape[0], ac.shape[0]))
+    q[0, 0] = 1e12  # per m^2: (x / 1 um)^2
+    r = np.array([[(plant.valve_gain_Pa_per_V / w.effort_Pa_per_um) ** 2]])
+    try:
+        p = sla.solve_discrete_are(ac, bc, q * dt, r * dt)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"observer law: no stabilising state feedback for this plant and "
+                         f"control.observer.effort_Pa_per_um = {w.effort_Pa_per_um!r} ({exc})") from None
+    kc = np.linalg.solve(r * dt + bc.T @ p @ bc, bc.T @ p @ ac)[0]
+
+    # Observer on [x, x', p, d] (+ u_prev).
+    n = 4 + delay
+    ao = np.zeros((n, n))
+    ao[:3, :3] = ad
+    ao[:3, 3] = bdist
+    ao[3, 3] = 1.0
+    bo = np.zeros(n)
+    if delay:
+        ao[:3, 4] = bu
+        bo[4] = 1.0
+    else:
+        bo[:3] = bu
+    c = _measurement(n)
+    wq = np.zeros((n, n))
+    # A little process noise on every physical state keeps the filter honest about
+    # the linearisation; the load's random walk is what sets its speed.
+    wq[0, 0] = 2e-15 * dt   # m^2/s
+    wq[1, 1] = 2e-9 * dt    # (m/s)^2/s
+    wq[2, 2] = 2e3 * dt     # Pa^2/s
+    wq[3, 3] = w.load_change_N_per_sqrt_s ** 2 * dt
+    if delay:
+        wq[4, 4] = 1e-12
+    v = np.diag([w.gap_noise_m ** 2, w.pressure_noise_Pa ** 2])
+    try:
+        pk = sla.solve_discrete_are(ao.T, c.T, wq, v)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"observer law: no stabilising Kalman filter for these noise levels ({exc})") from None
+    lk = pk @ c.T @ np.linalg.inv(c @ pk @ c.T + v)
+
+    a_pad = np.zeros((OBS_MAX, OBS_MAX))
+    a_pad[:n, :n] = ao
+    b_pad = np.zeros(OBS_MAX)
+    b_pad[:n] = bo
+    l_pad = np.zeros((OBS_MAX, 2))
+    l_pad[:n] = lk
+    k_pad = np.zeros(OBS_MAX)
+    k_pad[:kc.size] = kc
+    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt)
