@@ -94,6 +94,31 @@ class Truth:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class PlantFacts:
+    """What a rig knows of its own mechanics (SI): a simulated rig knows all of it, a
+    hardware backend nothing (the configuration then says it). A model-based control
+    law is designed from these.
+
+    Attributes:
+        rotor_mass_kg: rotor mass, kg.
+        valve_gain_Pa_per_V: servovalve gain K_sv, Pa per valve volt.
+        valve_time_constant_s: servovalve time constant T_sv, s.
+        mean_load_N: the force the film carries on average (weight minus the mean
+            external load), N.
+        film: the film-force table the rig integrates (``force``, ``force_and_slopes``,
+            ``supply_pressure``; :class:`model.film_table.FilmTable`).
+        chamber_off_m2: area whose force ``area * p_s`` comes off the table's force, m^2.
+    """
+
+    rotor_mass_kg: float
+    valve_gain_Pa_per_V: float
+    valve_time_constant_s: float
+    mean_load_N: float
+    film: Any
+    chamber_off_m2: float = 0.0
+
+
 #: The safe state of a rig that does not configure its own: valve at 0 V, pump off.
 DEFAULT_SAFE_COMMAND = Command(0.0, False)
 
@@ -191,6 +216,10 @@ class Rig(ABC):
         theirs; the default is :data:`DEFAULT_SAFE_COMMAND`.
         """
         return DEFAULT_SAFE_COMMAND
+
+    def plant_facts(self) -> PlantFacts | None:
+        """What this rig knows of its mechanics, or None (hardware: the configuration says it)."""
+        return None
 
     def fill_truth(self, out: np.ndarray) -> None:
         """Write the truth of the last read into ``out``: true gap (m), external force (N),

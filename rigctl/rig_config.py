@@ -18,7 +18,11 @@ from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConf
 from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
+from rigctl.control.estimate import DEFAULTS as ESTIMATOR
+from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.safety import DEFAULTS as SAFETY
+
+OBSERVER = ObserverWeights()
 
 BACKEND_SECTIONS = ("sim", "nidaqmx", "serial", "can", "replay")
 #: The safe state's keys: in the backend's section, since the rig drives it.
@@ -33,16 +37,43 @@ class RigSection(_Section):
     backend: str = Field("sim", description="backend name in the registry: sim, nidaqmx, serial, can, replay, or a plug-in")
 
 
-class ControlSection(_Section):
-    """PID on the gap error in millimetres, output the valve voltage (docs/control.md).
+class ObserverSection(_Section):
+    """The observer law (``control.law = "observer"``; docs/control.md).
 
-    The paper gives Kp 7.5, Ki 15, Kd 0.05 without units. Read per millimetre of gap
-    error, with the servovalve's 10 kPa/V, they give a stable, well-damped loop on the
-    paper's bearing (gain margin 13 dB, phase margin 112 deg at 99 um; docs/control.md);
-    read per micrometre no valve gain that can supply the bearing is stable.
+    Tuning (defaults: :class:`rigctl.control.observer_design.ObserverWeights`) and the
+    model it is designed from (:mod:`rigctl.law_design`: unset keys come from what the
+    rig knows of itself, the simulated rig's own values; a hardware rig sets them).
     """
 
-    mode: Literal["active", "passive", "manual"] = Field("active", description="active = PID (the ATHB); passive = fixed valve voltage (the THB)")
+    effort_Pa_per_um: float = Field(OBSERVER.effort_Pa_per_um, gt=0,
+                                    description="supply pressure that costs as much as 1 um of gap error, Pa (LQR weight)")
+    load_change_N_per_sqrt_s: float = Field(OBSERVER.load_change_N_per_sqrt_s, gt=0,
+                                            description="random-walk intensity of the load the observer follows, N/sqrt(s)")
+    gap_noise_m: float = Field(OBSERVER.gap_noise_m, gt=0, description="noise of the gap estimate the filter assumes, m rms")
+    pressure_noise_Pa: float = Field(OBSERVER.pressure_noise_Pa, gt=0,
+                                     description="noise of the pressure reading the filter assumes, Pa rms")
+    output_delay_ticks: int = Field(OBSERVER.output_delay_ticks, ge=0, le=1,
+                                    description="ticks between a read and its command reaching the valve (0 or 1)")
+    handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
+    design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
+    design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")
+    rotor_mass_kg: float | None = Field(None, gt=0, description="rotor mass, kg (default: the rig's)")
+    valve_gain_Pa_per_V: float | None = Field(None, gt=0, description="servovalve gain, Pa/V (default: the rig's)")
+    valve_time_constant_s: float | None = Field(None, gt=0, description="servovalve time constant, s (default: the rig's)")
+
+
+class ControlSection(_Section):
+    """Active mode's control law and the valve's command limits (docs/control.md).
+
+    ``law = "observer"`` (the default): state feedback on a Kalman estimate of gap, gap
+    rate, supply pressure and load ([control.observer]). ``law = "pid"``: the paper's
+    PID on the gap error; it gives Kp 7.5, Ki 15, Kd 0.05 without units, read here per
+    millimetre of gap error.
+    """
+
+    mode: Literal["active", "passive", "manual"] = Field("active", description="active = the control law (the ATHB); passive = fixed valve voltage (the THB)")
+    law: Literal["observer", "pid"] = Field("observer", description="control law of active mode")
+    observer: ObserverSection = Field(default_factory=ObserverSection)
     set_point_m: float = Field(99e-6, gt=0, le=SET_POINT_MAX_M, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
     kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")
@@ -51,7 +82,8 @@ class ControlSection(_Section):
     derivative_filter_s: float = Field(1e-3, ge=0, le=1, description="derivative low-pass time constant, s")
     anti_windup: Literal["clamp", "back_calculation"] = "clamp"
     passive_valve_voltage_V: float = Field(
-        0.3, description="valve voltage in passive mode, V (0.3 V = 3 kPa with the sim's 10 kPa/V: the rotor floats at 99 um)"
+        0.0299, description="valve voltage in passive mode, V (0.0299 V = 2.99 kPa with the sim's 100 kPa/V: the "
+        "unloaded rotor floats at 99 um)"
     )
     manual_valve_voltage_V: float | None = Field(None, description="initial manual voltage, V (default: passive)")
     valve_min_V: float = Field(0.0, description="lowest valve command, V")
@@ -82,12 +114,23 @@ class ControlSection(_Section):
 
 
 class EstimatorSection(_Section):
-    mode: Literal["sensor", "mean"] = Field("sensor", description="one chosen sensor (as on the paper's rig) or the plane-fit mean")
+    """The gap estimator (defaults: :data:`rigctl.control.estimate.DEFAULTS`)."""
+
+    mode: Literal["sensor", "mean"] = Field(
+        "mean", description="the plane-fit mean of the healthy probes (runout cancels) or one chosen sensor (the paper's rig)")
     sensor: int = Field(1, ge=1, le=4, description="the chosen gap sensor")
     probe_angles_deg: tuple[float, float, float, float] = (0.0, 90.0, 180.0, 270.0)
     probe_radius_m: float = Field(0.05, gt=0)
-    stale_ticks: int = Field(200, ge=2, description="identical readings in a row that mark a sensor stale")
-    disagreement_m: float = Field(50e-6, gt=0, description="distance from the others' median that marks a sensor unhealthy, m")
+    stale_ticks: int = Field(ESTIMATOR.stale_ticks, ge=0, description="identical readings in a row that mark a sensor stuck (0 = off)")
+    disagreement_m: float = Field(ESTIMATOR.disagreement_m, gt=0, description="distance from the others' median that marks a sensor unhealthy, m")
+    drift_m: float | None = Field(ESTIMATOR.drift_m, gt=0, description="drift against the others that votes a sensor out, m (none = off)")
+    drift_tau_s: float = Field(ESTIMATOR.drift_tau_s, gt=0, le=100, description="low-pass time constant of the drift detector, s")
+
+    @model_validator(mode="after")
+    def _stale(self) -> "EstimatorSection":
+        if self.stale_ticks == 1:
+            raise ValueError("estimator.stale_ticks = 1: allowed 0 (off) or >= 2")
+        return self
 
 
 class SafetySection(_Section):
@@ -102,6 +145,15 @@ class SafetySection(_Section):
                                       description="late ticks in a row that trip the watchdog")
     limit_ticks: int = Field(SAFETY.limit_ticks, ge=1,
                              description="ticks a limit must be exceeded before it trips (debounce)")
+    max_inflow_temperature_C: float = Field(SAFETY.max_inflow_temperature_C, description="trip above this inflow temperature, degC")
+    max_failed_reads: int = Field(SAFETY.max_failed_reads, ge=1, description="failed reads in a row that trip")
+    min_running_pressure_Pa: float = Field(SAFETY.min_running_pressure_Pa, ge=0,
+                                           description="pump lost: pressure below this while the valve asks for twice it, Pa (0 = off)")
+    pump_grace_s: float = Field(SAFETY.pump_grace_s, ge=0, le=60, description="how long the pressure may stay low before 'pump lost', s")
+    late_threshold_s: float | None = Field(None, gt=0, description="a tick later than this counts as late, s (none: only missed deadlines)")
+    warn_gap_margin_m: float = Field(SAFETY.warn_gap_margin_m, ge=0, description="warning band inside the gap limits, m")
+    warn_pressure_fraction: float = Field(SAFETY.warn_pressure_fraction, gt=0, le=1,
+                                          description="warning above this fraction of max_supply_pressure_Pa")
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySection":
@@ -189,6 +241,32 @@ class RigConfig(_Section):
     can: dict[str, Any] = Field(default_factory=dict)
     replay: dict[str, Any] = Field(default_factory=dict)
 
+    @model_validator(mode="after")
+    def _limits_within_the_sensors(self) -> "RigConfig":
+        # A limit a sensor cannot measure can never trip: refuse it, naming both.
+        sf, ch = self.safety, self.channels
+        lo_gap = max(ch_lo for ch_lo, _ in (full_scale(getattr(ch, f"gap_{i}")) for i in range(1, 5)))
+        hi_gap = min(ch_hi for _, ch_hi in (full_scale(getattr(ch, f"gap_{i}")) for i in range(1, 5)))
+        checks = (
+            ("safety.max_gap_m", sf.max_gap_m, "channels.gap_N", hi_gap, "m"),
+            ("safety.max_supply_pressure_Pa", sf.max_supply_pressure_Pa, "channels.supply_pressure",
+             full_scale(ch.supply_pressure)[1], "Pa"),
+            ("safety.max_inflow_temperature_C", sf.max_inflow_temperature_C, "channels.inflow_temperature",
+             full_scale(ch.inflow_temperature)[1], "degC"),
+        )
+        for key, limit, chan, top, unit in checks:
+            if not limit < top:
+                raise ValueError(f"{key} = {limit:g} {unit} is not below the full scale of {chan} ({top:g} {unit} at "
+                                 f"its max_V): the sensor could never see it; lower the limit or re-range the channel")
+        if not sf.min_gap_m > lo_gap:
+            raise ValueError(f"safety.min_gap_m = {sf.min_gap_m:g} m is not above the bottom of channels.gap_N's range "
+                             f"({lo_gap:g} m at min_V): the probes could never see it")
+        sp = self.control.set_point_m
+        if not sf.min_gap_m < sp < sf.max_gap_m:
+            raise ValueError(f"control.set_point_m = {sp:g} m: allowed between safety.min_gap_m = {sf.min_gap_m:g} m "
+                             f"and safety.max_gap_m = {sf.max_gap_m:g} m")
+        return self
+
     def model_part(self) -> ModelConfig:
         """The film model's configuration (for the simulated rig)."""
         return ModelConfig(bearing=self.bearing, fluid=self.fluid, operating=self.operating, solver=self.solver)
@@ -198,6 +276,13 @@ class RigConfig(_Section):
 
 
 SECTIONS = tuple(RigConfig.model_fields)
+
+
+def full_scale(channel: Any) -> tuple[float, float]:
+    """The SI range a channel can measure: its calibration at ``min_V`` and ``max_V`` (low, high)."""
+    c = channel.as_coefficients()
+    a, b = (sum(ck * v ** k for k, ck in enumerate(c)) for v in (channel.min_V, channel.max_V))
+    return (min(a, b), max(a, b))
 
 
 def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> tuple[RigConfig, dict[str, Any]]:

@@ -32,13 +32,11 @@ from rigctl.data.metadata import write_session_files
 from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
+from rigctl.law_design import observer_for
 from rigctl.rig_config import RigConfig
 from rigctl.data.writer import RunFolder, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
-
-#: The PID's error unit: gains are per millimetre of gap error (see rigctl.rig_config).
-ERROR_SCALE_PER_M = 1e3
 
 _I_GAP, _I_SET_POINT, _I_VALVE = INDEX["gap_m"], INDEX["set_point_m"], INDEX["valve_voltage_V"]
 
@@ -66,9 +64,9 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
                on_event: Callable | None) -> ControlLoop:
     """The control loop of a configuration around an already built rig."""
     c, e, s, lp = cfg.control, cfg.estimator, cfg.safety, cfg.loop
+    period = 1.0 / lp.rate_hz
     pid = PID(
         c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm,
-        error_scale=ERROR_SCALE_PER_M,
         output_limits=(c.valve_min_V, c.valve_max_V),
         derivative_filter_s=c.derivative_filter_s,
         ramp_rate=c.ramp_rate_m_s,
@@ -76,12 +74,22 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     )
     estimator = GapEstimator(mode=e.mode, sensor=e.sensor, probe_angles_deg=e.probe_angles_deg,
                              probe_radius_m=e.probe_radius_m, stale_ticks=e.stale_ticks,
-                             disagreement_m=e.disagreement_m)
-    period = 1.0 / lp.rate_hz
+                             disagreement_m=e.disagreement_m, drift_m=e.drift_m, drift_tau_s=e.drift_tau_s,
+                             period_s=period)
+    facts = rig.plant_facts()
+    # The pump check compares the pressure with what the valve asks for (K_sv u): without
+    # a known valve gain it cannot, and is off.
+    valve_gain = c.observer.valve_gain_Pa_per_V or (facts.valve_gain_Pa_per_V if facts else None)
     safety = SafetyMonitor(min_gap_m=s.min_gap_m, max_gap_m=s.max_gap_m,
                            max_supply_pressure_Pa=s.max_supply_pressure_Pa,
                            min_healthy_sensors=s.min_healthy_sensors,
-                           max_consecutive_late=s.max_consecutive_late, limit_ticks=s.limit_ticks)
+                           max_consecutive_late=s.max_consecutive_late, limit_ticks=s.limit_ticks,
+                           late_threshold_s=s.late_threshold_s, warn_gap_margin_m=s.warn_gap_margin_m,
+                           warn_pressure_fraction=s.warn_pressure_fraction,
+                           max_inflow_temperature_C=s.max_inflow_temperature_C, max_failed_reads=s.max_failed_reads,
+                           min_running_pressure_Pa=s.min_running_pressure_Pa if valve_gain else 0.0,
+                           pump_grace_s=s.pump_grace_s, valve_gain_Pa_per_V=valve_gain or 1.0)
+    observer = observer_for(cfg, rig, period) if c.law == "observer" else None
     if lp.clock == "virtual":
         clock: Any = VirtualClock(period)
     else:
@@ -89,7 +97,8 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
                           cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
     return ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
-        publish=publish, mode=c.mode, passive_valve_voltage_V=c.passive_valve_voltage_V,
+        publish=publish, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
+        passive_valve_voltage_V=c.passive_valve_voltage_V,
         manual_valve_voltage_V=c.manual_valve_voltage_V, valve_limits_V=(c.valve_min_V, c.valve_max_V),
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
         start=cfg.session.start,

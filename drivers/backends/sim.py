@@ -41,7 +41,7 @@ import numpy as np
 from numba import njit
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from drivers.base import Clock, Command, RawSample, Rig, RigContext, SafeStateConfig, Truth, as_config
+from drivers.base import Clock, Command, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig, Truth, as_config
 from drivers.channels import ChannelMap
 from drivers.errors import DriverError
 from drivers.film_cache import load_or_build
@@ -68,11 +68,11 @@ class SimConfig(SafeStateConfig):
     gravity_m_s2: float = Field(9.81, ge=0, le=100, description="gravity, m/s^2 (the rotor hangs on the film)")
     valve_time_constant_s: float = Field(0.005, gt=0, le=10, description="servovalve T_sv, s")
     valve_gain_Pa_per_V: float = Field(
-        10000.0, gt=0, le=1e7, description="servovalve K_sv, Pa/V (10 V -> 100 kPa; see docs/control.md for the choice)"
+        100e3, gt=0, le=1e7, description="servovalve K_sv, Pa/V (100 kPa/V: 0..10 V for 0..1 MPa; docs/control.md)"
     )
     valve_min_V: float = Field(0.0, ge=-100, le=100, description="lowest valve input voltage, V")
     valve_max_V: float = Field(10.0, ge=-100, le=100, description="highest valve input voltage, V")
-    initial_valve_voltage_V: float = Field(0.3, description="valve voltage before the first write, V (0.3 V = 3 kPa: the 5.5 kg rotor floats at 99 um)")
+    initial_valve_voltage_V: float = Field(0.0299, description="valve voltage before the first write, V (0.0299 V = 2.99 kPa: the unloaded 5.5 kg rotor floats at 99 um)")
     initial_pump_on: bool = Field(True, description="pump running before the first write")
     integration_step_s: float = Field(
         50e-6, gt=0, le=1e-3, description="largest RK4 substep, s (refined automatically when stiff)"
@@ -405,11 +405,17 @@ class SimRig(Rig):
             self._faults[probe - 1] = (kind, float(offset_m), math.nan)
 
     def write(self, command: Command) -> None:
-        """Hold the valve voltage (clamped; NaN -> safe voltage) and pump output until the next write."""
+        """Hold the valve voltage (clamped; NaN -> safe voltage) and pump output until the next write.
+
+        ``command.valve_voltage_V`` is the DAQ output; the valve sees it through the valve
+        channel's calibration (an amplifier's gain), as on the rig.
+        """
         c = self.config
         u = float(command.valve_voltage_V)
         if u != u:
             u = c.safe_valve_voltage_V
+        else:
+            u = self.channel_map.valve_from_volts(u)
         self._valve_V = min(max(u, c.valve_min_V), c.valve_max_V)
         self._pump_on = bool(command.pump_on)
 
@@ -428,6 +434,25 @@ class SimRig(Rig):
         if self._clock is not None:
             self.safe_state()
         self._clock = None
+
+    def plant_facts(self) -> PlantFacts:
+        """The simulated rig's mass, valve, mean load and film table."""
+        c = self.config
+        # The long-run mean of the load: 200 periods of the paper load's slowest component.
+        t = np.linspace(0.0, 200.0 * 2.0 * math.pi * 10.0 / self.speed_rad_s, 200_001)
+        mean_load = c.rotor_mass_kg * c.gravity_m_s2 - float(np.mean(self.load.evaluate(t)))
+        return PlantFacts(rotor_mass_kg=c.rotor_mass_kg, valve_gain_Pa_per_V=c.valve_gain_Pa_per_V,
+                          valve_time_constant_s=c.valve_time_constant_s, mean_load_N=mean_load,
+                          film=self.table, chamber_off_m2=self._chamber_off_m2)
+
+    def fill_truth(self, out: np.ndarray) -> None:
+        """True gap (m), external force (N), film force (N), power loss (W), contact of the last read."""
+        h, v, p = self._state[0], self._state[1], self._state[2]
+        out[0] = h
+        out[1] = self.load(self._t)
+        out[2] = self.table.force(h, p, v) - self._chamber_off_m2 * p
+        out[3] = self.table.power_loss(h, p, v)
+        out[4] = 1.0 if h < self.config.contact_gap_m else 0.0
 
     def truth(self) -> Truth:
         """The plant's state at the last advance (SI)."""

@@ -35,7 +35,7 @@ import numpy as np
 from drivers.loads import LoadProfile
 from model.film_table import NoSupplyPressure
 from rigctl.config import ConfigError
-from rigctl.session import ERROR_SCALE_PER_M
+from rigctl.control.pid import ERROR_SCALE_PER_MM
 from rigctl.studies.simulated import film_table, sim_config
 
 
@@ -169,7 +169,7 @@ def loop_model(op: dict[str, float], sim: Any, gains: Sequence[float], derivativ
                      valve_gain_Pa_per_V=sim.valve_gain_Pa_per_V,
                      valve_time_constant_s=sim.valve_time_constant_s if valve_tau_s is None else valve_tau_s,
                      kp=kp, ki=ki, kd=kd, derivative_filter_s=derivative_filter_s,
-                     error_scale=ERROR_SCALE_PER_M, loop_rate_hz=rate_hz)
+                     error_scale=ERROR_SCALE_PER_MM, loop_rate_hz=rate_hz)
 
 
 def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None,

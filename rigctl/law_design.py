@@ -1,0 +1,95 @@
+"""The observer law of a configuration, designed at its set point.
+
+The law's model (:class:`rigctl.control.observer_design.PlantModel`) comes from:
+
+* the rotor mass, valve gain and valve time constant: ``[control.observer]``'s
+  ``rotor_mass_kg``, ``valve_gain_Pa_per_V``, ``valve_time_constant_s`` when set, else
+  what the rig knows of itself (:meth:`drivers.base.Rig.plant_facts`: the simulated
+  rig's own values); a hardware rig must set them (``rigctl check`` measures the
+  valve's gain and time constant);
+* the film's stiffness, damping and dF/dp_s at the design gap (``design_gap_m``,
+  default the set point) and the supply pressure that carries the design load
+  there (``design_load_N``, default the rig's mean load: weight minus the mean
+  external load), from the film table of the configured bearing — the simulated
+  rig's own table, or on hardware the same table built from ``[bearing] [fluid]
+  [operating] [solver]``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from drivers.base import Rig
+from drivers.film_cache import load_or_build
+from model.film_table import FilmTableSpec, NoSupplyPressure
+from rigctl.config import ConfigError
+from rigctl.control.observer_design import ObserverDesign, ObserverWeights, PlantModel, design_observer_law
+
+GRAVITY_M_S2 = 9.81
+
+
+def film_slopes(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_max_Pa: float
+                ) -> tuple[float, float, float, float]:
+    """Supply pressure carrying ``load_N`` at ``h_m`` and the film's K, B, dF/dp_s there (SI).
+
+    Raises:
+        NoSupplyPressure: no pressure in ``[0, p_max_Pa]`` carries the load at this gap.
+    """
+    p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
+    _, dfdh, dfdv = table.force_and_slopes(h_m, p)
+    dp = max(50.0, 0.01 * p)
+    lo = max(0.0, p - dp)
+    dfdp = ((table.force(h_m, p + dp) - chamber_off_m2 * (p + dp)) - (table.force(h_m, lo) - chamber_off_m2 * lo)
+            ) / (p + dp - lo)
+    return p, -dfdh, -dfdv, dfdp
+
+
+def plant_model(cfg: Any, rig: Rig) -> PlantModel:
+    """The observer law's model of ``rig`` under configuration ``cfg`` (a RigConfig)."""
+    o = cfg.control.observer
+    facts = rig.plant_facts()
+    missing = [k for k in ("rotor_mass_kg", "valve_gain_Pa_per_V", "valve_time_constant_s")
+               if getattr(o, k) is None and facts is None]
+    if missing:
+        raise ConfigError(
+            f"control.law = 'observer' on the {cfg.rig.backend!r} backend needs "
+            + ", ".join(f"control.observer.{k}" for k in missing)
+            + " (the rig does not know them; rigctl check measures the valve)")
+    mass = o.rotor_mass_kg if o.rotor_mass_kg is not None else facts.rotor_mass_kg
+    ksv = o.valve_gain_Pa_per_V if o.valve_gain_Pa_per_V is not None else facts.valve_gain_Pa_per_V
+    tsv = o.valve_time_constant_s if o.valve_time_constant_s is not None else facts.valve_time_constant_s
+    if facts is not None:
+        table, chamber_off = facts.film, facts.chamber_off_m2
+        load = facts.mean_load_N
+    else:
+        table = load_or_build(cfg.model_part(), FilmTableSpec(), progress=True)
+        chamber_off = 0.0
+        load = mass * GRAVITY_M_S2
+    if o.design_load_N is not None:
+        load = o.design_load_N
+    h = o.design_gap_m if o.design_gap_m is not None else cfg.control.set_point_m
+    p_max = ksv * cfg.control.valve_max_V
+    try:
+        _, k, b, g = film_slopes(table, h, load, chamber_off, p_max)
+    except NoSupplyPressure as e:
+        raise ConfigError(
+            f"control.observer: no supply pressure up to the valve's {p_max:.4g} Pa (valve_gain_Pa_per_V x "
+            f"control.valve_max_V) carries the design load {load:.4g} N at the design gap {h * 1e6:.4g} um ({e})"
+        ) from None
+    if not (k > 0 and b > 0 and g > 0 and math.isfinite(k + b + g)):
+        raise ConfigError(f"control.observer: the film at {h * 1e6:.4g} um gives K = {k:.4g} N/m, B = {b:.4g} N s/m, "
+                          f"dF/dp = {g:.4g} m^2; the law needs all three > 0 (choose another design gap)")
+    return PlantModel(mass_kg=mass, stiffness_N_per_m=k, damping_Ns_per_m=b, force_per_Pa_m2=g,
+                      valve_gain_Pa_per_V=ksv, valve_time_constant_s=tsv, gap_m=h)
+
+
+def observer_for(cfg: Any, rig: Rig, period_s: float) -> ObserverDesign:
+    """The observer law of ``cfg`` for ``rig`` at loop period ``period_s`` (s)."""
+    o = cfg.control.observer
+    weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
+                              gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
+                              output_delay_ticks=o.output_delay_ticks)
+    try:
+        return design_observer_law(plant_model(cfg, rig), period_s, weights)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
