@@ -32,10 +32,14 @@ def film_slopes(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_
                 ) -> tuple[float, float, float, float]:
     """Supply pressure carrying ``load_N`` at ``h_m`` and the film's K, B, dF/dp_s there (SI).
 
-    Raises:
-        NoSupplyPressure: no pressure in ``[0, p_max_Pa]`` carries the load at this gap.
+    Where no pressure in ``[0, p_max_Pa]`` carries the load at this gap (the film alone
+    lifts the rotor there, or the valve cannot), the slopes are taken at the end of the
+    range the law will sit at (0 or ``p_max_Pa``): the law then saturates, as any law must.
     """
-    p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
+    try:
+        p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
+    except NoSupplyPressure as e:
+        p = 0.0 if e.too_much_at_zero else p_max_Pa
     _, dfdh, dfdv = table.force_and_slopes(h_m, p)
     dp = max(50.0, 0.01 * p)
     lo = max(0.0, p - dp)
@@ -69,13 +73,7 @@ def plant_model(cfg: Any, rig: Rig) -> PlantModel:
         load = o.design_load_N
     h = o.design_gap_m if o.design_gap_m is not None else cfg.control.set_point_m
     p_max = ksv * cfg.control.valve_max_V
-    try:
-        _, k, b, g = film_slopes(table, h, load, chamber_off, p_max)
-    except NoSupplyPressure as e:
-        raise ConfigError(
-            f"control.observer: no supply pressure up to the valve's {p_max:.4g} Pa (valve_gain_Pa_per_V x "
-            f"control.valve_max_V) carries the design load {load:.4g} N at the design gap {h * 1e6:.4g} um ({e})"
-        ) from None
+    _, k, b, g = film_slopes(table, h, load, chamber_off, p_max)
     if not (k > 0 and b > 0 and g > 0 and math.isfinite(k + b + g)):
         raise ConfigError(f"control.observer: the film at {h * 1e6:.4g} um gives K = {k:.4g} N/m, B = {b:.4g} N s/m, "
                           f"dF/dp = {g:.4g} m^2; the law needs all three > 0 (choose another design gap)")

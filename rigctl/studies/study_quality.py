@@ -43,7 +43,7 @@ from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.quality import QualityParams, quality_index
-from rigctl.studies.sweep import QUICK_SETS, cases_grid, run_sweep
+from rigctl.studies.sweep import PAPER_LOOP, QUICK_SETS, cases_grid, run_sweep
 
 
 FULL = dict(set_points_um=(50.0, 70.0, 85.0, 99.0, 115.0, 130.0, 150.0),
@@ -126,7 +126,7 @@ def run_quality_study(
         raise ConfigError(f"--duration {duration:g}: must be longer than the analysis window "
                           f"({params.window_s:g} s)")
     out = Path(out_dir)
-    fixed = list(QUICK_SETS if quick else ()) + list(overrides) + [
+    fixed = list(PAPER_LOOP) + list(QUICK_SETS if quick else ()) + list(overrides) + [
         'control.mode="active"', f"loop.duration_s={duration!r}", "sim.load.kind=\"paper\""]
     axes = {
         "control.set_point_m": [round(v * 1e-6, 12) for v in sps],

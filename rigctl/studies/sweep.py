@@ -36,6 +36,11 @@ QUICK_SETS: tuple[str, ...] = (
     "sim.table.n_h=14", "sim.table.n_p=6", "sim.table.n_v=15", "sim.table.h_min_m=8e-6",
 )
 
+#: The paper's ATHB loop, which the studies of the paper run: its PID on one probe, with
+#: a 10 kPa/V valve (docs/study.md). The rig's default law is the observer law.
+PAPER_LOOP: tuple[str, ...] = ('control.law="pid"', 'estimator.mode="sensor"', "sim.valve_gain_Pa_per_V=1e4",
+                               "sim.initial_valve_voltage_V=0.299", "control.passive_valve_voltage_V=0.299")
+
 
 @dataclass(frozen=True)
 class Case:

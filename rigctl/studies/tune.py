@@ -194,8 +194,9 @@ class SimEvaluator:
         sim = sim_config(cfg, needs="rigctl tune runs on the simulated rig only", seed=seed)
         if not (math.isfinite(duration_s) and duration_s > 0):
             raise ConfigError(f"--duration {duration_s!r}: must be a positive number of seconds")
+        # rigctl tune tunes the PID: its sessions run it whatever law the configuration names.
         self.cfg = cfg.model_copy(update={
-            "control": cfg.control.model_copy(update={"mode": "active"}),
+            "control": cfg.control.model_copy(update={"mode": "active", "law": "pid"}),
             "loop": cfg.loop.model_copy(update={"clock": "virtual", "duration_s": float(duration_s)}),
         })
         self.duration_s = float(duration_s)

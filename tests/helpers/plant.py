@@ -70,7 +70,7 @@ class PlantRig(Rig):
 def config_dict(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0) -> dict:
     return {"rig": {"backend": PLANT},
             "loop": {"clock": "virtual", "rate_hz": rate_hz, "duration_s": seconds},
-            "control": {"set_point_m": 60e-6},
+            "control": {"set_point_m": 60e-6, "law": "pid"},
             "recording": {"root": str(root), "batch_interval_s": 0.05}}
 
 

@@ -20,7 +20,7 @@ from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, QUICK, SENSITIVITY_AM
 from rigctl.studies.paper.report import write_report
 from rigctl.studies.paper.results import claims, headline, sensitivity
 from rigctl.studies.simulated import sim_config
-from rigctl.studies.sweep import QUICK_SETS, Case, run_sweep
+from rigctl.studies.sweep import PAPER_LOOP, QUICK_SETS, Case, run_sweep
 
 
 @dataclass
@@ -83,7 +83,7 @@ def run_paper_study(out: str | Path, quick: bool = False, executor: str | None =
     plan = QUICK if quick else FULL
     out = Path(out)
     _check_out(out, plan, config_path, overrides)
-    common = tuple(overrides) + (QUICK_SETS if quick else ()) + (
+    common = PAPER_LOOP + tuple(overrides) + (QUICK_SETS if quick else ()) + (
         f"loop.duration_s={plan.duration_s!r}",
         # The run summaries' steady-state figures then cover the analysis window too.
         f"loop.settle_s={plan.duration_s - plan.window_s!r}",

@@ -40,6 +40,8 @@ def table(tmp_path_factory, model_cfg):
 
 
 def make(table, model_cfg, **cfg):
+    # These tests were written against a 10 kPa/V valve (0.5 V = 5 kPa): pin it.
+    cfg.setdefault("valve_gain_Pa_per_V", 1e4)
     return SimRig(cfg, model_config=model_cfg, table=table)
 
 

@@ -8,7 +8,8 @@ import pytest
 from rigctl.studies.analysis import LoopModel
 from rigctl.cli import main
 
-QUICK = ["--quick"]
+# The PID's loop as the paper's gains make it with a 10 kPa/V valve (the figures docs/tune.md quotes).
+QUICK = ["--quick", "--set", "control.law=pid", "--set", "sim.valve_gain_Pa_per_V=1e4"]
 
 
 def run_json(capsys, *args):
@@ -29,7 +30,7 @@ def test_operating_point_carries_the_load_and_margins_match_loop_model(capsys):
     from rigctl.rig_config import load_rig_config
     from rigctl.cli.tune import QUICK_SETS
 
-    cfg, _ = load_rig_config(None, list(QUICK_SETS))
+    cfg, _ = load_rig_config(None, list(QUICK_SETS) + ["sim.valve_gain_Pa_per_V=1e4"])
     table = load_or_build(cfg.model_part(), SimConfig.model_validate(cfg.sim).table, progress=False)
     assert table.force(op["gap_m"], op["supply_pressure_Pa"]) == pytest.approx(op["load_N"], rel=1e-6)
     m = LoopModel(mass_kg=5.5, stiffness_N_per_m=op["stiffness_N_per_m"], damping_Ns_per_m=op["damping_Ns_per_m"],

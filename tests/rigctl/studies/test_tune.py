@@ -10,7 +10,9 @@ from rigctl.rig_config import load_rig_config
 from rigctl.studies.tune import FAIL_SCORE, PAPER_GAINS, Objective, SimEvaluator, run_tune, score_frames
 from rigctl.studies.sweep import QUICK_SETS
 
-FAST = list(QUICK_SETS)
+# The paper's gains with a 10 kPa/V valve: the loop these tests were sized for.
+FAST = list(QUICK_SETS) + ["sim.valve_gain_Pa_per_V=1e4", "sim.initial_valve_voltage_V=0.299",
+                           "control.passive_valve_voltage_V=0.299"]
 
 
 def synthetic(n=2001, rate=2000.0):
