@@ -57,12 +57,13 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from drivers.base import Command, Rig
+from drivers.errors import DeviceTimeoutError
 from rigctl.control import layout as L
 from rigctl.control.checks import number
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.estimate import init_state as init_estimator
 from rigctl.control.estimate_kernel import reset_votes
-from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
+from rigctl.control.frame import FIELDS, INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
 from rigctl.control.interlocks import clear_trip
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.control.pid import PID
@@ -85,6 +86,16 @@ _E = EventKind
 _TRIPPED = float(SafetyState.TRIPPED)
 _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
+#: Frame fields of an integer type: the frame tuple carries them as ints.
+_INT_FIELDS = tuple(i for i, (_, dt, _d) in enumerate(FIELDS) if dt.startswith("i"))
+
+
+def frame_tuple(row: np.ndarray) -> tuple:
+    """A frame row of the tick as a tuple in FIELD_NAMES order, integer fields as ints."""
+    vals = row.tolist()
+    for i in _INT_FIELDS:
+        vals[i] = int(vals[i])
+    return tuple(vals)
 
 
 class ChannelMap(Protocol):
@@ -286,6 +297,7 @@ class ControlLoop:
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
         self._row = np.zeros(N_FIELDS)
+        self._no_reading = np.full(6, math.nan)
         self._truth = np.zeros(N_TRUTH)
         self._trip_reason = ""
         self.open_rig = open_rig
@@ -342,7 +354,7 @@ class ControlLoop:
     @property
     def last_frame(self) -> tuple | None:
         """The latest frame, as a tuple in :data:`~rigctl.control.frame.FIELD_NAMES` order."""
-        return tuple(self._row.tolist()) if self.tick else None
+        return frame_tuple(self._row) if self.tick else None
 
     @property
     def state(self) -> str:
@@ -557,11 +569,17 @@ class ControlLoop:
         if self._cmds:
             self._drain(tick_start)
         rig = self.rig
-        sample = rig.read()
+        try:
+            sample = rig.read()
+            volts, t_acq, read_ok = sample.volts, sample.t, True
+        except DeviceTimeoutError:
+            # A read that timed out is a tick without measurements: the interlocks count
+            # them (safety.max_failed_reads) and the outputs hold meanwhile.
+            volts, t_acq, read_ok = self._no_reading, tick_start, False
         truth = self._truth
         rig.fill_truth(truth)
         row = self._row
-        u = tick_kernel(sample.volts, True, tick_start, sample.t, tick_start - deadline, float(missed),
+        u = tick_kernel(volts, read_ok, tick_start, t_acq, tick_start - deadline, float(missed),
                         float(clock.missed_total), truth, self.arrays.arena, row)
         if row[F_SAFETY] == _TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
             rig.safe_state()
@@ -573,7 +591,7 @@ class ControlLoop:
             self._kernel_events(tick_start)
         pub = self.publish
         if pub is not None:
-            frame = tuple(row.tolist())
+            frame = frame_tuple(row)
             pub(frame)
             return frame
         return None

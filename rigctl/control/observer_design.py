@@ -54,7 +54,7 @@ class ObserverWeights:
     """Tuning of the observer law (configuration ``[control.observer]``)."""
 
     effort_Pa_per_um: float = 1e4
-    load_change_N_per_sqrt_s: float = 141.0
+    load_change_N_per_sqrt_s: float = 45.0
     gap_noise_m: float = 0.05e-6
     pressure_noise_Pa: float = 20.0
     output_delay_ticks: int = 0

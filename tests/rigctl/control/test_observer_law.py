@@ -1,0 +1,133 @@
+"""The observer law: its design, and the closed loop on the simulated rig (virtual clock, probe noise)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
+from rigctl.rig_config import load_rig_config
+from rigctl.session import build_loop, build_rig
+from rigctl.studies.sweep import QUICK_SETS
+from drivers.channels import ChannelMap
+
+# The paper's bearing at 99 um under its weight plus A_D = 50 N (docs/control.md's operating point).
+PLANT = PlantModel(mass_kg=5.5, stiffness_N_per_m=0.80e6, damping_Ns_per_m=2880.0, force_per_Pa_m2=5.18e-3,
+                   valve_gain_Pa_per_V=1e5, valve_time_constant_s=5e-3, gap_m=99e-6)
+
+
+def test_design_is_stable_for_every_rate_and_delay():
+    for rate in (1000.0, 2000.0, 5000.0, 20000.0):
+        for delay in (0, 1):
+            d = design_observer_law(PLANT, 1.0 / rate, ObserverWeights(output_delay_ticks=delay))
+            assert np.max(np.abs(d.closed_loop_poles)) < 1.0
+            assert np.max(np.abs(d.observer_poles)) < 1.0
+            assert d.n == 4 + delay
+
+
+@pytest.mark.parametrize("field, value", [("effort_Pa_per_um", 0.0), ("gap_noise_m", -1e-6),
+                                          ("load_change_N_per_sqrt_s", math.inf), ("output_delay_ticks", 2)])
+def test_bad_weights_name_the_key(field, value):
+    w = ObserverWeights(**{field: value})
+    with pytest.raises(ValueError, match=f"control.observer.{field}"):
+        design_observer_law(PLANT, 5e-4, w)
+
+
+def test_bad_plant_names_the_parameter():
+    from dataclasses import replace
+    with pytest.raises(ValueError, match="force_per_Pa_m2"):
+        design_observer_law(replace(PLANT, force_per_Pa_m2=0.0), 5e-4)
+
+
+def session(overrides=(), seconds=6.0, seed=2):
+    """A virtual-clock session of the default configuration on the quick film table; its frames."""
+    cfg, _ = load_rig_config(None, list(QUICK_SETS) + ['loop.clock="virtual"'] + list(overrides))
+    cm = ChannelMap(cfg.channels)
+    rig = build_rig(cfg, cm, seed)
+    frames = []
+    loop = build_loop(cfg, rig, cm, frames.append, None)
+    try:
+        loop.run(seconds)
+    finally:
+        rig.close()
+    from rigctl.control.frame import to_columns
+    return to_columns(frames), loop
+
+
+def pp(cols, last_s=3.0):
+    t = cols["t_s"]
+    g = cols["true_gap_m"][t >= t[-1] - last_s]
+    return float(np.ptp(g))
+
+
+@pytest.mark.parametrize("amplitude_N", [25.0, 75.0])
+def test_default_law_beats_the_passive_bearing_by_60_percent(amplitude_N):
+    # The rig's reason to exist: at the default 2 kHz loop, with probe noise and runout,
+    # the active bearing oscillates at least 60 % less (peak to peak, true gap) than the
+    # passive one at the same start under the paper's load (measured: ~91-93 %).
+    load = [f"sim.load.amplitude_N={amplitude_N}"]
+    act, loop = session(load)
+    pas, _ = session(load + ['control.mode="passive"'])
+    assert loop.law.label == "observer"
+    assert pp(act) <= 0.4 * pp(pas)
+    # ... and holds the set point: the mean gap within 0.5 um of 99 um.
+    t = act["t_s"]
+    assert np.mean(act["true_gap_m"][t >= t[-1] - 3.0]) == pytest.approx(99e-6, abs=0.5e-6)
+    assert np.all(act["safety"][t > 0.5] == 0)
+
+
+def test_a_model_30_percent_off_still_beats_the_passive_bearing():
+    # The law is designed from the film at the set point; a film 30 % stiffer and a valve
+    # 30 % slower than the design assumes still leave it well inside the 60 % goal.
+    act, _ = session(["control.observer.valve_time_constant_s=0.0065", "control.observer.design_load_N=140"])
+    pas, _ = session(['control.mode="passive"'])
+    assert pp(act) <= 0.4 * pp(pas)
+
+
+def test_the_law_estimates_the_load():
+    act, _ = session(seconds=3.0)
+    t = act["t_s"]
+    w = t > 1.0
+    # The estimate carries the film's offset and the rotor's weight too: compare the motion.
+    est = act["load_estimate_N"][w] - np.mean(act["load_estimate_N"][w])
+    true = act["external_force_N"][w] - np.mean(act["external_force_N"][w])
+    assert np.corrcoef(est, true)[0, 1] > 0.9
+    assert np.std(est - true) < 0.25 * np.std(true)
+
+
+def switch_to_active(overrides=()):
+    cfg, _ = load_rig_config(None, list(QUICK_SETS) + ['loop.clock="virtual"', 'control.mode="passive"']
+                             + list(overrides))
+    cm = ChannelMap(cfg.channels)
+    rig = build_rig(cfg, cm, 1)
+    frames = []
+    loop = build_loop(cfg, rig, cm, frames.append, None)
+    try:
+        loop.run(1.0)
+        loop.set_mode("active")
+        loop.run(0.5)
+        loop.set_set_point(110e-6, ramp_rate_m_s=20e-6)  # 20 um/s: 0.55 s to 110 um
+        loop.run(1.5)
+    finally:
+        rig.close()
+    from rigctl.control.frame import to_columns
+    c = to_columns(frames)
+    return c, int(np.argmax(c["mode"] == 2))
+
+
+def test_passive_to_active_is_bumpless_and_ramps_are_followed():
+    c, k = switch_to_active()
+    v = c["valve_voltage_V"]
+    assert v[k] == pytest.approx(v[k - 1], abs=1e-12)  # the switch tick applies the voltage being applied
+    # The sunk passive bearing is ~18 um below the set point: the law alone would jump
+    # by about 1 V (see below); the handover keeps the next ticks near the applied voltage,
+    # within a few steps of the command's own noise (~0.04 V per tick with probe noise).
+    assert np.max(np.abs(v[k:k + 5] - v[k - 1])) < 0.3
+    abrupt, k2 = switch_to_active(["control.observer.handover_s=1e-6"])
+    assert abs(abrupt["valve_voltage_V"][k2 + 1] - abrupt["valve_voltage_V"][k2 - 1]) > 0.5
+    sp = c["set_point_m"]
+    j = int(np.argmax(sp > 99.0001e-6))
+    assert sp[j + 200] == pytest.approx(sp[j] + 200 * 20e-6 / 2000.0, rel=1e-9)  # 20 um/s at 2 kHz
+    tail = c["t_s"] > c["t_s"][-1] - 0.5
+    assert np.mean(c["true_gap_m"][tail]) == pytest.approx(110e-6, abs=0.5e-6)
