@@ -26,7 +26,7 @@ precomputed numpy arrays: no pydantic, no Python loop over channels.
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -163,6 +163,24 @@ class ChannelMapConfig(BaseModel):
     supply_pressure: ChannelConfig = Field(default_factory=lambda: _linear("Pa", 1e4))
     inflow_temperature: ChannelConfig = Field(default_factory=lambda: _linear("degC", 10.0))
     valve: ChannelConfig = Field(default_factory=lambda: _linear("V", 1.0, -10.0, 10.0))
+
+    @model_validator(mode="before")
+    @classmethod
+    def _complete_channels(cls, data: Any) -> Any:
+        # A channel given in part, without its unit (``--set channels.gap_1.max_V=1.2``),
+        # keeps the rest of its default calibration; one that names its unit is a whole
+        # calibration of its own and must be complete.
+        if not isinstance(data, dict):
+            return data
+        out = dict(data)
+        for name, field in cls.model_fields.items():
+            given = out.get(name)
+            if isinstance(given, dict) and "unit" not in given:
+                base = field.default_factory().model_dump()  # type: ignore[misc]
+                if given.get("kind", base["kind"]) != base["kind"]:
+                    base = {"unit": base["unit"], "min_V": base["min_V"], "max_V": base["max_V"]}
+                out[name] = {**base, **given}
+        return out
 
     @model_validator(mode="after")
     def _check_units(self) -> "ChannelMapConfig":

@@ -80,17 +80,22 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
     n_late = _count(S, S_LATE_COUNT, late)
     n_fail = _count(S, S_FAILED_READS, not read_ok)
     lim_n = P[P_LIMIT_TICKS]
-    gap_bad = gap == gap and (gap < P[P_MIN_GAP] or gap > P[P_MAX_GAP])
-    n_gap = _count(S, S_GAP_BAD, gap_bad)
-    p_bad = (not p_ok) or p != p or p > P[P_MAX_P]
-    n_p = _count(S, S_P_BAD, p_bad)
-    t_bad = (not temp_ok) or temp != temp or temp > P[P_MAX_TEMP]
-    n_t = _count(S, S_T_BAD, t_bad)
+    if read_ok:
+        gap_bad = gap == gap and (gap < P[P_MIN_GAP] or gap > P[P_MAX_GAP])
+        n_gap = _count(S, S_GAP_BAD, gap_bad)
+        p_bad = (not p_ok) or p != p or p > P[P_MAX_P]
+        n_p = _count(S, S_P_BAD, p_bad)
+        t_bad = (not temp_ok) or temp != temp or temp > P[P_MAX_TEMP]
+        n_t = _count(S, S_T_BAD, t_bad)
+    else:
+        # No reading: the sensor checks wait for the next one; the failed reads are counted.
+        n_gap, n_p, n_t = S[S_GAP_BAD], S[S_P_BAD], S[S_T_BAD]
     # Pump lost: the valve asks for pressure the supply does not deliver.
     p_min = P[P_MIN_P_RUN]
-    if S[S_PUMP_ON_T] != S[S_PUMP_ON_T] or not pump_on or p_min <= 0.0 or P[P_OBS_KSV] * valve_V < 2.0 * p_min or p >= p_min:
-        S[S_PUMP_ON_T] = t
-    pump_lost = p_min > 0.0 and t - S[S_PUMP_ON_T] >= P[P_PUMP_GRACE_S]
+    if read_ok and (S[S_PUMP_ON_T] != S[S_PUMP_ON_T] or not pump_on or p_min <= 0.0
+                    or P[P_OBS_KSV] * valve_V < 2.0 * p_min or p >= p_min):
+        S[S_PUMP_ON_T] = t  # the last time the supply gave what the valve asked for
+    pump_lost = read_ok and p_min > 0.0 and t - S[S_PUMP_ON_T] >= P[P_PUMP_GRACE_S]
 
     old = S[S_STATE]
     if old == TRIPPED:
@@ -115,6 +120,8 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
         S[S_EXT_CAUSE] = NONE
     elif n_fail >= P[P_MAX_FAILED_READS]:
         cause, value, limit = READ_FAILED, n_fail, P[P_MAX_FAILED_READS]
+    elif not read_ok:
+        pass  # the sensor checks wait for the next reading
     elif gap != gap:
         cause = NO_GAP
     elif n_healthy < P[P_MIN_HEALTHY]:

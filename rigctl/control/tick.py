@@ -240,8 +240,9 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
             good = False
         ok[i] = 1.0 if good else 0.0
 
-    # 2. estimate
-    estimate(si[:4], ok[:4], P, S, pinv, valid, xy, est, ev)
+    # 2. estimate (a failed read keeps the last estimate: there is nothing new to estimate from)
+    if read_ok:
+        estimate(si[:4], ok[:4], P, S, pinv, valid, xy, est, ev)
     gap = est[OUT_GAP]
 
     # 3. interlocks (on the outputs being applied, from the previous tick)
@@ -253,7 +254,8 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     S[S_SP] = sp
     driving = state != TRIPPED and P[P_OUTPUTS] != 0.0
     mode = P[P_MODE]
-    active = driving and mode == _ACTIVE
+    # Without a reading the law holds its command (the interlocks count the failed reads).
+    active = driving and mode == _ACTIVE and read_ok
     law = P[P_LAW]
     last_v = S[S_LAST_V]
     rate = math.nan
@@ -262,7 +264,8 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         if S[S_OBS_STARTED] == 0.0:
             observer_start(P, xi, gap, si[_I_P], last_v)
             S[S_OBS_STARTED] = 1.0
-        observer_correct(P, xi, lo, gap, si[_I_P])
+        if read_ok:
+            observer_correct(P, xi, lo, gap, si[_I_P])
         u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)
         rate = xi[1]
         load = xi[3]
@@ -277,7 +280,7 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         else:
             u = last_v
     else:
-        if gap == gap:
+        if gap == gap and read_ok:
             pid_terms(P, S, sp, gap, dt)
         terms[0] = S[S_PT]
         terms[2] = S[S_DT]
@@ -292,7 +295,9 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         else:
             u = last_v
         terms[1] = S[S_I]
-    if not active:
+    if not read_ok and driving:
+        u = last_v
+    elif not active:
         S[S_HANDOVER] = 1.0
         if mode == 0.0:
             u = P[P_PASSIVE_V]

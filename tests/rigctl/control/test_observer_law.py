@@ -97,21 +97,27 @@ def test_the_law_estimates_the_load():
 
 
 def switch_to_active(overrides=()):
+    """Passive for 1 s, then active; at 1.5 s a ramp to 110 um at 20 um/s; 3 s in all (one run)."""
     cfg, _ = load_rig_config(None, list(QUICK_SETS) + ['loop.clock="virtual"', 'control.mode="passive"']
                              + list(overrides))
     cm = ChannelMap(cfg.channels)
     rig = build_rig(cfg, cm, 1)
     frames = []
-    loop = build_loop(cfg, rig, cm, frames.append, None)
+    from rigctl.control.frame import INDEX, to_columns
+    i_tick = INDEX["tick"]
+
+    def publish(frame):
+        frames.append(frame)
+        if frame[i_tick] == 1999:
+            loop.set_mode("active")
+        elif frame[i_tick] == 2999:
+            loop.set_set_point(110e-6, ramp_rate_m_s=20e-6)  # 0.55 s to 110 um
+
+    loop = build_loop(cfg, rig, cm, publish, None)
     try:
-        loop.run(1.0)
-        loop.set_mode("active")
-        loop.run(0.5)
-        loop.set_set_point(110e-6, ramp_rate_m_s=20e-6)  # 20 um/s: 0.55 s to 110 um
-        loop.run(1.5)
+        loop.run(3.0)
     finally:
         rig.close()
-    from rigctl.control.frame import to_columns
     c = to_columns(frames)
     return c, int(np.argmax(c["mode"] == 2))
 
