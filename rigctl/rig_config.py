@@ -54,6 +54,8 @@ class ObserverSection(_Section):
                                      description="noise of the pressure reading the filter assumes, Pa rms")
     output_delay_ticks: int = Field(OBSERVER.output_delay_ticks, ge=0, le=1,
                                     description="ticks between a read and its command reaching the valve (0 or 1)")
+    max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
+                                   description="gap error beyond which the law's gap feedback saturates, m")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")

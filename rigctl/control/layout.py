@@ -67,8 +67,9 @@ from __future__ import annotations
     P_MIN_P_RUN,                  # supply pressure below which a running pump counts as lost, Pa (<= 0: off)
     P_PUMP_GRACE_S,               # time after the pump is switched on before that check, s
     P_MAX_FAILED_READS,           # failed reads in a row that trip
+    P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
     N_P,
-) = range(49)
+) = range(50)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)

@@ -63,6 +63,7 @@ from rigctl.control.checks import number
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.estimate import init_state as init_estimator
 from rigctl.control.estimate_kernel import reset_votes
+from rigctl.control.commands import Ticket
 from rigctl.control.frame import FIELDS, INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
 from rigctl.control.interlocks import clear_trip
 from rigctl.control.observer_design import ObserverDesign
@@ -70,6 +71,7 @@ from rigctl.control.pid import PID
 from rigctl.control.pid_kernel import pid_retune
 from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
 from rigctl.control.safety import init_state as init_safety
+from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused, SessionState, after, refusal
 from rigctl.control.tick import F_COMPUTE, F_SAFETY, MAX_COEFS, N_FIELDS, N_TRUTH, TickArrays
 from rigctl.control.tick import tick as tick_kernel
 
@@ -161,6 +163,7 @@ def load_observer(arrays: TickArrays, design: ObserverDesign) -> None:
     P[L.P_OBS_KSV] = pl.valve_gain_Pa_per_V
     P[L.P_OBS_N] = design.n
     P[L.P_OBS_DELAY] = design.delay
+    P[L.P_OBS_XMAX] = design.max_gap_error_m
 
 
 class ControlLoop:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from rigctl.control.layout import OBS_MAX, P_OBS_DELAY, P_OBS_G, P_OBS_H, P_OBS_K, P_OBS_KSV, P_OBS_N
+from rigctl.control.layout import OBS_MAX, P_OBS_DELAY, P_OBS_XMAX, P_OBS_G, P_OBS_H, P_OBS_K, P_OBS_KSV, P_OBS_N
 
 
 @njit(cache=True, error_model="numpy")
@@ -53,7 +53,15 @@ def observer_command(P: np.ndarray, xi: np.ndarray, kc: np.ndarray, x_t: float, 
     g = P[P_OBS_G]
     p_ss = (P[P_OBS_K] * x_t - xi[3]) / g
     u_ss = p_ss / P[P_OBS_KSV]
-    fb_x = -kc[0] * (xi[0] - x_t)
+    # Beyond P_OBS_XMAX the gap feedback saturates: a gap far off (a late tick, a start
+    # from rest) is brought back at a bounded push instead of the linear law's full one.
+    e = xi[0] - x_t
+    xmax = P[P_OBS_XMAX]
+    if e > xmax:
+        e = xmax
+    elif e < -xmax:
+        e = -xmax
+    fb_x = -kc[0] * e
     fb_v = -kc[1] * xi[1]
     rest = u_ss - kc[2] * (xi[2] - p_ss)
     if P[P_OBS_DELAY] != 0.0:

@@ -19,7 +19,9 @@ pressure: the estimate of ``d`` absorbs it.
   ``p_ss = (K x_t - d)/G``, and its voltage ``u_ss = p_ss / K_sv``.
 * **Feedback**: LQR gains on the deviation from that steady state, with the cost
   ``sum (x - x_t)^2 + (delta p / effort)^2 * (1 um)^2`` — ``effort_Pa_per_um`` pascals of
-  supply pressure cost as much as one micrometre of gap error (Bryson's rule).
+  supply pressure cost as much as one micrometre of gap error (Bryson's rule). The gap
+  error it acts on saturates at ``max_gap_error_m``: far from the set point (a start,
+  a late tick) the law pushes back at a bounded rate instead of the linear law's full one.
 
 Because the load is estimated and cancelled, the gap has no steady-state error
 without an integrator, and the command never winds up: the observer is propagated
@@ -58,6 +60,7 @@ class ObserverWeights:
     gap_noise_m: float = 0.05e-6
     pressure_noise_Pa: float = 20.0
     output_delay_ticks: int = 0
+    max_gap_error_m: float = 5e-6
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,7 @@ class ObserverDesign:
     delay: int
     plant: PlantModel
     period_s: float
+    max_gap_error_m: float = 5e-6
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -128,7 +132,8 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"observer law: plant {name} = {v!r}; allowed: a finite number > 0")
     w = weights
-    for name in ("effort_Pa_per_um", "load_change_N_per_sqrt_s", "gap_noise_m", "pressure_noise_Pa"):
+    for name in ("effort_Pa_per_um", "load_change_N_per_sqrt_s", "gap_noise_m", "pressure_noise_Pa",
+                 "max_gap_error_m"):
         v = getattr(w, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"control.observer.{name} = {v!r}; allowed: a finite number > 0")
@@ -196,4 +201,4 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     l_pad[:n] = lk
     k_pad = np.zeros(OBS_MAX)
     k_pad[:kc.size] = kc
-    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt)
+    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m)

@@ -86,6 +86,8 @@ if (FIELD_NAMES[F_TRUTH:F_TRUTH + N_TRUTH] != ("true_gap_m", "external_force_N",
 
 _ACTIVE = 2
 _OBSERVER = 1
+#: A tick this many periods late restarts the observer's estimate from its reading.
+_OBS_RESTART_PERIODS = 5.0
 
 
 #: Most coefficients of a channel's calibration polynomial (degree 7).
@@ -261,9 +263,21 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     rate = math.nan
     load = math.nan
     if law == _OBSERVER:
+        # The estimate was predicted one period ahead; a late tick (a real clock that
+        # missed deadlines) is further on: predict the rest of the way with the command
+        # held, and after a long gap start afresh from the reading.
+        behind = round(dt / P[P_DT]) - 1.0
+        if behind > _OBS_RESTART_PERIODS:
+            # ... and take over from the voltage being applied, as on entering active
+            # mode: after a stall the law resumes gently instead of slamming the valve.
+            S[S_OBS_STARTED] = 0.0
+            S[S_HANDOVER] = 1.0
         if S[S_OBS_STARTED] == 0.0:
             observer_start(P, xi, gap, si[_I_P], last_v)
             S[S_OBS_STARTED] = 1.0
+        else:
+            for _ in range(int(behind)):
+                observer_predict(P, xi, ao, bo, last_v, S[S_LAST_PUMP] != 0.0)
         if read_ok:
             observer_correct(P, xi, lo, gap, si[_I_P])
         u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)

@@ -137,9 +137,11 @@ def test_a_drifting_probe_is_voted_out_within_the_stated_time():
     # The error it let through before the vote: a quarter of its drift, under 2 um.
     assert np.max(np.abs(c["gap_m"][1000:] - 40 * UM)) < 2 * UM
     assert np.all(c["safety"] != SafetyState.TRIPPED)
+    loop.trip("check probe 3")  # a reset (of a trip) forgives it, and the detector re-baselines
+    loop.run(n_ticks=2)
     loop.reset_safety()
     loop.run(n_ticks=2)
-    assert frames[-1][INDEX["sensor_ok"]] & 0b0100  # a reset forgives it (and it re-baselines)
+    assert frames[-1][INDEX["sensor_ok"]] & 0b0100
 
 
 def test_too_few_probes_trip():

@@ -20,9 +20,15 @@ from test_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 # No load but the weight: the set point is then held to within the probes' noise and runout.
-STEADY = ["--set", "sim.load.amplitude_N=0.0"]
-# The host on a shared, loaded machine: a generous reply timeout, 1 kHz, no watchdog trip.
-HOST = ["--set", "loop.rate_hz=1000", "--set", "safety.max_consecutive_late=100000"]
+# The emulated valve is the paper loop's 10 kPa/V one (0.299 V floats the rotor at 99 um).
+STEADY = ["--set", "sim.load.amplitude_N=0.0", "--set", "sim.valve_gain_Pa_per_V=1e4",
+          "--set", "sim.initial_valve_voltage_V=0.299"]
+# The host on a shared, loaded machine: a generous reply timeout, 1 kHz, no watchdog trip,
+# and the paper's PID, whose gentle gains ride out the stalls of a loaded machine (the
+# observer law needs a loop that keeps time: docs/control.md). This test is about the
+# transport across processes, not the law.
+HOST = ["--set", "loop.rate_hz=1000", "--set", "safety.max_consecutive_late=100000",
+        "--set", 'control.law="pid"', "--set", "control.passive_valve_voltage_V=0.299"]
 
 
 @pytest.fixture(scope="module")
