@@ -16,7 +16,10 @@ The law's model (:class:`rigctl.control.observer_design.PlantModel`) comes from:
 """
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 from drivers.base import Rig
@@ -26,6 +29,9 @@ from rigctl.config import ConfigError
 from rigctl.control.observer_design import ObserverDesign, ObserverWeights, PlantModel, design_observer_law
 
 GRAVITY_M_S2 = 9.81
+#: The observer law a run used, in its run folder: its model and tuning (controller replays
+#: design the same law from it, whatever rig replays the recording).
+LAW_NAME = "law.json"
 
 
 def film_slopes(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_max_Pa: float
@@ -81,13 +87,45 @@ def plant_model(cfg: Any, rig: Rig) -> PlantModel:
                       valve_gain_Pa_per_V=ksv, valve_time_constant_s=tsv, gap_m=h)
 
 
-def observer_for(cfg: Any, rig: Rig, period_s: float) -> ObserverDesign:
-    """The observer law of ``cfg`` for ``rig`` at loop period ``period_s`` (s)."""
+def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None) -> ObserverDesign:
+    """The observer law of ``cfg`` for ``rig`` at loop period ``period_s`` (s).
+
+    ``plant`` (e.g. a recorded run's, :func:`read_plant`) replaces the model the
+    configuration and the rig would give.
+    """
     o = cfg.control.observer
     weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
                               gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
                               output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m)
     try:
-        return design_observer_law(plant_model(cfg, rig), period_s, weights)
+        return design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+
+
+def write_law(run_dir: str | Path, design: ObserverDesign) -> Path:
+    """Record the law a run uses: its model, its tuning and its poles (``law.json``)."""
+    poles = design.closed_loop_poles
+    obs = design.observer_poles
+    doc = {
+        "law": "observer",
+        "plant": asdict(design.plant),
+        "period_s": design.period_s,
+        "output_delay_ticks": design.delay,
+        "max_gap_error_m": design.max_gap_error_m,
+        "feedback_gains": design.k[:3 + design.delay].tolist(),
+        "largest_closed_loop_pole": float(max(abs(poles))),
+        "largest_observer_pole": float(max(abs(obs))),
+    }
+    path = Path(run_dir) / LAW_NAME
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return path
+
+
+def read_plant(run_dir: str | Path) -> PlantModel | None:
+    """The observer law's model a run recorded (None when it ran another law or none is recorded)."""
+    try:
+        doc = json.loads((Path(run_dir) / LAW_NAME).read_text())
+        return PlantModel(**doc["plant"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

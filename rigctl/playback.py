@@ -48,6 +48,7 @@ from rigctl.control.frame import FIELD_NAMES, INDEX, OPERATOR_EVENTS, EventKind,
 from rigctl.data.runs import Run, open_run
 from rigctl.data.writer import create_run
 from rigctl.rig_config import SAFE_STATE_KEYS, SECTIONS, RigConfig
+from rigctl.law_design import observer_for, read_plant
 from rigctl.session import build_loop
 from rigctl.view.blueprint import default_blueprint
 from rigctl.view.encoding import send_events, send_film, send_frame_columns, send_static_names
@@ -329,8 +330,12 @@ def replay_through_controller(run_path: str | os.PathLike, overrides: Sequence[s
                     j += 1
                 state["ev"] = j
 
+            # The recorded run's observer law, designed from the model it recorded (the
+            # replay backend knows nothing of the rig's mechanics).
+            plant = read_plant(run.path) if cfg.control.law == "observer" else None
+            observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz, plant) if plant is not None else None
             loop = build_loop(cfg, rig, channel_map, publish,
-                              lambda t, kind, detail: out.event(kind, t, **detail))
+                              lambda t, kind, detail: out.event(kind, t, **detail), observer)
             loop_box["loop"] = loop
             while state["ev"] < len(events) and events[state["ev"]][0] <= 0:
                 _apply(loop, events[state["ev"]][1], events[state["ev"]][2], applied(0))

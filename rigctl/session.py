@@ -32,7 +32,8 @@ from rigctl.data.metadata import write_session_files
 from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
-from rigctl.law_design import observer_for
+from rigctl.control.observer_design import ObserverDesign
+from rigctl.law_design import observer_for, write_law
 from rigctl.rig_config import RigConfig
 from rigctl.data.writer import RunFolder, create_run
 from rigctl.control.safety import SafetyMonitor
@@ -61,8 +62,12 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
 
 
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
-               on_event: Callable | None) -> ControlLoop:
-    """The control loop of a configuration around an already built rig."""
+               on_event: Callable | None, observer: ObserverDesign | None = None) -> ControlLoop:
+    """The control loop of a configuration around an already built rig.
+
+    ``observer``: the observer law's design when the caller made it (default: designed
+    here from the configuration and the rig, :func:`rigctl.law_design.observer_for`).
+    """
     c, e, s, lp = cfg.control, cfg.estimator, cfg.safety, cfg.loop
     period = 1.0 / lp.rate_hz
     pid = PID(
@@ -89,7 +94,8 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
                            max_inflow_temperature_C=s.max_inflow_temperature_C, max_failed_reads=s.max_failed_reads,
                            min_running_pressure_Pa=s.min_running_pressure_Pa if valve_gain else 0.0,
                            pump_grace_s=s.pump_grace_s, valve_gain_Pa_per_V=valve_gain or 1.0)
-    observer = observer_for(cfg, rig, period) if c.law == "observer" else None
+    if c.law == "observer" and observer is None:
+        observer = observer_for(cfg, rig, period)
     if lp.clock == "virtual":
         clock: Any = VirtualClock(period)
     else:
@@ -242,7 +248,10 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 run.event(EventKind.SESSION, 0.0, **meta)
                 on_event = fan_out(lambda t, kind, detail: run.event(kind, t, **detail),
                                    liveview.event if liveview is not None else None)
-                loop = build_loop(cfg, rig, channel_map, run.publish, on_event)
+                observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
+                if observer is not None:
+                    write_law(run.path, observer)
+                loop = build_loop(cfg, rig, channel_map, run.publish, on_event, observer)
                 bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
                 end = "error"
                 try:

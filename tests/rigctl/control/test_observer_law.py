@@ -137,3 +137,20 @@ def test_passive_to_active_is_bumpless_and_ramps_are_followed():
     assert sp[j + 200] == pytest.approx(sp[j] + 200 * 20e-6 / 2000.0, rel=1e-9)  # 20 um/s at 2 kHz
     tail = c["t_s"] > c["t_s"][-1] - 0.5
     assert np.mean(c["true_gap_m"][tail]) == pytest.approx(110e-6, abs=0.5e-6)
+
+
+def test_a_controller_replay_of_an_observer_run_gives_the_same_commands(tmp_path):
+    # The replay backend knows nothing of the rig's mechanics: the law is designed again
+    # from the model the run recorded (law.json), and every command is the same.
+    from rigctl.law_design import LAW_NAME
+    from rigctl.playback import replay_through_controller
+    from rigctl.data.runs import open_run
+    from rigctl.session import run_session
+
+    cfg, raw = load_rig_config(None, list(QUICK_SETS) + ['loop.clock="virtual"', "loop.duration_s=0.5",
+                                                          f'recording.root="{tmp_path}"'])
+    res = run_session(cfg, raw, seed=4, progress=False)
+    assert (res.run_dir / LAW_NAME).is_file()
+    out = replay_through_controller(res.run_dir, [], out_root=tmp_path / "replays")
+    s = open_run(out).summary
+    assert s["replay_commands_identical"] is True and s["replay_ticks"] == 1000
