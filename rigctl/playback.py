@@ -52,6 +52,8 @@ from rigctl.law_design import observer_for, read_plant
 from rigctl.session import build_loop
 from rigctl.view.blueprint import default_blueprint
 from rigctl.view.encoding import send_events, send_film, send_frame_columns, send_static_names
+from rigctl.view.film_map import PadGeometry
+from rigctl.view.readouts import Readouts
 from rigctl.view.film_worker import solve_film
 from rigctl.view.sinks import open_stream
 
@@ -124,7 +126,9 @@ def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: f
     has_truth = bool(n and np.isfinite(cols[INDEX["true_gap_m"]]).any())
     mc = model_config_of(run) if (has_truth and film_images_hz > 0) else None
     rate = float(run.config.get("loop", {}).get("rate_hz") or 0) or _rate_of(t)
-    bp = default_blueprint(sim=has_truth, film=mc is not None, live_window_s=None if speed is None else 10.0)
+    geometry = PadGeometry(mc) if mc is not None else None
+    bp = default_blueprint(sim=has_truth, film=mc is not None, live_window_s=None if speed is None else 10.0,
+                           film_bounds_mm=geometry.bounds_mm() if geometry is not None else None)
     rec, described, messages = open_stream(sinks, application_id, bp)
     out: dict[str, Any] = {"rows": 0, "t_first_s": float(t[0]) if n else None,
                            "t_last_s": float(t[-1]) if n else None, "events": 0, "film_images": 0,
@@ -140,17 +144,20 @@ def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: f
         events = [(float(e["t_s"]), e["kind"], e.get("detail") or {}) for e in run.events
                   if lo <= float(e.get("t_s", 0.0)) <= hi]
         events.sort(key=lambda e: e[0])
+        readouts = Readouts()
+        readouts.events(events)
         if speed is None:
             for a in range(0, n, batch_rows):
                 b = min(n, a + batch_rows)
-                send_frame_columns(rec, lambda i, a=a, b=b: cols[i][a:b], b - a, include_sim=has_truth)
+                send_frame_columns(rec, lambda i, a=a, b=b: cols[i][a:b], b - a, include_sim=has_truth,
+                                   readouts=readouts)
             send_events(rec, events, rate)
         else:
-            _paced(rec, cols, t, n, speed, events, rate, has_truth)
+            _paced(rec, cols, t, n, speed, events, rate, has_truth, readouts)
         out["rows"] = n
         out["events"] = len(events)
         if mc is not None and n:
-            out["film_images"] = _film_images(rec, mc.model_dump(mode="json"), cols, t, film_images_hz)
+            out["film_images"] = _film_images(rec, mc.model_dump(mode="json"), cols, t, film_images_hz, geometry)
         rec.flush(timeout_sec=60.0)
     finally:
         try:
@@ -169,7 +176,7 @@ def _rate_of(t: np.ndarray) -> float:
 
 
 def _paced(rec: Any, cols: list, t: np.ndarray, n: int, speed: float, events: list, rate: float,
-           has_truth: bool) -> None:
+           has_truth: bool, readouts: Readouts) -> None:
     # Send what is due every 50 ms of wall time: X times real time.
     step_wall = 0.05
     wall0 = time.perf_counter()
@@ -180,7 +187,7 @@ def _paced(rec: Any, cols: list, t: np.ndarray, n: int, speed: float, events: li
         due_t = t0 + (time.perf_counter() - wall0 + step_wall) * speed
         b = int(np.searchsorted(t, due_t, side="right"))
         b = min(n, max(b, a + 1))
-        send_frame_columns(rec, lambda i: cols[i][a:b], b - a, include_sim=has_truth)
+        send_frame_columns(rec, lambda i: cols[i][a:b], b - a, include_sim=has_truth, readouts=readouts)
         t_end = float(t[b - 1])
         j = ev_i
         while j < len(events) and events[j][0] <= t_end:
@@ -197,7 +204,8 @@ def _paced(rec: Any, cols: list, t: np.ndarray, n: int, speed: float, events: li
         send_events(rec, events[ev_i:], rate)
 
 
-def _film_images(rec: Any, model_dict: dict, cols: list, t: np.ndarray, hz: float) -> int:
+def _film_images(rec: Any, model_dict: dict, cols: list, t: np.ndarray, hz: float,
+                 geometry: PadGeometry | None = None) -> int:
     # In this process: a replay has no loop whose GIL time it could steal.
     gap = cols[INDEX["true_gap_m"]]
     ps = cols[INDEX["supply_pressure_Pa"]]
@@ -209,7 +217,7 @@ def _film_images(rec: Any, model_dict: dict, cols: list, t: np.ndarray, hz: floa
         if not (math.isfinite(h) and h > 0 and math.isfinite(p)):
             continue
         pressure, temperature = solve_film(model_dict, h, max(0.0, p))
-        send_film(rec, float(t[k]), int(tick[k]), pressure, temperature)
+        send_film(rec, float(t[k]), int(tick[k]), pressure, temperature, geometry)
         count += 1
     return count
 

@@ -54,7 +54,9 @@ def screenshot(rrd: Path, png: Path, *, window_size: str = "1600x1000", at_s: fl
     if exe is None:
         raise NoRenderer("no rerun viewer binary")
     port = _free_port()
-    proc = subprocess.Popen([exe, "--headless", "--port", str(port), "--window-size", window_size],
+    # Bound to this machine; no welcome screen (its examples would be fetched from the network).
+    proc = subprocess.Popen([exe, "--headless", "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen",
+                             "--expect-data-soon", "--window-size", window_size],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "RERUN_APP_ONLY": "true"})
     try:

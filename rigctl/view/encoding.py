@@ -11,28 +11,37 @@ import numpy as np
 import rerun as rr
 
 from rigctl.control.frame import FIELD_NAMES, INDEX, EventKind
+from rigctl.view.film_map import PRESSURE_MAP, TEMPERATURE_MAP, PadGeometry, send_map
+from rigctl.view.readouts import Readouts, send_event_rows
 
 N_FIELDS = len(FIELD_NAMES)
 
 #: (entity path, ((frame field, scale to the display unit, series name), ...), sim only)
 SERIES: tuple[tuple[str, tuple[tuple[str, float, str], ...], bool], ...] = (
-    ("gap/sensors_um", tuple((f"gap_{i}_m", 1e6, f"sensor {i}") for i in range(1, 5)), False),
-    ("gap/estimate_um", (("gap_m", 1e6, "estimated gap"), ("set_point_m", 1e6, "set point")), False),
-    ("gap/true_um", (("true_gap_m", 1e6, "true gap (sim)"),), True),
-    ("error/gap_error_um", (("error_m", 1e6, "set point - gap"),), False),
-    ("supply/pressure_kPa", (("supply_pressure_Pa", 1e-3, "supply pressure"),), False),
-    ("valve/voltage_V", (("valve_voltage_V", 1.0, "valve voltage"),), False),
-    ("pid/terms_V", (("p_term_V", 1.0, "P"), ("i_term_V", 1.0, "I"), ("d_term_V", 1.0, "D")), False),
-    ("disk/tilt_urad", (("tilt_x_rad", 1e6, "tilt x"), ("tilt_y_rad", 1e6, "tilt y")), False),
-    ("disk/runout_um", (("runout_m", 1e6, "runout"),), False),
-    ("timing/tick_us", (("period_s", 1e6, "period"), ("lateness_s", 1e6, "lateness"),
-                        ("compute_s", 1e6, "compute")), False),
+    ("gap/sensors_um", tuple((f"gap_{i}_m", 1e6, f"probe {i} (µm)") for i in range(1, 5)), False),
+    ("gap/estimate_um", (("gap_m", 1e6, "gap estimate (µm)"), ("set_point_m", 1e6, "set point (µm)")), False),
+    ("gap/true_um", (("true_gap_m", 1e6, "true gap, sim (µm)"),), True),
+    ("error/gap_error_um", (("error_m", 1e6, "set point − gap (µm)"),), False),
+    ("supply/pressure_kPa", (("supply_pressure_Pa", 1e-3, "supply pressure (kPa)"),), False),
+    ("valve/voltage_V", (("valve_voltage_V", 1.0, "valve voltage (V)"),), False),
+    ("pid/terms_V", (("p_term_V", 1.0, "P (V)"), ("i_term_V", 1.0, "I (V)"), ("d_term_V", 1.0, "D (V)")), False),
+    ("disk/tilt_urad", (("tilt_x_rad", 1e6, "tilt x (µrad)"), ("tilt_y_rad", 1e6, "tilt y (µrad)")), False),
+    ("disk/runout_um", (("runout_m", 1e6, "runout (µm)"),), False),
+    ("timing/tick_us", (("period_s", 1e6, "period (µs)"), ("lateness_s", 1e6, "lateness (µs)"),
+                        ("compute_s", 1e6, "compute (µs)")), False),
     ("timing/missed_ticks", (("missed_ticks", 1.0, "missed ticks"),), False),
     ("state/codes", (("mode", 1.0, "mode (0 passive, 1 manual, 2 active)"),
                      ("safety", 1.0, "safety (0 ok, 1 warning, 2 tripped)")), False),
-    ("sim/force_N", (("external_force_N", 1.0, "external load"), ("film_force_N", 1.0, "film force")), True),
-    ("sim/power_loss_W", (("power_loss_W", 1.0, "friction power loss"),), True),
+    ("sim/force_N", (("external_force_N", 1.0, "external load (N)"), ("film_force_N", 1.0, "film force (N)")), True),
+    ("sim/power_loss_W", (("power_loss_W", 1.0, "friction power loss (W)"),), True),
 )
+#: Colours of the gap panel's series, told apart at a glance: the probes in muted blues
+#: behind, the estimate white, the set point yellow, the simulated rig's true gap orange.
+COLORS: dict[str, list[tuple[int, int, int]]] = {
+    "gap/sensors_um": [(70, 110, 170), (90, 140, 200), (110, 165, 220), (140, 190, 235)],
+    "gap/estimate_um": [(240, 240, 240), (250, 210, 60)],
+    "gap/true_um": [(240, 130, 50)],
+}
 #: Entity paths of the scalar series, and of the sim-only ones.
 SCALAR_PATHS: tuple[str, ...] = tuple(p for p, _, _ in SERIES)
 SIM_PATHS: tuple[str, ...] = tuple(p for p, _, sim in SERIES if sim)
@@ -59,15 +68,18 @@ def send_static_names(rec: Any, sim: bool = True) -> None:
     for path, series, is_sim in SERIES:
         if is_sim and not sim:
             continue
-        rec.log(path, rr.SeriesLines(names=[name for _, _, name in series]), static=True)
+        colors = COLORS.get(path)
+        rec.log(path, rr.SeriesLines(names=[name for _, _, name in series],
+                                     **({"colors": colors} if colors else {})), static=True)
 
 
 def send_frame_columns(rec: Any, column: Callable[[int], np.ndarray], n: int,
-                       *, include_sim: bool | None = None) -> list[str]:
+                       *, include_sim: bool | None = None, readouts: Readouts | None = None) -> list[str]:
     """Log ``n`` frames given column-wise: ``column(field_index) -> float array (n,)``.
 
     One ``send_columns`` per entity. Sim-only entities are sent when ``include_sim`` is
-    True, or (None) when any true gap in the batch is finite. Returns the paths sent.
+    True, or (None) when any true gap in the batch is finite. With ``readouts`` the big
+    readouts follow the frames (:mod:`rigctl.view.readouts`). Returns the paths sent.
     """
     if n == 0:
         return []
@@ -86,6 +98,8 @@ def send_frame_columns(rec: Any, column: Callable[[int], np.ndarray], n: int,
             values = np.column_stack([np.asarray(column(int(i)), dtype=np.float64) for i in idx]) * scale
         rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
         sent.append(path)
+    if readouts is not None:
+        readouts.frames(rec, column, n)
     return sent
 
 
@@ -126,12 +140,18 @@ def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: fl
     rec.send_columns(EVENTS_PATH,
                      indexes=[rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)],
                      columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
+    send_event_rows(rec, events, rate_hz)
 
 
-def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperature_C: np.ndarray) -> None:
-    """Log one pad's pressure (as kPa) and temperature (deg C) fields at rig time ``t_s``."""
+def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperature_C: np.ndarray,
+              geometry: PadGeometry | None = None) -> None:
+    """Log one pad's pressure (as kPa) and temperature (deg C) fields at rig time ``t_s``;
+    with the pad's ``geometry`` also as maps at their physical size (:mod:`rigctl.view.film_map`)."""
     rec.set_time("t", duration=float(t_s))
     rec.set_time("tick", sequence=int(tick))
     names = ["radius", "angle"]
     rec.log(FILM_PRESSURE_PATH, rr.Tensor(np.asarray(pressure_Pa, dtype=np.float32) * 1e-3, dim_names=names))
     rec.log(FILM_TEMPERATURE_PATH, rr.Tensor(np.asarray(temperature_C, dtype=np.float32), dim_names=names))
+    if geometry is not None:
+        send_map(rec, PRESSURE_MAP, geometry, np.asarray(pressure_Pa) * 1e-3, "kPa")
+        send_map(rec, TEMPERATURE_MAP, geometry, np.asarray(temperature_C), "°C")

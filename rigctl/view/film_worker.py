@@ -20,6 +20,7 @@ import numpy as np
 
 from model import ModelConfig, Problem, solve
 from rigctl.view.encoding import send_film
+from rigctl.view.film_map import PadGeometry
 
 log = logging.getLogger(__name__)
 
@@ -76,6 +77,7 @@ class FilmImager:
 
     def __init__(self, model_config: dict, every_s: float) -> None:
         self.model_config = model_config
+        self.geometry = PadGeometry(ModelConfig.model_validate(model_config))
         self.every_s = every_s
         self._next_t = -math.inf
         self._proc: Any = None
@@ -140,7 +142,7 @@ class FilmImager:
             self.failed = True
             log.warning("live view: film fields turned off, the solver failed: %s", reply[1])
             return
-        send_film(rec, t_s, tick, reply[1], reply[2])
+        send_film(rec, t_s, tick, reply[1], reply[2], self.geometry)
         self.images += 1
 
     def wait(self, timeout_s: float) -> None:

@@ -71,6 +71,7 @@ from rigctl.control.frame import FIELD_NAMES, INDEX
 from rigctl.view.blueprint import default_blueprint
 from rigctl.view.encoding import DROPPED_PATH, N_FIELDS, STATUS_PATH, send_events, send_frame_columns, send_static_names
 from rigctl.view.film_worker import FilmImager, model_dict
+from rigctl.view.readouts import Readouts
 from rigctl.view.sinks import LiveViewError, open_stream
 
 log = logging.getLogger(__name__)
@@ -136,9 +137,11 @@ class LiveView:
         self._stop = threading.Event()
         mc = model_dict(model_config)
         self._film = FilmImager(mc, 1.0 / film_images_hz) if (mc is not None and film_images_hz > 0) else None
+        self._readouts = Readouts()
         bp = None
         if blueprint is True:
-            bp = default_blueprint(sim=True, film=self._film is not None)
+            bp = default_blueprint(sim=True, film=self._film is not None,
+                                   film_bounds_mm=self._film.geometry.bounds_mm() if self._film is not None else None)
         elif blueprint not in (False, None):
             bp = blueprint
         self.rec, self.sinks, self.messages = open_stream(sinks, application_id, bp, spawn_port)
@@ -208,6 +211,8 @@ class LiveView:
         nb = len(self._bq)
         batches = [self._bq.popleft() for _ in range(nb)]
         try:
+            if events:  # the session states first: the readouts of these frames show them
+                self._readouts.events(events)
             if frames:
                 self._log_frames(frames)
             if batches:
@@ -274,12 +279,12 @@ class LiveView:
 
     def _send_columns(self, cols: np.ndarray) -> None:
         """Log a batch given as a structured array (see :meth:`publish_batch`)."""
-        send_frame_columns(self.rec, lambda i: cols[FIELD_NAMES[i]], len(cols))
+        send_frame_columns(self.rec, lambda i: cols[FIELD_NAMES[i]], len(cols), readouts=self._readouts)
         self._last_t = float(cols["t_s"][-1])
 
     def _send_frames(self, arr: np.ndarray) -> None:
         """Log a batch given as an (n, N_FIELDS) float array (the one place that talks to rerun)."""
-        send_frame_columns(self.rec, lambda i: arr[:, i], arr.shape[0])
+        send_frame_columns(self.rec, lambda i: arr[:, i], arr.shape[0], readouts=self._readouts)
         self._last_t = float(arr[-1, _I_T])
 
     def _status(self, t_s: float, text: str, level: str = "INFO") -> None:

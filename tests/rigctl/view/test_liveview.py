@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -23,6 +24,11 @@ rr_chunk = pytest.importorskip("rerun.chunk")
 
 from frames import synthetic_frame  # noqa: E402
 from rrd_read import rrd_rows  # noqa: E402
+
+_TOOL = Path(__file__).resolve().parents[3] / "tools" / "viewer_screenshot.py"
+_spec = importlib.util.spec_from_file_location("viewer_screenshot", _TOOL)
+viewer_screenshot = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(viewer_screenshot)
 
 # ------------------------------------------------------------------ what reaches the .rrd
 def test_rrd_has_every_entity_with_every_frame(tmp_path):
@@ -247,31 +253,27 @@ def test_fan_out_calls_every_sink():
 
 # ------------------------------------------------------------------ screenshot
 def test_headless_screenshot_of_the_blueprint(tmp_path):
-    exe = Path(sys.executable).parent / "rerun"
-    exe = str(exe) if exe.is_file() else shutil.which("rerun")
-    if exe is None:
-        pytest.skip("no rerun viewer binary")
+    """The operator's layout rendered by the real viewer (software Vulkan will do: apt-get
+    install mesa-vulkan-drivers), shot once the recording has loaded (tools/viewer_screenshot.py)."""
     rrd = tmp_path / "shot.rrd"
     view = LiveView([f"rrd:{rrd}"], rate_hz=1000.0)
-    for k in range(500):
+    view.event(0.0, "state", {"from": "armed", "to": "running", "source": "plan", "reason": ""})
+    for k in range(2000):
         view.publish(synthetic_frame(k))
+    view.event(1.5, "mark", {"text": "a mark", "source": "console"})
     view.close()
     png = tmp_path / "shot.png"
     try:
-        p = subprocess.run([exe, "--headless", "--port", "0", str(rrd), "--screenshot-to", str(png),
-                            "--window-size", "1280x800"], capture_output=True, text=True, timeout=60,
-                           env={**os.environ, "RERUN_APP_ONLY": "true"})
-    except subprocess.TimeoutExpired:
-        pytest.skip("the headless viewer did not finish within 60 s on this machine")
-    text = p.stdout + p.stderr
-    if p.returncode != 0 or not png.is_file():
-        reasons = [s for s in ("Failed to get render context", "No graphics adapter", "Failed to create render state")
-                   if s in text]
-        if reasons:
-            pytest.skip(f"the headless viewer cannot render here (no usable GPU/software renderer: "
-                        f"{reasons[0]!r}, exit {p.returncode})")
-        pytest.fail(f"rerun --headless failed (exit {p.returncode}): {text[-2000:]}")
+        viewer_screenshot.screenshot(rrd, png, window_size="1600x1000")
+    except viewer_screenshot.NoRenderer as e:
+        pytest.skip(f"the headless viewer cannot render here (no usable GPU/software renderer: {e})")
+    except TimeoutError as e:
+        pytest.skip(f"the headless viewer did not start on this machine: {e}")
     from PIL import Image  # pragma: no cover - only where a renderer exists
 
-    img = np.asarray(Image.open(png))
-    assert img.shape[0] > 100 and img.std() > 1.0
+    img = np.asarray(Image.open(png).convert("L"), dtype=float)
+    assert img.shape[1] >= 1600 and img.shape[0] >= 1000
+    # Drawn data, not an empty layout: the gap panel (left, under the readouts) has traces.
+    h, w = img.shape
+    gap_panel = img[int(0.25 * h):int(0.6 * h), int(0.05 * w):int(0.55 * w)]
+    assert gap_panel.std() > 5.0
