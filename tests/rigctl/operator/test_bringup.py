@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from drivers.backends.sim import SimConfig
 from rigctl.cli import main
 from rigctl.config import ConfigError
 from rigctl.data.metadata import sha256
@@ -28,7 +29,7 @@ def test_devices_reports_each_library_or_why_not(capsys):
 
 
 def test_check_of_the_simulated_rig_reads_every_channel_and_fits_the_valve(capsys):
-    code = main(["check", "--json", "--seconds", "0.5", "--valve-step", "1", "--pump", "on", *FAST,
+    code = main(["check", "--json", "--seconds", "0.5", "--valve-step", "0.05", "--pump", "on", *FAST,
                  "--set", 'loop.clock="virtual"'])
     report = json.loads(capsys.readouterr().out)
     assert code == 0 and report["ok"]
@@ -38,8 +39,9 @@ def test_check_of_the_simulated_rig_reads_every_channel_and_fits_the_valve(capsy
     assert 0 < gap["noise_si"] < 2e-6  # 0.1 um probe noise plus the runout's change per tick
     assert all(p["agrees"] for p in report["probes"].values())
     step = report["valve_step"]
-    assert step["gain_Pa_per_V"] == pytest.approx(10e3, rel=0.02)  # the sim's valve_gain_Pa_per_V
-    assert step["time_constant_s"] == pytest.approx(5e-3, abs=1e-3)  # its valve_time_constant_s
+    sim = SimConfig.model_validate(load_rig_config(None, list(QUICK_SETS))[0].sim)
+    assert step["gain_Pa_per_V"] == pytest.approx(sim.valve_gain_Pa_per_V, rel=0.02)
+    assert step["time_constant_s"] == pytest.approx(sim.valve_time_constant_s, abs=1e-3)
 
 
 def test_a_valve_step_with_the_pump_off_says_there_is_no_response():

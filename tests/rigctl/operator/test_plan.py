@@ -2,6 +2,8 @@
 import json
 from pathlib import Path
 
+import numpy as np
+
 import pytest
 
 from rigctl.cli import main
@@ -26,9 +28,10 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
     assert run(tmp_path / "b", *args) == 0
     a, b = (open_run(next((tmp_path / x).iterdir())) for x in "ab")
     # Reproducible on the virtual clock: every frame field but the loop's own wall-clock cost.
+    fa, fb = a.frames, b.frames
     for name in FIELD_NAMES:
-        if name != "compute_s":
-            assert a.table.column(name).equals(b.table.column(name)), name
+        if name != "compute_s":  # NaN where the other run has NaN too
+            np.testing.assert_array_equal(fa[name], fb[name], err_msg=name)
     ev = a.events
     plan = [e["detail"] for e in ev if e["kind"] == "plan"]
     assert [p["status"] for p in plan] == ["done"] * 17 and plan[-1]["do"] == "stop"
