@@ -75,12 +75,15 @@ def screenshot(rrd: Path, png: Path, *, window_size: str = "1600x1000", at_s: fl
                 if time.monotonic() - t0 > timeout_s:
                     raise TimeoutError(f"the headless viewer did not answer within {timeout_s} s")
                 time.sleep(0.2)
-        client.open(str(rrd.resolve()))
         if at_s is None:
             at_s = _last_t(rrd)
-        client.set_time("t", duration=float(at_s), play_state="paused")
-        time.sleep(settle_s)  # the views query and paint the rows at the new cursor
-        client.save_screenshot(str(png.resolve()))
+        try:
+            client.open(str(rrd.resolve()))
+            client.set_time("t", duration=float(at_s), play_state="paused")
+            time.sleep(settle_s)  # the views query and paint the rows at the new cursor
+            client.save_screenshot(str(png.resolve()))
+        except Exception as e:  # the control API gives up after 15 s (a machine too busy to paint)
+            raise TimeoutError(f"the viewer did not answer: {type(e).__name__}: {e}") from e
     finally:
         proc.terminate()
         try:

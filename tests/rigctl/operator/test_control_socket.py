@@ -136,3 +136,23 @@ def test_a_long_run_folder_path_still_gets_its_socket(tmp_path):
         assert "unknown command 'launch'" in request(server.path, ["launch"])["error"]
     finally:
         server.close()
+
+
+def test_a_tcp_listener_only_when_configured(tmp_path):
+    import socket as socketlib
+
+    server = ControlServer(StandInLoop(), tmp_path)
+    try:
+        assert server.tcp_address is None  # the Unix socket only
+    finally:
+        server.close()
+    server = ControlServer(StandInLoop(), tmp_path, listen="127.0.0.1:0")
+    try:
+        host, port = server.tcp_address
+        assert host == "127.0.0.1" and port > 0
+        with socketlib.create_connection((host, port), timeout=5) as s:
+            s.sendall(b'{"argv": ["status"]}\n')
+            reply = json.loads(s.makefile().readline())
+        assert reply["ok"] and reply["status"]["state"] == "running"
+    finally:
+        server.close()
