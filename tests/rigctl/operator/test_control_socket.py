@@ -64,9 +64,6 @@ def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table)
         assert r.returncode == 0 and "applied at t =" in r.stdout, r.stdout + r.stderr
         r = ctl(root, "reset")
         assert r.returncode == 1 and "refused" in r.stdout and "nothing is tripped" in r.stdout
-        r = ctl(root, "pump", "sideways")
-        assert r.returncode == 2 and "pump: 'sideways'; allowed: on, off" in r.stderr
-        assert "Traceback" not in r.stderr
         # The same socket straight from this process.
         assert request(sock, ["trip", "from", "the", "bench"])["ok"]
         assert request(sock, ["status"])["status"]["state"] == "tripped"
@@ -104,7 +101,14 @@ class StandInLoop:
         reason = ""
 
 
-def test_ctl_without_run_says_which_sessions_are_running(tmp_path):
+def test_a_bad_command_is_refused_before_looking_for_a_session(tmp_path, capsys):
+    assert main(["ctl", "--root", str(tmp_path), "pump", "sideways"]) == 2
+    assert "pump: 'sideways'; allowed: on, off" in capsys.readouterr().err
+    assert main(["ctl", "--root", str(tmp_path), "gains", "1", "2"]) == 2
+    assert "gains takes 3 arguments: gains KP KI KD" in capsys.readouterr().err
+
+
+def test_ctl_without_run_says_which_sessions_are_running(tmp_path, capsys):
     root = tmp_path / "runs"
     assert main(["ctl", "--root", str(root), "status"]) == 2
     servers = []
@@ -114,11 +118,13 @@ def test_ctl_without_run_says_which_sessions_are_running(tmp_path):
             servers.append(ControlServer(StandInLoop(), root / name))
         (root / "20250101T000000.000Z_dead00").mkdir()
         (root / "20250101T000000.000Z_dead00" / "control.sock").touch()  # left by a killed session
-        r = ctl(root, "status")
-        assert r.returncode == 2
-        assert "2 sessions are running" in r.stderr and "_aaaaaa" in r.stderr and "_bbbbbb" in r.stderr
-        r = ctl(root, "--run", "20260101T000001.000Z_bbbbbb", "status")
-        assert r.returncode == 0 and json.loads(r.stdout)["run"] == "20260101T000001.000Z_bbbbbb"
+        # In this process (the servers are threads here); test_ctl_drives_... crosses processes.
+        capsys.readouterr()
+        assert main(["ctl", "--root", str(root), "status"]) == 2
+        err = capsys.readouterr().err
+        assert "2 sessions are running" in err and "_aaaaaa" in err and "_bbbbbb" in err
+        assert main(["ctl", "--root", str(root), "--run", "20260101T000001.000Z_bbbbbb", "status"]) == 0
+        assert json.loads(capsys.readouterr().out)["run"] == "20260101T000001.000Z_bbbbbb"
     finally:
         for s in servers:
             s.close()
