@@ -119,6 +119,18 @@ class PlantFacts:
     chamber_off_m2: float = 0.0
 
 
+@dataclass(frozen=True)
+class CompiledPlant:
+    """A rig whose read and write are compiled (numba) functions, for the loop's compiled
+    batch on the virtual clock: ``read(data, t_s, volts, truth) -> bool`` (False: the read
+    failed), ``write(data, valve_V, pump_on)``, ``safe(data)``, over the tuple ``data``."""
+
+    read: Any
+    write: Any
+    safe: Any
+    data: tuple
+
+
 #: The safe state of a rig that does not configure its own: valve at 0 V, pump off.
 DEFAULT_SAFE_COMMAND = Command(0.0, False)
 
@@ -216,6 +228,10 @@ class Rig(ABC):
         theirs; the default is :data:`DEFAULT_SAFE_COMMAND`.
         """
         return DEFAULT_SAFE_COMMAND
+
+    def compiled_plant(self) -> CompiledPlant | None:
+        """The rig's compiled read and write, or None (the loop then calls read and write)."""
+        return None
 
     def plant_facts(self) -> PlantFacts | None:
         """What this rig knows of its mechanics, or None (hardware: the configuration says it)."""

@@ -5,4 +5,13 @@ It composes the film model (:mod:`model`) and the hardware abstraction layer
 the command line. Imports run ``rigctl -> drivers -> model``, never back up.
 """
 
+import os
+
+# The linear algebra here is small (the observer law's Riccati equations, 5 x 5): a
+# multi-threaded BLAS only spins up threads that, on a loaded machine, make a 5 ms
+# design take 200 ms. One thread, unless the environment says otherwise; this must be
+# set before numpy loads its BLAS.
+for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 __version__ = "0.1.0"

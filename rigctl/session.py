@@ -33,6 +33,7 @@ from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.observer_design import ObserverDesign
+from rigctl.batch import batch_for
 from rigctl.law_design import observer_for, write_law
 from rigctl.rig_config import RigConfig
 from rigctl.data.writer import RunFolder, create_run
@@ -62,7 +63,8 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
 
 
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
-               on_event: Callable | None, observer: ObserverDesign | None = None) -> ControlLoop:
+               on_event: Callable | None, observer: ObserverDesign | None = None,
+               publish_block: Callable | None = None) -> ControlLoop:
     """The control loop of a configuration around an already built rig.
 
     ``observer``: the observer law's design when the caller made it (default: designed
@@ -103,11 +105,11 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
                           cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
     return ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
-        publish=publish, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
+        publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
         passive_valve_voltage_V=c.passive_valve_voltage_V,
         manual_valve_voltage_V=c.manual_valve_voltage_V, valve_limits_V=(c.valve_min_V, c.valve_max_V),
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
-        start=cfg.session.start,
+        start=cfg.session.start, batch=batch_for(rig.compiled_plant()),
     )
 
 
@@ -251,7 +253,9 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
                 if observer is not None:
                     write_law(run.path, observer)
-                loop = build_loop(cfg, rig, channel_map, run.publish, on_event, observer)
+                # Frames reach the recorder in blocks: a virtual-clock run of the simulated
+                # rig then goes in compiled batches (rigctl.control.batch).
+                loop = build_loop(cfg, rig, channel_map, None, on_event, observer, run.publish_block)
                 bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
                 end = "error"
                 try:

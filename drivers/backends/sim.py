@@ -27,10 +27,15 @@ uses: real or virtual) and samples the sensors; ``write()`` holds the valve volt
 and pump output until the next write (zero-order hold).
 
 Sensors: four gap probes (angle, radius) see the gap plus static tilt plus
-once-per-revolution runout, with Gaussian noise, emitted through
-``channel_map.to_volts`` and quantised by an ADC of ``adc_bits`` over each
-channel's raw range; supply pressure and inflow temperature likewise.
-Deterministic for a given ``seed``.
+once-per-revolution runout, with Gaussian noise, emitted through the inverse of each
+channel's calibration and quantised by an ADC of ``adc_bits`` over each channel's raw
+range; supply pressure and inflow temperature likewise. Deterministic for a given
+``seed``. Faults can be injected (``[[sim.faults]]``, :meth:`SimRig.inject`;
+:mod:`drivers.backends.sim_faults`).
+
+The hot path is compiled (:mod:`drivers.backends.sim_kernel`: one call per read and
+per write); :meth:`SimRig.compiled_plant` hands it to the loop's compiled batch on the
+virtual clock, so both clocks run the same arithmetic and the same noise.
 """
 from __future__ import annotations
 
@@ -38,25 +43,18 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
-from drivers.base import Clock, Command, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig, Truth, as_config
+from drivers.backends import sim_kernel as K
+from drivers.backends.sim_faults import FaultConfig, add_fault, clear_channel_faults, fault_table
+from drivers.base import (Clock, Command, CompiledPlant, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig,
+                          Truth, as_config)
 from drivers.channels import ChannelMap
-from drivers.errors import DriverError
+from drivers.errors import DeviceTimeoutError, DriverError
 from drivers.film_cache import load_or_build
-from model.film_table import FilmTable, FilmTableSpec, film_eval, film_value
-from drivers.loads import LoadConfig, LoadProfile, PaperLoad, load_at
+from drivers.loads import LoadConfig, LoadProfile, PaperLoad
 from model import ModelConfig
-
-#: RK4 substep limit relative to the fastest rate of the linearised plant: 1/rate
-#: keeps |lambda dt| <= 1, well inside RK4's stability region (|lambda dt| < 2.78
-#: on the real axis, 2.83 on the imaginary axis) and accurate to ~1e-3 per step.
-_STABILITY = 1.0
-#: Smallest substep, s (a floor so that a pathological state cannot hang a tick).
-_MIN_STEP_S = 1e-8
-#: Standard normal draws are taken from the Generator in blocks of this many ticks.
-_NOISE_BLOCK = 1024
+from model.film_table import FilmTable, FilmTableSpec
 
 
 class SimConfig(SafeStateConfig):
@@ -97,6 +95,7 @@ class SimConfig(SafeStateConfig):
     table: FilmTableSpec = Field(default_factory=FilmTableSpec, description="film table axes")
     table_cache_dir: str | None = Field(None, description="film table cache (default $RIGCTL_CACHE_DIR or ~/.cache/rigctl/film-tables)")
     model: ModelConfig | None = Field(None, description="film model (bearing, fluid, operating, solver)")
+    faults: list[FaultConfig] = Field(default_factory=list, description="injected faults ([[sim.faults]] tables)")
     chamber_force: bool = Field(
         True,
         description="include the central feeding chamber's force pi R_in^2 p_s in the film force "
@@ -120,112 +119,6 @@ class SimConfig(SafeStateConfig):
         if len({round(a % 360.0, 9) for a in v}) != 4:
             raise ValueError(f"probe_angles_deg = {list(v)}: the four probes need four different angles")
         return v
-
-
-# --- the plant kernel -----------------------------------------------------------
-
-@njit(cache=True, inline="always")
-def _accel(f_film: float, f_load: float, h: float, v: float, m: float, g: float, h_c: float, k_c: float,
-           c_c: float) -> float:
-    """Rotor acceleration, m/s^2, from the film force and the load (N) and the contact."""
-    f = f_film + f_load
-    if h < h_c:
-        fcon = k_c * (h_c - h) - c_c * v
-        if fcon > 0.0:
-            f += fcon
-    return (f - m * g) / m
-
-
-@njit(cache=True)
-def advance(state: np.ndarray, t0: float, t1: float, p_target: float, dt_max: float, m: float, g: float,
-            t_sv: float, h_c: float, k_c: float, c_c: float, fc: np.ndarray, fpar: np.ndarray, lcode: int,
-            lpar: np.ndarray, lt: np.ndarray, lf: np.ndarray, a_off: float = 0.0) -> int:
-    """Integrate the plant ``state = [h m, h' m/s, p_s Pa]`` from t0 to t1 (s) in place by RK4.
-
-    The valve's target pressure ``p_target`` (Pa) is held over the interval. ``a_off``
-    (m^2) is an area whose force ``a_off * p_s`` is taken off the tabulated film force
-    (the central chamber's pi R_in^2 when ``chamber_force`` is off; 0 otherwise). Returns
-    the number of substeps taken.
-    """
-    h = state[0]
-    v = state[1]
-    p = state[2]
-    t = t0
-    n = 0
-    f_load_t = load_at(lcode, lpar, lt, lf, t)
-    while t1 - t > 1e-13:
-        remaining = t1 - t
-        # Stage 1 also gives the stiffness of the linearised plant: squeeze damping
-        # rate B/m and film natural frequency sqrt(K/m) (+ contact); they set the step.
-        f1, f_h, f_v = film_eval(fc, fpar, h, p, v)
-        f1 -= a_off * p
-        rate = math.sqrt(max(-f_h, 0.0) / m) + max(-f_v, 0.0) / m
-        if h < h_c:
-            rate += math.sqrt(k_c / m) + c_c / m
-        lim = dt_max
-        if rate * lim > _STABILITY:
-            lim = max(_STABILITY / rate, _MIN_STEP_S)
-        k = math.ceil(remaining / lim - 1e-9)
-        dt = remaining / max(k, 1)
-        hd = 0.5 * dt
-        f_load_mid = load_at(lcode, lpar, lt, lf, t + hd)
-        f_load_end = load_at(lcode, lpar, lt, lf, t + dt)
-        a1 = _accel(f1, f_load_t, h, v, m, g, h_c, k_c, c_c)
-        q1 = (p_target - p) / t_sv
-        h2 = h + hd * v
-        v2 = v + hd * a1
-        p2 = p + hd * q1
-        a2 = _accel(film_value(fc, fpar, h2, p2, v2) - a_off * p2, f_load_mid, h2, v2, m, g, h_c, k_c, c_c)
-        q2 = (p_target - p2) / t_sv
-        h3 = h + hd * v2
-        v3 = v + hd * a2
-        p3 = p + hd * q2
-        a3 = _accel(film_value(fc, fpar, h3, p3, v3) - a_off * p3, f_load_mid, h3, v3, m, g, h_c, k_c, c_c)
-        q3 = (p_target - p3) / t_sv
-        h4 = h + dt * v3
-        v4 = v + dt * a3
-        p4 = p + dt * q3
-        a4 = _accel(film_value(fc, fpar, h4, p4, v4) - a_off * p4, f_load_end, h4, v4, m, g, h_c, k_c, c_c)
-        q4 = (p_target - p4) / t_sv
-        h += dt / 6.0 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-        v += dt / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        p += dt / 6.0 * (q1 + 2.0 * q2 + 2.0 * q3 + q4)
-        t = t1 if k <= 1 else t + dt
-        f_load_t = f_load_end
-        n += 1
-    state[0] = h
-    state[1] = v
-    state[2] = p
-    return n
-
-
-@njit(cache=True)
-def _sensors(out: np.ndarray, h: float, p: float, t: float, omega: float, phi: np.ndarray, radius: float,
-             tan_tx: float, tan_ty: float, runout: float, runout_phase: float, z: np.ndarray,
-             gap_noise: float, p_noise: float, temp_supply: float, temp_noise: float) -> None:
-    """SI readings of the six input channels (m, m, m, m, Pa, degC) into ``out``."""
-    for k in range(4):
-        x = radius * math.cos(phi[k])
-        y = radius * math.sin(phi[k])
-        # Plane of the disk face: h0 + a x + b y with a = -tan(tilt_y), b = tan(tilt_x)
-        # (the convention of rigctl's estimator), plus the once-per-revolution wobble.
-        out[k] = (h - tan_ty * x + tan_tx * y + runout * math.cos(omega * t - phi[k] - runout_phase)
-                  + gap_noise * z[k])
-    out[4] = p + p_noise * z[4]
-    out[5] = temp_supply + temp_noise * z[5]
-
-
-@njit(cache=True)
-def _quantise(v: np.ndarray, lo: np.ndarray, hi: np.ndarray, levels: float) -> None:
-    """ADC: clip to [lo, hi] and round to ``levels`` equal steps, in place."""
-    for i in range(v.size):
-        q = (hi[i] - lo[i]) / levels
-        c = math.floor((v[i] - lo[i]) / q + 0.5)
-        if c < 0.0:
-            c = 0.0
-        elif c > levels:
-            c = levels
-        v[i] = lo[i] + c * q
 
 
 class SimRig(Rig):
@@ -268,30 +161,56 @@ class SimRig(Rig):
         )
         self.load = LoadProfile(config.load, speed_rad_s=self.speed_rad_s)
         c = config
-        self._phi = np.radians(np.asarray(c.probe_angles_deg, dtype=float))
-        self._levels = float(2 ** c.adc_bits - 1) if c.adc_bits else 0.0
-        self._temp_supply = self.model_config.fluid.supply_temperature_C
+        cm = self.channel_map
         # The table's force includes the chamber (pads + pi R_in^2 p_s); without it the
         # same area times p_s comes off everywhere the film force is used.
         self._chamber_off_m2 = 0.0 if config.chamber_force else self.model_config.bearing.chamber_area_m2
-        self._state = np.zeros(3)
-        self._si = np.zeros(6)
+        pp = np.zeros(K.N_PP)
+        pp[K.MASS], pp[K.GRAVITY], pp[K.T_SV], pp[K.K_SV] = (c.rotor_mass_kg, c.gravity_m_s2, c.valve_time_constant_s,
+                                                             c.valve_gain_Pa_per_V)
+        pp[K.DT_MAX] = c.integration_step_s
+        pp[K.H_C], pp[K.K_C], pp[K.C_C] = c.contact_gap_m, c.contact_stiffness_N_per_m, c.contact_damping_Ns_per_m
+        pp[K.A_OFF] = self._chamber_off_m2
+        pp[K.OMEGA] = self.speed_rad_s
+        pp[K.RADIUS] = c.probe_radius_m
+        pp[K.TAN_TX], pp[K.TAN_TY] = math.tan(c.tilt_x_rad), math.tan(c.tilt_y_rad)
+        pp[K.RUNOUT], pp[K.RUNOUT_PHASE] = c.runout_m, c.runout_phase_rad
+        pp[K.GAP_NOISE], pp[K.P_NOISE], pp[K.T_NOISE] = c.gap_noise_m, c.pressure_noise_Pa, c.temperature_noise_K
+        pp[K.T_SUPPLY] = self.model_config.fluid.supply_temperature_C
+        pp[K.LEVELS] = float(2 ** c.adc_bits - 1) if c.adc_bits else 0.0
+        pp[K.VMIN], pp[K.VMAX] = c.valve_min_V, c.valve_max_V
+        pp[K.SAFE_V], pp[K.SAFE_PUMP] = c.safe_valve_voltage_V, 1.0 if c.safe_pump_on else 0.0
+        self._pp = pp
+        self._ps = np.zeros(K.N_PS)
+        self._faults = fault_table(list(c.faults))
+        self._rng = K.seed_state(c.seed)
+        self._volts = np.zeros(6)
+        self._truth = np.zeros(5)
+        lim = np.column_stack((cm.min_V, cm.max_V))
+        self._lim = lim
+        self._data = self._pack()
+        self._facts: PlantFacts | None = None
         self._clock: Clock | None = None
-        self._t = 0.0  # plant time since open, s
-        self._t0 = 0.0  # clock time at open, s
-        self._substeps = 0
-        # Probe faults for session plans (set_probe_fault): probe index -> (kind, offset m, held m).
-        self._faults: dict[int, tuple[str, float, float]] = {}
         self._reset()
+
+    def _pack(self) -> tuple:
+        """The compiled plant's data (drivers.backends.sim_kernel.DATA order)."""
+        tab, lp, cm = self.table, self.load, self.channel_map
+        self._pp[K.LOAD_CODE] = lp.code
+        return (self._ps, self._pp, np.radians(np.asarray(self.config.probe_angles_deg, dtype=float)),
+                tab.force_coef, tab.force_par, tab.power_coef, tab.power_par, lp.params, lp.table_t, lp.table_f,
+                np.ascontiguousarray(cm.coefficients, dtype=float), self._lim,
+                np.ascontiguousarray(cm.valve_coefficients, dtype=float), self._faults, self._rng)
 
     # --- state --------------------------------------------------------------
     def _reset(self) -> None:
         c = self.config
-        self._rng = np.random.default_rng(c.seed)
-        self._noise = self._rng.standard_normal((_NOISE_BLOCK, 6))
-        self._noise_i = 0
-        self._valve_V = float(c.initial_valve_voltage_V)
-        self._pump_on = bool(c.initial_pump_on)
+        self._rng[:] = K.seed_state(c.seed)
+        ps = self._ps
+        ps[:] = 0.0
+        ps[K.VALVE] = float(c.initial_valve_voltage_V)
+        ps[K.PUMP] = 1.0 if c.initial_pump_on else 0.0
+        self._faults[:, K.F_HELD] = math.nan
         p0 = self._target_pressure()
         load0 = c.rotor_mass_kg * c.gravity_m_s2 - self.load(0.0)
         try:
@@ -303,26 +222,21 @@ class SimRig(Rig):
                 f"sim: no initial equilibrium at initial_valve_voltage_V = {c.initial_valve_voltage_V} V "
                 f"(supply pressure {p0:.6g} Pa, load {load0:.4g} N): {exc}"
             ) from None
-        self._state[:] = (h0, 0.0, p0)
+        ps[K.H], ps[K.V], ps[K.PS] = h0, 0.0, p0
 
     def _target_pressure(self) -> float:
         """The valve's target pressure K_sv u (0 with the pump off), Pa."""
-        return self.config.valve_gain_Pa_per_V * self._valve_V if self._pump_on else 0.0
+        ps = self._ps
+        return self.config.valve_gain_Pa_per_V * ps[K.VALVE] if ps[K.PUMP] else 0.0
+
+    @property
+    def _t(self) -> float:
+        """Plant time since open, s."""
+        return float(self._ps[K.T])
 
     def advance_to(self, t_s: float) -> None:
-        """Integrate the plant up to ``t_s`` (s since open); earlier times are ignored."""
-        if not t_s > self._t:
-            return
-        c = self.config
-        tab = self.table
-        lp = self.load
-        self._substeps = advance(
-            self._state, self._t, float(t_s), self._target_pressure(), c.integration_step_s, c.rotor_mass_kg,
-            c.gravity_m_s2, c.valve_time_constant_s, c.contact_gap_m, c.contact_stiffness_N_per_m,
-            c.contact_damping_Ns_per_m, tab.force_coef, tab.force_par, lp.code, lp.params, lp.table_t,
-            lp.table_f, self._chamber_off_m2,
-        )
-        self._t = float(t_s)
+        """Integrate the plant up to ``t_s`` (s since open) and sample the sensors; earlier times are ignored."""
+        K.plant_read(self._data, float(t_s) + self._pp[K.T0], self._volts, self._truth)
 
     # --- Rig interface ---------------------------------------------------------
     def open(self, clock: Clock) -> None:
@@ -330,66 +244,49 @@ class SimRig(Rig):
         self._warm_up()
         self._clock = clock
         self._reset()
-        self._t0 = float(clock.now())
-        self._t = 0.0
+        self._pp[K.T0] = float(clock.now())
 
     def _warm_up(self) -> None:
-        """One throwaway read on a private clock: numba compiles (or loads from its cache)
-        every kernel of the hot path here, not inside the first tick of a real-clock loop,
-        where a fresh install's compile would cost a second of missed deadlines."""
-
-        class _At:
-            t = 0.0
-
-            def now(self) -> float:
-                return self.t
-
-        at = _At()
-        self._clock = at
+        """One throwaway read and write: numba compiles (or loads from its cache) the hot
+        path here, not inside the first tick of a real-clock loop, where a fresh
+        install's compile would cost a second of missed deadlines."""
         self._reset()
-        self._t0 = 0.0
-        self._t = 0.0
-        at.t = 1e-6
-        self.read()
-        self._clock = None
+        self._pp[K.T0] = 0.0
+        K.plant_read(self._data, 1e-6, self._volts, self._truth)
+        K.plant_write(self._data, float("nan"), False)
+        K.plant_safe(self._data)
+
+    def compiled_plant(self) -> CompiledPlant:
+        """The compiled read and write for the loop's batch on the virtual clock."""
+        return CompiledPlant(K.plant_read, K.plant_write, K.plant_safe, self._data)
 
     def read(self) -> RawSample:
-        """Advance the plant to ``clock.now()`` and sample every input channel (volts)."""
+        """Advance the plant to ``clock.now()`` and sample every input channel (volts).
+
+        Raises:
+            DeviceTimeoutError: an injected read timeout is active.
+        """
         if self._clock is None:
             raise DriverError("sim: read() before open()")
         t = float(self._clock.now())
-        self.advance_to(t - self._t0)
-        c = self.config
-        if self._noise_i >= _NOISE_BLOCK:
-            self._noise = self._rng.standard_normal((_NOISE_BLOCK, 6))
-            self._noise_i = 0
-        z = self._noise[self._noise_i]
-        self._noise_i += 1
-        _sensors(self._si, self._state[0], self._state[2], self._t, self.speed_rad_s, self._phi,
-                 c.probe_radius_m, math.tan(c.tilt_x_rad), math.tan(c.tilt_y_rad), c.runout_m,
-                 c.runout_phase_rad, z, c.gap_noise_m, c.pressure_noise_Pa, self._temp_supply,
-                 c.temperature_noise_K)
-        faults = self._faults
-        for k, (kind, offset, held) in faults.items():
-            if kind == "offset":
-                self._si[k] += offset
-            elif kind == "stuck":
-                if held != held:
-                    faults[k] = (kind, offset, float(self._si[k]))
-                else:
-                    self._si[k] = held
-        volts = self.channel_map.to_volts(self._si)
-        if self._levels:
-            _quantise(volts, self.channel_map.min_V, self.channel_map.max_V, self._levels)
-        for k, (kind, _, _) in faults.items():
-            if kind == "dead":
-                volts[k] = self.channel_map.min_V[k] - 1.0  # below the probe's span: out of range
-        return RawSample(t, volts)
+        if not K.plant_read(self._data, t, self._volts, self._truth):
+            raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")
+        return RawSample(t, self._volts.copy())
 
     def set_load(self, config: Any) -> None:
         """Replace the external load profile (a load configuration, see :mod:`drivers.loads`)
         from the next read on; its time is still the time since open."""
         self.load = LoadProfile(config, speed_rad_s=self.speed_rad_s)
+        self._data = self._pack()
+        self._facts = None
+
+    def inject(self, fault: FaultConfig | dict) -> int:
+        """Add a fault (a :class:`FaultConfig` or its keys; times are plant time since open, s).
+
+        Returns its row in the fault table. Raises ValueError for a bad fault or a full table.
+        """
+        f = fault if isinstance(fault, FaultConfig) else FaultConfig.model_validate(fault)
+        return add_fault(self._faults, f)
 
     def set_probe_fault(self, probe: int, kind: str, offset_m: float = 0.0) -> None:
         """A fault on gap probe ``probe`` (1..4) from the next read on: ``stuck`` (holds its
@@ -399,10 +296,10 @@ class SimRig(Rig):
             raise ValueError(f"probe={probe!r}; allowed: 1, 2, 3, 4")
         if kind not in ("stuck", "offset", "dead", "none"):
             raise ValueError(f"kind={kind!r}; allowed: stuck, offset, dead, none")
-        if kind == "none":
-            self._faults.pop(probe - 1, None)
-        else:
-            self._faults[probe - 1] = (kind, float(offset_m), math.nan)
+        clear_channel_faults(self._faults, probe - 1)
+        if kind != "none":
+            self.inject({"kind": f"probe_{kind}", "channel": f"gap_{probe}", "start_s": self._t,
+                         "offset": float(offset_m)})
 
     def write(self, command: Command) -> None:
         """Hold the valve voltage (clamped; NaN -> safe voltage) and pump output until the next write.
@@ -410,14 +307,7 @@ class SimRig(Rig):
         ``command.valve_voltage_V`` is the DAQ output; the valve sees it through the valve
         channel's calibration (an amplifier's gain), as on the rig.
         """
-        c = self.config
-        u = float(command.valve_voltage_V)
-        if u != u:
-            u = c.safe_valve_voltage_V
-        else:
-            u = self.channel_map.valve_from_volts(u)
-        self._valve_V = min(max(u, c.valve_min_V), c.valve_max_V)
-        self._pump_on = bool(command.pump_on)
+        K.plant_write(self._data, float(command.valve_voltage_V), bool(command.pump_on))
 
     @property
     def safe_command(self) -> Command:
@@ -426,8 +316,7 @@ class SimRig(Rig):
 
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``."""
-        self._valve_V = self.config.safe_valve_voltage_V
-        self._pump_on = self.config.safe_pump_on
+        K.plant_safe(self._data)
 
     def close(self) -> None:
         """Safe state; the simulation can be reopened."""
@@ -437,34 +326,33 @@ class SimRig(Rig):
 
     def plant_facts(self) -> PlantFacts:
         """The simulated rig's mass, valve, mean load and film table."""
-        c = self.config
-        # The long-run mean of the load: 200 periods of the paper load's slowest component.
-        t = np.linspace(0.0, 200.0 * 2.0 * math.pi * 10.0 / self.speed_rad_s, 200_001)
-        mean_load = c.rotor_mass_kg * c.gravity_m_s2 - float(np.mean(self.load.evaluate(t)))
-        return PlantFacts(rotor_mass_kg=c.rotor_mass_kg, valve_gain_Pa_per_V=c.valve_gain_Pa_per_V,
-                          valve_time_constant_s=c.valve_time_constant_s, mean_load_N=mean_load,
-                          film=self.table, chamber_off_m2=self._chamber_off_m2)
+        if self._facts is None:
+            c = self.config
+            # The long-run mean of the load: 200 periods of the paper load's slowest
+            # component (its mean is exact over whole periods).
+            t = np.linspace(0.0, 200.0 * 2.0 * math.pi * 10.0 / self.speed_rad_s, 20_001)
+            mean_load = c.rotor_mass_kg * c.gravity_m_s2 - float(np.mean(self.load.evaluate(t)))
+            self._facts = PlantFacts(rotor_mass_kg=c.rotor_mass_kg, valve_gain_Pa_per_V=c.valve_gain_Pa_per_V,
+                                     valve_time_constant_s=c.valve_time_constant_s, mean_load_N=mean_load,
+                                     film=self.table, chamber_off_m2=self._chamber_off_m2)
+        return self._facts
 
     def fill_truth(self, out: np.ndarray) -> None:
         """True gap (m), external force (N), film force (N), power loss (W), contact of the last read."""
-        h, v, p = self._state[0], self._state[1], self._state[2]
-        out[0] = h
-        out[1] = self.load(self._t)
-        out[2] = self.table.force(h, p, v) - self._chamber_off_m2 * p
-        out[3] = self.table.power_loss(h, p, v)
-        out[4] = 1.0 if h < self.config.contact_gap_m else 0.0
+        out[:] = self._truth
 
     def truth(self) -> Truth:
         """The plant's state at the last advance (SI)."""
-        h, v, p = (float(x) for x in self._state)
-        t = self._t
+        ps = self._ps
+        h, v, p = float(ps[K.H]), float(ps[K.V]), float(ps[K.PS])
         f_film = self.table.force(h, p, v) - self._chamber_off_m2 * p
         c = self.config
         contact = h < c.contact_gap_m
         f_con = max(c.contact_stiffness_N_per_m * (c.contact_gap_m - h) - c.contact_damping_Ns_per_m * v, 0.0) if contact else 0.0
         return Truth(
-            gap_m=h, gap_rate_m_s=v, external_force_N=self.load(t), film_force_N=f_film,
+            gap_m=h, gap_rate_m_s=v, external_force_N=self.load(self._t), film_force_N=f_film,
             supply_pressure_Pa=p, power_loss_W=self.table.power_loss(h, p, v), contact=contact,
-            extra={"contact_force_N": f_con, "valve_voltage_V": self._valve_V, "pump_on": self._pump_on,
-                   "target_pressure_Pa": self._target_pressure(), "substeps": self._substeps, "sim_time_s": self._t},
+            extra={"contact_force_N": f_con, "valve_voltage_V": float(ps[K.VALVE]), "pump_on": bool(ps[K.PUMP]),
+                   "target_pressure_Pa": self._target_pressure(), "substeps": int(ps[K.SUBSTEPS]),
+                   "sim_time_s": self._t},
         )

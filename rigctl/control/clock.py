@@ -102,6 +102,12 @@ class VirtualClock:
         """Ticks started since ``start``."""
         return self._k
 
+    def skip(self, n: int) -> None:
+        """``n`` ticks ran elsewhere (a compiled batch): the clock stands at the last one's start."""
+        if n > 0:
+            self._k += n
+            self._t = (self._k - 1) * self.period_s
+
 
 def configure_realtime(
     priority: int | None = None,

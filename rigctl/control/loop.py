@@ -86,6 +86,8 @@ MODES = {m.label: m for m in Mode}
 LAWS = {law.label: law for law in Law}
 _E = EventKind
 _TRIPPED = float(SafetyState.TRIPPED)
+#: Most ticks of one compiled batch (the block of frames it fills).
+_BATCH_TICKS = 1024
 _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
 #: Frame fields of an integer type: the frame tuple carries them as ints.
@@ -180,6 +182,11 @@ class ControlLoop:
         clock: :class:`rigctl.control.clock.VirtualClock` or :class:`rigctl.control.clock.RealClock`.
         publish: non-blocking sink for each frame tuple (``deque.append``,
             ``queue.put_nowait``), or None.
+        publish_block: sink for blocks of frames (a float array, one row per frame in
+            FIELD_NAMES order, integer fields as floats; the sink keeps a copy), or None.
+        batch: a compiled batch of ticks for this rig and its data (``rigctl.batch.batch_for``),
+            or None. With it, ``publish_block`` and no ``publish``, a virtual-clock run goes
+            in compiled batches.
         mode: ``"active"`` (the control law: the ATHB), ``"passive"`` (fixed valve voltage:
             the THB at constant supply pressure) or ``"manual"`` (operator's voltage).
         law: control law of active mode, ``"pid"`` or ``"observer"`` (needs ``observer``).
@@ -206,6 +213,7 @@ class ControlLoop:
         safety: SafetyMonitor,
         clock: WaitClock,
         publish: Callable[[tuple], Any] | None = None,
+        publish_block: Callable[[np.ndarray], Any] | None = None,
         mode: str = "active",
         law: str = "pid",
         observer: ObserverDesign | None = None,
@@ -219,6 +227,7 @@ class ControlLoop:
         on_event: EventCallback | None = None,
         open_rig: bool = True,
         start: str = "running",
+        batch: tuple[Callable[..., int], tuple] | None = None,
     ) -> None:
         self.rig = rig
         self.channel_map = channel_map
@@ -227,6 +236,8 @@ class ControlLoop:
         self.safety = safety
         self.clock = clock
         self.publish = publish
+        self.publish_block = publish_block
+        self.batch = batch
         self.on_event = on_event
         self._mode = self._check_mode(mode)
         if law not in LAWS:
@@ -300,6 +311,7 @@ class ControlLoop:
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
         self._row = np.zeros(N_FIELDS)
+        self._block = np.zeros((_BATCH_TICKS, N_FIELDS))
         self._no_reading = np.full(6, math.nan)
         self._truth = np.zeros(N_TRUTH)
         self._trip_reason = ""
@@ -596,7 +608,11 @@ class ControlLoop:
         if pub is not None:
             frame = frame_tuple(row)
             pub(frame)
+            if self.publish_block is not None:
+                self.publish_block(row[None, :].copy())
             return frame
+        if self.publish_block is not None:
+            self.publish_block(row[None, :].copy())
         return None
 
     def _start(self) -> None:
@@ -653,14 +669,18 @@ class ControlLoop:
                 self._transition(0.0, ARMED, "loop", "rig open")
                 if self._start_state == RUNNING:
                     self._transition(0.0, RUNNING, "config", f"mode {self.mode}")
-            step = self.step
-            while not self._stop and (n_ticks is None or done < n_ticks):
-                step()
-                done += 1
-                if progress is not None and done % every == 0:
-                    progress(done, float(self._row[0]))
-                if clock.ticks * period > end_deadline:  # next deadline at/after the end
-                    break
+            plant = self._batch_plant()
+            if plant is not None:
+                done = self._run_batches(plant, n_ticks, end_deadline, progress, every)
+            else:
+                step = self.step
+                while not self._stop and (n_ticks is None or done < n_ticks):
+                    step()
+                    done += 1
+                    if progress is not None and done % every == 0:
+                        progress(done, float(self._row[0]))
+                    if clock.ticks * period > end_deadline:  # next deadline at/after the end
+                        break
         except BaseException as exc:
             detail = {"type": type(exc).__name__, "message": str(exc)}
             try:
@@ -676,6 +696,71 @@ class ControlLoop:
         summary = self.summary(done)
         self._event(clock.now(), _E.STOP, summary)
         return summary
+
+    def _batch_plant(self) -> tuple[Callable[..., int], tuple] | None:
+        """The compiled batch when this run can go in batches, else None.
+
+        Batches need the virtual clock (nothing to wait for), a compiled batch for the rig,
+        and frames consumed in blocks: a per-frame ``publish`` may act on each frame before
+        the next tick, which only the tick-by-tick loop honours.
+        """
+        if self.publish is not None or getattr(self.clock, "kind", "") != "virtual":
+            return None
+        return self.batch
+
+    def _run_batches(self, plant: tuple[Callable[..., int], tuple], n_ticks: int | None, end_deadline: float,
+                     progress: Callable[[int, float], Any] | None, every: int) -> int:
+        """The virtual-clock run in compiled batches; the ticks run.
+
+        A batch ends at the next plan step (``due_s``), progress call, tick budget or the
+        end of the run, and after a tick that raised an event; commands queued meanwhile
+        are applied at the start of the next batch, as at the start of a tick.
+        """
+        clock = self.clock
+        period = self._period
+        block = self._block
+        arena = self.arrays.arena
+        volts = np.zeros(6)
+        truth = self._truth
+        S = self.arrays.S
+        done = 0
+        end_ticks = math.inf if end_deadline == math.inf else math.floor(end_deadline / period) + 1
+        while not self._stop and (n_ticks is None or done < n_ticks):
+            k0 = clock.ticks
+            t0 = k0 * period
+            if t0 >= self.due_s:
+                self.due_s = self.on_due(t0)
+            if self._cmds:
+                self._drain(t0)
+                if self._stop:
+                    break
+            n = _BATCH_TICKS
+            if n_ticks is not None:
+                n = min(n, n_ticks - done)
+            n = int(min(n, end_ticks - k0))
+            if self.due_s != math.inf:
+                n = min(n, max(1, math.ceil((self.due_s - t0) / period - 1e-9)))
+            if progress is not None:
+                n = min(n, every - done % every)
+            if n <= 0:
+                break
+            c0 = time.perf_counter_ns()
+            runner, data = plant
+            k = runner(data, arena, block, n, k0, period, float(clock.missed_total), volts, truth)
+            block[:k, F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9 / k  # per tick, on average
+            clock.skip(k)
+            done += k
+            self.tick += k
+            self._row[:] = block[k - 1]
+            if S[L.S_NEV]:
+                self._kernel_events((k0 + k - 1) * period)
+            if self.publish_block is not None:
+                self.publish_block(block[:k].copy())
+            if progress is not None and done % every == 0:
+                progress(done, float(self._row[0]))
+            if clock.ticks >= end_ticks:
+                break
+        return done
 
     def summary(self, ticks: int) -> dict:
         """What a run ends with: ticks, missed ticks, loop time, safety state, reason and cause, mode."""

@@ -54,7 +54,7 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from drivers.recording import RECORDING_NAME
-from rigctl.control.frame import FIELD_NAMES, FIELDS, EventKind, to_columns
+from rigctl.control.frame import DTYPE, FIELD_NAMES, FIELDS, EventKind, to_columns
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +63,14 @@ log = logging.getLogger(__name__)
 SCHEMA_METADATA = {b"rigctl.recording": b"1"}
 
 EventCallback = Callable[[str, dict], None]
+
+
+def block_to_columns(block: np.ndarray) -> np.ndarray:
+    """A block of frames (float rows in FIELD_NAMES order) as a structured array of DTYPE."""
+    cols = np.empty(len(block), dtype=DTYPE)
+    for j, name in enumerate(FIELD_NAMES):
+        cols[name] = block[:, j]
+    return cols
 
 
 def frame_schema() -> pa.Schema:
@@ -157,9 +165,12 @@ class Recorder:
         self._on_batch = on_batch
         self._clock = clock
 
-        # The hand-off. deque.append and len() are atomic under the GIL, so the loop
-        # thread and the writer need no lock between them.
+        # The hand-off: frame tuples and blocks of frames. deque.append and popleft are
+        # atomic under the GIL, so the loop thread and the writer need no lock between
+        # them; the rows in it are counted by two counters, each written by one side.
         self._queue: collections.deque = collections.deque()
+        self._rows_in = 0            # incremented by the producer only
+        self._rows_out = 0           # incremented by the writer only
         # Read by publish(); set to 0 at close so late frames are counted, not kept.
         self._limit = self.max_pending
         self._dropped = 0            # incremented by the producer only
@@ -205,11 +216,23 @@ class Recorder:
         closed) the frame is dropped and counted in :attr:`dropped`. Call from one
         producer thread (the drop counter is not atomic across producers).
         """
-        q = self._queue
-        if len(q) < self._limit:
-            q.append(frame)
+        if self._rows_in - self._rows_out < self._limit:
+            self._queue.append(frame)
+            self._rows_in += 1
         else:
             self._dropped += 1
+
+    def publish_block(self, block: np.ndarray) -> None:
+        """Hand a block of frames to the writer: a float array, one row per frame in
+        FIELD_NAMES order (integer fields as floats); the recorder keeps it as given, so
+        pass a copy. O(1), never blocks; a block that does not fit the hand-off is dropped
+        whole and counted."""
+        n = len(block)
+        if self._rows_in - self._rows_out + n <= self._limit:
+            self._queue.append(block)
+            self._rows_in += n
+        else:
+            self._dropped += n
 
     # ---------------------------------------------------------------- writer side
     @property
@@ -220,7 +243,7 @@ class Recorder:
     @property
     def pending(self) -> int:
         """Frames in the hand-off, not yet written."""
-        return len(self._queue)
+        return self._rows_in - self._rows_out
 
     @property
     def closed(self) -> bool:
@@ -238,7 +261,7 @@ class Recorder:
             frames_written=self._frames_written,
             batches=self._batches,
             dropped=self.dropped,
-            pending=len(self._queue),
+            pending=self.pending,
             bytes_written=self._bytes,
             fsyncs=self._fsyncs,
             t_first_s=self._t_first,
@@ -261,32 +284,53 @@ class Recorder:
         q = self._queue
         # The tolerance absorbs float rounding of virtual clocks (i / rate).
         due = force or now_s >= self._next_cut_s - 1e-9
-        if not due and len(q) < self.max_batch_rows:
+        if not due and self.pending < self.max_batch_rows:
             return 0
         if due:
             self._next_cut_s += self.batch_interval_s
             if self._next_cut_s <= now_s:
                 self._next_cut_s = now_s + self.batch_interval_s
-        # Snapshot the length so a fast producer cannot keep this pass going forever.
-        n = len(q)
+        # Snapshot the rows so a fast producer cannot keep this pass going forever.
+        n = self.pending
         written = 0
-        while n > 0:
-            k = min(n, self.max_batch_rows)
-            popleft = q.popleft
-            frames = [popleft() for _ in range(k)]
-            n -= k
-            if self._write_frames(frames, now_s):
+        while n > 0 and q:
+            items, rows = [], 0
+            while q and rows < self.max_batch_rows and rows < n:
+                item = q.popleft()
+                items.append(item)
+                rows += 1 if isinstance(item, tuple) else len(item)
+            self._rows_out += rows
+            n -= rows
+            if self._write_items(items, now_s):
                 written += 1
         self._report_drops(now_s, final=force)
         return written
 
-    def _write_frames(self, frames: list, now_s: float) -> bool:
+    def _write_items(self, items: list, now_s: float) -> bool:
+        # Consecutive tuples convert together; a block converts by columns.
+        parts, run = [], []
+        for item in items:
+            if isinstance(item, tuple):
+                run.append(item)
+                continue
+            if run:
+                parts.append(self._tuples_to_columns(run))
+                run = []
+            parts.append(block_to_columns(item))
+        if run:
+            parts.append(self._tuples_to_columns(run))
+        parts = [p for p in parts if p is not None and len(p)]
+        if not parts:
+            return False
+        return self._write_frames(parts[0] if len(parts) == 1 else np.concatenate(parts), now_s)
+
+    def _tuples_to_columns(self, frames: list) -> Optional[np.ndarray]:
         try:
-            cols = to_columns(frames)
+            return to_columns(frames)
         except (ValueError, TypeError, OverflowError) as exc:
-            cols = self._convert_one_by_one(frames, exc)
-            if cols is None:
-                return False
+            return self._convert_one_by_one(frames, exc)
+
+    def _write_frames(self, cols: np.ndarray, now_s: float) -> bool:
         # Strided views of the structured array: contiguous copies convert fastest. The
         # writer yields the GIL between columns: a batch holds it for a few microseconds
         # at a time, not the ~0.3 ms of the whole conversion, so a real-clock loop thread

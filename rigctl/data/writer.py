@@ -67,8 +67,9 @@ class RunFolder:
         self._t0 = clock()
         self._closed = False
         self._close_lock = threading.RLock()
-        # Bound once: the loop calls this every tick.
+        # Bound once: the loop calls these every tick or batch.
         self.publish: Callable[[tuple], None] = recorder.publish
+        self.publish_block: Callable[[Any], None] = recorder.publish_block
 
     def event(self, kind: EventKind | str, t_s: Optional[float] = None, **detail: Any) -> dict:
         """Log one event (see :class:`EventLog`); ``t_s`` is rig time, s."""

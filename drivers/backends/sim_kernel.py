@@ -1,0 +1,282 @@
+"""The simulated rig's hot path, compiled: one call advances the plant and samples every sensor.
+
+:func:`plant_read` integrates the plant to a time (RK4, :func:`drivers.backends.sim_plant.advance`),
+applies the injected faults, draws the sensor noise, turns SI readings into the volts a
+real rig's channels would carry (the inverse of each channel's calibration) and
+quantises them like the ADC; it also writes the truth (true gap, load, film force,
+power loss, contact). :func:`plant_write` holds a command until the next read.
+:class:`drivers.backends.sim.SimRig` calls both from Python on the real clock; the
+compiled batch loop (:mod:`rigctl.control.batch`) calls them directly, so both clocks run
+the same arithmetic and, for one seed, the same noise.
+
+Every array the two functions use travels in one tuple (:func:`make_data`), in the order
+of :data:`DATA`.
+
+Noise: xoshiro256** (Blackman and Vigna) seeded by splitmix64 from the configuration's
+seed, normal deviates by the polar Box-Muller method; deterministic for a seed, and the
+same draws in the same order on either clock.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from drivers.backends.sim_plant import advance
+from drivers.loads import load_at
+from model.film_table import film_value
+
+# --- plant state (ps) -------------------------------------------------------------
+H, V, PS = 0, 1, 2         # gap m, gap rate m/s, supply pressure Pa (advance's state)
+T = 3                      # plant time since open, s
+VALVE = 4                  # valve voltage held, V
+PUMP = 5                   # pump output held (1/0)
+SUBSTEPS = 6               # RK4 substeps of the last advance
+SPARE = 7                  # the second normal deviate of the last Box-Muller pair
+HAS_SPARE = 8
+SI = 9                     # 6 slots: this read's SI readings (scratch: a read allocates nothing)
+N_PS = 15
+
+# --- parameters (pp) -----------------------------------------------------------------
+(MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
+ RUNOUT_PHASE, GAP_NOISE, P_NOISE, T_SUPPLY, T_NOISE, LEVELS, VMIN, VMAX, SAFE_V, SAFE_PUMP, LOAD_CODE,
+ T0, N_PP) = range(27)
+
+# --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
+F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
+MAX_FAULTS = 32
+# kinds (drivers.backends.sim_faults.FAULT_KINDS names them)
+(NO_FAULT, PROBE_FAIL, PROBE_STUCK, PROBE_DRIFT, PROBE_NOISE, PROBE_OFFSET, PROBE_DEAD, VALVE_STUCK,
+ PUMP_STOP, LOAD_SPIKE, READ_TIMEOUT) = range(11)
+
+#: The data tuple's members, in order.
+DATA = ("ps", "pp", "phi", "force_coef", "force_par", "power_coef", "power_par", "load_par", "load_t",
+        "load_f", "cal", "lim", "valve_cal", "faults", "rng")
+
+
+@njit(cache=True, inline="always")
+def _rotl(x: np.uint64, k: int) -> np.uint64:
+    return (x << np.uint64(k)) | (x >> np.uint64(64 - k))
+
+
+@njit(cache=True)
+def next_u64(s: np.ndarray) -> np.uint64:
+    """xoshiro256** on the state ``s`` (4 uint64)."""
+    result = _rotl(s[1] * np.uint64(5), 7) * np.uint64(9)
+    t = s[1] << np.uint64(17)
+    s[2] ^= s[0]
+    s[3] ^= s[1]
+    s[1] ^= s[2]
+    s[0] ^= s[3]
+    s[2] ^= t
+    s[3] = _rotl(s[3], 45)
+    return result
+
+
+@njit(cache=True)
+def uniform(s: np.ndarray) -> float:
+    """A uniform deviate in [0, 1) with 53 random bits."""
+    return float(next_u64(s) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True)
+def normal(ps: np.ndarray, s: np.ndarray) -> float:
+    """A standard normal deviate (polar Box-Muller; the pair's second is kept in ``ps``)."""
+    if ps[HAS_SPARE] != 0.0:
+        ps[HAS_SPARE] = 0.0
+        return ps[SPARE]
+    while True:
+        u = 2.0 * uniform(s) - 1.0
+        v = 2.0 * uniform(s) - 1.0
+        q = u * u + v * v
+        if 0.0 < q < 1.0:
+            f = math.sqrt(-2.0 * math.log(q) / q)
+            ps[SPARE] = v * f
+            ps[HAS_SPARE] = 1.0
+            return u * f
+
+
+def seed_state(seed: int) -> np.ndarray:
+    """xoshiro256** state from a seed by splitmix64 (never all zero)."""
+    out = np.zeros(4, dtype=np.uint64)
+    x = int(seed) & 0xFFFFFFFFFFFFFFFF
+    mask = 0xFFFFFFFFFFFFFFFF
+    for i in range(4):
+        x = (x + 0x9E3779B97F4A7C15) & mask
+        z = x
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+        out[i] = z ^ (z >> 31)
+    return out
+
+
+@njit(cache=True, inline="always")
+def _horner(c: np.ndarray, v: float) -> float:
+    acc = c[c.size - 1]
+    for k in range(c.size - 2, -1, -1):
+        acc = acc * v + c[k]
+    return acc
+
+
+@njit(cache=True)
+def _to_volts(c: np.ndarray, lo: float, hi: float, si: float) -> float:
+    """Raw volts whose calibration ``c`` (ascending powers) gives ``si``: exact for a line,
+    bisection-safeguarded Newton on ``[lo, hi]`` for a polynomial, linear beyond it."""
+    linear = True
+    for k in range(2, c.size):
+        if c[k] != 0.0:
+            linear = False
+    if linear:
+        return (si - c[0]) / c[1]
+    f_lo = _horner(c, lo)
+    f_hi = _horner(c, hi)
+    up = f_hi > f_lo
+    if (si < f_lo) == up and si != f_lo:
+        d = 0.0
+        for k in range(c.size - 1, 0, -1):
+            d = d * lo + k * c[k]
+        return lo + (si - f_lo) / d
+    if (si > f_hi) == up and si != f_hi:
+        d = 0.0
+        for k in range(c.size - 1, 0, -1):
+            d = d * hi + k * c[k]
+        return hi + (si - f_hi) / d
+    a, b = lo, hi
+    v = lo + (si - f_lo) / (f_hi - f_lo) * (hi - lo)
+    for _ in range(60):
+        f = _horner(c, v) - si
+        if abs(f) <= 1e-13 * abs(f_hi - f_lo):
+            break
+        if (f < 0.0) == up:
+            a = v
+        else:
+            b = v
+        d = 0.0
+        for k in range(c.size - 1, 0, -1):
+            d = d * v + k * c[k]
+        nv = v - f / d if d != 0.0 else 0.5 * (a + b)
+        v = nv if a < nv < b else 0.5 * (a + b)
+    return v
+
+
+@njit(cache=True, inline="always")
+def _active(faults: np.ndarray, i: int, t: float) -> bool:
+    return faults[i, F_KIND] != NO_FAULT and faults[i, F_START] <= t < faults[i, F_END]
+
+
+@njit(cache=True)
+def fault_active(faults: np.ndarray, kind: int, t: float) -> int:
+    """The row of the first active fault of ``kind`` at plant time ``t`` (s), or -1."""
+    for i in range(faults.shape[0]):
+        if faults[i, F_KIND] == kind and _active(faults, i, t):
+            return i
+    return -1
+
+
+@njit(cache=True)
+def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray) -> bool:
+    """Advance the plant to the clock time ``t_clock`` (s) and sample every input channel.
+
+    Writes the raw volts (6) and the truth (true gap m, external force N, film force N,
+    power loss W, contact 1/0). Returns False when an injected read timeout is active
+    (``volts`` then holds the last reading; the caller treats the read as failed).
+    """
+    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = data
+    t1 = t_clock - pp[T0]
+    t0 = ps[T]
+    pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
+    p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
+    spike = fault_active(faults, LOAD_SPIKE, t0)
+    extra = faults[spike, F_A] if spike >= 0 else 0.0
+    lcode = int(pp[LOAD_CODE])
+    if t1 > t0:
+        ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
+                               pp[K_C], pp[C_C], fc, fpar, lcode, lpar, lt, lf, pp[A_OFF], extra)
+        ps[T] = t1
+    t = ps[T]
+    h, hv, p = ps[H], ps[V], ps[PS]
+    f_load = load_at(lcode, lpar, lt, lf, t) + extra
+    truth[0] = h
+    truth[1] = f_load
+    truth[2] = film_value(fc, fpar, h, p, hv) - pp[A_OFF] * p
+    truth[3] = film_value(pc, ppar, h, p, hv)
+    truth[4] = 1.0 if h < pp[H_C] else 0.0
+    if fault_active(faults, READ_TIMEOUT, t) >= 0:
+        return False
+
+    # The SI readings the sensors see (the order of drivers.base.INPUT_CHANNELS).
+    si = ps[SI:SI + 6]
+    wt = pp[OMEGA] * t
+    for k in range(4):
+        x = pp[RADIUS] * math.cos(phi[k])
+        y = pp[RADIUS] * math.sin(phi[k])
+        si[k] = (h - pp[TAN_TY] * x + pp[TAN_TX] * y + pp[RUNOUT] * math.cos(wt - phi[k] - pp[RUNOUT_PHASE])
+                 + pp[GAP_NOISE] * normal(ps, rng))
+    si[4] = p + pp[P_NOISE] * normal(ps, rng)
+    si[5] = pp[T_SUPPLY] + pp[T_NOISE] * normal(ps, rng)
+    for i in range(faults.shape[0]):
+        kind = faults[i, F_KIND]
+        if kind == NO_FAULT or not _active(faults, i, t):
+            continue
+        ch = int(faults[i, F_CHANNEL])
+        if kind == PROBE_STUCK:
+            if faults[i, F_HELD] != faults[i, F_HELD]:
+                faults[i, F_HELD] = si[ch]
+            si[ch] = faults[i, F_HELD]
+        elif kind == PROBE_DRIFT:
+            si[ch] += faults[i, F_A] * (t - faults[i, F_START])
+        elif kind == PROBE_NOISE:
+            si[ch] += faults[i, F_A] * normal(ps, rng)
+        elif kind == PROBE_OFFSET:
+            si[ch] += faults[i, F_A]
+    levels = pp[LEVELS]
+    for k in range(6):
+        lo = lim[k, 0]
+        hi = lim[k, 1]
+        v = _to_volts(cal[k], lo, hi, si[k])
+        if levels > 0.0:
+            # The ADC: clip to the channel's span, round to one of `levels` steps.
+            q = (hi - lo) / levels
+            c = math.floor((v - lo) / q + 0.5)
+            if c < 0.0:
+                c = 0.0
+            elif c > levels:
+                c = levels
+            v = lo + c * q
+        volts[k] = v
+    for i in range(faults.shape[0]):
+        kind = faults[i, F_KIND]
+        if kind == NO_FAULT or not _active(faults, i, t):
+            continue
+        ch = int(faults[i, F_CHANNEL])
+        if kind == PROBE_FAIL:
+            volts[ch] = faults[i, F_A]
+        elif kind == PROBE_DEAD:
+            volts[ch] = lim[ch, 0] - 1.0  # below the channel's span: out of range
+    return True
+
+
+@njit(cache=True)
+def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
+    """Hold a command until the next read: the DAQ's valve output ``u_daq`` (V) through the
+    valve channel's calibration (NaN: the safe voltage), clamped to the valve's range, and
+    the pump. A stuck valve keeps its voltage."""
+    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = data
+    if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
+        u = pp[SAFE_V] if u_daq != u_daq else _horner(vcal, u_daq)
+        if u < pp[VMIN]:
+            u = pp[VMIN]
+        elif u > pp[VMAX]:
+            u = pp[VMAX]
+        ps[VALVE] = u
+    ps[PUMP] = 1.0 if pump_on else 0.0
+
+
+@njit(cache=True)
+def plant_safe(data: tuple) -> None:
+    """The safe state: valve at the safe voltage, pump to its safe state (a stuck valve stays)."""
+    ps, pp = data[0], data[1]
+    if fault_active(data[13], VALVE_STUCK, ps[T]) < 0:
+        ps[VALVE] = pp[SAFE_V]
+    ps[PUMP] = pp[SAFE_PUMP]
