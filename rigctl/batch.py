@@ -56,8 +56,11 @@ def run_sim_batch(data: tuple, arena: np.ndarray, block: np.ndarray, n: int, fir
     return n
 
 
-def batch_for(plant: CompiledPlant | None) -> tuple[BatchRunner, tuple] | None:
-    """The compiled batch for a rig's compiled plant, with its data; None when there is none."""
+def batch_for(plant: CompiledPlant | None) -> BatchRunner | None:
+    """The compiled batch for a rig's compiled plant; None when there is none.
+
+    The runner takes the plant's data at each call (``rig.compiled_plant().data``): a rig
+    may replace it while running (a new load profile)."""
     if plant is not None and plant.read is plant_read and plant.write is plant_write:
-        return run_sim_batch, plant.data
+        return run_sim_batch
     return None

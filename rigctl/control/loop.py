@@ -184,9 +184,9 @@ class ControlLoop:
             ``queue.put_nowait``), or None.
         publish_block: sink for blocks of frames (a float array, one row per frame in
             FIELD_NAMES order, integer fields as floats; the sink keeps a copy), or None.
-        batch: a compiled batch of ticks for this rig and its data (``rigctl.batch.batch_for``),
-            or None. With it, ``publish_block`` and no ``publish``, a virtual-clock run goes
-            in compiled batches.
+        batch: a compiled batch of ticks for this rig (``rigctl.batch.batch_for``), called with
+            ``rig.compiled_plant().data``; or None. With it, ``publish_block`` and no
+            ``publish``, a virtual-clock run goes in compiled batches.
         mode: ``"active"`` (the control law: the ATHB), ``"passive"`` (fixed valve voltage:
             the THB at constant supply pressure) or ``"manual"`` (operator's voltage).
         law: control law of active mode, ``"pid"`` or ``"observer"`` (needs ``observer``).
@@ -227,7 +227,7 @@ class ControlLoop:
         on_event: EventCallback | None = None,
         open_rig: bool = True,
         start: str = "running",
-        batch: tuple[Callable[..., int], tuple] | None = None,
+        batch: Callable[..., int] | None = None,
     ) -> None:
         self.rig = rig
         self.channel_map = channel_map
@@ -697,7 +697,7 @@ class ControlLoop:
         self._event(clock.now(), _E.STOP, summary)
         return summary
 
-    def _batch_plant(self) -> tuple[Callable[..., int], tuple] | None:
+    def _batch_plant(self) -> Callable[..., int] | None:
         """The compiled batch when this run can go in batches, else None.
 
         Batches need the virtual clock (nothing to wait for), a compiled batch for the rig,
@@ -708,7 +708,7 @@ class ControlLoop:
             return None
         return self.batch
 
-    def _run_batches(self, plant: tuple[Callable[..., int], tuple], n_ticks: int | None, end_deadline: float,
+    def _run_batches(self, runner: Callable[..., int], n_ticks: int | None, end_deadline: float,
                      progress: Callable[[int, float], Any] | None, every: int) -> int:
         """The virtual-clock run in compiled batches; the ticks run.
 
@@ -745,7 +745,7 @@ class ControlLoop:
             if n <= 0:
                 break
             c0 = time.perf_counter_ns()
-            runner, data = plant
+            data = self.rig.compiled_plant().data  # this batch's: a new load replaces it
             k = runner(data, arena, block, n, k0, period, float(clock.missed_total), volts, truth)
             block[:k, F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9 / k  # per tick, on average
             clock.skip(k)
