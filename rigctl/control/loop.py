@@ -59,30 +59,24 @@ import numpy as np
 from drivers.base import Command, Rig
 from drivers.errors import DeviceTimeoutError
 from rigctl.control import layout as L
-from rigctl.control.checks import number
 from rigctl.control.estimate import GapEstimator
-from rigctl.control.estimate import init_state as init_estimator
-from rigctl.control.estimate_kernel import reset_votes
-from rigctl.control.commands import Ticket
-from rigctl.control.frame import FIELDS, INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
-from rigctl.control.interlocks import clear_trip
+from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
+from rigctl.control.loop_setup import ChannelMap, frame_tuple, tick_arrays
 from rigctl.control.observer_design import ObserverDesign
+from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue, EventCallback,
+                                           _finite)
 from rigctl.control.pid import PID
-from rigctl.control.pid_kernel import pid_retune
 from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
-from rigctl.control.safety import init_state as init_safety
-from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused, SessionState, after, refusal
-from rigctl.control.tick import F_COMPUTE, F_SAFETY, MAX_COEFS, N_FIELDS, N_TRUTH, TickArrays
+from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED
+from rigctl.control.tick import F_COMPUTE, F_SAFETY, N_FIELDS, N_TRUTH
 from rigctl.control.tick import tick as tick_kernel
+
+__all__ = ["DEFAULT_PERIOD_S", "DEFAULT_RATE_HZ", "SET_POINT_MAX_M", "ChannelMap", "ControlLoop", "frame_tuple"]
 
 #: Default loop rate, Hz (see the module docstring).
 DEFAULT_RATE_HZ = 2000.0
 DEFAULT_PERIOD_S = 1.0 / DEFAULT_RATE_HZ
 
-#: Largest gap set point, m (the rig configuration's ``control.set_point_m`` allows the same).
-SET_POINT_MAX_M = 5e-3
-
-MODES = {m.label: m for m in Mode}
 LAWS = {law.label: law for law in Law}
 _E = EventKind
 _TRIPPED = float(SafetyState.TRIPPED)
@@ -90,30 +84,6 @@ _TRIPPED = float(SafetyState.TRIPPED)
 _BATCH_TICKS = 1024
 _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
-#: Frame fields of an integer type: the frame tuple carries them as ints.
-_INT_FIELDS = tuple(i for i, (_, dt, _d) in enumerate(FIELDS) if dt.startswith("i"))
-
-
-def frame_tuple(row: np.ndarray) -> tuple:
-    """A frame row of the tick as a tuple in FIELD_NAMES order, integer fields as ints."""
-    vals = row.tolist()
-    for i in _INT_FIELDS:
-        vals[i] = int(vals[i])
-    return tuple(vals)
-
-
-class ChannelMap(Protocol):
-    """What the loop needs of the channel map (:class:`drivers.channels.ChannelMap`)."""
-
-    #: Calibration polynomials of the six inputs, ascending powers, shape (6, K).
-    coefficients: np.ndarray
-    #: Raw range of each input, V.
-    min_V: np.ndarray
-    max_V: np.ndarray
-    #: Valve channel: DAQ volts -> valve volts polynomial, ascending powers.
-    valve_coefficients: np.ndarray
-    #: DAQ output range of the valve channel, V.
-    valve_range_V: tuple[float, float]
 
 
 class WaitClock(Protocol):
@@ -128,47 +98,7 @@ class WaitClock(Protocol):
     def wait_next(self) -> tuple[float, float, int]: ...
 
 
-EventCallback = Callable[[float, str, dict], None]
-
-
-def _finite(name: str, value: float, unit: str) -> float:
-    return number(name, value, f"a finite number of {unit}")
-
-
-def load_channel_map(arrays: TickArrays, channel_map: ChannelMap) -> None:
-    """Copy a channel map's calibration into the tick's arrays."""
-    coef = np.asarray(channel_map.coefficients, dtype=float)
-    vcoef = np.asarray(channel_map.valve_coefficients, dtype=float).ravel()
-    if coef.shape[1] > MAX_COEFS or vcoef.size > MAX_COEFS:
-        raise ValueError(f"channel calibration polynomials of degree {max(coef.shape[1], vcoef.size) - 1}; "
-                         f"allowed: degree <= {MAX_COEFS - 1}")
-    arrays.cal[:] = 0.0
-    arrays.cal[:, :coef.shape[1]] = coef
-    arrays.lim[:, 0] = channel_map.min_V
-    arrays.lim[:, 1] = channel_map.max_V
-    arrays.vcal[:] = 0.0
-    arrays.vcal[:vcoef.size] = vcoef
-    arrays.vlim[:] = channel_map.valve_range_V
-
-
-def load_observer(arrays: TickArrays, design: ObserverDesign) -> None:
-    """Copy an observer law's design into the tick's arrays."""
-    P = arrays.P
-    pl = design.plant
-    arrays.ao[:] = design.a
-    arrays.bo[:] = design.b
-    arrays.lo[:] = design.l
-    arrays.kc[:] = design.k
-    P[L.P_OBS_H] = pl.gap_m
-    P[L.P_OBS_K] = pl.stiffness_N_per_m
-    P[L.P_OBS_G] = pl.force_per_Pa_m2
-    P[L.P_OBS_KSV] = pl.valve_gain_Pa_per_V
-    P[L.P_OBS_N] = design.n
-    P[L.P_OBS_DELAY] = design.delay
-    P[L.P_OBS_XMAX] = design.max_gap_error_m
-
-
-class ControlLoop:
+class ControlLoop(CommandQueue):
     """Fixed-rate loop: read, tick (estimate, interlocks, law, limit, frame), write, publish.
 
     Args:
@@ -269,44 +199,12 @@ class ControlLoop:
         self.safe_pump_on = bool(safe.pump_on)
         self._period = float(clock.period_s)
 
-        a = self.arrays = TickArrays()
-        P, S = a.P, a.S
-        load_channel_map(a, channel_map)
-        estimator.configure(P, self._period)
-        a.pinv[:] = estimator.pinv
-        a.valid[:] = estimator.valid
-        a.xy[:] = estimator.xy
-        safety.configure(P)
-        P[L.P_KP], P[L.P_KI], P[L.P_KD] = controller.tunings
-        for slot in (L.P_SCALE, L.P_TAU_D, L.P_AW, L.P_TT):
-            P[slot] = controller.P[slot]
-        if observer is not None:
-            load_observer(a, observer)
-            P[L.P_OBS_KSV] = observer.plant.valve_gain_Pa_per_V
-        P[L.P_DT] = self._period
-        P[L.P_MODE] = self._mode
-        P[L.P_LAW] = self.law
-        P[L.P_OUTPUTS] = 1.0
-        P[L.P_SP_TARGET] = self._check_set_point(set_point_m)
-        P[L.P_RAMP] = controller.ramp_rate or 0.0
-        P[L.P_PASSIVE_V] = self.passive_valve_voltage_V
-        P[L.P_MANUAL_V] = manual
-        P[L.P_VMIN], P[L.P_VMAX] = lo, hi
-        P[L.P_SLEW] = slew_V_per_s or 0.0
-        P[L.P_PUMP] = 1.0 if pump_on else 0.0
-        P[L.P_SAFE_V] = self.safe_valve_voltage_V
-        P[L.P_SAFE_PUMP] = 1.0 if self.safe_pump_on else 0.0
-        P[L.P_HANDOVER_S] = handover_s
-        # A gap probe within 0.1 % of its span of a rail reads as railed.
-        P[L.P_RAIL_V] = 1e-3 * float(np.min(a.lim[:4, 1] - a.lim[:4, 0]))
-        S[:] = 0.0
-        init_estimator(S)
-        init_safety(S)
-        S[L.S_SP] = math.nan
-        S[L.S_T_PREV] = math.nan
-        S[L.S_LAST_V] = self.passive_valve_voltage_V if self._mode != Mode.MANUAL else manual
-        S[L.S_LAST_PUMP] = P[L.P_PUMP]
-        S[L.S_HANDOVER] = 1.0
+        self.arrays = tick_arrays(
+            channel_map, estimator, controller, safety, observer, period_s=self._period, mode=self._mode,
+            law=self.law, set_point_m=self._check_set_point(set_point_m), passive_valve_voltage_V=self.passive_valve_voltage_V,
+            manual_valve_voltage_V=manual, valve_limits_V=(lo, hi), slew_V_per_s=slew_V_per_s, pump_on=pump_on,
+            safe_valve_voltage_V=self.safe_valve_voltage_V, safe_pump_on=self.safe_pump_on, handover_s=handover_s)
+        P, S = self.arrays.P, self.arrays.S
         # The Python objects become views of the tick's numbers: one state, two ways to read it.
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
@@ -334,27 +232,6 @@ class ControlLoop:
         self.on_due: Callable[[float], float] | None = None
         self.due_s = math.inf
 
-    # ---------------------------------------------------------------- checks
-    @staticmethod
-    def _check_mode(mode: str) -> Mode:
-        if mode not in MODES:
-            raise ValueError(f"mode={mode!r}; allowed: {', '.join(MODES)}")
-        return MODES[mode]
-
-    def _check_voltage(self, name: str, v: float) -> float:
-        v = _finite(name, v, "V")
-        lo, hi = self.valve_limits_V
-        if not lo <= v <= hi:
-            raise ValueError(f"{name}={v!r} V; allowed: {lo} .. {hi} V (valve_limits_V)")
-        return v
-
-    @staticmethod
-    def _check_set_point(v: float) -> float:
-        v = _finite("set_point_m", v, "m")
-        if not 0.0 < v <= SET_POINT_MAX_M:
-            raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m <= {SET_POINT_MAX_M} m")
-        return v
-
     # ---------------------------------------------------------------- views
     @property
     def mode(self) -> str:
@@ -375,173 +252,6 @@ class ControlLoop:
     def state(self) -> str:
         """Session state name (:class:`rigctl.control.states.SessionState` label)."""
         return self._state.label
-
-    # ------------------------------------------------- operator commands (any thread)
-    def _queue(self, kind: EventKind, detail: dict, source: str) -> Ticket:
-        """Queue a validated command with its ticket; refuse it now if the state already does.
-
-        Commands queued before the session starts (idle) are checked when it starts."""
-        ticket = Ticket(kind.label, source)
-        state = self._state
-        if state != IDLE:
-            why = refusal(state, kind.label, self.safety.reason)
-            if why is not None:
-                raise CommandRefused(f"{kind.label} refused: {why}")
-        self._cmds.append((kind, detail, ticket))
-        return ticket
-
-    def set_set_point(self, set_point_m: float, ramp_rate_m_s: float | None | str = "keep",
-                      source: str = "python") -> Ticket:
-        """Request a new gap set point, m; optionally a new ramp rate, m/s (None = step)."""
-        sp = self._check_set_point(set_point_m)
-        if ramp_rate_m_s != "keep" and ramp_rate_m_s is not None:
-            ramp_rate_m_s = _finite("ramp_rate_m_s", ramp_rate_m_s, "m/s")
-            if ramp_rate_m_s <= 0:
-                raise ValueError(f"ramp_rate_m_s={ramp_rate_m_s!r} m/s; allowed: > 0 m/s or None")
-        return self._queue(_E.SET_POINT, {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}, source)
-
-    def set_mode(self, mode: str, manual_valve_voltage_V: float | None = None, source: str = "python") -> Ticket:
-        """Switch to ``"active"``, ``"passive"`` or ``"manual"`` (bumpless into active and manual)."""
-        self._check_mode(mode)
-        v = None if manual_valve_voltage_V is None else self._check_voltage(
-            "manual_valve_voltage_V", manual_valve_voltage_V)
-        return self._queue(_E.MODE, {"mode": mode, "manual_valve_voltage_V": v}, source)
-
-    def set_manual_voltage(self, valve_voltage_V: float, source: str = "python") -> Ticket:
-        """Set the manual-mode valve voltage, V."""
-        v = self._check_voltage("valve_voltage_V", valve_voltage_V)
-        return self._queue(_E.MANUAL_VOLTAGE, {"valve_voltage_V": v}, source)
-
-    def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None,
-                  source: str = "python") -> Ticket:
-        """Change the PID's gains (V/mm, V/(mm s), V s/mm) without a bump."""
-        for name, g in (("kp", kp), ("ki", ki), ("kd", kd)):
-            if g is not None and not (_finite(name, g, "") >= 0.0):
-                raise ValueError(f"{name}={g!r}; allowed: >= 0")
-        return self._queue(_E.GAINS, {"kp": kp, "ki": ki, "kd": kd}, source)
-
-    def set_pump(self, on: bool, source: str = "python") -> Ticket:
-        """Pump output on or off (running only)."""
-        return self._queue(_E.PUMP, {"pump_on": bool(on)}, source)
-
-    def reset_safety(self, source: str = "python") -> Ticket:
-        """Clear a latched trip and the probes' drift votes: back to the state the trip
-        interrupted (running resumes bumplessly from the safe voltage)."""
-        return self._queue(_E.RESET, {}, source)
-
-    def trip(self, reason: str = "operator trip", source: str = "python",
-             cause: TripCause = TripCause.OPERATOR) -> Ticket:
-        """Trip the interlocks (latched; the rig goes to its safe state)."""
-        return self._queue(_E.TRIP, {"reason": str(reason), "cause": TripCause(cause)}, source)
-
-    def mark(self, text: str, source: str = "python") -> Ticket:
-        """Put a mark in the event log."""
-        return self._queue(_E.MARK, {"text": str(text)}, source)
-
-    def disarm(self, source: str = "python") -> Ticket:
-        """Running -> armed: the outputs go back to the safe state, the probes are still read."""
-        return self._queue(_E.DISARM, {}, source)
-
-    def stop(self, source: str = "python") -> Ticket:
-        """Stop ``run`` after the current tick; the session state becomes stopped."""
-        return self._queue(_E.STOP, {}, source)
-
-    def end(self, t_s: float, reason: str) -> None:
-        """The session is over (its duration reached, or an error): the state becomes stopped."""
-        if self._state != STOPPED:
-            self._transition(t_s, STOPPED, "loop", reason)
-
-    # ---------------------------------------------------------------- internals
-    def _event(self, t: float, kind: EventKind, detail: dict) -> None:
-        cb = self.on_event
-        if cb is not None:
-            cb(t, kind.label, detail)
-
-    def _transition(self, t: float, new: SessionState, source: str, reason: str = "") -> None:
-        old = self._state
-        self._state = new
-        # The tick drives the outputs (and watches them) only while running.
-        self.arrays.P[L.P_OUTPUTS] = 1.0 if new == RUNNING else 0.0
-        self._event(t, _E.STATE, {"from": old.label, "to": new.label, "source": source, "reason": reason})
-
-    def _drain(self, t: float) -> None:
-        P, S = self.arrays.P, self.arrays.S
-        cmds = self._cmds
-        while cmds:
-            kind, d, ticket = cmds.popleft()
-            state = self._state
-            # The state check (rigctl.control.states): the state may have changed since
-            # the command was queued, so this one is the one that counts.
-            why = refusal(state, kind.label, self.safety.reason)
-            if why is not None:
-                ticket.settle(False, t, why)
-                self._event(t, _E.REFUSED, {"command": kind.label, "source": ticket.source,
-                                            "state": state.label, "reason": why})
-                continue
-            if kind == _E.SET_POINT:
-                P[L.P_SP_TARGET] = d["set_point_m"]
-                if d["ramp_rate_m_s"] != "keep":
-                    P[L.P_RAMP] = d["ramp_rate_m_s"] or 0.0
-                rate = float(P[L.P_RAMP])
-                d = {"set_point_m": d["set_point_m"], "ramp_rate_m_s": rate if rate > 0 else None}
-            elif kind == _E.MODE:
-                new = MODES[d["mode"]]
-                old = Mode(int(P[L.P_MODE]))
-                requested = d["manual_valve_voltage_V"]
-                last = float(S[L.S_LAST_V])
-                if new == Mode.MANUAL:
-                    # Bumpless into manual: hold the command being applied.
-                    P[L.P_MANUAL_V] = last if requested is None else requested
-                P[L.P_MODE] = new
-                S[L.S_HANDOVER] = 1.0  # into active: the law takes over from the applied voltage
-                # The requested manual voltage too (None: hold), so a replay re-applies it
-                # exactly even behind a slew limit.
-                d = {"from": old.label, "to": new.label, "valve_voltage_V": last,
-                     "manual_valve_voltage_V": requested}
-            elif kind == _E.MANUAL_VOLTAGE:
-                P[L.P_MANUAL_V] = d["valve_voltage_V"]
-            elif kind == _E.GAINS:
-                kp, ki, kd = (float(P[s]) if d[k] is None else float(d[k])
-                              for k, s in (("kp", L.P_KP), ("ki", L.P_KI), ("kd", L.P_KD)))
-                pid_retune(P, S, kp, ki, kd)
-                d = {"kp": kp, "ki": ki, "kd": kd}
-            elif kind == _E.PUMP:
-                P[L.P_PUMP] = 1.0 if d["pump_on"] else 0.0
-            elif kind == _E.RESET:
-                d = {"was": self.safety.reason}
-                clear_trip(S)
-                reset_votes(S)
-                self.safety.reason = ""
-                S[L.S_LAST_V] = self.safe_valve_voltage_V
-                S[L.S_HANDOVER] = 1.0
-            elif kind == _E.TRIP:
-                if S[L.S_STATE] != _TRIPPED:
-                    self._trip_reason = d["reason"]
-                    S[L.S_EXT_CAUSE] = d["cause"]
-                d = {"reason": d["reason"]}
-                self.safety.reason = d["reason"]
-            elif kind == _E.STOP:
-                self._stop = True
-            elif kind == _E.DISARM:
-                S[L.S_HANDOVER] = 1.0
-            d = dict(d, source=ticket.source)
-            self._event(t, kind, d)
-            new = after(state, kind.label, self._resume)
-            if new != state:
-                if new == TRIPPED:
-                    self._resume = state
-                elif state == ARMED and new == RUNNING:
-                    # Out of armed nothing changes but the valve's mode: the pump stays as
-                    # the safe state left it until a pump command; the interlocks start
-                    # afresh, and the law takes over bumplessly from the safe voltage.
-                    P[L.P_PUMP] = 1.0 if self.safe_pump_on else 0.0
-                    S[L.S_LAST_V] = self.safe_valve_voltage_V
-                    S[L.S_LAST_PUMP] = P[L.P_PUMP]
-                    S[L.S_HANDOVER] = 1.0
-                    if S[L.S_STATE] != _TRIPPED:
-                        clear_trip(S)
-                self._transition(t, new, ticket.source, d.get("reason", "") if kind == _E.TRIP else "")
-            ticket.settle(True, t)
 
     def _kernel_events(self, t: float) -> None:
         """Turn the tick's event rows into events (safety, probe health, fallback)."""
@@ -615,6 +325,12 @@ class ControlLoop:
             self.publish_block(row[None, :].copy())
         return None
 
+    def _warm_up(self) -> None:
+        """One tick on a copy of the arrays before the clock starts: numba loads (or, on a
+        fresh install, compiles) the tick here, not inside the first deadline."""
+        tick_kernel(np.zeros(6), False, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(N_TRUTH), self.arrays.arena.copy(),
+                    np.zeros(N_FIELDS))
+
     def _start(self) -> None:
         """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""
         S = self.arrays.S
@@ -660,6 +376,7 @@ class ControlLoop:
             if self.open_rig and not self._opened:
                 self.rig.open(clock)
                 self._opened = True
+            self._warm_up()
             clock.start()
             self._start()
             self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
