@@ -9,16 +9,21 @@ node by node for the JFO cavitation model). Why: in a node-by-node build of a
 saves few at a tolerance of 1e-8; the SOR factor is near its optimum), the THD solves
 15 %. Batching them cuts their cost about threefold (docs/sim.md).
 
-The p_s columns are independent chains in h, so the nodes are solved by a pool of
-threads (the kernels release the GIL): a node is submitted when the one below it
-in h is done. Every node's inputs are fixed by its position, so the table does not
-depend on the number of threads or their timing (tested bit for bit).
+Threads: the calling thread runs the THD solves (Python around numba kernels, holding
+the GIL between them) and queues each node's squeeze batch; ``workers - 1`` helper
+threads solve the batches (one kernel call each, which releases the GIL), and the
+calling thread joins in whenever the queue grows and at the end. So only one thread
+runs much Python at a time: threads that take turns at the GIL on a busy machine wait
+for the scheduler at each turn. Every node's inputs are fixed by its position, so the
+table does not depend on the number of threads or their timing (tested bit for bit).
 """
 from __future__ import annotations
 
 import os
+import queue
+import threading
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from collections.abc import Callable
 
 import numpy as np
 
@@ -84,13 +89,21 @@ class _Builder:
         self.force, self.power = np.empty(shape), np.empty(shape)
         self.tmax = np.empty(shape[:2])
 
-    def node(self, i: int, j: int, below: SolveResult | None) -> tuple[SolveResult, int]:
-        """Solve node (i, j) from the THD solution ``below`` it in h; returns its own
-        THD solution (the next node's start) and the count of unconverged solves."""
+    def rest(self, i: int, j: int, below: SolveResult | None) -> SolveResult:
+        """The THD solve of node (i, j) at rest, from the solution ``below`` it in h."""
+        base = solve(self.problem, film_thickness_m=float(self.h[i]), supply_pressure_Pa=float(self.ps[j]),
+                     squeeze_velocity_m_s=0.0, speed_rad_s=self.speed, thermal=self.spec.thermal, initial=below)
+        mid = self.spec.n_v // 2
+        self.force[i, j, mid] = base.total_force_N
+        self.power[i, j, mid] = base.power_loss_W
+        self.tmax[i, j] = base.max_temperature_C
+        return base
+
+    def squeeze(self, i: int, j: int, base: SolveResult) -> int:
+        """The frozen-viscosity solves of node (i, j) at every other hdot node; returns
+        the count of unconverged solves (the THD solve's included)."""
         pr, sv, b, op = self.problem, self.cfg.solver, self.cfg.bearing, self.cfg.operating
         h, p_s, mid = float(self.h[i]), float(self.ps[j]), self.spec.n_v // 2
-        base = solve(pr, film_thickness_m=h, supply_pressure_Pa=p_s, squeeze_velocity_m_s=0.0,
-                     speed_rad_s=self.speed, thermal=self.spec.thermal, initial=below)
         hdot = h * self.omega_s * np.sinh(np.delete(self.z, mid))
         if sv.cavitation == "jfo":
             f, w, bad = _squeeze_jfo(pr, base, h, p_s, hdot, self.speed)
@@ -103,10 +116,10 @@ class _Builder:
                 sv.cavitation_pressure_Pa, pr.omega_sor, sv.pressure_tolerance, sv.max_sweeps,
                 base.pressure_Pa, pr.pads, pr.chamber_area_m2)
             bad = int(np.count_nonzero(~ok))
-        self.force[i, j] = np.insert(f, mid, base.total_force_N)
-        self.power[i, j] = np.insert(w, mid, base.power_loss_W)
-        self.tmax[i, j] = base.max_temperature_C
-        return base, bad + (not base.converged)
+        others = np.arange(self.spec.n_v) != mid
+        self.force[i, j, others] = f
+        self.power[i, j, others] = w
+        return bad + (not base.converged)
 
     def hydrostatic_line(self) -> tuple[float, float]:
         """F_hs(p) = a0 + a1 p, N and N/Pa: the force of a very thick film at rest."""
@@ -117,6 +130,79 @@ class _Builder:
         f1 = solve(self.problem, film_thickness_m=h_inf, supply_pressure_Pa=p_max, speed_rad_s=0.0,
                    thermal=False).total_force_N
         return f0, (f1 - f0) / p_max
+
+
+class _SqueezeQueue:
+    """The squeeze batches of the table's nodes, solved by ``helpers`` threads and by the
+    calling thread (which also runs the THD solves): it takes a batch itself whenever
+    more than two per helper wait, and all that remain at the end. Progress is reported
+    on the calling thread; an error in a helper is raised there."""
+
+    def __init__(self, solve_one: Callable[[int, int, SolveResult], int], helpers: int, total: int,
+                 progress: ProgressCallback | None) -> None:
+        self.solve_one, self.helpers, self.total, self.progress = solve_one, helpers, total, progress
+        self.tasks: queue.SimpleQueue = queue.SimpleQueue()
+        self.finished: queue.SimpleQueue = queue.SimpleQueue()
+        self.stop = threading.Event()
+        self.queued = self.done = self.bad = 0
+        self.threads = [threading.Thread(target=self._helper, name=f"film-table-{k}", daemon=True)
+                        for k in range(helpers)]
+
+    def __enter__(self) -> "_SqueezeQueue":
+        for t in self.threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        for _ in self.threads:
+            self.tasks.put(None)
+        for t in self.threads:
+            t.join()
+
+    def _run(self, task: tuple[int, int, SolveResult]) -> None:
+        try:
+            self.finished.put(self.solve_one(*task))
+        except BaseException as exc:  # handed to the calling thread, which raises it
+            self.finished.put(exc)
+
+    def _helper(self) -> None:
+        while (task := self.tasks.get()) is not None:
+            if not self.stop.is_set():
+                self._run(task)
+
+    def _collect(self, block: bool) -> None:
+        while self.done < self.queued and (block or not self.finished.empty()):
+            out = self.finished.get()
+            if isinstance(out, BaseException):
+                raise out
+            self.done += 1
+            self.bad += out
+            if self.progress is not None:
+                self.progress(self.done, self.total)
+
+    def _help(self, backlog: int) -> None:
+        """Solve queued batches on this thread while more than ``backlog`` wait."""
+        while self.queued - self.done > backlog + self.helpers:
+            try:
+                task = self.tasks.get_nowait()
+            except queue.Empty:
+                return
+            self._run(task)
+            self._collect(False)
+
+    def put(self, task: tuple[int, int, SolveResult]) -> None:
+        """Queue node (i, j)'s batch, from its THD solution at rest."""
+        self.tasks.put(task)
+        self.queued += 1
+        self._help(2 * self.helpers)
+        self._collect(False)
+
+    def finish(self) -> int:
+        """Wait for every batch; the count of unconverged solves."""
+        self._help(0)
+        self._collect(True)
+        return self.bad
 
 
 def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
@@ -136,29 +222,16 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
     speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
     bld = _Builder(model_config, spec, speed)
     total = spec.n_h * spec.n_p
-    n_workers = max(1, min(workers or default_workers(), spec.n_p))
-    not_converged = 0
-    done = 0
-    pool = ThreadPoolExecutor(max_workers=n_workers, thread_name_prefix="film-table")
-    try:
-        pending: dict[Future, tuple[int, int]] = {pool.submit(bld.node, 0, j, None): (0, j)
-                                                  for j in range(spec.n_p)}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                i, j = pending.pop(fut)
-                base, bad = fut.result()
-                not_converged += bad
-                done += 1
-                if i + 1 < spec.n_h:
-                    pending[pool.submit(bld.node, i + 1, j, base)] = (i + 1, j)
-                if progress is not None:
-                    progress(done, total)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    below: list[SolveResult | None] = [None] * spec.n_p
+    with _SqueezeQueue(bld.squeeze, max(1, workers or default_workers()) - 1, total, progress) as squeezes:
+        for i in range(spec.n_h):
+            for j in range(spec.n_p):
+                below[j] = bld.rest(i, j, below[j])
+                squeezes.put((i, j, below[j]))
+        bad = squeezes.finish()
     return FilmTable(
         spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=bld.h,
         supply_pressure_Pa=bld.ps, z=bld.z, force_N=bld.force, power_loss_W=bld.power,
         max_temperature_C=bld.tmax, hydrostatic_N=bld.hydrostatic_line(), omega_s=bld.omega_s,
-        built=True, build_time_s=time.perf_counter() - t0, not_converged=not_converged,
+        built=True, build_time_s=time.perf_counter() - t0, not_converged=bad,
     )

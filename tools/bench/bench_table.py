@@ -8,12 +8,14 @@
 Builds go through :func:`model.table_build.build_table` (no cache). The baseline is the
 node-by-node build this one replaced: one :func:`model.film.solve` per table value,
 each frozen-viscosity solve warm-started from the neighbouring squeeze velocity, in one
-thread. Wall times and CPU times (all threads) per build.
+thread. Wall times and CPU times (all threads) per build, and the machine's load
+average (on a shared machine, wall time above CPU time / threads is others' work).
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -112,6 +114,8 @@ def main() -> None:
         runs.setdefault("batched, 1 thread", []).append((w, c))
         table, w, c = timed(build_table, cfg, spec, workers=args.workers)
         runs.setdefault(f"batched, {args.workers} threads", []).append((w, c))
+    print(f"  load average over the last minutes: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+          f"(on {os.cpu_count()} CPUs; above it, others' work shares them)")
     walls = {}
     for name, v in runs.items():
         walls[name] = statistics.median(x[0] for x in v)
