@@ -9,21 +9,19 @@ node by node for the JFO cavitation model). Why: in a node-by-node build of a
 saves few at a tolerance of 1e-8; the SOR factor is near its optimum), the THD solves
 15 %. Batching them cuts their cost about threefold (docs/sim.md).
 
-Threads: the calling thread runs the THD solves (Python around numba kernels, holding
-the GIL between them) and queues each node's squeeze batch; ``workers - 1`` helper
-threads solve the batches (one kernel call each, which releases the GIL), and the
-calling thread joins in whenever the queue grows and at the end. So only one thread
-runs much Python at a time: threads that take turns at the GIL on a busy machine wait
-for the scheduler at each turn. Every node's inputs are fixed by its position, so the
-table does not depend on the number of threads or their timing (tested bit for bit).
+Threads: the p_s columns are independent chains in h, so a pool of threads solves the
+nodes, each submitted when the one below it in h is done (the kernels release the GIL).
+Every node's inputs are fixed by its position, so the table does not depend on the
+number of threads or their timing (tested bit for bit). Threads pay only on idle CPUs:
+the kernel's autogroup scheduler shares a busy machine between sessions, not threads,
+and threads that take turns at the GIL there wait for the scheduler at each turn; so by
+default a build uses as many threads as CPUs are idle (:func:`default_workers`).
 """
 from __future__ import annotations
 
 import os
-import queue
-import threading
 import time
-from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 
 import numpy as np
 
@@ -51,11 +49,17 @@ def reference_force(problem: Problem, h_m: float, supply_pressure_Pa: float, squ
 
 
 def default_workers() -> int:
-    """Threads for a build: the CPUs this process may run on."""
+    """Threads for a build: the CPUs this process may run on that are idle, by the
+    1-minute load average (a busy CPU is taken by what else runs; one thread at least)."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
-        return max(1, os.cpu_count() or 1)
+        cpus = os.cpu_count() or 1
+    try:
+        idle = cpus - os.getloadavg()[0]
+    except OSError:  # no load average on this platform
+        idle = cpus
+    return max(1, min(cpus, int(idle + 1.0)))
 
 
 def _squeeze_jfo(problem: Problem, base: SolveResult, h: float, p_s: float, hdot: np.ndarray,
@@ -132,79 +136,6 @@ class _Builder:
         return f0, (f1 - f0) / p_max
 
 
-class _SqueezeQueue:
-    """The squeeze batches of the table's nodes, solved by ``helpers`` threads and by the
-    calling thread (which also runs the THD solves): it takes a batch itself whenever
-    more than two per helper wait, and all that remain at the end. Progress is reported
-    on the calling thread; an error in a helper is raised there."""
-
-    def __init__(self, solve_one: Callable[[int, int, SolveResult], int], helpers: int, total: int,
-                 progress: ProgressCallback | None) -> None:
-        self.solve_one, self.helpers, self.total, self.progress = solve_one, helpers, total, progress
-        self.tasks: queue.SimpleQueue = queue.SimpleQueue()
-        self.finished: queue.SimpleQueue = queue.SimpleQueue()
-        self.stop = threading.Event()
-        self.queued = self.done = self.bad = 0
-        self.threads = [threading.Thread(target=self._helper, name=f"film-table-{k}", daemon=True)
-                        for k in range(helpers)]
-
-    def __enter__(self) -> "_SqueezeQueue":
-        for t in self.threads:
-            t.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        for _ in self.threads:
-            self.tasks.put(None)
-        for t in self.threads:
-            t.join()
-
-    def _run(self, task: tuple[int, int, SolveResult]) -> None:
-        try:
-            self.finished.put(self.solve_one(*task))
-        except BaseException as exc:  # handed to the calling thread, which raises it
-            self.finished.put(exc)
-
-    def _helper(self) -> None:
-        while (task := self.tasks.get()) is not None:
-            if not self.stop.is_set():
-                self._run(task)
-
-    def _collect(self, block: bool) -> None:
-        while self.done < self.queued and (block or not self.finished.empty()):
-            out = self.finished.get()
-            if isinstance(out, BaseException):
-                raise out
-            self.done += 1
-            self.bad += out
-            if self.progress is not None:
-                self.progress(self.done, self.total)
-
-    def _help(self, backlog: int) -> None:
-        """Solve queued batches on this thread while more than ``backlog`` wait."""
-        while self.queued - self.done > backlog + self.helpers:
-            try:
-                task = self.tasks.get_nowait()
-            except queue.Empty:
-                return
-            self._run(task)
-            self._collect(False)
-
-    def put(self, task: tuple[int, int, SolveResult]) -> None:
-        """Queue node (i, j)'s batch, from its THD solution at rest."""
-        self.tasks.put(task)
-        self.queued += 1
-        self._help(2 * self.helpers)
-        self._collect(False)
-
-    def finish(self) -> int:
-        """Wait for every batch; the count of unconverged solves."""
-        self._help(0)
-        self._collect(True)
-        return self.bad
-
-
 def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
                 progress: ProgressCallback | None = None, workers: int | None = None) -> FilmTable:
     """Build the table from the full solver.
@@ -222,13 +153,29 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
     speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
     bld = _Builder(model_config, spec, speed)
     total = spec.n_h * spec.n_p
-    below: list[SolveResult | None] = [None] * spec.n_p
-    with _SqueezeQueue(bld.squeeze, max(1, workers or default_workers()) - 1, total, progress) as squeezes:
-        for i in range(spec.n_h):
-            for j in range(spec.n_p):
-                below[j] = bld.rest(i, j, below[j])
-                squeezes.put((i, j, below[j]))
-        bad = squeezes.finish()
+    bad = done = 0
+
+    def node(i: int, j: int, below: SolveResult | None) -> tuple[SolveResult, int]:
+        base = bld.rest(i, j, below)
+        return base, bld.squeeze(i, j, base)
+
+    pool = ThreadPoolExecutor(max_workers=max(1, min(workers or default_workers(), spec.n_p)),
+                              thread_name_prefix="film-table")
+    try:
+        pending: dict[Future, tuple[int, int]] = {pool.submit(node, 0, j, None): (0, j) for j in range(spec.n_p)}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                i, j = pending.pop(fut)
+                base, n_bad = fut.result()
+                bad += n_bad
+                done += 1
+                if i + 1 < spec.n_h:  # the next node of this p_s column starts from this one
+                    pending[pool.submit(node, i + 1, j, base)] = (i + 1, j)
+                if progress is not None:
+                    progress(done, total)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     return FilmTable(
         spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=bld.h,
         supply_pressure_Pa=bld.ps, z=bld.z, force_N=bld.force, power_loss_W=bld.power,
