@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 from model import ModelConfig, Problem  # noqa: E402
 from model.film import solve  # noqa: E402
 from model.film_table import FilmTable, FilmTableSpec, squeeze_scale_rad_s, table_axes  # noqa: E402
-from model.table_build import build_table, default_workers, reference_force  # noqa: E402
+from model.table_build import build_table, reference_force  # noqa: E402
 
 #: The paper study's variants that need a table of their own (rigctl.studies.paper).
 VARIANTS = {
@@ -93,7 +93,8 @@ def _stats(e: np.ndarray) -> str:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=1, help="interleaved repeats of each build")
-    ap.add_argument("--workers", type=int, default=default_workers(), help="threads of the parallel build")
+    ap.add_argument("--workers", type=int, default=len(os.sched_getaffinity(0)),
+                    help="threads of the parallel build (default: one per CPU, idle or not)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the node-by-node baseline")
     ap.add_argument("--variants", action="store_true", help="also build the paper study's variant tables")
     ap.add_argument("--error", type=int, default=0, metavar="N", help="error vs the full solver at N points")
