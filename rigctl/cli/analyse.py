@@ -68,11 +68,9 @@ def _db(v: float) -> str:
     return "inf" if math.isinf(v) else f"{v:.1f}"
 
 
-def format_analysis(r: dict[str, Any]) -> str:
-    """The analysis as printed tables."""
-    op, g, mg = r["operating_point"], r["gains"], r["margins"]
-    f1, f2 = r["load_frequencies_Hz"]
-    lines = [
+def _operating_point(r: dict[str, Any]) -> list[str]:
+    op = r["operating_point"]
+    return [
         "operating point (film table of the simulated rig)",
         f"  gap h                  {op['gap_m'] * 1e6:10.2f} um",
         f"  mean load              {op['load_N']:10.2f} N   (weight {op['weight_N']:.2f} N)",
@@ -81,7 +79,13 @@ def format_analysis(r: dict[str, Any]) -> str:
         f"  film damping B         {op['damping_Ns_per_m'] / 1e3:10.3f} kN s/m",
         f"  dF/dp_s                {op['force_per_Pa_m2'] * 1e3:10.3f} mN/Pa",
         f"  rotor on film          {op['natural_frequency_Hz']:10.1f} Hz, damping ratio {op['damping_ratio']:.2f}",
-        "",
+    ]
+
+
+def _pid_loop(r: dict[str, Any]) -> list[str]:
+    g, mg = r["gains"], r["margins"]
+    f1, f2 = r["load_frequencies_Hz"]
+    lines = [
         f"loop: Kp {g['kp_V_per_mm']:g} V/mm, Ki {g['ki_V_per_mm_s']:g} V/(mm s), Kd {g['kd_V_s_per_mm']:g} V s/mm, "
         f"filter {g['derivative_filter_s'] * 1e3:g} ms; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, "
         f"T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; {r['loop_rate_hz']:g} Hz",
@@ -103,6 +107,123 @@ def format_analysis(r: dict[str, Any]) -> str:
     lines += ["", "margins against loop rate and valve time constant",
               format_table(("rate Hz", "T_sv ms", "GM dB", "PM deg", "stable", "zeta min", f"|S| {f1:.0f} Hz",
                             f"|S| {f2:.0f} Hz"), rows, align="rrrrrrrr", indent="  ")]
+    return lines
+
+
+def _um(v: float | None) -> str:
+    return "n/a" if v is None or not math.isfinite(v) else f"{v * 1e6:.2f}"
+
+
+def _pct(v: float | None) -> str:
+    return "n/a" if v is None or not math.isfinite(v) else f"{v * 100:.1f}"
+
+
+def _observer_loop(r: dict[str, Any]) -> list[str]:
+    o, mg = r["observer"], r["margins"]
+    f1, f2 = r["load_frequencies_Hz"]
+    lower = mg["lower_gain_margin_dB"]
+    lines = [
+        f"observer law: effort {o['effort_Pa_per_um']:g} Pa/um, load change {o['load_change_N_per_sqrt_s']:g} N/sqrt(s), "
+        f"noise {o['gap_noise_m'] * 1e6:g} um / {o['pressure_noise_Pa']:g} Pa, output delay {o['output_delay_ticks']} "
+        f"ticks; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; "
+        f"{r['loop_rate_hz']:g} Hz",
+        "  the discrete loop broken at the valve input (the law from measured gap and pressure to the command;",
+        "  the plant sampled with a zero-order hold" + (", one sample of output delay)" if o["output_delay_ticks"] else ")"),
+        f"  stable                 {'yes' if mg['stable'] else 'NO'} (largest pole |z| = {mg['largest_pole_magnitude']:.4f})",
+        f"  gain margin            {_db(mg['gain_margin_dB']):>10s} dB at {mg['phase_crossover_Hz']:.1f} Hz",
+    ]
+    if lower is not None and math.isfinite(lower):
+        lines.append(f"  lower gain margin      {lower:10.1f} dB at {mg['lower_phase_crossover_Hz']:.1f} Hz")
+    lines += [
+        f"  phase margin           {mg['phase_margin_deg']:10.1f} deg at {mg['gain_crossover_Hz']:.1f} Hz",
+        f"  |S| load -> gap at {f1:.1f} / {f2:.1f} Hz   {mg['sensitivity'][0]:.3f} / {mg['sensitivity'][1]:.3f}"
+        "   (with the law over the command held)",
+        "  closed-loop poles (z-plane; the equivalent continuous pole's frequency and damping):",
+        format_table(("|z|", "Hz", "damping", "z"),
+                     [[f"{p['magnitude']:.4f}", f"{p['frequency_Hz']:.1f}", f"{p['damping']:.3f}",
+                       f"{p['re']:.4f}" + (f" +- {p['im']:.4f}j" if p["im"] > 0 else "")] for p in mg["poles"]],
+                     align="rrrl", indent="    "),
+    ]
+    return lines
+
+
+def _prediction(r: dict[str, Any]) -> list[str]:
+    pr, pa, mg = r["prediction"], r["passive"], r["margins"]
+    load = pr["load"]
+    what = (f"the paper's load, A_D = {load['amplitude_N']:g} N" if load.get("kind") == "paper"
+            else f"sim.load ({load.get('kind')})")
+    lines = [f"gap peak-to-peak under {what} (the linear model from rest, {pr['duration_s']:g} s, the last "
+             f"{pr['window_s']:g} s; noise seed {pr['seed']}: gap estimate {pr['gap_noise_m'] * 1e6:.3g} um rms, "
+             f"pressure {pr['pressure_noise_Pa']:g} Pa rms)"]
+    if "peak_to_peak_m" in mg:
+        sat = r["observer"]["max_gap_error_m"]
+        inside = "inside" if mg["largest_error_m"] < sat else "BEYOND"
+        lines.append(f"  observer law                       {_um(mg['peak_to_peak_m']):>7s} um   "
+                     f"({_um(mg['peak_to_peak_noise_free_m'])} um without the noise; largest error "
+                     f"{_um(mg['largest_error_m'])} um, {inside} the {sat * 1e6:g} um where its gap feedback saturates)")
+        lines.append(f"  passive, open loop at this point   {_um(mg['passive_here_peak_to_peak_m']):>7s} um   "
+                     f"(the valve held at {r['operating_point']['valve_voltage_V']:.3f} V)")
+    lines.append(f"  passive bearing as the rig runs it {_um(pa['peak_to_peak_m']):>7s} um   "
+                 f"({pa['valve_voltage_V']:g} V: {pa['supply_pressure_Pa'] / 1e3:.3g} kPa, mean gap "
+                 f"{pa['mean_gap_m'] * 1e6:.1f} um{', TOUCHING' if pa['contact'] else ''}; the simulated rig's own "
+                 f"plant, {pa['duration_s']:g} s, the last {pa['window_s']:g} s)")
+    return lines
+
+
+def _bound(r: dict[str, Any]) -> list[str]:
+    b, red = r["bound"], r["reductions"]
+    pp = r["passive"]["peak_to_peak_m"]
+    lines = [f"full-state-feedback bound: LQR on x, x', p and a {b['integral_time_s']:g} s integral of x, the state "
+             "known exactly, the load not known; its cheap-control limit over the effort weight"]
+    for key, label in (("no_delay", "no output delay"), ("one_sample_delay", "one sample of output delay")):
+        v = b[key]
+        lines.append(f"  {label:27s} {_um(v['limit_m']):>7s} um p-p   (within 1 % of it from "
+                     f"{v['limit_effort_Pa_per_um']:.2g} Pa/um)")
+    sweep = [(e, p0, p1) for (e, p0), (_, p1) in zip(b["no_delay"]["sweep"], b["one_sample_delay"]["sweep"])]
+    decades = [s for s in sweep if abs(math.log10(s[0]) - round(math.log10(s[0]))) < 1e-9]
+    lines.append("  " + format_table(["effort Pa/um"] + [f"{e:.0e}" for e, _, _ in decades],
+                                     [["no delay, um"] + [_um(p) for _, p, _ in decades],
+                                      ["one sample, um"] + [_um(p) for _, _, p in decades]],
+                                     indent="").replace("\n", "\n  "))
+    lines.append('  A law that estimates the load (the observer law) can beat this "bound": the bound\'s state '
+                 "feedback does not know the load.")
+    lines += ["", f"reduction of the gap's peak-to-peak against the passive bearing as the rig runs it "
+                  f"({_um(pp)} um)"]
+    if "law" in red:
+        lines.append(f"  observer law (predicted)          {_pct(red['law']):>6s} %")
+    lines.append(f"  bound, no output delay            {_pct(red['bound_no_delay']):>6s} %")
+    lines.append(f"  bound, one sample of delay        {_pct(red['bound_one_sample_delay']):>6s} %")
+    if "law" in red:
+        key = "bound_one_sample_delay" if r["observer"]["output_delay_ticks"] else "bound_no_delay"
+        lines.append(f"  the law against the bound with its own output delay: "
+                     f"{(red['law'] - red[key]) * 100:+.1f} points (the goal: within 10 points)")
+    return lines
+
+
+def _observer_table(r: dict[str, Any]) -> list[str]:
+    f1, f2 = r["load_frequencies_Hz"]
+    rows = [[f"{t['rate_hz']:g}", f"{t['valve_time_constant_s'] * 1e3:g}", _db(t["gain_margin_dB"]),
+             f"{t['phase_margin_deg']:.1f}", "yes" if t["stable"] else "NO", f"{t['largest_pole_magnitude']:.4f}",
+             f"{t['sensitivity'][0]:.3f}", f"{t['sensitivity'][1]:.3f}", _um(t["peak_to_peak_m"]),
+             _pct(t["reduction"]), _um(t["bound_no_delay_m"]), _um(t["bound_one_sample_delay_m"])]
+            for t in r["table"]]
+    return ["", "the observer law against loop rate and valve time constant (designed for each; p-p predicted as "
+                "above; the bound's cheap-control limits)",
+            format_table(("rate Hz", "T_sv ms", "GM dB", "PM deg", "stable", "|z| max", f"|S| {f1:.0f} Hz",
+                          f"|S| {f2:.0f} Hz", "p-p um", "red. %", "bound um", "bound+1 um"), rows,
+                         align="r" * 12, indent="  ")]
+
+
+def format_analysis(r: dict[str, Any]) -> str:
+    """The analysis as printed tables."""
+    lines = _operating_point(r) + [""]
+    if r["law"] == "pid":
+        lines += _pid_loop(r)
+    else:
+        lines += _observer_loop(r)
+    lines += [""] + _prediction(r) + [""] + _bound(r)
+    if r["law"] != "pid":
+        lines += _observer_table(r)
     return "\n".join(lines)
 
 

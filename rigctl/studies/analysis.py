@@ -32,10 +32,17 @@ from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
+from drivers.channels import ChannelMap
 from drivers.loads import LoadProfile
 from model.film_table import NoSupplyPressure
 from rigctl.config import ConfigError
 from rigctl.control.pid import ERROR_SCALE_PER_MM
+from rigctl.session import build_rig
+from rigctl.studies.observer_analysis import (
+    PREDICT_DURATION_S, PREDICT_WINDOW_S, LoadCase, analyse_observer, bounds, load_case, point_config, reduction,
+    rig_plant,
+)
+from rigctl.studies.passive_reference import passive_bearing
 from rigctl.studies.simulated import film_table, sim_config
 
 
@@ -175,7 +182,13 @@ def loop_model(op: dict[str, float], sim: Any, gains: Sequence[float], derivativ
 def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None,
             gains: Sequence[float] | None = None, rates_hz: Sequence[float] = (500, 1000, 2000, 5000),
             valve_tau_s: Sequence[float] = (2e-3, 5e-3, 10e-3), progress: bool = False) -> dict[str, Any]:
-    """The linear analysis of a configuration's loop at an operating point (SI; see module docstring)."""
+    """The linear analysis of a configuration's loop at an operating point (SI).
+
+    The configured law's figures (``control.law``: the PID's of :class:`LoopModel`, the
+    observer law's of :mod:`rigctl.studies.observer_analysis`), and for every law the
+    full-state-feedback bound and the passive bearing as the rig runs it, with the
+    reductions of the gap's peak-to-peak against it.
+    """
     sim = sim_config(cfg, needs="rigctl analyse linearises the simulated rig's film")
     table = film_table(cfg, sim, progress)
     h = float(cfg.control.set_point_m if gap_m is None else gap_m)
@@ -184,18 +197,72 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
         raise ConfigError(f"--gap-um {h * 1e6:g}: allowed {h_lo * 1e6:g} .. {h_hi * 1e6:g} um (the film table's range)")
     speed = cfg.operating.speed_rad_s
     weight = sim.rotor_mass_kg * sim.gravity_m_s2
+    mean_film_load = film_loads(sim, speed)[1]
+    load_given = load_N
     if load_N is None:
-        load_N = film_loads(sim, speed)[1]
+        load_N = mean_film_load
     if not (math.isfinite(load_N) and load_N > 0):
         raise ConfigError(f"--load-N {load_N:g}: must be a positive force in N (the film pushes, it cannot pull)")
+    if gains is not None:
+        if cfg.control.law != "pid":
+            raise ConfigError(f"--gains: the PID's gains, but control.law = {cfg.control.law!r} "
+                              "(analyse the PID with --set control.law=pid)")
+        if min(gains) < 0 or not all(math.isfinite(g) for g in gains):
+            raise ConfigError(f"--gains {' '.join(f'{g:g}' for g in gains)}: gains must be finite and >= 0")
     chamber_off = 0.0 if sim.chamber_force else cfg.bearing.chamber_area_m2
     p_max = sim.valve_gain_Pa_per_V * min(sim.valve_max_V, cfg.control.valve_max_V)
     op = operating_point(table, h, float(load_N), chamber_off, p_max)
+    load_hz = (speed / (20 * math.pi), 3 * speed / (20 * math.pi))
+    rate0 = cfg.loop.rate_hz
+
+    channel_map = ChannelMap(cfg.channels)
+    rig = build_rig(cfg, channel_map)
+    cases: dict[float, LoadCase] = {}
+
+    def case_at(rate: float) -> LoadCase:
+        if rate not in cases:
+            cases[rate] = load_case(cfg, sim, 1.0 / rate, weight - mean_film_load)
+        return cases[rate]
+
+    passive = passive_bearing(rig, channel_map, cfg.control.passive_valve_voltage_V, sim.valve_gain_Pa_per_V,
+                              1.0 / rate0, PREDICT_DURATION_S, PREDICT_WINDOW_S)
+    bound = bounds(rig_plant(op, sim), case_at(rate0))
+    c0 = case_at(rate0)
+    k, b, m = op["stiffness_N_per_m"], op["damping_Ns_per_m"], sim.rotor_mass_kg
+    out: dict[str, Any] = {
+        "law": cfg.control.law,
+        "operating_point": {**op, "valve_voltage_V": op["supply_pressure_Pa"] / sim.valve_gain_Pa_per_V,
+                            "rotor_mass_kg": m, "weight_N": weight,
+                            "natural_frequency_Hz": math.sqrt(k / m) / (2 * math.pi) if k > 0 else math.nan,
+                            "damping_ratio": b / (2 * math.sqrt(k * m)) if k > 0 else math.nan},
+        "valve": {"gain_Pa_per_V": sim.valve_gain_Pa_per_V, "time_constant_s": sim.valve_time_constant_s},
+        "loop_rate_hz": rate0,
+        "load_frequencies_Hz": list(load_hz),
+        "prediction": {"seed": c0.seed, "duration_s": PREDICT_DURATION_S, "window_s": PREDICT_WINDOW_S,
+                       "gap_noise_m": c0.gap_noise_m, "pressure_noise_Pa": c0.pressure_noise_Pa,
+                       "load": sim.load.model_dump(mode="json")},
+        "passive": passive,
+        "bound": bound,
+    }
+    if cfg.control.law == "pid":
+        out.update(_pid(cfg, sim, op, gains, rates_hz, valve_tau_s, load_hz))
+    else:
+        out["observer"] = {k: v for k, v in cfg.control.observer.model_dump().items() if v is not None}
+        out.update(analyse_observer(point_config(cfg, gap_m, load_given), rig, op, sim, case_at, rates_hz,
+                                    valve_tau_s, load_hz, passive["peak_to_peak_m"]))
+    pp = passive["peak_to_peak_m"]
+    out["reductions"] = {"bound_no_delay": reduction(bound["no_delay"]["peak_to_peak_m"], pp),
+                         "bound_one_sample_delay": reduction(bound["one_sample_delay"]["peak_to_peak_m"], pp)}
+    if "reduction" in out["margins"]:
+        out["reductions"]["law"] = out["margins"]["reduction"]
+    return out
+
+
+def _pid(cfg: Any, sim: Any, op: dict[str, float], gains: Sequence[float] | None, rates_hz: Sequence[float],
+         valve_tau_s: Sequence[float], load_hz: Sequence[float]) -> dict[str, Any]:
+    """The PID's figures of :class:`LoopModel` at ``op``, and its table over rate x T_sv."""
     c = cfg.control
     kp, ki, kd = (c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm) if gains is None else (float(g) for g in gains)
-    if min(kp, ki, kd) < 0 or not all(math.isfinite(g) for g in (kp, ki, kd)):
-        raise ConfigError(f"--gains {kp:g} {ki:g} {kd:g}: gains must be finite and >= 0")
-    load_hz = (speed / (20 * math.pi), 3 * speed / (20 * math.pi))
 
     def model(rate: float, tau: float) -> Any:
         return loop_model(op, sim, (kp, ki, kd), c.derivative_filter_s, rate, tau)
@@ -212,25 +279,12 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
         return r
 
     base = model(cfg.loop.rate_hz, sim.valve_time_constant_s)
-    main = figures(base)
     poles = base.closed_loop_poles()
     poles = poles[np.argsort(-poles.real)]
-    k, b, m = op["stiffness_N_per_m"], op["damping_Ns_per_m"], sim.rotor_mass_kg
-    table_rows = []
-    for rate in rates_hz:
-        for tau in valve_tau_s:
-            table_rows.append({"rate_hz": float(rate), "valve_time_constant_s": float(tau), **figures(model(rate, tau))})
-    return {
-        "operating_point": {**op, "valve_voltage_V": op["supply_pressure_Pa"] / sim.valve_gain_Pa_per_V,
-                            "rotor_mass_kg": m, "weight_N": weight,
-                            "natural_frequency_Hz": math.sqrt(k / m) / (2 * math.pi) if k > 0 else math.nan,
-                            "damping_ratio": b / (2 * math.sqrt(k * m)) if k > 0 else math.nan},
-        "gains": {"kp_V_per_mm": kp, "ki_V_per_mm_s": ki, "kd_V_s_per_mm": kd,
-                  "derivative_filter_s": c.derivative_filter_s},
-        "valve": {"gain_Pa_per_V": sim.valve_gain_Pa_per_V, "time_constant_s": sim.valve_time_constant_s},
-        "loop_rate_hz": cfg.loop.rate_hz,
-        "load_frequencies_Hz": list(load_hz),
-        "margins": main,
-        "poles_rad_s": [[float(p.real), float(p.imag)] for p in poles],
-        "table": table_rows,
-    }
+    rows = [{"rate_hz": float(rate), "valve_time_constant_s": float(tau), **figures(model(rate, tau))}
+            for rate in rates_hz for tau in valve_tau_s]
+    return {"gains": {"kp_V_per_mm": kp, "ki_V_per_mm_s": ki, "kd_V_s_per_mm": kd,
+                      "derivative_filter_s": c.derivative_filter_s},
+            "margins": figures(base),
+            "poles_rad_s": [[float(p.real), float(p.imag)] for p in poles],
+            "table": rows}
