@@ -18,22 +18,36 @@ from rigctl.studies.sweep import QUICK_SETS
 def register(sub: argparse._SubParsersAction) -> None:
     a = sub.add_parser(
         "analyse",
-        help="linear analysis of the gap loop: film stiffness and damping, poles, margins",
+        help="linear analysis of the gap loop: margins, poles, predicted oscillation, the full-state-feedback bound",
         description=(
             "Linearise the active bearing's gap loop at an operating point of the simulated rig: the gap "
             "(--gap-um, default the set point) and the supply pressure that carries the rotor's mean load there "
             "(weight plus the mean of sim.load, or --load-N). From the rig's film table: the film stiffness K, "
-            "damping B and dF/dp_s; with the valve (sim.valve_gain_Pa_per_V, T_sv), the rotor mass, the loop's "
-            "sampling delay (1.5 periods) and the PID (control.kp/ki/kd, per mm of gap error): the closed loop's "
-            "poles, gain and phase margins and the sensitivity |S| at the paper's load frequencies; then a "
-            "table of the margins for each loop rate (--rates-hz) x valve time constant (--valve-tau-ms). "
-            "The model is rigctl.studies.analysis.LoopModel; see docs/tune.md."
+            "damping B and dF/dp_s. Then the configured law (control.law):\n\n"
+            "  observer (the default): the discrete loop broken at the valve input, the law as a dynamic system "
+            "from the measured gap and pressure to the command, the plant sampled with a zero-order hold (and "
+            "control.observer.output_delay_ticks of delay): gain and phase margins, closed-loop poles (|z|, Hz, "
+            "damping), |S| of the load at the paper's load frequencies (closed over open loop), and the gap's "
+            "predicted peak-to-peak under the configured load with the rig's probe and pressure noise (4 s from "
+            "rest, the last 3 s, seed sim.seed);\n"
+            "  pid: the continuous loop with the PID (control.kp/ki/kd per mm of gap error, --gains), the valve "
+            "and 1.5 periods of sampling delay: poles, margins, |S|.\n\n"
+            "For every law: the passive bearing as the rig runs it (control.passive_valve_voltage_V, the "
+            "simulated rig's own plant) and the full-state-feedback bound: the least peak-to-peak an LQR on "
+            "gap, gap rate and pressure (plus a slow integral) reaches knowing the state exactly but not the "
+            "load, with no and with one sample of output delay, at its cheap-control limit; and the reductions "
+            "of the peak-to-peak against the passive bearing. A law that estimates the load, as the observer "
+            "law does, can beat that bound. Last, a table for each loop rate (--rates-hz) x valve time "
+            "constant (--valve-tau-ms). See docs/tune.md."
         ),
         epilog=(
             "examples:\n"
-            "  rigctl analyse                                    # default config at its 99 um set point\n"
+            "  rigctl analyse                                    # the configured law (observer) at the 99 um set point\n"
+            "  rigctl analyse --set loop.rate_hz=5000 --rates-hz 2000 5000 --valve-tau-ms 5   # the law at 5 kHz\n"
+            "  rigctl analyse --set control.observer.output_delay_ticks=1 --json   # a law that models a tick of delay\n"
+            "  rigctl analyse --set control.law=pid --gains 28.26 110 0.0666 --set sim.valve_gain_Pa_per_V=1e4"
+            "   # the PID gains rigctl tune finds (docs/tune.md)\n"
             "  rigctl analyse --gap-um 80 --rates-hz 1000 2000   # a thinner film\n"
-            "  rigctl analyse --gains 28.26 110 0.0666 --json     # the gains rigctl tune finds (docs/tune.md), as JSON\n"
             "  rigctl analyse --load-N 54                         # the rotor's weight alone"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -45,9 +59,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--load-N", type=float, metavar="N",
                    help="mean load the film carries, N (default rotor weight minus the mean of sim.load)")
     a.add_argument("--gains", type=float, nargs=3, metavar=("KP", "KI", "KD"),
-                   help="PID gains V/mm, V/(mm s), V s/mm (default the configuration's)")
+                   help="PID gains V/mm, V/(mm s), V s/mm (default the configuration's; control.law = pid only)")
     a.add_argument("--rates-hz", type=float, nargs="+", default=[500.0, 1000.0, 2000.0, 5000.0], metavar="HZ",
-                   help="loop rates of the sensitivity table, Hz (default 500 1000 2000 5000)")
+                   help="loop rates of the table, Hz (default 500 1000 2000 5000)")
     a.add_argument("--valve-tau-ms", type=float, nargs="+", default=[2.0, 5.0, 10.0], metavar="MS",
                    help="valve time constants T_sv of the table, ms (default 2 5 10)")
     a.add_argument("--quick", action="store_true", help="the coarse film grid and small table of the tests")
@@ -125,7 +139,7 @@ def _observer_loop(r: dict[str, Any]) -> list[str]:
     lines = [
         f"observer law: effort {o['effort_Pa_per_um']:g} Pa/um, load change {o['load_change_N_per_sqrt_s']:g} N/sqrt(s), "
         f"noise {o['gap_noise_m'] * 1e6:g} um / {o['pressure_noise_Pa']:g} Pa, output delay {o['output_delay_ticks']} "
-        f"ticks; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; "
+        f"tick{'' if o['output_delay_ticks'] == 1 else 's'}; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; "
         f"{r['loop_rate_hz']:g} Hz",
         "  the discrete loop broken at the valve input (the law from measured gap and pressure to the command;",
         "  the plant sampled with a zero-order hold" + (", one sample of output delay)" if o["output_delay_ticks"] else ")"),
@@ -137,10 +151,11 @@ def _observer_loop(r: dict[str, Any]) -> list[str]:
     lines += [
         f"  phase margin           {mg['phase_margin_deg']:10.1f} deg at {mg['gain_crossover_Hz']:.1f} Hz",
         f"  |S| load -> gap at {f1:.1f} / {f2:.1f} Hz   {mg['sensitivity'][0]:.3f} / {mg['sensitivity'][1]:.3f}"
-        "   (with the law over the command held)",
+        "   (the gap's response with the law over the command held)",
         "  closed-loop poles (z-plane; the equivalent continuous pole's frequency and damping):",
         format_table(("|z|", "Hz", "damping", "z"),
-                     [[f"{p['magnitude']:.4f}", f"{p['frequency_Hz']:.1f}", f"{p['damping']:.3f}",
+                     [[f"{p['magnitude']:.4f}", f"{p['frequency_Hz']:.1f}" if math.isfinite(p["frequency_Hz"]) else "-",
+                       f"{p['damping']:.3f}",
                        f"{p['re']:.4f}" + (f" +- {p['im']:.4f}j" if p["im"] > 0 else "")] for p in mg["poles"]],
                      align="rrrl", indent="    "),
     ]
@@ -194,9 +209,12 @@ def _bound(r: dict[str, Any]) -> list[str]:
     lines.append(f"  bound, no output delay            {_pct(red['bound_no_delay']):>6s} %")
     lines.append(f"  bound, one sample of delay        {_pct(red['bound_one_sample_delay']):>6s} %")
     if "law" in red:
-        key = "bound_one_sample_delay" if r["observer"]["output_delay_ticks"] else "bound_no_delay"
-        lines.append(f"  the law against the bound with its own output delay: "
-                     f"{(red['law'] - red[key]) * 100:+.1f} points (the goal: within 10 points)")
+        delay = r["observer"]["output_delay_ticks"]
+        diff = (red["law"] - red["bound_one_sample_delay" if delay else "bound_no_delay"]) * 100
+        own = "one sample" if delay else "none"
+        lines.append(f"  the law beats the bound with its own output delay ({own}) by {diff:.1f} points" if diff >= 0
+                     else f"  the law is {-diff:.1f} points short of the bound with its own output delay ({own}); "
+                          "the goal: within 10 points")
     return lines
 
 

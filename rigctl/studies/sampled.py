@@ -180,13 +180,15 @@ def loop_margins(open_loop: Callable[[np.ndarray], np.ndarray], period_s: float,
 
 def pole_table(z: np.ndarray, period_s: float) -> list[dict[str, float]]:
     """Each pole (upper half plane and real ones), largest magnitude first: z, |z|, the
-    equivalent continuous pole's frequency (Hz, |ln z| / 2 pi T) and damping (-Re s / |s|)."""
+    equivalent continuous pole's frequency (Hz, |ln z| / 2 pi T) and damping (-Re s / |s|).
+    A pole at the origin (a tick of delay, a state known exactly) has no continuous
+    equivalent: frequency inf, damping 1 (it is gone after one tick)."""
     rows = []
     for p in sorted((complex(v) for v in z if v.imag >= -1e-12 * max(abs(v), 1.0)), key=abs, reverse=True):
-        if abs(p) == 0.0:
-            rows.append({"re": 0.0, "im": 0.0, "magnitude": 0.0, "frequency_Hz": math.inf, "damping": 1.0})
+        if abs(p) < 1e-9:
+            rows.append({"re": 0.0, "im": 0.0, "magnitude": abs(p), "frequency_Hz": math.inf, "damping": 1.0})
             continue
-        s = np.log(p) / period_s
+        s = complex(np.log(p)) / period_s
         rows.append({"re": p.real, "im": p.imag, "magnitude": abs(p), "frequency_Hz": abs(s) / (2 * math.pi),
                      "damping": -s.real / abs(s) if abs(s) > 0 else math.nan})
     return rows

@@ -87,3 +87,68 @@ def test_weight_only_matches_the_documented_point_and_text_output(capsys):
 def test_bad_options_give_clear_errors(capsys, args, message):
     assert main(["analyse", *QUICK, *args]) == 2
     assert message in capsys.readouterr().err
+
+
+# The default configuration's loop: the observer law, one row of the table (the configured rate and valve).
+OBSERVER = ["--quick", "--rates-hz", "2000", "--valve-tau-ms", "5"]
+
+
+def observer_json(capsys, *args):
+    assert main(["analyse", *OBSERVER, "--json", *args]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_the_observer_law_is_analysed_by_default(capsys):
+    r = observer_json(capsys)
+    mg, red, b = r["margins"], r["reductions"], r["bound"]
+    assert r["law"] == "observer" and r["observer"]["output_delay_ticks"] == 0
+    assert mg["stable"] and mg["gain_margin_dB"] > 1 and mg["phase_margin_deg"] > 10
+    assert all(p["magnitude"] < 1 for p in mg["poles"]) and mg["largest_pole_magnitude"] < 1
+    # The law rejects the load at the paper's frequencies, less at 24 Hz than at 8 Hz.
+    s8, s24 = mg["sensitivity"]
+    assert 0 < s8 < s24 < 0.2
+    # Predicted: a few um with the rig's noise (more than without it), far below the passive bearing's.
+    assert 1e-6 < mg["peak_to_peak_noise_free_m"] < mg["peak_to_peak_m"] < 8e-6
+    assert mg["largest_error_m"] < r["observer"]["max_gap_error_m"]  # the linear model holds
+    pa = r["passive"]
+    assert 30e-6 < pa["peak_to_peak_m"] < 60e-6 and not pa["contact"]
+    assert pa["mean_gap_m"] < r["operating_point"]["gap_m"] - 20e-6  # the passive bearing sinks
+    assert red["law"] == pytest.approx(1 - mg["peak_to_peak_m"] / pa["peak_to_peak_m"])
+    assert red["law"] > 0.8
+    # The bound: a sample of delay costs; the observer law, which estimates the load, beats the
+    # bound without delay; both reductions are printed.
+    assert b["one_sample_delay"]["peak_to_peak_m"] > b["no_delay"]["peak_to_peak_m"]
+    assert red["bound_one_sample_delay"] < red["bound_no_delay"] < red["law"]
+    assert r["prediction"]["seed"] == 0 and r["prediction"]["duration_s"] == 4.0
+    (row,) = r["table"]
+    assert row["gain_margin_dB"] == pytest.approx(mg["gain_margin_dB"], rel=1e-9)
+    assert row["peak_to_peak_m"] == pytest.approx(mg["peak_to_peak_m"], rel=1e-9)
+    assert row["bound_no_delay_m"] == pytest.approx(b["no_delay"]["limit_m"], rel=1e-9)
+
+
+def test_a_modelled_tick_of_delay_and_a_faster_loop(capsys):
+    base = observer_json(capsys)
+    late = observer_json(capsys, "--set", "control.observer.output_delay_ticks=1")
+    fast = observer_json(capsys, "--set", "loop.rate_hz=5000", "--rates-hz", "5000")
+    assert late["observer"]["output_delay_ticks"] == 1 and late["margins"]["stable"]
+    # A tick of delay costs margin and oscillation; a faster loop gains both.
+    assert late["margins"]["gain_margin_dB"] < base["margins"]["gain_margin_dB"]
+    assert late["margins"]["peak_to_peak_m"] > base["margins"]["peak_to_peak_m"]
+    assert fast["margins"]["peak_to_peak_m"] < base["margins"]["peak_to_peak_m"]
+    assert fast["bound"]["no_delay"]["peak_to_peak_m"] < base["bound"]["no_delay"]["peak_to_peak_m"]
+
+
+def test_the_observer_laws_text_output(capsys):
+    assert main(["analyse", *OBSERVER]) == 0
+    out = capsys.readouterr().out
+    for words in ("observer law: effort", "gain margin", "phase margin", "closed-loop poles (z-plane",
+                  "|S| load -> gap at 8.0 / 23.9 Hz", "noise seed 0", "passive bearing as the rig runs it",
+                  "full-state-feedback bound", "one sample of output delay", 'can beat this "bound"',
+                  "reduction of the gap's peak-to-peak", "observer law (predicted)", "bound+1 um"):
+        assert words in out, words
+    assert len([ln for ln in out.splitlines() if ln.strip().startswith("2000 ")]) == 1
+
+
+def test_gains_belong_to_the_pid(capsys):
+    assert main(["analyse", *OBSERVER, "--gains", "1", "2", "0.1"]) == 2
+    assert "--gains: the PID's gains, but control.law = 'observer'" in capsys.readouterr().err
