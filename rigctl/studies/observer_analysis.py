@@ -12,9 +12,10 @@ Predicted peak-to-peak: the linear closed loop from rest for :data:`PREDICT_DURA
 figures over the last :data:`PREDICT_WINDOW_S`, under the configured load less its
 long-run mean (``sim.load``: the paper's F(t) by default) and the measurement errors
 the simulated rig makes (its probe noise and runout through the gap estimate's weights
-on the four probes, its pressure noise), drawn as the simulated rig draws them for the
-seed ``sim.seed``. ADC quantisation is left out: its steps (8 nm, 1.5 Pa by default)
-are well below the noise.
+on the four probes, its pressure noise): Gaussian, of the configured rms, from numpy's
+generator seeded with ``sim.seed`` (not the simulated rig's own sequence: the same
+statistics, another draw). ADC quantisation is left out: its steps (8 nm, 1.5 Pa by
+default) are well below the noise.
 """
 from __future__ import annotations
 
@@ -77,9 +78,8 @@ def load_case(cfg: Any, sim: Any, period_s: float, mean_load_force_N: float,
     t = np.arange(n + 1) * period_s
     speed = cfg.operating.speed_rad_s
     d = LoadProfile(sim.load, speed_rad_s=speed).evaluate(t) - mean_load_force_N
-    # The simulated rig draws six standard normals a read (four probes, pressure,
-    # temperature) from one Generator of its seed; so does this.
-    z = np.random.default_rng(sim.seed).standard_normal((n, 6))
+    # A standard normal a tick for each probe and for the pressure sensor.
+    z = np.random.default_rng(sim.seed).standard_normal((n, 5))
     weights = estimate_weights(cfg)
     phi = np.radians(np.asarray(sim.probe_angles_deg, dtype=float))
     tk = t[:-1, None]

@@ -47,9 +47,10 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, tol: 
     """The stabilising solution X of ``X = A'XA - A'XB (R + B'XB)^-1 B'XA + Q`` by the
     structure-preserving doubling algorithm (quadratic convergence).
 
-    numpy's small products and solves only: scipy's ``solve_discrete_are`` goes through
-    BLAS calls that wake their worker threads, milliseconds each on a loaded machine,
-    and the bound solves one equation per effort weight.
+    numpy's small products and solves only: scipy's ``solve_discrete_are`` calls BLAS
+    routines that, where BLAS runs several threads (numpy loaded before rigctl set one),
+    cost milliseconds each on a loaded machine, and the bound solves one equation per
+    effort weight.
 
     Raises:
         ValueError: no convergence (no stabilising solution).
