@@ -139,7 +139,8 @@ def _observer_loop(r: dict[str, Any]) -> list[str]:
     lines = [
         f"observer law: effort {o['effort_Pa_per_um']:g} Pa/um, load change {o['load_change_N_per_sqrt_s']:g} N/sqrt(s), "
         f"noise {o['gap_noise_m'] * 1e6:g} um / {o['pressure_noise_Pa']:g} Pa, output delay {o['output_delay_ticks']} "
-        f"tick{'' if o['output_delay_ticks'] == 1 else 's'}; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; "
+        f"tick{'' if o['output_delay_ticks'] == 1 else 's'}; valve {r['valve']['gain_Pa_per_V']:g} Pa/V, "
+        f"T_sv {r['valve']['time_constant_s'] * 1e3:g} ms; "
         f"{r['loop_rate_hz']:g} Hz",
         "  the discrete loop broken at the valve input (the law from measured gap and pressure to the command;",
         "  the plant sampled with a zero-order hold" + (", one sample of output delay)" if o["output_delay_ticks"] else ")"),

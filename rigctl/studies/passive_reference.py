@@ -52,6 +52,7 @@ def passive_bearing(rig: Rig, channel_map: ChannelMap, valve_voltage_V: float, v
     finally:
         rig.close()
     held = gap[first:]
-    return {"valve_voltage_V": float(valve_voltage_V), "supply_pressure_Pa": float(valve_gain_Pa_per_V * valve_voltage_V),
+    return {"valve_voltage_V": float(valve_voltage_V),
+            "supply_pressure_Pa": float(valve_gain_Pa_per_V * valve_voltage_V),
             "mean_gap_m": float(held.mean()), "peak_to_peak_m": float(np.ptp(held)), "contact": bool(touched),
             "duration_s": float(duration_s), "window_s": float(window_s)}

@@ -45,8 +45,8 @@ def expm(m: np.ndarray) -> np.ndarray:
 
     numpy's small products only: scipy's ``expm`` calls BLAS routines that, where BLAS
     runs several threads (numpy loaded before rigctl set one), cost milliseconds each
-    for a 6 x 6 matrix on a loaded machine. The series runs to order 18 after scaling to a norm of at most 1/2 (truncation below
-    1e-22 relative), then squares back.
+    for a 6 x 6 matrix on a loaded machine. The series runs to order 18 after scaling
+    to a norm of at most 1/2 (truncation below 1e-22 relative), then squares back.
     """
     m = np.asarray(m, dtype=float)
     norm = float(np.max(np.sum(np.abs(m), axis=1))) if m.size else 0.0

@@ -73,7 +73,8 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, tol: 
 
 
 def augmented_plant(plant: PlantModel, period_s: float, delay: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, B, Bw)`` of the sampled plant on ``s = [x, x', p, z (, u_prev)]``: ``s' = A s + B u + Bw (d[k], d[k+1])`` (SI)."""
+    """``(A, B, Bw)`` of the sampled plant on ``s = [x, x', p, z (, u_prev)]`` (SI):
+    ``s[k+1] = A s[k] + B u[k] + Bw (d[k], d[k+1])``."""
     dt = float(period_s)
     sp = sample(plant, dt)
     n = 4 + delay
