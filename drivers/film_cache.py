@@ -28,11 +28,27 @@ def default_cache_dir() -> Path:
     return Path.home() / ".cache" / "rigctl" / "film-tables"
 
 
+def _file_mode() -> int:
+    """The mode a new file gets from this process's umask (0o666 minus the umask).
+
+    Reading the umask means setting it: done once, at import.
+    """
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+#: Cached tables are readable as any file this process writes (a cache folder shared by
+#: several users or a cluster's workers), not mkstemp's owner-only 0o600.
+FILE_MODE = _file_mode()
+
+
 def save_table(table: FilmTable, path: Path) -> None:
     """Write atomically: temporary file in the same folder, then ``os.replace``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             np.savez(
                 f, key=np.array(table.key), spec=np.array(table.spec.model_dump_json()),

@@ -41,6 +41,7 @@ def test_cache_hit_does_not_rebuild(tmp_path, coarse_model, builds):
     np.testing.assert_array_equal(second.force_N, first.force_N)
     assert second.force(50e-6, 3000.0, 1e-3) == first.force(50e-6, 3000.0, 1e-3)
     assert not list(tmp_path.glob("*.tmp"))  # atomic write left no temporary behind
+    assert first.path.stat().st_mode & 0o777 == film_cache.FILE_MODE  # not mkstemp's 0o600
 
 
 def test_cache_invalidated_by_bearing_or_fluid_change(tmp_path, coarse_model, builds):
