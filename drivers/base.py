@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Protocol, TypeVar
+from typing import Any, Mapping, NamedTuple, Protocol, TypeVar
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -51,9 +51,8 @@ class Clock(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class RawSample:
-    """One acquisition of every input channel.
+class RawSample(NamedTuple):
+    """One acquisition of every input channel (a named tuple: one is made every tick).
 
     Attributes:
         t: acquisition timestamp on the loop's clock, s.
@@ -64,12 +63,12 @@ class RawSample:
     volts: np.ndarray
 
 
-@dataclass(frozen=True)
-class Command:
-    """What the loop writes to the rig each tick.
+class Command(NamedTuple):
+    """What the loop writes to the rig each tick (a named tuple: one is made every tick).
 
     Attributes:
-        valve_voltage_V: servovalve input voltage, V.
+        valve_voltage_V: the valve channel's output, V: the DAQ voltage that, through the
+            valve channel's calibration (an amplifier's gain), commands the servovalve.
         pump_on: pump's discrete output.
     """
 

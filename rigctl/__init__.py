@@ -15,3 +15,13 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 __version__ = "0.1.0"
+
+from pathlib import Path as _Path  # noqa: E402
+
+import drivers as _drivers  # noqa: E402  (after the BLAS setting above: it imports numpy)
+import model as _model  # noqa: E402
+from drivers.kernel_cache import forget_stale_kernels as _forget  # noqa: E402
+
+# The tick and the compiled batch are compiled with the drivers' and the model's kernels.
+_forget(_Path(__file__).resolve().parent, [_Path(__file__).resolve().parent, _Path(_drivers.__file__).resolve().parent,
+                                           _Path(_model.__file__).resolve().parent])

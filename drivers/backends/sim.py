@@ -73,7 +73,9 @@ class SimConfig(SafeStateConfig):
     initial_valve_voltage_V: float = Field(0.0299, description="valve voltage before the first write, V (0.0299 V = 2.99 kPa: the unloaded 5.5 kg rotor floats at 99 um)")
     initial_pump_on: bool = Field(True, description="pump running before the first write")
     integration_step_s: float = Field(
-        50e-6, gt=0, le=1e-3, description="largest RK4 substep, s (refined automatically when stiff)"
+        250e-6, gt=0, le=1e-3,
+        description="largest RK4 substep, s (refined automatically when stiff; docs/sim.md: 250 us moves the "
+                    "default session's gap by at most 0.013 um against 25 us)"
     )
     contact_gap_m: float = Field(2e-6, ge=0, le=1e-4, description="gap below which the surfaces touch, m")
     contact_stiffness_N_per_m: float = Field(1e10, ge=0, le=1e14, description="contact penalty stiffness, N/m")
@@ -190,6 +192,8 @@ class SimRig(Rig):
         self._lim = lim
         self._data = self._pack()
         self._facts: PlantFacts | None = None
+        self._read = K.plant_read
+        self._write = K.plant_write
         self._clock: Clock | None = None
         self._reset()
 
@@ -255,6 +259,8 @@ class SimRig(Rig):
         K.plant_read(self._data, 1e-6, self._volts, self._truth)
         K.plant_write(self._data, float("nan"), False)
         K.plant_safe(self._data)
+        self._read = K.entry_point(K.plant_read)
+        self._write = K.entry_point(K.plant_write)
 
     def compiled_plant(self) -> CompiledPlant:
         """The compiled read and write for the loop's batch on the virtual clock."""
@@ -269,7 +275,7 @@ class SimRig(Rig):
         if self._clock is None:
             raise DriverError("sim: read() before open()")
         t = float(self._clock.now())
-        if not K.plant_read(self._data, t, self._volts, self._truth):
+        if not self._read(self._data, t, self._volts, self._truth):
             raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")
         return RawSample(t, self._volts.copy())
 
@@ -307,7 +313,7 @@ class SimRig(Rig):
         ``command.valve_voltage_V`` is the DAQ output; the valve sees it through the valve
         channel's calibration (an amplifier's gain), as on the rig.
         """
-        K.plant_write(self._data, float(command.valve_voltage_V), bool(command.pump_on))
+        self._write(self._data, float(command.valve_voltage_V), bool(command.pump_on))
 
     @property
     def safe_command(self) -> Command:

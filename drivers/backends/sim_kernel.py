@@ -19,6 +19,7 @@ same draws in the same order on either clock.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -49,6 +50,20 @@ MAX_FAULTS = 32
 # kinds (drivers.backends.sim_faults.FAULT_KINDS names them)
 (NO_FAULT, PROBE_FAIL, PROBE_STUCK, PROBE_DRIFT, PROBE_NOISE, PROBE_OFFSET, PROBE_DEAD, VALVE_STUCK,
  PUMP_STOP, LOAD_SPIKE, READ_TIMEOUT) = range(11)
+
+def entry_point(dispatcher: Any) -> Any:
+    """The compiled function behind a numba dispatcher that has been called once.
+
+    Calling it skips the dispatcher's type resolution of every argument, which for the
+    plant's tuple of arrays costs more than the plant itself; the arguments must have
+    the types of that first call. Falls back to the dispatcher when there is not
+    exactly one compiled version.
+    """
+    overloads = getattr(dispatcher, "overloads", {})
+    if len(overloads) == 1:
+        return next(iter(overloads.values())).entry_point
+    return dispatcher
+
 
 #: The data tuple's members, in order.
 DATA = ("ps", "pp", "phi", "force_coef", "force_par", "power_coef", "power_par", "load_par", "load_t",

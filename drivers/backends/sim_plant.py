@@ -19,6 +19,8 @@ from model.film_table import film_eval, film_value
 _STABILITY = 1.0
 #: Smallest substep, s (a floor so that a pathological state cannot hang a tick).
 _MIN_STEP_S = 1e-8
+#: Largest gap change of one substep, as a fraction of the gap.
+_MOTION = 0.1
 
 
 @njit(cache=True, inline="always")
@@ -63,12 +65,20 @@ def advance(state: np.ndarray, t0: float, t1: float, p_target: float, dt_max: fl
         lim = dt_max
         if rate * lim > _STABILITY:
             lim = max(_STABILITY / rate, _MIN_STEP_S)
+        # ... and the motion: a substep may move the gap by at most a tenth of itself (a
+        # sudden large load would otherwise carry the rotor through the film in one step,
+        # before its stiffness could limit the step).
+        a1 = _accel(f1, f_load_t, h, v, m, g, h_c, k_c, c_c)
+        room = _MOTION * max(h, h_c)
+        if abs(v) * lim + 0.5 * abs(a1) * lim * lim > room:
+            lim_v = room / abs(v) if v != 0.0 else math.inf
+            lim_a = math.sqrt(2.0 * room / abs(a1)) if a1 != 0.0 else math.inf
+            lim = max(min(lim, 0.5 * min(lim_v, lim_a)), _MIN_STEP_S)
         k = math.ceil(remaining / lim - 1e-9)
         dt = remaining / max(k, 1)
         hd = 0.5 * dt
         f_load_mid = load_at(lcode, lpar, lt, lf, t + hd) + f_extra
         f_load_end = load_at(lcode, lpar, lt, lf, t + dt) + f_extra
-        a1 = _accel(f1, f_load_t, h, v, m, g, h_c, k_c, c_c)
         q1 = (p_target - p) / t_sv
         h2 = h + hd * v
         v2 = v + hd * a1

@@ -8,8 +8,3 @@ compiled batch on the virtual clock. The room imports only :mod:`drivers.base` a
 :mod:`drivers.errors` (the rig interface) and its own modules, so the same arithmetic
 runs on hardware, in simulation, in replay and in studies.
 """
-from rigctl.control import _kernel_cache
-
-# numba's on-disk cache keys a kernel by its own source file, not by the constants it
-# takes from other modules: when the layout or the frame changes, forget the kernels.
-_kernel_cache.forget_stale_kernels()

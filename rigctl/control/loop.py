@@ -208,8 +208,13 @@ class ControlLoop(CommandQueue):
         # The Python objects become views of the tick's numbers: one state, two ways to read it.
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
-        self._row = np.zeros(N_FIELDS)
         self._block = np.zeros((_BATCH_TICKS, N_FIELDS))
+        self._filled = 0   # frames in the block not yet handed to publish_block
+        self._last = np.zeros(N_FIELDS)  # the latest frame once its block is flushed
+        self._row = self._last
+        # Tick by tick, frames are handed on every 10 ms of loop time (well inside the
+        # recorder's batch interval), not every tick.
+        self._flush_every = max(1, min(_BATCH_TICKS, round(0.01 / self._period)))
         self._no_reading = np.full(6, math.nan)
         self._truth = np.zeros(N_TRUTH)
         self._trip_reason = ""
@@ -303,27 +308,39 @@ class ControlLoop(CommandQueue):
             volts, t_acq, read_ok = self._no_reading, tick_start, False
         truth = self._truth
         rig.fill_truth(truth)
-        row = self._row
+        # The frame goes straight into the block the recorder gets every few ticks.
+        row = self._block[self._filled]
         u = tick_kernel(volts, read_ok, tick_start, t_acq, tick_start - deadline, float(missed),
                         float(clock.missed_total), truth, self.arrays.arena, row)
+        S = self.arrays.S
         if row[F_SAFETY] == _TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
             rig.safe_state()
         else:
-            rig.write(Command(u, self.arrays.S[L.S_LAST_PUMP] != 0.0))
+            rig.write(Command(u, S[L.S_LAST_PUMP] != 0.0))
         row[F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9
+        self._row = row
         self.tick += 1
-        if self.arrays.S[L.S_NEV]:
+        self._filled += 1
+        if S[L.S_NEV]:
             self._kernel_events(tick_start)
+        if self._filled >= self._flush_every:
+            self._flush()
         pub = self.publish
         if pub is not None:
             frame = frame_tuple(row)
             pub(frame)
-            if self.publish_block is not None:
-                self.publish_block(row[None, :].copy())
             return frame
-        if self.publish_block is not None:
-            self.publish_block(row[None, :].copy())
         return None
+
+    def _flush(self) -> None:
+        """Hand the frames of the ticks run since the last flush to ``publish_block``."""
+        n = self._filled
+        if n:
+            if self.publish_block is not None:
+                self.publish_block(self._block[:n].copy())
+            self._last[:] = self._block[n - 1]
+            self._row = self._last
+            self._filled = 0
 
     def _warm_up(self) -> None:
         """One tick on a copy of the arrays before the clock starts: numba loads (or, on a
@@ -399,6 +416,7 @@ class ControlLoop(CommandQueue):
                     if clock.ticks * period > end_deadline:  # next deadline at/after the end
                         break
         except BaseException as exc:
+            self._flush()  # every tick that ran is recorded
             detail = {"type": type(exc).__name__, "message": str(exc)}
             try:
                 self.rig.safe_state()
@@ -409,6 +427,7 @@ class ControlLoop(CommandQueue):
             except Exception:
                 pass
             raise
+        self._flush()
         self.rig.safe_state()
         summary = self.summary(done)
         self._event(clock.now(), _E.STOP, summary)
@@ -468,7 +487,8 @@ class ControlLoop(CommandQueue):
             clock.skip(k)
             done += k
             self.tick += k
-            self._row[:] = block[k - 1]
+            self._last[:] = block[k - 1]
+            self._row = self._last
             if S[L.S_NEV]:
                 self._kernel_events((k0 + k - 1) * period)
             if self.publish_block is not None:

@@ -1,12 +1,15 @@
 """Benchmark of the whole control loop on the simulated rig, with recording.
 
-1. Virtual clock: ticks per second of the whole loop (simulated rig, PID, estimator,
-   safety, frame, recorder hand-off) and the plant step alone (rig.read + rig.write).
-2. Real clock: lateness p50/p99/p99.9/max and missed ticks of a recorded rigctl
-   session at 1 kHz and at the default rate, each next to a bare loop of the same wait
-   strategy doing nothing, run just before it (this machine's floor).
+1. Virtual clock: ticks per second of the whole loop (simulated rig, estimator,
+   interlocks, control law, frame, recording) in compiled batches (what a session
+   does) and tick by tick from Python (the real clock's composition), and the plant
+   step alone (rig.read + rig.write).
+2. Real clock: lateness p50/p99/p99.9/max, missed deadlines and the tick's compute time
+   (read to write, from the frames) of a recorded rigctl session at each ``--rates-hz``,
+   each next to a bare loop of the same wait strategy doing nothing, run just before it
+   (this machine's floor).
 
-    python tools/bench/bench_loop.py [--seconds 60] [--virtual-seconds 20] [--skip-real]
+    python tools/bench/bench_loop.py [--seconds 60] [--virtual-seconds 20] [--rates-hz 1000 2000 5000] [--skip-real]
 """
 from __future__ import annotations
 
@@ -30,25 +33,37 @@ from rigctl.data.writer import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig, run_session  # noqa: E402
 
 
+def _virtual_run(cfg, raw, cm, seconds: float, batched: bool) -> float:
+    """Ticks per second of one recorded virtual-clock run (batches, or tick by tick)."""
+    rig = build_rig(cfg, cm, seed=1)
+    try:
+        with tempfile.TemporaryDirectory() as tmp, create_run(tmp, config=raw) as run:
+            if batched:
+                loop = build_loop(cfg, rig, cm, None, None, publish_block=run.publish_block)
+            else:
+                loop = build_loop(cfg, rig, cm, run.publish, None)
+            t0 = time.perf_counter()
+            s = loop.run(seconds)
+            return s["ticks"] / (time.perf_counter() - t0)
+    finally:
+        rig.close()
+
+
 def virtual(seconds: float, repeats: int) -> None:
     cfg, raw = load_rig_config(None, ['loop.clock="virtual"', f"loop.duration_s={seconds}"])
     cm = ChannelMap(cfg.channels)
-    rates, plant = [], []
+    _virtual_run(cfg, raw, cm, 0.1, True)  # load the kernels
+    batched, stepped, plant = [], [], []
     for _ in range(repeats):
-        rig = build_rig(cfg, cm, seed=1)
-        with tempfile.TemporaryDirectory() as tmp, create_run(tmp, config=raw) as run:
-            loop = build_loop(cfg, rig, cm, run.publish, None)
-            t0 = time.perf_counter()
-            s = loop.run(seconds)
-            rates.append(s["ticks"] / (time.perf_counter() - t0))
-        rig.close()
+        batched.append(_virtual_run(cfg, raw, cm, seconds, True))
+        stepped.append(_virtual_run(cfg, raw, cm, min(seconds, 5.0), False))
         # The plant alone: read + write per tick on the same virtual clock.
         rig = build_rig(cfg, cm, seed=1)
         clock = VirtualClock(1.0 / cfg.loop.rate_hz)
         rig.open(clock)
         clock.start()
-        cmd = Command(5.0, True)
-        n = int(seconds * cfg.loop.rate_hz)
+        cmd = Command(0.03, True)
+        n = int(min(seconds, 5.0) * cfg.loop.rate_hz)
         t0 = time.perf_counter()
         for _ in range(n):
             clock.wait_next()
@@ -56,16 +71,19 @@ def virtual(seconds: float, repeats: int) -> None:
             rig.write(cmd)
         plant.append((time.perf_counter() - t0) / n)
         rig.close()
-    r = statistics.median(rates)
-    print(f"virtual clock, {cfg.loop.rate_hz:g} Hz loop, {seconds:g} s of rig time, median of {repeats}:")
-    print(f"  whole loop with simulated rig and recording: {r:,.0f} ticks/s ({r / cfg.loop.rate_hz:.1f}x real time)")
-    print(f"  plant step alone (read + write): {statistics.median(plant) * 1e6:.2f} us per tick")
+    b, p = statistics.median(batched), statistics.median(stepped)
+    rate = cfg.loop.rate_hz
+    print(f"virtual clock, {rate:g} Hz loop, {seconds:g} s of rig time, median of {repeats}:")
+    print(f"  whole loop with simulated rig and recording, compiled batches: {b:,.0f} ticks/s ({b / rate:.0f}x real time)")
+    print(f"  the same tick by tick from Python (the real clock's composition): {p:,.0f} ticks/s ({1e6 / p:.1f} us per tick)")
+    print(f"  ratio batches / tick by tick: {b / p:.1f}")
+    print(f"  plant step alone (read + write, from Python): {statistics.median(plant) * 1e6:.2f} us per tick")
 
 
-def real(seconds: float, spin_s: float) -> None:
+def real(seconds: float, spin_s: float, rates: list[float]) -> None:
     print(f"real clock, hybrid wait spinning the last {spin_s * 1e6:.0f} us, {seconds:g} s each; lateness in us")
     print(f"  {'loop':<28s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s} {'missed':>8s}")
-    for rate in (1000.0, DEFAULT_RATE_HZ):
+    for rate in rates:
         bare = measure(None, rate, seconds, wait="hybrid", spin_s=spin_s)
         lat = bare["lateness_us"]
         print(f"  {'bare loop @ %g Hz' % rate:<28s} {lat['p50']:8.1f} {lat['p99']:8.1f} {lat['p99.9']:8.1f} {lat['max']:9.1f} "
@@ -77,8 +95,10 @@ def real(seconds: float, spin_s: float) -> None:
             s = res.summary
             print(f"  {'rigctl loop @ %g Hz' % rate:<28s} {s['lateness_p50_s'] * 1e6:8.1f} {s['lateness_p99_s'] * 1e6:8.1f} "
                   f"{s['lateness_p99_9_s'] * 1e6:8.1f} {s['lateness_max_s'] * 1e6:9.1f} {s['missed_ticks']:>8d}")
+            ticks = s["ticks"] + s["missed_ticks"]
             print(f"  {'':<28s} p99 ratio rigctl/bare = {s['lateness_p99_s'] * 1e6 / max(lat['p99'], 1e-3):.2f}; "
-                  f"compute p99 {s['compute_p99_s'] * 1e6:.1f} us")
+                  f"missed {100.0 * s['missed_ticks'] / max(ticks, 1):.2f} % of deadlines; tick compute "
+                  f"p50 {s['compute_p50_s'] * 1e6:.1f} us, p99 {s['compute_p99_s'] * 1e6:.1f} us")
 
 
 def main() -> None:
@@ -87,12 +107,14 @@ def main() -> None:
     ap.add_argument("--virtual-seconds", type=float, default=20.0, help="virtual-clock rig time, s")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-real", action="store_true")
+    ap.add_argument("--rates-hz", type=float, nargs="+", default=[1000.0, DEFAULT_RATE_HZ, 5000.0],
+                    help="real-clock loop rates, Hz")
     ap.add_argument("--spin-s", type=float, default=None, help="hybrid wait's spin window, s (default: the configuration's)")
     args = ap.parse_args()
     virtual(args.virtual_seconds, args.repeats)
     if not args.skip_real:
         spin = args.spin_s if args.spin_s is not None else load_rig_config()[0].loop.spin_s
-        real(args.seconds, spin)
+        real(args.seconds, spin, args.rates_hz)
 
 
 if __name__ == "__main__":
