@@ -1,10 +1,12 @@
 """A run's recording read back as an Arrow table or as numpy frames.
 
-The crash-tolerant reading itself is :func:`drivers.recording.read_stream`; a file
-that holds no complete batch reads here as an empty table with the frame schema.
+The checked reading itself is :func:`drivers.recording.read_stream` (complete,
+truncated or corrupt, and the good frames); a file that holds no good batch reads here
+as an empty table with the frame schema.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 
@@ -19,20 +21,22 @@ log = logging.getLogger(__name__)
 
 
 def read_recording_stream(path: str | os.PathLike) -> StreamRead:
-    """The recording at ``path`` (file or run folder): its table, batch count and whether
-    it ended cleanly; with no complete batch, an empty table with the frame schema."""
+    """The recording at ``path`` (file or run folder) read and checked: its good frames,
+    their batches, its integrity and what is wrong; with no good batch, an empty table
+    with the frame schema."""
     read = read_stream(path)
     if read.table is None:
-        log.warning("%s: %s; no complete batch", path, read.problem)
-        return StreamRead(frame_schema().empty_table(), 0, False, read.problem)
+        log.warning("%s: %s; no good batch", path, read.problem)
+        return dataclasses.replace(read, table=frame_schema().empty_table())
     return read
 
 
 def read_recording(path: str | os.PathLike) -> pa.Table:
     """Read ``recording.arrow`` (or the run folder holding it) as a :class:`pyarrow.Table`.
 
-    A stream cut by a crash reads up to its last complete batch; a file with no complete
-    batch gives an empty table with the frame schema.
+    The good frames only: a stream cut by a crash reads up to its last complete batch, a
+    damaged one up to the batch before the damage; a file with no good batch gives an
+    empty table with the frame schema (:func:`read_recording_stream` says which and why).
     """
     return read_recording_stream(path).table
 

@@ -54,13 +54,15 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from drivers.recording import RECORDING_NAME
+from drivers.recording_checksum import SCHEMA_CRC_KEY, batch_metadata, column_crc32, schema_crc32
 from rigctl.control.frame import DTYPE, FIELD_NAMES, FIELDS, EventKind, to_columns
 
 log = logging.getLogger(__name__)
 
 
-#: Schema metadata key/value written into every recording (format version of the frame).
-SCHEMA_METADATA = {b"rigctl.recording": b"1"}
+#: Schema metadata written into every recording: the format version (2: every batch
+#: carries its index, row count and CRC-32, see drivers.recording_checksum).
+SCHEMA_METADATA = {b"rigctl.recording": b"2"}
 
 EventCallback = Callable[[str, dict], None]
 
@@ -73,6 +75,15 @@ def block_to_columns(block: np.ndarray) -> np.ndarray:
     return cols
 
 
+def describe_failure(exc: BaseException, path: os.PathLike | str) -> str:
+    """One line for an exception that stopped the recording of ``path``."""
+    errno = getattr(exc, "errno", None)
+    if errno is not None:
+        return f"cannot write {path}: {os.strerror(errno)} (errno {errno})"
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"writing {path} failed: {type(exc).__name__}" + (f": {text}" if text else "")
+
+
 def frame_schema() -> pa.Schema:
     """Arrow schema of a recording: one column per frame field, with its description."""
     fields = [
@@ -80,7 +91,8 @@ def frame_schema() -> pa.Schema:
                  metadata={b"description": desc.encode()})
         for name, dt, desc in FIELDS
     ]
-    return pa.schema(fields, metadata=SCHEMA_METADATA)
+    crc = schema_crc32(pa.schema(fields))
+    return pa.schema(fields, metadata={**SCHEMA_METADATA, SCHEMA_CRC_KEY: f"{crc:08x}".encode()})
 
 
 @dataclass(frozen=True)
@@ -122,6 +134,10 @@ class Recorder:
         clock: monotonic clock, s (injectable for tests).
         on_batch: called on the writer thread with each batch's structured array
             (:data:`rigctl.control.frame.DTYPE`) after it is written.
+        on_failure: called once, on the thread that found it, with the exception
+            that stopped the writer (a full disk, a read-only folder, any error of
+            the writer thread): the owner stops the rig, since nothing is recorded
+            from then on. Exceptions it raises are logged and ignored.
         start: start the writer thread now. With ``start=False`` the owner drives the
             writer by calling :meth:`pump` (deterministic, virtual-time tests).
 
@@ -141,6 +157,7 @@ class Recorder:
         clock: Callable[[], float] = time.monotonic,
         start: bool = True,
         on_batch: Optional[Callable[[np.ndarray], None]] = None,
+        on_failure: Optional[Callable[[BaseException], None]] = None,
     ) -> None:
         if not (0.0 < batch_interval_s <= 0.1):
             raise ValueError(
@@ -163,6 +180,7 @@ class Recorder:
         self.max_pending = int(max_pending)
         self._on_event = on_event
         self._on_batch = on_batch
+        self._on_failure = on_failure
         self._clock = clock
 
         # The hand-off: frame tuples and blocks of frames. deque.append and popleft are
@@ -192,6 +210,9 @@ class Recorder:
         # that late wake-ups do not accumulate into fewer, longer batches.
         self._next_cut_s = clock() + self.batch_interval_s
         self._error: Optional[BaseException] = None
+        # End of the writer's last pass, on the recorder's clock: a writer blocked in a
+        # write (a stalled disk) shows as a pass that does not end.
+        self._last_pass_s = clock()
         self._clean_close = False
 
         self._close_lock = threading.RLock()
@@ -255,6 +276,25 @@ class Recorder:
         """The exception that stopped the writer, if any."""
         return self._error
 
+    def health(self, stall_s: float = 2.0) -> Optional[str]:
+        """None while the recording keeps up; else why it does not, in one line.
+
+        Failing: the writer stopped on an error, its thread is gone, or frames have
+        waited while no writer pass ended for ``stall_s`` (s, on the recorder's clock:
+        a write blocked on a stalled disk).
+        """
+        if self._error is not None:
+            return describe_failure(self._error, self.path)
+        if self._closing or self._closed:
+            return None
+        t = self._thread
+        if t is not None and not t.is_alive():
+            return f"the writer thread of {self.path} stopped"
+        if t is not None and self.pending and self._clock() - self._last_pass_s > stall_s:
+            return (f"the writer of {self.path} has finished no write for {self._clock() - self._last_pass_s:.1f} s "
+                    f"({self.pending} frames waiting)")
+        return None
+
     def stats(self) -> RecorderStats:
         """Snapshot of the counters."""
         return RecorderStats(
@@ -304,6 +344,7 @@ class Recorder:
             if self._write_items(items, now_s):
                 written += 1
         self._report_drops(now_s, final=force)
+        self._last_pass_s = self._clock()
         return written
 
     def _write_items(self, items: list, now_s: float) -> bool:
@@ -336,11 +377,14 @@ class Recorder:
         # at a time, not the ~0.3 ms of the whole conversion, so a real-clock loop thread
         # waiting on it is not made late.
         arrays = []
+        crc = 0
         for name in FIELD_NAMES:
-            arrays.append(pa.array(np.ascontiguousarray(cols[name])))
+            col = np.ascontiguousarray(cols[name])
+            crc = column_crc32(col, crc)
+            arrays.append(pa.array(col))
             time.sleep(0)
         batch = pa.RecordBatch.from_arrays(arrays, schema=self._schema)
-        self._writer.write_batch(batch)
+        self._writer.write_batch(batch, custom_metadata=batch_metadata(self._batches, len(cols), crc))
         # OSFile has no user-space buffer; flush() is kept so a buffered file could be
         # swapped in without losing the guarantee.
         self._file.flush()
@@ -430,9 +474,15 @@ class Recorder:
         self._clean_close = True
 
     def _fail(self, exc: BaseException) -> None:
+        first = self._error is None
         self._error = exc
         self._limit = 0  # nothing will drain the hand-off any more: count, do not keep
         log.error("recorder: writer stopped: %r", exc)
+        if first and self._on_failure is not None:
+            try:
+                self._on_failure(exc)
+            except Exception:  # the owner's reaction must not hide the failure itself
+                log.exception("recorder: on_failure callback failed")
         self._emit(EventKind.FAULT, {"source": "recorder", "error": repr(exc)})
         try:
             self._file.close()

@@ -38,7 +38,7 @@ SUMMARY_NAME = "summary.json"
 #: Keys the run writes into summary.json itself (they win over caller figures).
 SUMMARY_KEYS = ("frames", "batches", "duration_s", "wall_duration_s", "t_first_s",
                 "t_last_s", "dropped_frames", "clean_close", "start_utc", "stop_utc",
-                "exit", "recorder_error")
+                "exit", "ended", "exit_status", "recording_failure", "recorder_error")
 
 
 class NotARunError(FileNotFoundError):
@@ -68,7 +68,8 @@ class Run:
 
     @property
     def table(self) -> pa.Table:
-        """The recording, up to its last complete batch."""
+        """The recording's good frames: up to its last complete batch, or to the batch
+        before the damage (:attr:`recording` says which)."""
         return self._read.table
 
     @cached_property
@@ -78,8 +79,19 @@ class Run:
 
     @property
     def complete(self) -> bool:
-        """True when the recording ends with its end-of-stream marker."""
+        """True when the recording ends with its end-of-stream marker and every batch verifies."""
         return self._read.complete
+
+    @property
+    def recording(self) -> StreamRead:
+        """The recording read back and checked: ``integrity`` (complete, truncated or
+        corrupt), ``problem``, good frames and batches (see :mod:`drivers.recording`)."""
+        return self._read
+
+    @property
+    def integrity(self) -> str:
+        """``complete``, ``truncated`` or ``corrupt``."""
+        return self._read.integrity
 
     @property
     def batches(self) -> int:
