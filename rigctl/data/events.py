@@ -1,6 +1,7 @@
 """A run's event log: ``events.jsonl``, one JSON object per line, flushed per event."""
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import os
@@ -32,8 +33,10 @@ class EventLog:
         self._clock = clock
         self._t0 = clock()
         self._lock = threading.Lock()
-        # Line buffering is not enough across threads; flush explicitly under the lock.
-        self._file = open(self.path, "a", encoding="utf-8")
+        # One write(2) per event on an unbuffered descriptor: no user-space buffer holds
+        # a line back, and a failed write leaves nothing behind to be written later.
+        self._fd: int | None = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        self._size = os.fstat(self._fd).st_size
 
     def log(self, kind: EventKind | str, t_s: Optional[float] = None, **detail: Any) -> dict:
         """Append one event of ``kind`` (an :class:`EventKind` or its label) and flush it."""
@@ -45,19 +48,34 @@ class EventLog:
             t_s = self._clock() - self._t0
         record = {"t_s": float(t_s), "wall_utc": iso_utc(utc_now()), "kind": label,
                   "detail": detail}
-        line = json.dumps(record, default=json_default) + "\n"
+        line = (json.dumps(record, default=json_default) + "\n").encode("utf-8")
         with self._lock:
-            if self._file.closed:
+            if self._fd is None:
                 raise ValueError(f"event log {self.path} is closed")
-            self._file.write(line)
-            self._file.flush()
+            self._append(line)
         return record
+
+    def _append(self, line: bytes) -> None:
+        """Write one whole line or nothing: a full disk must not leave half a line that
+        the next event would follow (the log would no longer read)."""
+        try:
+            n = os.write(self._fd, line)
+            if n != len(line):
+                raise OSError(errno.ENOSPC, f"short write to {self.path} ({n} of {len(line)} bytes)")
+        except OSError:
+            try:
+                os.ftruncate(self._fd, self._size)
+            except OSError:
+                pass
+            raise
+        self._size += len(line)
 
     def close(self) -> None:
         """Close the file (idempotent)."""
         with self._lock:
-            if not self._file.closed:
-                self._file.close()
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
 
 
 def read_events(path: str | os.PathLike) -> list[dict]:

@@ -3,6 +3,12 @@
 Folder names start with the UTC creation time to the millisecond, so they sort in time
 order; a random 6-hex-digit id makes them collision-safe (the folder is created with an
 exclusive ``mkdir`` and a new id is drawn if it exists).
+
+A run that cannot record says so: the recorder's failure (a full disk, a read-only
+folder, the writer thread stopped or stalled) and an event that cannot be written make
+the run *failed*; :meth:`RunFolder.add_failure_callback` lets the owner stop the rig.
+So that even a full disk gets its ``stop`` event and ``summary.json``, the folder holds
+a reserve file from its creation, deleted just before they are written.
 """
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import math
 import os
 import re
 import secrets
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -20,11 +27,22 @@ from typing import Any, Callable, Mapping, Optional
 from rigctl.control.frame import EventKind
 from rigctl.data.config_toml import dumps_toml
 from rigctl.data.events import EVENTS_NAME, EventLog
+from drivers.recording import RECORDING_NAME
 from rigctl.data.files import iso_utc, utc_now, write_json_atomic
-from rigctl.data.recorder import Recorder
+from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, ending, exit_text
+from rigctl.data.recorder import Recorder, describe_failure
 from rigctl.data.runs import CONFIG_NAME, SUMMARY_KEYS, SUMMARY_NAME
 
 log = logging.getLogger(__name__)
+
+#: Space held from a run's creation for its last event and summary.json, freed at close.
+RESERVE_NAME = "close.reserve"
+RESERVE_BYTES = 64 * 1024
+
+
+class RunFolderError(OSError):
+    """A run folder cannot be made or started (read-only or full file system, a file
+    where the root folder should be); the message names the path and the reason."""
 
 
 def _slug(name: str) -> str:
@@ -67,27 +85,92 @@ class RunFolder:
         self._t0 = clock()
         self._closed = False
         self._close_lock = threading.RLock()
+        #: Why the run cannot record (None while it can): see :meth:`recording_failed`.
+        self.failure: Optional[str] = None
+        self._failure_callbacks: list[Callable[[str], None]] = []
+        self._failure_lock = threading.Lock()
         # Bound once: the loop calls these every tick or batch.
         self.publish: Callable[[tuple], None] = recorder.publish
         self.publish_block: Callable[[Any], None] = recorder.publish_block
 
+    # ------------------------------------------------------------------ failure
+    def add_failure_callback(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(reason)`` once when the run cannot record any more (at once if
+        it already cannot), from the thread that found out: keep it quick (e.g. request
+        a trip and a stop of the loop)."""
+        with self._failure_lock:
+            self._failure_callbacks.append(callback)
+            failed = self.failure
+        if failed is not None:
+            self._call(callback, failed)
+
+    def recording_failed(self, reason: str) -> None:
+        """Mark the run as one that cannot record (the first reason is kept) and call the
+        failure callbacks. Safe from any thread."""
+        with self._failure_lock:
+            if self.failure is not None:
+                return
+            self.failure = reason
+            callbacks = list(self._failure_callbacks)
+        log.error("run %s: recording failed: %s", self.path, reason)
+        for cb in callbacks:
+            self._call(cb, reason)
+
+    @staticmethod
+    def _call(callback: Callable[[str], None], reason: str) -> None:
+        try:
+            callback(reason)
+        except Exception:  # the failure must stay reported even if a reaction fails
+            log.exception("a recording-failure callback failed")
+
+    def health(self, stall_s: float = 2.0) -> Optional[str]:
+        """None while the run records; else why it cannot (also a writer that has finished
+        no write for ``stall_s`` s while frames wait), which fails the run."""
+        if self.failure is None:
+            reason = self.recorder.health(stall_s)
+            if reason is not None:
+                self.recording_failed(reason)
+        return self.failure
+
+    # ------------------------------------------------------------------- events
     def event(self, kind: EventKind | str, t_s: Optional[float] = None, **detail: Any) -> dict:
-        """Log one event (see :class:`EventLog`); ``t_s`` is rig time, s."""
-        return self.events.log(kind, t_s, **detail)
+        """Log one event (see :class:`EventLog`); ``t_s`` is rig time, s.
+
+        An event that cannot be written (a full disk) fails the run instead of raising
+        into the caller (the loop): the failure callbacks stop the rig.
+        """
+        try:
+            return self.events.log(kind, t_s, **detail)
+        except OSError as exc:
+            self.recording_failed(describe_failure(exc, self.events.path))
+            return {}
 
     def _recorder_event(self, kind: str, detail: dict) -> None:
         try:
             self.events.log(kind, None, **detail)
         except ValueError:  # log already closed at the very end of close()
             pass
+        except OSError as exc:
+            self.recording_failed(describe_failure(exc, self.events.path))
+
+    def _free_reserve(self) -> None:
+        try:
+            (self.path / RESERVE_NAME).unlink()
+        except FileNotFoundError:
+            pass
+        except OSError:
+            log.exception("run %s: could not free %s", self.path, RESERVE_NAME)
 
     def close(self, summary: Optional[Mapping[str, Any]] = None, *,
               t_s: Optional[float] = None, exit: str = "ok") -> dict:
         """Stop: log ``stop``, close the recording, write ``summary.json``; return it.
 
-        ``summary`` is merged into :attr:`summary`. ``exit`` says how the run ended
-        (``"ok"``, ``"interrupted"``, ``"error: ..."``). Idempotent; never raises for a
-        recorder failure (it shows as ``clean_close: false`` and ``recorder_error``).
+        ``summary`` is merged into :attr:`summary`. ``exit`` says how the caller's part
+        ended (``"ok"``, ``"interrupted"``, ``"error: <type>: <message>"``); with the
+        recording's own state and the caller's ``safety`` figure (``"tripped"``) it gives
+        ``ended`` and ``exit_status`` (:mod:`rigctl.data.outcome`). Idempotent; never
+        raises for a recorder failure (it shows as ``ended: recording failed``,
+        ``clean_close: false`` and ``recording_failure``).
         """
         with self._close_lock:
             if self._closed:
@@ -96,14 +179,24 @@ class RunFolder:
             if summary:
                 self.summary.update(summary)
             stats = self.recorder.close()
+            if stats.error is not None and self.failure is None:
+                self.recording_failed(self.recorder.health() or stats.error)
             for source in self.summary_sources:
                 try:
                     self.summary.update(source())
                 except Exception:
                     log.exception("run %s: a summary source failed", self.path)
+            self.summary.setdefault("safety", None)
+            self.summary.setdefault("trip_cause", None)
+            is_error = exit.startswith(ERROR)
+            ended = ending(recording_failed=self.failure is not None, error=is_error,
+                           tripped=self.summary.get("safety") == "tripped", interrupted=exit == INTERRUPTED)
+            exit_str = exit_text(ended, exit.partition(": ")[2] if is_error else None)
+            # The space held since creation: the stop event and the summary fit on a full disk.
+            self._free_reserve()
             stop_utc = utc_now()
             try:
-                self.events.log(EventKind.STOP, t_s, exit=exit, frames=stats.frames_written,
+                self.events.log(EventKind.STOP, t_s, exit=exit_str, ended=ended, frames=stats.frames_written,
                                 dropped=stats.dropped)
             except Exception:
                 log.exception("run %s: could not log the stop event", self.path)
@@ -123,7 +216,10 @@ class RunFolder:
                 "clean_close": bool(stats.clean_close),
                 "start_utc": iso_utc(self.start_utc),
                 "stop_utc": iso_utc(stop_utc),
-                "exit": exit,
+                "exit": exit_str,
+                "ended": ended,
+                "exit_status": EXIT_STATUS[ended],
+                "recording_failure": self.failure,
                 "recorder_error": stats.error,
             })
             try:
@@ -176,7 +272,11 @@ def create_run(
     config = dict(config) if config is not None else {}
     text = dumps_toml(config)                     # fail before creating anything
     root = Path(root)
-    root.mkdir(parents=True, exist_ok=True)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RunFolderError(f"cannot make run folders under {str(root)!r}: "
+                             f"{exc.strerror or exc}") from None
     for _ in range(100):
         now = utc_now()
         path = root / _folder_name(now, name)
@@ -185,25 +285,43 @@ def create_run(
             break
         except FileExistsError:
             continue
+        except OSError as exc:
+            raise RunFolderError(f"cannot make a run folder under {str(root)!r}: "
+                                 f"{exc.strerror or exc}") from None
     else:
-        raise FileExistsError(f"could not make a unique run folder under {root}")
-    with open(path / CONFIG_NAME, "w", encoding="utf-8") as f:
-        f.write(f"# configuration of run {path.name}\n")
-        f.write(text)
-    events = EventLog(path / EVENTS_NAME, clock=clock)
-    events.log(EventKind.START, 0.0, run=path.name, **dict(start_detail or {}))
+        raise RunFolderError(f"could not make a unique run folder under {root}")
     holder: dict[str, RunFolder] = {}
 
     def on_event(kind: str, detail: dict) -> None:
         if "run" in holder:
             holder["run"]._recorder_event(kind, detail)
 
+    def on_failure(exc: BaseException) -> None:
+        if "run" in holder:
+            holder["run"].recording_failed(describe_failure(exc, path / RECORDING_NAME))
+
+    events: Optional[EventLog] = None
     try:
+        with open(path / CONFIG_NAME, "w", encoding="utf-8") as f:
+            f.write(f"# configuration of run {path.name}\n")
+            f.write(text)
+        with open(path / RESERVE_NAME, "wb") as f:
+            f.write(bytes(RESERVE_BYTES))
+            f.flush()
+            os.fsync(f.fileno())
+        events = EventLog(path / EVENTS_NAME, clock=clock)
+        events.log(EventKind.START, 0.0, run=path.name, **dict(start_detail or {}))
         recorder = Recorder(path, batch_interval_s, max_batch_rows,
                             fsync_interval_s=fsync_interval_s, max_pending=max_pending,
-                            on_event=on_event, clock=clock, on_batch=on_batch)
-    except BaseException:
-        events.close()
+                            on_event=on_event, clock=clock, on_batch=on_batch, on_failure=on_failure)
+    except BaseException as exc:
+        # Nothing was recorded: leave no half-made folder behind.
+        if events is not None:
+            events.close()
+        shutil.rmtree(path, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise RunFolderError(f"cannot start a run folder under {str(root)!r}: "
+                                 f"{exc.strerror or exc}") from None
         raise
     run = RunFolder(path, config, recorder, events, now, clock)
     holder["run"] = run
