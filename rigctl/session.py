@@ -8,13 +8,12 @@ closed, the recording is drained and closed cleanly, ``summary.json`` is written
 """
 from __future__ import annotations
 
-import signal
 import sys
 import threading
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, ContextManager, Iterator, Mapping, Sequence
+from typing import Any, Callable, ContextManager, Mapping, Sequence
 
 from pydantic import ValidationError
 from tqdm import tqdm
@@ -39,6 +38,7 @@ from rigctl.rig_config import RigConfig
 from rigctl.data.writer import RunFolder, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
+from rigctl.session_end import SessionWatch, interrupts_once
 
 _I_GAP, _I_SET_POINT, _I_VALVE = INDEX["gap_m"], INDEX["set_point_m"], INDEX["valve_voltage_V"]
 
@@ -113,23 +113,6 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     )
 
 
-@contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt so a terminated run closes like Ctrl-C."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 class Progress:
     """The session's progress on stderr: a tqdm bar over the run's rig time, with the
     gap, set point, valve voltage and missed ticks beside it (at most ``hz`` updates a
@@ -174,11 +157,12 @@ def _halt(loop: ControlLoop, source: str) -> None:
 
 
 def _run_loop(loop: ControlLoop, duration_s: float, n_ticks: int | None, bar: Progress | None,
-              foreground: Foreground | None) -> dict[str, Any]:
-    """The loop in this thread, or in its own while ``foreground`` holds this one."""
+              foreground: Foreground | None, watch: Callable[[int, float], None] | None = None) -> dict[str, Any]:
+    """The loop in this thread, or in its own while ``foreground`` holds this one;
+    ``watch(tick, t_s)`` is called with the progress, on the loop's thread."""
     if foreground is None:
         try:
-            return loop.run(duration_s, n_ticks=n_ticks, progress=bar)
+            return loop.run(duration_s, n_ticks=n_ticks, progress=fan_out(bar, watch))
         finally:
             if bar is not None:
                 bar.done()
@@ -187,7 +171,7 @@ def _run_loop(loop: ControlLoop, duration_s: float, n_ticks: int | None, bar: Pr
 
     def target() -> None:
         try:
-            out["summary"] = loop.run(duration_s, n_ticks=n_ticks)
+            out["summary"] = loop.run(duration_s, n_ticks=n_ticks, progress=watch)
         except BaseException as exc:  # handed to the calling thread below
             out["error"] = exc
         finally:
@@ -222,58 +206,78 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     """
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
-    try:
-        record = dict(raw)
-        if rig.config is not None:
-            # The backend's own section with its defaults filled in: exactly what ran.
-            record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
-        stats = RunStats(cfg.loop.rate_hz, cfg.loop.settle_s)
-        run: RunFolder = create_run(
-            cfg.recording.root, cfg.recording.name, record,
-            batch_interval_s=cfg.recording.batch_interval_s,
-            fsync_interval_s=cfg.recording.fsync_interval_s,
-            on_batch=stats.add if liveview is None else fan_out(stats.add, liveview.publish_batch),
-            start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
-        )
-        run.summary_sources.append(stats.result)
-        ss = cfg.session
-        run.summary_sources.append(lambda: judge(
-            run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
-            missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
-        interrupted = False
+    # From here to the rig's close, a second Ctrl-C (or SIGTERM) cannot cut the close short.
+    with interrupts_once():
         try:
-            with run:
-                run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
-                                    "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
-                                    "clock": cfg.loop.clock})
-                meta = write_session_files(run.path, cfg.session, files or {})
-                run.event(EventKind.SESSION, 0.0, **meta)
-                on_event = fan_out(lambda t, kind, detail: run.event(kind, t, **detail),
-                                   liveview.event if liveview is not None else None)
-                observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
-                if observer is not None:
-                    write_law(run.path, observer)
-                # Frames reach the recorder in blocks: a virtual-clock run of the simulated
-                # rig then goes in compiled batches (rigctl.control.batch).
-                loop = build_loop(cfg, rig, channel_map, None, on_event, observer, run.publish_block)
-                bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
-                end = "error"
-                try:
-                    with ExitStack() as stack, sigterm_as_interrupt():
-                        for attach in attachments:
-                            stack.enter_context(attach(loop, run))
-                        # A replayed recording ends by itself: stop at its last row, not on an error.
-                        loop_summary = _run_loop(loop, cfg.loop.duration_s, rig.reads_left, bar, foreground)
-                        end = "duration reached"
-                except KeyboardInterrupt:
-                    end = "interrupted"
-                    raise
-                finally:
-                    loop.end(loop.clock.now(), end)
-                run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
-                run.summary["state"] = loop.state
-        except KeyboardInterrupt:
-            interrupted = True  # the run folder is closed: summary.json says "interrupted"
-        return SessionResult(run.path, dict(run.summary), interrupted)
-    finally:
-        rig.close()
+            return _record_session(cfg, raw, rig, channel_map, progress, stream, liveview, attachments,
+                                   foreground, files)
+        finally:
+            try:
+                rig.close()
+            except KeyboardInterrupt:
+                rig.close()  # the first interrupt landed in the close: finish it (later ones are only noted)
+                raise
+
+
+def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: ChannelMap, progress: bool,
+                    stream: Any, liveview: Any, attachments: Sequence[Attachment], foreground: Foreground | None,
+                    files: Mapping[str, bytes] | None) -> SessionResult:
+    record = dict(raw)
+    if rig.config is not None:
+        # The backend's own section with its defaults filled in: exactly what ran.
+        record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
+    stats = RunStats(cfg.loop.rate_hz, cfg.loop.settle_s)
+    run: RunFolder = create_run(
+        cfg.recording.root, cfg.recording.name, record,
+        batch_interval_s=cfg.recording.batch_interval_s,
+        fsync_interval_s=cfg.recording.fsync_interval_s,
+        on_batch=stats.add if liveview is None else fan_out(stats.add, liveview.publish_batch),
+        start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
+    )
+    run.summary_sources.append(stats.result)
+    watch = SessionWatch(run)
+    ss = cfg.session
+    run.summary_sources.append(lambda: judge(
+        run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
+        missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
+    interrupted = False
+    try:
+        with run:
+            run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
+                                "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
+                                "clock": cfg.loop.clock})
+            meta = write_session_files(run.path, cfg.session, files or {})
+            run.event(EventKind.SESSION, 0.0, **meta)
+            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+                               liveview.event if liveview is not None else None)
+            observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
+            if observer is not None:
+                write_law(run.path, observer)
+            # Frames reach the recorder in blocks: a virtual-clock run of the simulated
+            # rig then goes in compiled batches (rigctl.control.batch).
+            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, run.publish_block)
+            watch.attach(loop)
+            bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
+            end = "error"
+            loop_summary = None
+            try:
+                with ExitStack() as stack:
+                    for attach in attachments:
+                        stack.enter_context(attach(loop, run))
+                    # A replayed recording ends by itself: stop at its last row, not on an error.
+                    loop_summary = _run_loop(loop, cfg.loop.duration_s, rig.reads_left, bar, foreground,
+                                             watch.progress)
+                    end = "duration reached"
+            except KeyboardInterrupt:
+                end = "interrupted"
+                raise
+            finally:
+                loop.end(loop.clock.now(), end)
+                # Also when the loop did not return: an interrupted run's summary says
+                # whether it had tripped, and why.
+                run.summary.update(watch.safety_figures(loop_summary))
+            run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
+            run.summary["state"] = loop.state
+    except KeyboardInterrupt:
+        interrupted = True  # the run folder is closed: summary.json says "interrupted"
+    return SessionResult(run.path, dict(run.summary), interrupted)

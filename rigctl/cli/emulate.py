@@ -6,7 +6,7 @@ import threading
 
 from rigctl.operator.emulate import start_emulator
 from rigctl.rig_config import load_rig_config
-from rigctl.session import sigterm_as_interrupt
+from rigctl.session_end import interrupts_once
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +41,7 @@ def cmd_emulate(args: argparse.Namespace) -> int:
     print(f"{args.kind} device (simulated rig) on {emu.port}", flush=True)
     print("connect a session: rigctl run " + " ".join(f"--set {s}" for s in emu.host_sets), flush=True)
     try:
-        with sigterm_as_interrupt():
+        with interrupts_once():
             threading.Event().wait()
     except KeyboardInterrupt:
         pass

@@ -12,6 +12,7 @@ from rigctl.config import ConfigError
 from rigctl.operator.console import ConsoleSession, has_terminal
 from rigctl.operator.control_socket import serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
+from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.rig_config import load_rig_config
 from rigctl.session import run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
@@ -98,6 +99,29 @@ def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, by
     return (join_plans(plans) if plans else None), files
 
 
+def ending_message(summary: dict[str, Any]) -> str | None:
+    """The one line a session that did not complete prints on stderr (None when it completed)."""
+    ended = summary.get("ended")
+    if ended == TRIPPED:
+        t = summary.get("trip_t_s")
+        at = f" at t = {t:.4f} s" if isinstance(t, (int, float)) else ""
+        return (f"tripped{at}: {summary.get('trip_reason') or summary.get('trip_cause') or 'no reason given'}; "
+                "the rig was held in its safe state to the end")
+    if ended == RECORDING_FAILED:
+        t = summary.get("t_last_s")
+        last = f" (the recording holds {summary.get('frames', 0)} frames, to t = {t:.4f} s)" if t is not None else ""
+        return (f"error: recording failed: {summary.get('recording_failure')}; the rig was stopped in its "
+                f"safe state{last}")
+    if ended == INTERRUPTED:
+        if summary.get("clean_close"):
+            return "interrupted: the recording was closed cleanly"
+        return ("interrupted: the recording was NOT closed cleanly "
+                f"({summary.get('recorder_error') or 'no end-of-stream marker'}); it reads up to its last good batch")
+    if ended == ERROR:
+        return str(summary.get("exit"))
+    return None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     cfg, raw = load_rig_config(args.config, _overrides(args))
     plan, files = _plan(args, cfg)
@@ -120,7 +144,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             view.close()
     print(format_summary(res.summary))
     print(f"run folder: {res.run_dir}")
-    if res.interrupted:
-        print("interrupted: the recording was closed cleanly", file=sys.stderr)
-        return 130
-    return 0 if str(res.summary.get("exit")) == "ok" else 1
+    message = ending_message(res.summary)
+    if message:
+        print(message, file=sys.stderr)
+    return int(res.summary.get("exit_status", EXIT_STATUS[INTERRUPTED] if res.interrupted else EXIT_STATUS[ERROR]))

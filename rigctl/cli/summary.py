@@ -4,6 +4,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from rigctl.data.outcome import TRIPPED
+
+
+def _safety_text(summary: dict[str, Any]) -> str:
+    state = summary.get("safety") or summary.get("loop_safety") or "n/a"
+    cause = summary.get("trip_cause")
+    return f"{state} ({cause})" if state == TRIPPED and cause else str(state)
+
 
 def format_summary(summary: dict[str, Any]) -> str:
     def um(k: str) -> str:
@@ -23,9 +31,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("mean friction power loss (100 Hz)", num("power_loss_mean_W", 1, "W")),
         ("ticks / missed / late", f"{summary.get('frames', 0)} / {summary.get('missed_ticks', 0)} / {summary.get('late_ticks', 0)}"),
         ("lateness p99", num("lateness_p99_s", 1e6, "us", ".1f")),
-        ("safety", str(summary.get("loop_safety", "n/a"))),
+        ("safety", _safety_text(summary)),
         ("state at the end", str(summary.get("state", "n/a"))),
-        ("exit", str(summary.get("exit"))),
+        ("ended", str(summary.get("ended"))),
         ("gap", str(summary.get("gap_verdict", "n/a"))),
         ("timing", str(summary.get("timing_verdict", "n/a"))),
     ]

@@ -112,7 +112,7 @@ class RunFolder:
                 return
             self.failure = reason
             callbacks = list(self._failure_callbacks)
-        log.error("run %s: recording failed: %s", self.path, reason)
+        log.info("run %s: recording failed: %s", self.path, reason)
         for cb in callbacks:
             self._call(cb, reason)
 

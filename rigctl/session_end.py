@@ -1,0 +1,152 @@
+"""How a session ends: the rig stopped when the recording fails, interrupts that cannot
+cut the close short, and the safety figures every summary carries.
+
+:class:`SessionWatch` sits between a run folder and its loop. When the run cannot record
+any more (a full disk, a read-only folder, the writer thread stopped or stalled) it asks
+the loop for a trip and a stop: the command is applied at the start of the next tick, so
+the rig is in its safe state within one tick of the failure being found, and the failure
+itself is found within one batch interval (the writer's next write). It keeps the first
+trip's cause, value and time from the loop's events and writes ``safety``, ``trip_cause``,
+``trip_reason`` and ``trip_t_s`` into the summary, also for a run that was interrupted or
+ended by an error (the loop then never returns its own summary).
+
+:func:`interrupts_once` turns the first SIGINT or SIGTERM into :class:`KeyboardInterrupt`
+and only notes the later ones, so a second Ctrl-C a few milliseconds after the first cannot
+abandon the recording without its end-of-stream marker or the rig outside its safe state.
+"""
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Any, Iterator, Optional
+
+from rigctl.control.frame import INDEX, EventKind, SafetyState
+from rigctl.data.writer import RunFolder
+
+log = logging.getLogger(__name__)
+
+_I_SAFETY = INDEX["safety"]
+
+
+class SessionWatch:
+    """Watches one session's run folder and loop (see the module docstring).
+
+    Args:
+        run: the session's run folder.
+        stall_s: a writer that finishes no write for this long while frames wait has
+            failed, s (on the recorder's clock).
+    """
+
+    def __init__(self, run: RunFolder, stall_s: float = 2.0) -> None:
+        self.run = run
+        self.stall_s = float(stall_s)
+        self.loop: Any = None
+        self.trip: Optional[dict[str, Any]] = None
+        self.stopped_for_recording: Optional[str] = None
+
+    def attach(self, loop: Any) -> None:
+        """Stop ``loop`` (trip, then stop) as soon as the run cannot record."""
+        self.loop = loop
+        self.run.add_failure_callback(self._recording_failed)
+
+    def _recording_failed(self, reason: str) -> None:
+        loop = self.loop
+        if loop is None or self.stopped_for_recording is not None:
+            return
+        self.stopped_for_recording = reason
+        # Both are commands of the loop's queue, safe from any thread: the next tick
+        # drives the safe state, and the loop ends after it.
+        loop.trip(f"recording failed: {reason}")
+        loop.stop()
+
+    def on_event(self, t_s: float, kind: Any, detail: dict) -> None:
+        """The loop's events: keeps the first trip (time, cause, value, limit)."""
+        if self.trip is not None:
+            return
+        try:
+            k = EventKind.parse(kind)
+        except ValueError:
+            return
+        if k == EventKind.SAFETY and detail.get("to") == SafetyState.TRIPPED.label:
+            self.trip = {"t_s": float(t_s), "reason": detail.get("reason"), "cause": detail.get("cause"),
+                         "value": detail.get("value"), "limit": detail.get("limit")}
+
+    def progress(self, tick: int, t_s: float) -> None:
+        """Called on the loop thread every progress interval: a stalled writer fails the run."""
+        self.run.health(self.stall_s)
+
+    def safety_figures(self, loop_summary: Optional[dict] = None) -> dict[str, Any]:
+        """``safety``, ``trip_cause``, ``trip_reason``, ``trip_t_s`` (and the tripping value
+        and limit when the loop gives them) for the summary."""
+        state = None
+        if loop_summary is not None:
+            state = loop_summary.get("safety")
+        if state is None and self.loop is not None:
+            frame = getattr(self.loop, "last_frame", None)
+            if frame is not None:
+                state = SafetyState(int(frame[_I_SAFETY])).label
+        trip = self.trip
+        if trip is not None:
+            state = SafetyState.TRIPPED.label
+        cause = None
+        if state == SafetyState.TRIPPED.label:
+            cause = (loop_summary or {}).get("trip_cause") or (trip or {}).get("cause") \
+                or (trip or {}).get("reason") or (loop_summary or {}).get("safety_reason")
+        out: dict[str, Any] = {
+            "safety": state,
+            "trip_cause": cause,
+            "trip_reason": (trip or {}).get("reason") or ((loop_summary or {}).get("safety_reason")
+                                                         if state == SafetyState.TRIPPED.label else None),
+            "trip_t_s": (trip or {}).get("t_s"),
+        }
+        for k in ("value", "limit"):
+            if trip is not None and trip.get(k) is not None:
+                out[f"trip_{k}"] = trip[k]
+        return out
+
+
+# Signals are the process's: one state for every (nested) use.
+_interrupts = {"depth": 0, "first": 0, "later": 0}
+
+
+def _on_signal(signum: int, frame: Any) -> None:
+    if _interrupts["first"]:
+        _interrupts["later"] += 1
+        log.warning("signal %d while stopping: the session is closing the recording and the rig", signum)
+        return
+    _interrupts["first"] = signum
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextmanager
+def interrupts_once(keep_after: bool = False) -> Iterator[dict[str, int]]:
+    """SIGINT and SIGTERM: the first raises :class:`KeyboardInterrupt`, later ones are only
+    counted (the yielded dict's ``"later"``) until the outermost block ends.
+
+    Nested blocks share the outermost one's state. ``keep_after``: once interrupted, keep
+    ignoring those signals after the block too (a command line that is about to exit:
+    a Ctrl-C between the close and the exit must not kill it mid-message). Outside the
+    main thread (signals go to the main thread only) it does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield dict(_interrupts)
+        return
+    if _interrupts["depth"]:
+        _interrupts["depth"] += 1
+        try:
+            yield _interrupts
+        finally:
+            _interrupts["depth"] -= 1
+        return
+    _interrupts.update(depth=1, first=0, later=0)
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield _interrupts
+    finally:
+        _interrupts["depth"] = 0
+        for s, h in old.items():
+            # Ignored by the kernel itself: a Python handler is gone during the
+            # interpreter's shutdown, where a late signal would kill the process.
+            signal.signal(s, signal.SIG_IGN if keep_after and _interrupts["first"] else h)
