@@ -213,6 +213,7 @@ class Recorder:
         # End of the writer's last pass, on the recorder's clock: a writer blocked in a
         # write (a stalled disk) shows as a pass that does not end.
         self._last_pass_s = clock()
+        self._writing_since: Optional[float] = None   # start of the write in progress
         self._clean_close = False
 
         self._close_lock = threading.RLock()
@@ -279,9 +280,9 @@ class Recorder:
     def health(self, stall_s: float = 2.0) -> Optional[str]:
         """None while the recording keeps up; else why it does not, in one line.
 
-        Failing: the writer stopped on an error, its thread is gone, or frames have
-        waited while no writer pass ended for ``stall_s`` (s, on the recorder's clock:
-        a write blocked on a stalled disk).
+        Failing: the writer stopped on an error, its thread is gone, a write has not
+        returned for ``stall_s`` (s, on the recorder's clock: a stalled disk), or frames
+        have waited that long past the batch interval with no writer pass.
         """
         if self._error is not None:
             return describe_failure(self._error, self.path)
@@ -290,9 +291,13 @@ class Recorder:
         t = self._thread
         if t is not None and not t.is_alive():
             return f"the writer thread of {self.path} stopped"
-        if t is not None and self.pending and self._clock() - self._last_pass_s > stall_s:
-            return (f"the writer of {self.path} has finished no write for {self._clock() - self._last_pass_s:.1f} s "
-                    f"({self.pending} frames waiting)")
+        now = self._clock()
+        busy = self._writing_since
+        if busy is not None and now - busy > stall_s:
+            return f"a write to {self.path} has not returned for {now - busy:.1f} s (a stalled disk?)"
+        idle = now - self._last_pass_s
+        if t is not None and self.pending and idle > stall_s + self.batch_interval_s:
+            return f"the writer of {self.path} has finished no pass for {idle:.1f} s ({self.pending} frames waiting)"
         return None
 
     def stats(self) -> RecorderStats:
@@ -333,6 +338,8 @@ class Recorder:
         # Snapshot the rows so a fast producer cannot keep this pass going forever.
         n = self.pending
         written = 0
+        if n:
+            self._writing_since = now_s
         while n > 0 and q:
             items, rows = [], 0
             while q and rows < self.max_batch_rows and rows < n:
@@ -344,6 +351,7 @@ class Recorder:
             if self._write_items(items, now_s):
                 written += 1
         self._report_drops(now_s, final=force)
+        self._writing_since = None
         self._last_pass_s = self._clock()
         return written
 

@@ -100,7 +100,7 @@ def test_a_stalled_writer_is_a_failed_recording(tmp_path, monkeypatch) -> None:
         rec.publish(tuple(range(40)))
         time.sleep(0.35)
         reason = rec.health(stall_s=0.3)
-        assert reason is not None and "finished no write" in reason
+        assert reason is not None and "has not returned" in reason
     finally:
         hold.set()
         rec.close()
