@@ -88,14 +88,14 @@ class _Flat:
         if vec is None:
             return 0
         count = self._at("<I", vec)
-        end = 0
-        for k in range(count):
-            off = self._at("<q", vec + 4 + 16 * k)
-            length = self._at("<q", vec + 12 + 16 * k)
-            if off < 0 or length < 0:
-                raise IndexError(vec)
-            end = max(end, off + length)
-        return end
+        if vec + 4 + 16 * count > self.hi:
+            raise IndexError(vec)
+        if count == 0:
+            return 0
+        pairs = np.frombuffer(self.b, dtype="<i8", count=2 * count, offset=vec + 4).reshape(count, 2)
+        if (pairs < 0).any():
+            raise IndexError(vec)
+        return int((pairs[:, 0] + pairs[:, 1]).max())
 
 
 # Message header types (Arrow's MessageHeader union).
@@ -126,6 +126,22 @@ def _body_length(b: memoryview, start: int, length: int) -> Optional[int]:
             used = fb.buffers_end(header)
             return body if used <= body <= used + _MAX_BODY_PADDING else None
         return body
+    except (IndexError, struct.error):
+        return None
+
+
+def batch_rows(b: memoryview, span: tuple[int, int]) -> Optional[int]:
+    """Rows of the record batch message at ``span`` from its header (``RecordBatch.length``,
+    field 0), without decoding its body; None when it is not a readable batch header."""
+    start, _ = span
+    mlen = struct.unpack_from("<i", b, start + 4)[0]
+    fb = _Flat(b, start + 8, mlen)
+    try:
+        msg = fb.root()
+        if fb.scalar(msg, 1, "<B") != _HEADER_RECORD_BATCH:
+            return None
+        header = fb.ref(msg, 2)
+        return None if header is None else fb.scalar(header, 0, "<q")
     except (IndexError, struct.error):
         return None
 

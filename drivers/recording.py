@@ -35,7 +35,7 @@ from typing import Optional
 import pyarrow as pa
 import pyarrow.ipc as ipc
 
-from drivers.ipc_framing import END_OF_STREAM, Framing, frame, zero_filled
+from drivers.ipc_framing import END_OF_STREAM, Framing, batch_rows, frame, zero_filled
 from drivers.recording_checksum import CRC_KEY, SCHEMA_CRC_KEY, check_batch, schema_crc32
 
 log = logging.getLogger(__name__)
@@ -46,7 +46,7 @@ RECORDING_NAME = "recording.arrow"
 COMPLETE, TRUNCATED, CORRUPT = "complete", "truncated", "corrupt"
 
 __all__ = ["RECORDING_NAME", "END_OF_STREAM", "COMPLETE", "TRUNCATED", "CORRUPT", "StreamRead",
-           "recording_path", "read_stream"]
+           "QuickCheck", "recording_path", "read_stream", "quick_check"]
 
 
 @dataclass(frozen=True)
@@ -196,3 +196,42 @@ def read_stream(path: str | os.PathLike) -> StreamRead:
     if framing.tail == "cut":
         return _verdict(table, n, TRUNCATED, framing.problem, 0, checksummed)
     return _verdict(table, n, COMPLETE, None, 0, checksummed)
+
+
+@dataclass(frozen=True)
+class QuickCheck:
+    """What a recording's framing says without decoding it (see :func:`quick_check`):
+    ``integrity`` (``complete`` / ``truncated`` / ``corrupt``), whole ``batches``, their
+    ``frames`` from the batch headers, and ``problem`` ("" when complete)."""
+
+    integrity: str
+    batches: int
+    frames: int
+    problem: str = ""
+
+
+def quick_check(path: str | os.PathLike) -> QuickCheck:
+    """Check a recording's framing and count its frames from the batch headers, reading
+    only the headers: fast enough for every run of a listing. It finds a cut, a missing
+    end marker and broken framing; only :func:`read_stream` verifies the checksums."""
+    p = recording_path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"recording not found: {p}")
+    if p.stat().st_size == 0:
+        return QuickCheck(TRUNCATED, 0, 0, "the file is empty")
+    with pa.memory_map(str(p), "r") as mm:
+        view = memoryview(mm.read_buffer())
+        framing = frame(view)
+        frames = 0
+        batches = 0
+        for span in framing.spans[1:]:
+            rows = batch_rows(view, span)
+            if rows is None or rows < 0:
+                return QuickCheck(CORRUPT, batches, frames, f"batch {batches} at byte {span[0]}: unreadable header")
+            frames += rows
+            batches += 1
+        del view
+    if not framing.spans and framing.tail == "bad":
+        return QuickCheck(CORRUPT, 0, 0, f"not an Arrow IPC stream recording ({framing.problem})")
+    integrity = {"eos": COMPLETE, "cut": TRUNCATED, "bad": CORRUPT}[framing.tail]
+    return QuickCheck(integrity, batches, frames, framing.problem or "")

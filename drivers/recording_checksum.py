@@ -47,8 +47,22 @@ def batch_crc32(columns: Iterable[np.ndarray]) -> int:
 
 
 def record_batch_crc32(batch: pa.RecordBatch) -> int:
-    """CRC-32 of a record batch read back (the same bytes :func:`batch_crc32` saw)."""
-    return batch_crc32(batch.column(i).to_numpy(zero_copy_only=False) for i in range(batch.num_columns))
+    """CRC-32 of a record batch read back (the same bytes :func:`batch_crc32` saw).
+
+    A fixed-width column without nulls is its values buffer: the CRC runs over that
+    buffer in place (no copy), over exactly ``rows * width`` bytes.
+    """
+    crc = 0
+    n = batch.num_rows
+    for col in batch.columns:
+        width = col.type.bit_width // 8 if pa.types.is_primitive(col.type) and col.type.bit_width % 8 == 0 else 0
+        if width and col.null_count == 0:
+            buf = col.buffers()[1]
+            start = col.offset * width
+            crc = zlib.crc32(memoryview(buf)[start:start + n * width], crc)
+        else:
+            crc = column_crc32(col.to_numpy(zero_copy_only=False), crc)
+    return crc
 
 
 def batch_metadata(index: int, rows: int, crc: int) -> dict[bytes, bytes]:

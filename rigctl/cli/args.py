@@ -9,9 +9,9 @@ from rigctl.data.listing import find_run
 from rigctl.data.runs import CONFIG_NAME, NotARunError
 
 
-def check_run(path: str, root: str = "runs") -> Path:
-    """The run folder named on the command line (a path, or a name or id as ``rigctl runs``
-    prints it, under ``root``); ConfigError naming what is wrong with it."""
+def locate_run(path: str, root: str = "runs") -> Path:
+    """The folder a RUN argument names (a path, or a name or id as ``rigctl runs`` prints it,
+    under ``root``), whatever it holds; ConfigError when there is none."""
     p = Path(path)
     if not p.exists():
         try:
@@ -21,6 +21,13 @@ def check_run(path: str, root: str = "runs") -> Path:
     if not p.is_dir():
         raise ConfigError(f"{str(p)!r} is a file, not a run folder (a run folder holds {RECORDING_NAME} "
                           f"and {CONFIG_NAME})")
+    return p
+
+
+def check_run(path: str, root: str = "runs") -> Path:
+    """The run folder named on the command line (a path, or a name or id as ``rigctl runs``
+    prints it, under ``root``); ConfigError naming what is wrong with it."""
+    p = locate_run(path, root)
     missing = [n for n in (RECORDING_NAME, CONFIG_NAME) if not (p / n).is_file()]
     if missing:
         raise ConfigError(f"{str(p)!r} is not a run folder: missing {', '.join(missing)}")

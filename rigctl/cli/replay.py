@@ -4,9 +4,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from rigctl.cli.args import check_run
 from rigctl.config import ConfigError
+from drivers.recording import COMPLETE
+from rigctl.data.outcome import DAMAGED_STATUS
 from rigctl.data.runs import open_run
 from rigctl.playback import replay_through_controller, replay_to_viewer
 from rigctl.cli.viewer import add_viewer_arguments, viewer_sinks
@@ -57,16 +60,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.set_defaults(func=cmd_replay)
 
 
+#: Allowed --speed: slower than a thousandth of real time a replay would never end; past
+#: ten thousand times it is as fast as possible anyway.
+SPEED_RANGE = (1e-3, 1e4)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
+    """Exit 0 when sent (or, with --control, when the commands match or a what-if ran);
+    5 when the recording is damaged (its good frames are still replayed)."""
     run = check_run(args.run)
-    if args.speed is not None and not (args.speed > 0 and math.isfinite(args.speed)):
-        raise ConfigError(f"--speed {args.speed}: must be a positive number (1 = real time, 10 = ten times "
-                          "faster); leave it out for as fast as possible")
+    lo, hi = SPEED_RANGE
+    if args.speed is not None and not (lo <= args.speed <= hi):
+        raise ConfigError(f"--speed {args.speed}: allowed {lo:g} .. {hi:g} times real time (1 = as recorded); "
+                          "leave it out for as fast as possible")
     for flag, v in (("--from", args.t_from), ("--to", args.t_to)):
         if v is not None and not math.isfinite(v):
             raise ConfigError(f"{flag} {v}: must be a finite number of seconds of rig time")
     if args.t_from is not None and args.t_to is not None and not args.t_from < args.t_to:
         raise ConfigError(f"--from {args.t_from} s must be before --to {args.t_to} s")
+    recorded = open_run(run)
+    if recorded.recording.frames_good == 0:
+        print(f"error: nothing to replay in {run}: the recording holds no good frame "
+              f"({recorded.describe_recording()})", file=sys.stderr)
+        return DAMAGED_STATUS
+    if recorded.integrity != COMPLETE or recorded.damaged:
+        print(f"replay: recording {recorded.describe_recording()}; replaying its good frames", file=sys.stderr)
+    rc = _replay(args, run)
+    return DAMAGED_STATUS if rc == 0 and recorded.damaged else rc
+
+
+def _replay(args: argparse.Namespace, run: Path) -> int:
     if args.control:
         if args.speed is not None or args.t_from is not None or args.t_to is not None:
             raise ConfigError("--control replays the whole run on the virtual clock: --speed, --from and --to "

@@ -9,11 +9,13 @@ read back gives the same numbers) and ``nan`` for NaN.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
-
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from drivers.recording import COMPLETE
+from rigctl.data.output_file import OutputFileError, atomic_output
 from rigctl.data.runs import open_run
 
 FORMATS = ("csv", "parquet")
@@ -23,30 +25,68 @@ class ExportError(ValueError):
     """An export argument is not valid; the message names it and what is allowed."""
 
 
-def export_run(run_path: str | os.PathLike, format: str = "csv", out: str | os.PathLike | None = None) -> Path:
-    """Write a run's recording as CSV or Parquet; return the file written.
+class NothingToExportError(ExportError):
+    """The recording holds no good frame (empty, cut before its first batch, or garbage)."""
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What an export wrote: the file, the frames in it, and the run's recording.
+
+    ``damaged``: the file holds fewer frames than the run recorded (the recording is
+    corrupt, or truncated although the run closed); see :attr:`rigctl.data.runs.Run.damaged`.
+    """
+
+    path: Path
+    frames: int
+    integrity: str
+    damaged: bool
+    recording: str
+
+    def describe(self) -> str:
+        """One line: the file, the frames, and what is missing if anything is."""
+        text = f"wrote {self.path}: {self.frames} frames"
+        if self.integrity != COMPLETE or self.damaged:
+            text += f" (recording {self.recording})"
+        return text
+
+
+def export_run(run_path: str | os.PathLike, format: str = "csv", out: str | os.PathLike | None = None,
+               *, force: bool = False) -> ExportResult:
+    """Write a run's good frames as CSV or Parquet.
 
     Args:
         run_path: the run folder.
         format: ``"csv"`` or ``"parquet"``.
-        out: output file (default: ``recording.csv`` / ``recording.parquet`` in the run folder).
+        out: output file, or a folder to put ``<run>.<format>`` in (default:
+            ``recording.csv`` / ``recording.parquet`` in the run folder).
+        force: replace an existing file. Never written: a symbolic link, a device node.
+
+    The file is written aside and renamed into place (:mod:`rigctl.data.output_file`).
+    Raises :class:`NothingToExportError` when the recording holds no good frame (nothing
+    is written) and :class:`ExportError` when the output cannot be written as asked.
     """
     fmt = str(format).lower()
     if fmt not in FORMATS:
         raise ExportError(f"format={format!r}; allowed: {', '.join(FORMATS)}")
     run = open_run(run_path)
-    table: pa.Table = run.table
+    read = run.recording
+    table: pa.Table = read.table
+    if table.num_rows == 0:
+        raise NothingToExportError(f"nothing to export from {run.path}: the recording holds no good frame "
+                          f"({read.describe()})")
     path = Path(out) if out is not None else run.path / f"recording.{fmt}"
-    if path.is_dir():
+    if path.is_dir() and not path.is_symlink():
         path = path / f"{run.name}.{fmt}"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    if fmt == "parquet":
-        pq.write_table(table, str(tmp), compression="zstd")
-    else:
-        _write_csv(table, tmp)
-    os.replace(tmp, path)  # a half-written export never carries the final name
-    return path
+    try:
+        with atomic_output(path, force=force) as tmp:
+            if fmt == "parquet":
+                pq.write_table(table, str(tmp), compression="zstd")
+            else:
+                _write_csv(table, tmp)
+    except OutputFileError as exc:
+        raise ExportError(str(exc)) from None
+    return ExportResult(path, table.num_rows, read.integrity, run.damaged, run.describe_recording())
 
 
 def _write_csv(table: pa.Table, path: Path) -> None:

@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 import pyarrow as pa
 
-from drivers.recording import RECORDING_NAME, StreamRead
+from drivers.recording import CORRUPT, RECORDING_NAME, StreamRead
 from rigctl.data.events import EVENTS_NAME, read_events
 from rigctl.data.reading import read_recording_stream, table_to_frames
 
@@ -50,7 +50,8 @@ class Run:
 
     ``table`` (pyarrow.Table) and ``frames`` (numpy structured array) are read on first
     use; ``config`` (dict), ``events`` (list of dicts) and ``summary`` (dict, or None
-    when the process died before closing the run) are read at open.
+    when the process died before closing the run, or when it does not read: see
+    ``problems``) are read at open.
     """
 
     def __init__(self, path: Path):
@@ -58,9 +59,19 @@ class Run:
         self.name = path.name
         with open(path / CONFIG_NAME, "rb") as f:
             self.config: dict = tomllib.load(f)
+        #: What could not be read besides the recording (its own state is :attr:`recording`).
+        self.problems: list[str] = []
         ev = path / EVENTS_NAME
-        self.events: list[dict] = read_events(ev) if ev.is_file() else []
-        self.summary: Optional[dict] = read_summary(path)
+        try:
+            self.events: list[dict] = read_events(ev) if ev.is_file() else []
+        except (OSError, ValueError) as exc:
+            self.events = []
+            self.problems.append(f"{EVENTS_NAME} unreadable: {exc}")
+        try:
+            self.summary: Optional[dict] = read_summary(path)
+        except (OSError, ValueError) as exc:
+            self.summary = None
+            self.problems.append(f"{SUMMARY_NAME} unreadable: {exc}")
 
     @cached_property
     def _read(self) -> StreamRead:
@@ -92,6 +103,29 @@ class Run:
     def integrity(self) -> str:
         """``complete``, ``truncated`` or ``corrupt``."""
         return self._read.integrity
+
+    @property
+    def frames_recorded(self) -> Optional[int]:
+        """Frames the run's summary says it recorded (None without a summary)."""
+        n = (self.summary or {}).get("frames")
+        return n if isinstance(n, int) and not isinstance(n, bool) else None
+
+    @property
+    def damaged(self) -> bool:
+        """The recording is corrupt, or holds fewer good frames than the summary says were
+        recorded. A recording a crash cut (no summary) is truncated, not damaged."""
+        if self._read.integrity == CORRUPT:
+            return True
+        expected = self.frames_recorded
+        return expected is not None and self._read.frames_good < expected
+
+    def describe_recording(self) -> str:
+        """One line: the recording's state, its good frames of those recorded, and the damage."""
+        text = self._read.describe()
+        expected = self.frames_recorded
+        if expected is not None and self._read.frames_good != expected:
+            text += f" (the summary says {expected} frames were recorded)"
+        return text
 
     @property
     def batches(self) -> int:

@@ -151,7 +151,7 @@ def test_controller_replay_bad_override_names_the_key(recorded, tmp_path):
 def test_export_round_trip(recorded, tmp_path, fmt):
     from rigctl.data.export import export_run
 
-    path = export_run(recorded, fmt, tmp_path / f"out.{fmt}")
+    path = export_run(recorded, fmt, tmp_path / f"out.{fmt}").path
     table = open_run(recorded).table
     if fmt == "parquet":
         back = pq.read_table(path)
@@ -210,8 +210,9 @@ def test_cli_replay_control(recorded, tmp_path, capsys):
 
 @pytest.mark.parametrize("argv_tail, message", [
     (["--rrd", "x.rrd", "--from", "3", "--to", "1"], "--from 3.0 s must be before --to 1.0 s"),
-    (["--rrd", "x.rrd", "--speed", "-2"], "--speed -2.0: must be a positive number"),
-    (["--rrd", "x.rrd", "--speed", "nan"], "--speed nan: must be a positive number"),
+    (["--rrd", "x.rrd", "--speed", "-2"], "--speed -2.0: allowed 0.001 .. 10000 times real time"),
+    (["--rrd", "x.rrd", "--speed", "nan"], "--speed nan: allowed 0.001 .. 10000 times real time"),
+    (["--rrd", "x.rrd", "--speed", "1e-300"], "--speed 1e-300: allowed 0.001 .. 10000 times real time"),
     ([], "where to? give --viewer"),
     (["--control", "--speed", "2"], "--control replays the whole run"),
     (["--rrd", "x.rrd", "--set", "control.x=1"], "--set and --out apply with --control only"),

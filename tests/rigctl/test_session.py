@@ -133,4 +133,7 @@ def test_runs_lists_the_recorded_sessions(tmp_path, capsys):
     session(tmp_path, "loop.duration_s=0.2")
     assert main(["runs", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "gap " in out and "loss " in out and "yes" in out
+    row = out.splitlines()[2]
+    assert "gap " in row and "loss " in row
+    assert "active" in row and "virtual" in row and "completed" in row and "complete" in row
+    assert "DAMAGED" not in out

@@ -254,13 +254,15 @@ def test_list_runs_with_a_crashed_run_and_a_clean_one(tmp_path: Path) -> None:
     assert c.clean_close and c.frames == 300 and c.dropped_frames == 0
     assert c.figures == {"gap_mean_m": 2.5e-5, "gap_rms_error_m": 1.2e-7}
     assert c.duration_s == pytest.approx(0.299)
+    assert c.ended == "completed" and c.recording == "complete" and not c.damaged
     k = by[crashed.name]
     assert not k.clean_close and 0 < k.frames < 200 and k.dropped_frames is None
     assert k.start_utc is not None and k.start_utc.endswith("Z")
+    assert k.damaged and k.recording == "truncated" and k.ended is None
     text = format_runs_table(infos)
     lines = text.splitlines()
     assert len(lines) == 4
-    assert "gap 25 um" in text and "rms err 0.12 um" in text and "NO (crashed)" in text
+    assert "gap 25 um" in text and "rms err 0.12 um" in text and "DAMAGED" in text and "no summary.json" in text
     assert list_runs(tmp_path / "missing") == []
     assert format_runs_table([]) == "no runs"
 
