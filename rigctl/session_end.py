@@ -5,10 +5,11 @@ cut the close short, and the safety figures every summary carries.
 any more (a full disk, a read-only folder, the writer thread stopped or stalled) it asks
 the loop for a trip and a stop: the command is applied at the start of the next tick, so
 the rig is in its safe state within one tick of the failure being found, and the failure
-itself is found within one batch interval (the writer's next write). It keeps the first
-trip's cause, value and time from the loop's events and writes ``safety``, ``trip_cause``,
-``trip_reason`` and ``trip_t_s`` into the summary, also for a run that was interrupted or
-ended by an error (the loop then never returns its own summary).
+itself is found within one batch interval (the writer's next write). It keeps the latest
+trip's cause, value and time from the loop's events and writes ``safety`` (the state at
+the end), ``trips`` and, for a run that ended tripped, ``trip_cause``, ``trip_reason`` and
+``trip_t_s`` into the summary, also for a run that was interrupted or ended by an error
+(the loop then never returns its own summary).
 
 :func:`interrupts_once` turns the first SIGINT or SIGTERM into :class:`KeyboardInterrupt`
 and only notes the later ones, so a second Ctrl-C a few milliseconds after the first cannot
@@ -43,7 +44,10 @@ class SessionWatch:
         self.run = run
         self.stall_s = float(stall_s)
         self.loop: Any = None
+        #: The latest trip (time, reason, cause, value, limit); a reset leaves it, but a
+        #: run that ends untripped does not report it as its trip.
         self.trip: Optional[dict[str, Any]] = None
+        self.trips = 0
         self.stopped_for_recording: Optional[str] = None
 
     def attach(self, loop: Any) -> None:
@@ -62,14 +66,13 @@ class SessionWatch:
         loop.stop()
 
     def on_event(self, t_s: float, kind: Any, detail: dict) -> None:
-        """The loop's events: keeps the first trip (time, cause, value, limit)."""
-        if self.trip is not None:
-            return
+        """The loop's events: keeps the latest trip (time, cause, value, limit) and counts them."""
         try:
             k = EventKind.parse(kind)
         except ValueError:
             return
         if k == EventKind.SAFETY and detail.get("to") == SafetyState.TRIPPED.label:
+            self.trips += 1
             self.trip = {"t_s": float(t_s), "reason": detail.get("reason"), "cause": detail.get("cause"),
                          "value": detail.get("value"), "limit": detail.get("limit")}
 
@@ -78,8 +81,9 @@ class SessionWatch:
         self.run.health(self.stall_s)
 
     def safety_figures(self, loop_summary: Optional[dict] = None) -> dict[str, Any]:
-        """``safety``, ``trip_cause``, ``trip_reason``, ``trip_t_s`` (and the tripping value
-        and limit when the loop gives them) for the summary."""
+        """For the summary: ``safety`` (the state at the end), ``trips`` (how many), and for a
+        run that ended tripped ``trip_cause``, ``trip_reason``, ``trip_t_s`` (and the tripping
+        value and limit when the loop gives them); None for a run that did not."""
         state = None
         if loop_summary is not None:
             state = loop_summary.get("safety")
@@ -88,22 +92,19 @@ class SessionWatch:
             if frame is not None:
                 state = SafetyState(int(frame[_I_SAFETY])).label
         trip = self.trip
-        if trip is not None:
+        if state is None and trip is not None:
             state = SafetyState.TRIPPED.label
-        cause = None
-        if state == SafetyState.TRIPPED.label:
-            cause = (loop_summary or {}).get("trip_cause") or (trip or {}).get("cause") \
-                or (trip or {}).get("reason") or (loop_summary or {}).get("safety_reason")
-        out: dict[str, Any] = {
-            "safety": state,
-            "trip_cause": cause,
-            "trip_reason": (trip or {}).get("reason") or ((loop_summary or {}).get("safety_reason")
-                                                         if state == SafetyState.TRIPPED.label else None),
-            "trip_t_s": (trip or {}).get("t_s"),
-        }
+        out: dict[str, Any] = {"safety": state, "trips": self.trips, "trip_cause": None, "trip_reason": None,
+                               "trip_t_s": None}
+        if state != SafetyState.TRIPPED.label:
+            return out
+        t, ls = trip or {}, loop_summary or {}
+        out["trip_cause"] = ls.get("trip_cause") or t.get("cause") or t.get("reason") or ls.get("safety_reason")
+        out["trip_reason"] = t.get("reason") or ls.get("safety_reason")
+        out["trip_t_s"] = t.get("t_s")
         for k in ("value", "limit"):
-            if trip is not None and trip.get(k) is not None:
-                out[f"trip_{k}"] = trip[k]
+            if t.get(k) is not None:
+                out[f"trip_{k}"] = t[k]
         return out
 
 
