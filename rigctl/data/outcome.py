@@ -53,9 +53,11 @@ def ending(*, recording_failed: bool = False, error: bool = False, tripped: bool
 
 
 def exit_text(ended: str, error_text: str | None = None) -> str:
-    """The summary's ``exit`` field: ``ok`` for a completed run, ``error: <type>: <message>``
-    for an error, else the ending itself."""
-    if ended == COMPLETED:
+    """The summary's older ``exit`` field, kept for its readers (a study resumes the cases
+    whose ``exit`` is ``ok``): ``ok`` for a run that went to its end, tripped or not,
+    ``error: <type>: <message>`` for an error, else the ending itself. ``ended`` is the
+    field that says how a run ended."""
+    if ended in (COMPLETED, TRIPPED):
         return "ok"
     if ended == ERROR and error_text:
         return f"error: {error_text}"

@@ -113,7 +113,7 @@ def test_a_tripped_session_exits_3_and_says_why(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     s = _summary(_only_run(tmp_path))
     assert rc == EXIT_STATUS[TRIPPED] == 3
-    assert s["ended"] == TRIPPED and s["exit"] == TRIPPED and s["exit_status"] == 3
+    assert s["ended"] == TRIPPED and s["exit_status"] == 3
     assert s["safety"] == TRIPPED and s["trip_cause"] and s["trip_t_s"] > 0
     line = err.strip().splitlines()[-1]
     assert line.startswith("tripped at t = ") and s["trip_reason"] in line
