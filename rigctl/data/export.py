@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+
 import pyarrow as pa
 import pyarrow.parquet as pq
 
