@@ -23,12 +23,14 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Iterator, Optional
 
-from rigctl.control.frame import INDEX, EventKind, SafetyState
+from rigctl.control.frame import INDEX, EventKind, SafetyState, TripCause
 from rigctl.data.writer import RunFolder
 
 log = logging.getLogger(__name__)
 
 _I_SAFETY = INDEX["safety"]
+#: The commands' source in the event log: the session's own code.
+COMMAND_SOURCE = "python"
 
 
 class SessionWatch:
@@ -61,9 +63,15 @@ class SessionWatch:
             return
         self.stopped_for_recording = reason
         # Both are commands of the loop's queue, safe from any thread: the next tick
-        # drives the safe state, and the loop ends after it.
-        loop.trip(f"recording failed: {reason}")
-        loop.stop()
+        # drives the safe state, and the loop ends after it. Each on its own: a trip the
+        # session state refuses (already tripped) must not keep the loop from stopping.
+        for command in (lambda: loop.trip(f"recording failed: {reason}", source=COMMAND_SOURCE,
+                                          cause=TripCause.RECORDING),
+                        lambda: loop.stop(source=COMMAND_SOURCE)):
+            try:
+                command()
+            except Exception as exc:  # noqa: BLE001 (CommandRefused, or a loop already ended)
+                log.error("recording failed, and the loop refused a command: %s", exc)
 
     def on_event(self, t_s: float, kind: Any, detail: dict) -> None:
         """The loop's events: keeps the latest trip (time, cause, value, limit) and counts them."""

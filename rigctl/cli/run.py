@@ -113,10 +113,13 @@ def ending_message(summary: dict[str, Any]) -> str | None:
         return (f"error: recording failed: {summary.get('recording_failure')}; the rig was stopped in its "
                 f"safe state{last}")
     if ended == INTERRUPTED:
+        tripped = (f"; it had tripped: {summary.get('trip_reason') or summary.get('trip_cause')}"
+                   if summary.get("safety") == TRIPPED else "")
         if summary.get("clean_close"):
-            return "interrupted: the recording was closed cleanly"
+            return f"interrupted: the recording was closed cleanly{tripped}"
         return ("interrupted: the recording was NOT closed cleanly "
-                f"({summary.get('recorder_error') or 'no end-of-stream marker'}); it reads up to its last good batch")
+                f"({summary.get('recorder_error') or 'no end-of-stream marker'}); it reads up to its last good "
+                f"batch{tripped}")
     if ended == ERROR:
         return str(summary.get("exit"))
     return None

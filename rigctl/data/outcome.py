@@ -16,9 +16,10 @@ Five endings, each with its own exit status of ``rigctl run`` (docs/safety.md):
 Status 2 is a bad configuration or argument (nothing ran); 5 is a damaged recording
 given to ``export`` or ``replay`` (docs/safety.md).
 
-When several apply, the first in this order wins: recording failed, error, tripped,
-interrupted, completed. A recording that failed is the least trustworthy run; a trip
-must not be hidden by the Ctrl-C an operator presses after seeing it.
+When several apply, the first in this order wins: recording failed, error, interrupted,
+tripped, completed. A recording that failed is the least trustworthy run; an interrupt
+keeps the status a shell expects of one (130), and the summary still holds the trip
+(``safety``, ``trip_cause``), which ``rigctl run`` prints with the interrupt.
 """
 from __future__ import annotations
 
@@ -45,10 +46,10 @@ def ending(*, recording_failed: bool = False, error: bool = False, tripped: bool
         return RECORDING_FAILED
     if error:
         return ERROR
-    if tripped:
-        return TRIPPED
     if interrupted:
         return INTERRUPTED
+    if tripped:
+        return TRIPPED
     return COMPLETED
 
 
