@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from rigctl.cli import main
+from rigctl.control.frame import FIELD_NAMES
 from rigctl.data.outcome import EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.data.recorder import Recorder
 from rigctl.data.runs import open_run
@@ -96,10 +97,10 @@ def test_a_stalled_writer_is_a_failed_recording(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(Recorder, "_write_frames", lambda self, frames, now_s: hold.wait(5) or True)
     rec = Recorder(tmp_path)
     try:
-        rec.publish(tuple(range(40)))
+        rec.publish(tuple(range(len(FIELD_NAMES))))
         time.sleep(0.1)
         assert rec.health(stall_s=1.0) is None           # slow, not yet stalled
-        rec.publish(tuple(range(40)))
+        rec.publish(tuple(range(len(FIELD_NAMES))))
         time.sleep(0.35)
         reason = rec.health(stall_s=0.3)
         assert reason is not None and "has not returned" in reason
