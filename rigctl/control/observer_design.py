@@ -55,7 +55,7 @@ class PlantModel:
 class ObserverWeights:
     """Tuning of the observer law (configuration ``[control.observer]``)."""
 
-    effort_Pa_per_um: float = 1e4
+    effort_Pa_per_um: float = 5e3
     load_change_N_per_sqrt_s: float = 45.0
     gap_noise_m: float = 0.05e-6
     pressure_noise_Pa: float = 20.0

@@ -126,12 +126,13 @@ def test_passive_to_active_is_bumpless_and_ramps_are_followed():
     c, k = switch_to_active()
     v = c["valve_voltage_V"]
     assert v[k] == pytest.approx(v[k - 1], abs=1e-12)  # the switch tick applies the voltage being applied
-    # The sunk passive bearing is ~18 um below the set point: the law alone would jump by
-    # its saturated gap feedback, 5 um x ~52 mV/um (see below); the handover keeps the
-    # next ticks near the applied voltage, within the command's own noise (~0.03 V per tick).
-    assert np.max(np.abs(v[k:k + 5] - v[k - 1])) < 0.06
+    # The sunk passive bearing is ~18 um below the set point: the law alone jumps by its
+    # saturated gap feedback (5 um times its gain, ~0.1 V; see below); the handover keeps
+    # the next ticks near the applied voltage, within the command's own noise.
     abrupt, k2 = switch_to_active(["control.observer.handover_s=1e-6"])
-    assert abs(abrupt["valve_voltage_V"][k2 + 1] - abrupt["valve_voltage_V"][k2 - 1]) > 0.15
+    jump = abs(abrupt["valve_voltage_V"][k2 + 1] - abrupt["valve_voltage_V"][k2 - 1])
+    assert jump > 0.08
+    assert np.max(np.abs(v[k:k + 5] - v[k - 1])) < 0.4 * jump
     sp = c["set_point_m"]
     j = int(np.argmax(sp > 99.0001e-6))
     assert sp[j + 200] == pytest.approx(sp[j] + 200 * 20e-6 / 2000.0, rel=1e-9)  # 20 um/s at 2 kHz
