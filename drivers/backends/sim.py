@@ -91,7 +91,8 @@ class SimConfig(SafeStateConfig):
     gap_noise_m: float = Field(0.1e-6, ge=0, le=1e-4, description="gap probe noise, m rms")
     pressure_noise_Pa: float = Field(20.0, ge=0, le=1e6, description="supply pressure sensor noise, Pa rms")
     temperature_noise_K: float = Field(0.02, ge=0, le=10, description="inflow temperature sensor noise, K rms")
-    adc_bits: int | None = Field(16, ge=1, le=32, description="ADC resolution over each channel's raw range (none: ideal)")
+    adc_bits: int | None = Field(
+        16, ge=0, le=32, description="ADC resolution over each channel's raw range (0 or none: ideal, no quantisation)")
     seed: int = Field(0, ge=0, description="seed of the sensor noise")
     load: LoadConfig = Field(default_factory=PaperLoad, description="external load profile")
     table: FilmTableSpec = Field(default_factory=FilmTableSpec, description="film table axes")
