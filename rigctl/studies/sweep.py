@@ -51,12 +51,15 @@ class Case:
         overrides: ``section.key=value`` overrides on the base configuration.
         seed: seed of the simulated rig (None: the configuration's).
         tags: free data carried to the result (e.g. the swept values).
+        config: the case's own base configuration file (None: the sweep's), so one sweep
+            can hold cases of several configurations.
     """
 
     name: str
     overrides: tuple[str, ...] = ()
     seed: int | None = None
     tags: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    config: str | None = None
 
 
 class CaseError(RuntimeError):
@@ -101,7 +104,7 @@ def run_case(config_path: str | None, case: Case, out_root: str) -> tuple[str, d
     """Run one case (in a worker process); returns (run folder, summary)."""
     root = Path(out_root) / case.name
     sets = list(case.overrides) + ['loop.clock="virtual"', f"recording.root={json.dumps(str(root))}"]
-    cfg, raw = load_rig_config(config_path, sets)
+    cfg, raw = load_rig_config(case.config or config_path, sets)
     res = run_session(cfg, raw, seed=case.seed, progress=False)
     if res.interrupted:
         raise KeyboardInterrupt(case.name)
@@ -141,11 +144,22 @@ def make_executor(spec: str | None = None, max_workers: int | None = None) -> cf
     raise ConfigError(f"--executor {spec!r}: allowed: local, local:N or dask://HOST:PORT")
 
 
+def close_executor(ex: cf.Executor) -> None:
+    """Shut an executor of :func:`make_executor` down (cancelling what has not started)."""
+    if isinstance(ex, cf.ProcessPoolExecutor):
+        ex.shutdown(wait=True, cancel_futures=True)
+    else:
+        ex.shutdown(wait=True)
+    client = getattr(ex, "_rigctl_client", None)
+    if client is not None:
+        client.close()
+
+
 def prepare_tables(config_path: str | None, cases: Sequence[Case]) -> None:
     """Build each distinct film table once, here, before the workers would race to build it."""
     seen = set()
     for case in cases:
-        cfg, _ = load_rig_config(config_path, list(case.overrides))
+        cfg, _ = load_rig_config(case.config or config_path, list(case.overrides))
         if cfg.rig.backend != "sim":
             continue
         sim = sim_config(cfg)
@@ -161,7 +175,7 @@ def run_sweep(
     out_root: str | Path,
     *,
     config_path: str | None = None,
-    executor: str | None = None,
+    executor: str | cf.Executor | None = None,
     max_workers: int | None = None,
     progress: bool = True,
     desc: str = "cases",
@@ -169,8 +183,11 @@ def run_sweep(
 ) -> list[CaseResult]:
     """Run every case (resuming finished ones) and return their results in case order.
 
-    A failing case raises :class:`CaseError` naming it (the others still running are
-    cancelled; the finished ones keep their run folders and are resumed next time).
+    ``executor``: a spec for :func:`make_executor` (the sweep makes and closes it), or an
+    executor the caller made with it and closes with :func:`close_executor` (several
+    sweeps then share its worker processes). A failing case raises :class:`CaseError`
+    naming it (the others still running are cancelled; the finished ones keep their run
+    folders and are resumed next time).
     """
     names = [c.name for c in cases]
     if len(set(names)) != len(names):
@@ -190,9 +207,12 @@ def run_sweep(
         bar = tqdm(total=len(cases), initial=len(cases) - len(todo), desc=desc, unit="case", file=sys.stderr)
     if todo:
         prepare_tables(config_path, todo)
-        ex = make_executor(executor, max_workers)
+        own = not isinstance(executor, cf.Executor)
+        ex = make_executor(executor, max_workers) if own else executor
+        futures: dict[cf.Future, Case] = {}
         try:
-            futures = {ex.submit(run_case, config_path, c, str(out)): c for c in todo}
+            for c in todo:
+                futures[ex.submit(run_case, config_path, c, str(out))] = c
             for fut in cf.as_completed(futures):
                 c = futures[fut]
                 try:
@@ -208,13 +228,11 @@ def run_sweep(
                 if bar is not None:
                     bar.update(1)
         finally:
-            if isinstance(ex, cf.ProcessPoolExecutor):
-                ex.shutdown(wait=True, cancel_futures=True)
+            if own:
+                close_executor(ex)
             else:
-                ex.shutdown(wait=True)
-            client = getattr(ex, "_rigctl_client", None)
-            if client is not None:
-                client.close()
+                for fut in futures:
+                    fut.cancel()
     if bar is not None:
         bar.close()
     return [results[c.name] for c in cases]
