@@ -69,8 +69,13 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
 
 def read_default(name: str) -> dict[str, Any]:
-    """A packaged default configuration: ``sim.toml`` (a session) or ``paper.toml`` (the film model)."""
+    """A packaged default configuration: ``sim.toml`` or ``paper-sim.toml`` (sessions) or ``paper.toml`` (the film model)."""
     return tomllib.loads(resources.files(DEFAULTS_PACKAGE).joinpath(name).read_text(encoding="utf-8"))
+
+
+def default_path(name: str) -> Path:
+    """The file of a packaged default configuration (for a case that names its base file)."""
+    return Path(str(resources.files(DEFAULTS_PACKAGE).joinpath(name)))
 
 
 def read_config(path: str | Path | None, default: str) -> dict[str, Any]:
