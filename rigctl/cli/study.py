@@ -8,7 +8,7 @@ from typing import Any
 from rigctl.cli import identify
 from rigctl.config import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
-from rigctl.studies.paper.report import pct
+from rigctl.studies.paper.results import less_more
 from rigctl.studies.paper.study import run_paper_study
 from rigctl.studies.quality import QualityParams
 from rigctl.studies.study_quality import FULL, QUICK, format_best_table, run_quality_study
@@ -29,30 +29,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     identify.register(ssub)
 
 
-# ------------------------------------------------------------------ command line
 _DESCRIPTION = """\
-Reproduce section III of the paper (Babin, Majorov, Savin) on the simulated rig: for each
-load amplitude A_D = 25, 35, 50, 75 N of F(t) = A_D sin(wt/10 + pi/2) sin(wt/5 + pi/2) - A_D,
-the passive bearing (THB: constant supply pressure) and the active one (ATHB: PID 7.5/15/0.05
-per mm of gap error, 10 kPa/V valve) run as recorded sessions on the virtual clock, through the
-same loop and simulated rig as `rigctl run`, in parallel (progress bar over the cases). Then
-one-at-a-time sensitivity sweeps at A_D = 50 N over what the paper leaves open (gains = valve
-gain, taper fraction, cavitation model, set point, passive supply pressure, chamber force).
+Reproduce section III of the paper (Babin, Majorov, Savin) on the simulated rig, two
+configurations side by side:
 
-Writes into OUT: pressure.png, temperature.png (Fig. 4), fig7_trajectories.png/.csv (Fig. 7),
-fig8_comparison.png/.csv (Fig. 8), sensitivity.csv, results.json and report.md (the headline
-reductions next to the paper's 85 % and 42 %, the definitions, every assumption and its effect).
+  the paper profile (--config, default config/paper-sim.toml): the paper's simulation as the
+    paper ran it: a 20 kHz loop acting as the continuous PID of its equations, no derivative
+    filter, noise-free probes, and the values the paper leaves open (valve gain, set point, ...)
+    identified from its own claims by `rigctl study identify`;
+  the realizable rig (--rig, default config/sim.toml): the rig's own 2 kHz loop, noisy probes.
+
+For each load amplitude A_D = 25, 35, 50, 75 N of F(t) = A_D sin(wt/10 + pi/2) sin(wt/5 + pi/2)
+- A_D, the passive bearing (THB: constant supply pressure), the active one (ATHB: the PID
+7.5/15/0.05 per mm of gap error) and a THB sized for the mean load run as recorded sessions on
+the virtual clock, through the same loop and simulated rig as `rigctl run`, in parallel
+(progress bar over the cases). Then one-at-a-time sensitivity sweeps of the paper profile at
+A_D = 50 N (gains = valve gain, taper fraction, cavitation model, set point, passive supply
+pressure, chamber force).
+
+Writes into OUT: pressure.png, temperature.png (Fig. 4), fig7_trajectories[_rig].png/.csv
+(Fig. 7, with a 0.5 s zoom), fig8_comparison[_rig].png and fig8_comparison.csv (Fig. 8: bars of
+THB and ATHB per A_D), sensitivity.csv, results.json and report.md (the headline next to the
+paper's 85 % and 42 %, worded "x % less" / "x % more", the claims, definitions, assumptions).
 Each case is a run folder under OUT/runs/<case>/: running the same command again resumes.
 """
 
 _EPILOG = """\
 examples:
-  rigctl study paper --quick                 # about 10 s: coarse grid, 8 s runs
+  rigctl study paper --quick                 # about a minute: coarse grid, 4 s / 8 s runs
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
+  rigctl study paper --rig my-rig.toml       # another realizable rig beside the paper profile
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
-  rigctl study paper --set sim.valve_time_constant_s=0.001 --out studies/paper-fast-valve
-                                             # what a faster valve would do (a study of its own)
+  rigctl study paper --set sim.valve_time_constant_s=0.001   # what a faster valve would do (both)
 
 definitions: magnitude of oscillation = peak-to-peak of the true gap over the analysis window
 (the headline), and the largest deviation from the set point; power loss = mean of the friction
@@ -65,37 +74,43 @@ def cmd_paper(args: argparse.Namespace) -> int:
     out = args.out or ("studies/paper-quick" if args.quick else "studies/paper")
     try:
         res = run_paper_study(out, quick=args.quick, executor=args.executor, config_path=args.config,
-                              overrides=args.overrides)
+                              rig_path=args.rig, overrides=args.overrides)
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    h = res["headline"]
     print(f"paper study ({'quick' if args.quick else 'full'}) in {res['elapsed_s']:.0f} s: {out}/report.md")
-    print("  A_D N          " + "".join(f"{a:>9g}" for a in AMPLITUDES_N))
-    for key, label in (("oscillation_reduction_pp", "oscillation p-p"), ("oscillation_reduction_maxdev", "max deviation"),
-                       ("power_reduction", "power loss")):
-        print(f"  {label:<15s}" + "".join(f"{pct(x):>9s}" for x in h[key]))
-    print("  paper: up to 85 % less oscillation, 42 % less power loss")
+    print("  ATHB against THB, A_D N      " + "".join(f"{a:>13g}" for a in AMPLITUDES_N))
+    for name, h in (("paper profile", res["headline"]), ("realizable rig", res["rig"]["headline"])):
+        for key, label in (("oscillation_reduction_pp", "oscillation p-p"), ("power_reduction", "power loss")):
+            print(f"  {name + ', ' + label:<29s}" + "".join(f"{less_more(x):>13s}" for x in h[key]))
+    h = res["headline"]
+    print(f"  paper: up to 85 % less oscillation, 42 % less power loss; paper profile: up to "
+          f"{less_more(h['oscillation_reduction_max'])}, {less_more(h['power_reduction_mean'])} on average")
     return 0
 
 
 def _register_paper(ssub: argparse._SubParsersAction) -> None:
     """Add ``paper`` to the ``rigctl study`` subcommands."""
-    p = ssub.add_parser("paper", help="the paper's Figs. 4, 7, 8: THB vs ATHB over A_D, with sensitivities",
-                        description=_DESCRIPTION, epilog=_EPILOG,
+    p = ssub.add_parser("paper", help="the paper's Figs. 4, 7, 8: THB vs ATHB over A_D, the paper profile beside "
+                        "the realizable rig", description=_DESCRIPTION, epilog=_EPILOG,
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
-                   help="short runs (8 s, last 2 s analysed), coarse film grid and small film table; skips the "
-                   "taper and cavitation sensitivities (they need film tables of their own). For tests and a first look.")
+                   help="short runs (paper profile 4 s, rig 8 s, the last 2 s analysed), coarse film grid and small "
+                   "film table; skips the taper and cavitation sensitivities (they need film tables of their own). "
+                   "For tests and a first look.")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default studies/paper, or studies/paper-quick with --quick); "
                    "the same command on the same folder resumes")
     p.add_argument("--executor", metavar="SPEC", default=None,
                    help="where the cases run: local (one process per core, the default), local:N (N processes) "
                    "or dask://HOST:PORT (an existing Dask scheduler; pip install -e '.[cluster]')")
-    p.add_argument("--config", metavar="FILE", default=None, help="base configuration (default config/sim.toml)")
+    p.add_argument("--config", metavar="FILE", default=None,
+                   help="the paper profile (default config/paper-sim.toml)")
+    p.add_argument("--rig", metavar="FILE", default=None,
+                   help="the realizable rig put beside it (default config/sim.toml)")
     p.add_argument("--set", dest="overrides", metavar="KEY=VALUE", action="append", default=[],
-                   help="override a configuration key for every case, e.g. --set sim.rotor_mass_kg=6 (repeatable)")
+                   help="override a configuration key for every case of both, e.g. --set sim.rotor_mass_kg=6 "
+                   "(repeatable)")
     p.set_defaults(func=cmd_paper)
 
 

@@ -12,8 +12,13 @@ PAPER_OSCILLATION_REDUCTION = 0.85
 PAPER_POWER_REDUCTION = 0.42
 #: Power loss sampling rate, Hz (the paper's 100 Hz).
 POWER_SAMPLE_HZ = 100.0
-#: Trajectories written to the Fig. 7 CSV at this rate, Hz (the loop runs at 2 kHz).
+#: Trajectories written to the Fig. 7 CSV at this rate, Hz.
 TRAJECTORY_CSV_HZ = 1000.0
+#: Length of Fig. 7's zoom panel, s: about four periods of the load's 0.126 s pattern.
+ZOOM_S = 0.5
+#: Loop rate of the passive bearing's cases, Hz: its valve voltage is constant, and the
+#: plant integrates the same 50 us RK4 steps at any loop rate.
+THB_RATE_HZ = 2000.0
 #: "Nearly constant over A_D": spread (max - min) / mean below this.
 NEARLY_CONSTANT = 0.15
 #: A reduction is "reproduced" within this many percentage points of the paper's.
@@ -22,21 +27,25 @@ REPRODUCED_WITHIN = 0.10
 
 @dataclass(frozen=True)
 class Plan:
-    """Durations of a study, s.
+    """Durations of a study, s: the paper profile's and the realizable rig's.
 
-    The PID's integral (Ki/Kp = 2 1/s) settles the mean gap in a few seconds; the
-    load's slowest component is 8 Hz (its pattern repeats every 2 pi / (w/10) = 0.126 s
-    at 500 rad/s), so a 4 s window holds about 32 periods.
+    The paper profile's loop gain is high: its mean gap settles with the PID's zero at
+    Ki/Kp = 2 1/s, a 0.5 s time constant, within 2 s. The realizable rig's weak loop
+    takes a few seconds more. The load's slowest component is 8 Hz (its pattern repeats
+    every 2 pi / (w/10) = 0.126 s at 500 rad/s): a 2 s window holds 16 periods, 4 s 32.
     """
 
     duration_s: float
     window_s: float
+    rig_duration_s: float
+    rig_window_s: float
     quick: bool
     skipped: tuple[str, ...] = ()
 
 
-FULL = Plan(duration_s=12.0, window_s=4.0, quick=False)
-QUICK = Plan(duration_s=8.0, window_s=2.0, quick=True, skipped=("taper", "cavitation"))
+FULL = Plan(duration_s=12.0, window_s=4.0, rig_duration_s=12.0, rig_window_s=4.0, quick=False)
+QUICK = Plan(duration_s=4.0, window_s=2.0, rig_duration_s=8.0, rig_window_s=2.0, quick=True,
+             skipped=("taper", "cavitation"))
 
 
 @dataclass(frozen=True)
@@ -50,10 +59,7 @@ class Variant:
         label: what changed, for the report.
         sets: ``--set`` overrides (besides the passive voltage, computed per variant).
         modes: which bearings it changes (the other is the baseline's).
-        passive_scale: the passive supply pressure relative to the one that floats the
-            unloaded rotor at the set point.
-        mean_load: size the passive pressure to float the rotor at the set point under
-            its weight plus the mean load A_D (instead of its weight alone).
+        passive_scale: the THB's supply pressure relative to the configured one.
         new_table: needs its own film table (skipped by --quick).
     """
 
@@ -63,12 +69,12 @@ class Variant:
     sets: tuple[str, ...] = ()
     modes: tuple[str, ...] = ("passive", "active")
     passive_scale: float = 1.0
-    mean_load: bool = False
     new_table: bool = False
 
 
 def variants(gains: tuple[float, float, float], set_point_m: float) -> list[Variant]:
-    """The one-at-a-time sensitivity variants around the base configuration."""
+    """The one-at-a-time sensitivity variants around the paper profile (a set point moves
+    only the ATHB: the THB's pressure is the configured one)."""
     kp, ki, kd = gains
 
     def g(f: float) -> tuple[str, ...]:
@@ -85,8 +91,8 @@ def variants(gains: tuple[float, float, float], set_point_m: float) -> list[Vari
         Variant("taper_0.7", "taper", "taper fraction 0.7", ("bearing.taper_fraction=0.7",), new_table=True),
         Variant("full_film", "cavitation", "cavitation: full film (negative pressures kept)",
                 ('solver.cavitation="full_film"',), new_table=True),
-        Variant("sp_-10um", "set_point", "set point - 10 um", sp(-10e-6)),
-        Variant("sp_+10um", "set_point", "set point + 10 um", sp(+10e-6)),
+        Variant("sp_-10um", "set_point", "set point - 10 um", sp(-10e-6), ("active",)),
+        Variant("sp_+10um", "set_point", "set point + 10 um", sp(+10e-6), ("active",)),
         Variant("ps_-30pct", "passive_pressure", "passive supply pressure - 30 %", (), ("passive",), 0.7),
         Variant("ps_+30pct", "passive_pressure", "passive supply pressure + 30 %", (), ("passive",), 1.3),
         Variant("no_chamber", "chamber", "load capacity without the chamber's pi R_in^2 p_s",

@@ -1,121 +1,148 @@
-"""``report.md`` of the paper study: the headline beside the paper's, the claims, the
-definitions, every assumption the paper leaves open and its effect."""
+"""``report.md`` of the paper study: the paper profile and the realizable rig beside the paper.
+
+Every reduction is worded as the ATHB against the THB, "85 % less" or "184 % more", so a
+negative reduction can never sit next to the paper's "85 % less" looking like a figure of
+the same kind.
+"""
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, Sequence
 
-from rigctl.studies.paper.plan import (AMPLITUDES_N, NEARLY_CONSTANT, REPRODUCED_WITHIN, SENSITIVITY_AMPLITUDE_N,
-                                       Variant)
+from rigctl.studies.claims import PAPER_CLAIMS
+from rigctl.studies.paper.plan import AMPLITUDES_N
+from rigctl.studies.paper.results import less_more
 
 
-def pct(x: float) -> str:
-    """A reduction (fraction) as signed percent, or n/a."""
-    return f"{100 * x:+.0f} %" if math.isfinite(x) else "n/a"
+def _per_ad(values: Sequence[float]) -> str:
+    return " / ".join(less_more(x) for x in values)
 
 
-def write_report(res: dict[str, Any], skipped: Sequence[Variant], out: Path) -> Path:
-    """report.md: headline next to the paper's, definitions, claims, assumptions, sensitivity."""
-    h, main, op, plan = res["headline"], res["main"], res["operating_point"], res["plan"]
-    P, A, M = main["passive"], main["active"], main["passive_mean_load"]
+def _setup(op: dict[str, Any]) -> str:
+    """One line: how a configuration runs its loop."""
+    df = op["derivative_filter_s"]
+    noise = op["gap_noise_m"]
+    return (f"{op['rate_hz'] / 1e3:g} kHz loop, "
+            f"{'no derivative filter' if not df else f'{df * 1e3:g} ms derivative filter'}, "
+            f"{'noise-free probes' if not noise else f'{noise * 1e6:g} um probe noise'}, valve gain "
+            f"{op['valve_gain_Pa_per_V'] / 1e3:g} kPa/V (K_sv x Kp = {op['valve_gain_Pa_per_V'] * op['gains'][0] / 1e6:.3g} "
+            f"kPa per um of gap error), set point {op['set_point_m'] * 1e6:.1f} um, THB at "
+            f"{op['passive_supply_pressure_Pa'] / 1e3:.2f} kPa")
+
+
+def _bearing_table(w: Any, main: dict[str, list[dict]]) -> None:
+    w("| A_D, N | bearing | mean gap, um | peak-to-peak, um | max \\|h - h_sp\\|, um | power loss, W | "
+      "mean p_s, kPa | safety trip |")
+    w("|---|---|---|---|---|---|---|---|")
+    for key, name in (("passive", "THB"), ("active", "ATHB"), ("passive_mean_load", "THB, mean load")):
+        for r in main[key]:
+            w(f"| {r['amplitude_N']:g} | {name} | {r['gap_mean_m'] * 1e6:.1f} | {r['pp_m'] * 1e6:.1f} | "
+              f"{r['maxdev_m'] * 1e6:.1f} | {r['power_mean_W']:.2f} | {r['supply_pressure_mean_Pa'] / 1e3:.2f} | "
+              f"{'**tripped**' if r['tripped'] else 'no'} |")
+    w("")
+
+
+def write_report(res: dict[str, Any], out: Path) -> Path:
+    """report.md: headline next to the paper's, claims, why, definitions, assumptions, sensitivity."""
+    h, rh, plan = res["headline"], res["rig"]["headline"], res["plan"]
+    op, rop = res["operating_point"], res["rig_operating_point"]
     L: list[str] = []
     w = L.append
     w("# The paper study: THB vs ATHB on the simulated rig\n")
-    w(f"{'Quick run (coarse film grid, small table, short runs: figures indicative only)' if plan['quick'] else 'Full run'}: "
-      f"{plan['duration_s']:g} s per case on the virtual clock, analysis window the last {plan['window_s']:g} s; "
-      f"configuration `{plan['config']}`" + (f" with `{' '.join(plan['overrides'])}`" if plan["overrides"] else "")
-      + f"; {len(res['cases'])} cases ({res['resumed_cases']} resumed); {res['elapsed_s']:.0f} s in all.\n")
+    w(f"{'Quick run (coarse film grid, small table, short runs: figures indicative only)' if plan['quick'] else 'Full run'}; "
+      f"{len(res['cases'])} cases ({res['resumed_cases']} resumed), {res['elapsed_s']:.0f} s in all"
+      + (f"; every case with `{' '.join(plan['overrides'])}`" if plan["overrides"] else "") + ".\n")
+    w(f"- **Paper profile** `{plan['config']}`: the paper's simulation as the paper ran it, {_setup(op)}; "
+      f"{plan['duration_s']:g} s runs, the last {plan['window_s']:g} s analysed.")
+    w(f"- **Realizable rig** `{plan['rig']}`: {_setup(rop)}; {plan['rig_duration_s']:g} s runs, the last "
+      f"{plan['rig_window_s']:g} s analysed.\n")
     w("## Headline\n")
-    w("Reductions are 1 - ATHB / THB at each A_D (positive: the active bearing has less).\n")
-    w("| figure | paper | this model | per A_D = 25 / 35 / 50 / 75 N |")
+    w("Each figure is the ATHB against the THB at the same A_D: *less* where the active bearing has less.\n")
+    w("| figure | paper | paper profile | realizable rig |")
     w("|---|---|---|---|")
-    w(f"| oscillation (peak-to-peak), best over A_D | up to 85 % | {pct(h['oscillation_reduction_max'])} | "
-      + " / ".join(pct(x) for x in h["oscillation_reduction_pp"]) + " |")
-    w(f"| oscillation (largest deviation from the set point), best | up to 85 % | "
-      f"{pct(h['oscillation_reduction_maxdev_max'])} | " + " / ".join(pct(x) for x in h["oscillation_reduction_maxdev"]) + " |")
-    w(f"| friction power loss, mean over A_D | 42 % | {pct(h['power_reduction_mean'])} | "
-      + " / ".join(pct(x) for x in h["power_reduction"]) + " |")
-    w("| oscillation vs a THB sized for the mean load | - | | "
-      + " / ".join(pct(x) for x in h["oscillation_reduction_pp_vs_mean_load_passive"]) + " |")
-    w("| power loss vs a THB sized for the mean load | - | | "
-      + " / ".join(pct(x) for x in h["power_reduction_vs_mean_load_passive"]) + " |")
+    w(f"| oscillation (peak-to-peak), best over A_D | up to 85 % less | {less_more(h['oscillation_reduction_max'])} | "
+      f"{less_more(rh['oscillation_reduction_max'])} |")
+    w(f"| the same at A_D = 25 / 35 / 50 / 75 N | | {_per_ad(h['oscillation_reduction_pp'])} | "
+      f"{_per_ad(rh['oscillation_reduction_pp'])} |")
+    w(f"| oscillation (largest deviation from the set point), best | | {less_more(h['oscillation_reduction_maxdev_max'])} | "
+      f"{less_more(rh['oscillation_reduction_maxdev_max'])} |")
+    w(f"| friction power loss, mean over A_D | 42 % less | {less_more(h['power_reduction_mean'])} | "
+      f"{less_more(rh['power_reduction_mean'])} |")
+    w(f"| the same at A_D = 25 / 35 / 50 / 75 N | | {_per_ad(h['power_reduction'])} | {_per_ad(rh['power_reduction'])} |")
+    w(f"| oscillation against a THB sized for the mean load | | "
+      f"{_per_ad(h['oscillation_reduction_pp_vs_mean_load_passive'])} | "
+      f"{_per_ad(rh['oscillation_reduction_pp_vs_mean_load_passive'])} |")
     w("")
-    w("Per bearing (analysis window; true gap of the simulated rig):\n")
-    w("| A_D, N | bearing | mean gap, um | peak-to-peak, um | max \\|h - h_sp\\|, um | power loss, W | mean p_s, kPa | safety trip |")
-    w("|---|---|---|---|---|---|---|---|")
-    for rows, name in ((P, "THB"), (A, "ATHB"), (M, "THB, mean load")):
-        for r in rows:
-            w(f"| {r['amplitude_N']:g} | {name} | {r['gap_mean_m'] * 1e6:.1f} | {r['pp_m'] * 1e6:.1f} | "
-              f"{r['maxdev_m'] * 1e6:.1f} | {r['power_mean_W']:.2f} | {r['supply_pressure_mean_Pa'] / 1e3:.2f} | "
-              f"{'yes' if r['tripped'] else 'no'} |")
+    J, rJ = res["objective"], res["rig"]["objective"]
+    w(f"Against the identification's objective (`rigctl study identify`, docs/study.md: each claim's residual in "
+      f"units of its tolerance, J the sum of their squares): paper profile J = {J['J']:.2f}, realizable rig "
+      f"J = {rJ['J']:.2f}.\n")
+    w("| claim | tolerance | paper profile: measured, residual | realizable rig: measured, residual |")
+    w("|---|---|---|---|")
+    for c in PAPER_CLAIMS:
+        w(f"| {c.key} ({'>=' if c.kind == 'at_least' else '='} {c.target:g}) | {c.tolerance:g} | "
+          f"{J['values'][c.key]:.3f}, {J['residuals'][c.key]:+.1f} | {rJ['values'][c.key]:.3f}, "
+          f"{rJ['residuals'][c.key]:+.1f} |")
     w("")
+    w("### Per bearing, paper profile (analysis window; true gap)\n")
+    _bearing_table(w, res["main"])
+    w("### Per bearing, realizable rig\n")
+    _bearing_table(w, res["rig"]["main"])
     w("## The paper's claims\n")
-    w("| claim | this model | verdict |")
-    w("|---|---|---|")
-    for c in res["claims"]:
-        w(f"| {c['claim']} | {c['measured']} | {c['verdict']} |")
+    w("| claim | paper profile | verdict | realizable rig | verdict |")
+    w("|---|---|---|---|---|")
+    for c, rc in zip(res["claims"], res["rig"]["claims"]):
+        w(f"| {c['claim']} | {c['measured']} | {c['verdict']} | {rc['measured']} | {rc['verdict']} |")
     w("")
-    w(f"Verdicts: a reduction is *reproduced* within {100 * REPRODUCED_WITHIN:.0f} percentage points of the "
-      f"paper's; *nearly constant* means a spread (max - min) / mean below {100 * NEARLY_CONSTANT:.0f} %; "
-      "*grows* means strictly increasing over the four amplitudes.\n")
-    w("### Why\n")
+    w(f"Verdicts: a reduction is *reproduced* within {100 * plan['reproduced_within']:.0f} percentage points of the "
+      f"paper's; *constant* means a spread (max - min) / mean below {100 * plan['nearly_constant']:.0f} %; *grows* "
+      "means strictly increasing over the four amplitudes.\n")
+    w("### Why the two differ\n")
     w(_why(res))
     w("## Definitions\n")
-    w(f"- **Magnitude of oscillation** (the paper does not define it). Two measures over the analysis window "
-      f"(the last {plan['window_s']:g} s, after the mean gap has settled), on the simulated rig's true gap "
-      "(`true_gap_m`, without the probes' noise and the 1 um runout):\n"
-      "  - *peak-to-peak*: max(h) - min(h). **The headline uses this one**: it measures the motion alone, "
-      "whatever the mean gap, which is what \"stability of motion\" asks; a bearing whose mean gap sinks is "
-      "not counted as oscillating more for that.\n"
-      "  - *largest deviation from the set point*: max |h - h_sp|. It also counts the mean gap's offset, the "
-      "paper's \"as close to the set point as possible\"; the passive bearing's sinking mean shows up here.\n"
-      "- **Mean friction power loss**: N_FR = M_FR w from the film (`power_loss_W`), sampled at 100 Hz "
-      "(every 20th tick of the 2 kHz loop) over the analysis window and averaged, as the paper does.\n"
-      "- **THB** (passive): `control.mode = \"passive\"`, a constant valve voltage, i.e. a constant supply "
-      "pressure. **ATHB**: the PID on the gap error with the paper's gains.\n"
+    w("- **Magnitude of oscillation** (the paper does not define it): over the analysis window (after the mean gap "
+      "has settled), on the simulated rig's true gap (`true_gap_m`, without the probes' noise and runout): "
+      "*peak-to-peak* max(h) - min(h) (**the headline**: the motion alone, whatever the mean gap), and the *largest "
+      "deviation from the set point* max |h - h_sp|, which also counts the mean gap's offset.\n"
+      "- **Mean friction power loss**: N_FR = M_FR w from the film (`power_loss_W`), sampled at 100 Hz over the "
+      "analysis window and averaged, as the paper does.\n"
+      "- **THB** (passive): `control.mode = \"passive\"`, the configuration's constant valve voltage "
+      "(`control.passive_valve_voltage_V`), i.e. a constant supply pressure; it starts at rest at that pressure. "
+      "**ATHB**: the PID on the gap error; it starts at rest at its set point. Its valve voltage being constant, "
+      "the THB runs at 2 kHz (the plant integrates the same 50 us steps at any loop rate).\n"
       "- **Load**: F(t) = A_D sin(w t/10 + pi/2) sin(w t/5 + pi/2) - A_D with w = 500 rad/s: 8 Hz and 24 Hz "
-      "components of A_D/2 each on a mean of -A_D (towards the bearing, like the weight), between -2 A_D and 0.\n")
-    w("## Assumptions the paper leaves open, and their effect\n")
-    w(f"Each is varied one at a time at A_D = {SENSITIVITY_AMPLITUDE_N:g} N; the table below gives the figures.\n")
-    w(f"1. **Gain units and valve gain.** The gains 7.5 / 15 / 0.05 are read per millimetre of gap error "
-      f"(V/mm, V/(mm s), V s/mm) with a servovalve of {op['valve_gain_Pa_per_V'] / 1e3:g} kPa/V "
-      "(docs/control.md: stable with 13 dB gain margin; per micrometre no valve gain that carries the load is "
-      "stable). Only the product of gain and valve gain matters to the loop, so gains x 0.5 / x 2 are also "
-      "valve gain x 0.5 / x 2 (the passive bearing is unchanged: its pressure is set directly).")
-    w("2. **Taper fraction.** The paper gives the taper angle (0.25 deg) but not how much of each pad it "
-      "covers: 0.5 here; 0.3 and 0.7 probed.")
-    w("3. **Cavitation model.** Reynolds (negative gauge pressures clipped at 0) here; full film probed.")
-    w(f"4. **Set point.** {op['set_point_m'] * 1e6:g} um, where the unloaded rotor floats at the passive "
-      "supply pressure; +-10 um probed (the passive pressure follows: it floats the rotor at the new set point).")
-    w(f"5. **Passive supply pressure.** {op['passive_supply_pressure_Pa'] / 1e3:.2f} kPa "
-      f"({op['passive_valve_voltage_V']:.3f} V): the pressure at which the rotor rests at the set point under "
-      "its weight (F(0) = 0), so both bearings start at the same operating point and the THB sinks under the "
-      "mean load. Probed: -30 % / +30 %, and a THB sized for the mean load (resting at the set point under "
-      "m g + A_D, at every A_D: the table above).")
-    w("6. **Chamber force.** The paper's load capacity R_Y integrates the pressure over the pads; the central "
-      "feeding chamber's pi R_in^2 p_s also pushes on the disk. Included here (`sim.chamber_force = true`); "
-      "excluded probed (the passive pressure then rises to float the rotor at the set point).")
-    w("7. Not from the paper, fixed here: 2 kHz loop, 1 ms derivative filter, clamping anti-windup, valve "
-      "0..10 V, sensor 1 as the gap signal, 0.1 um probe noise and 1 um runout, 16-bit ADC, seed 0.\n")
-    if skipped:
+      "components of A_D/2 on a mean of -A_D (towards the bearing, like the weight), between -2 A_D and 0.\n")
+    w("## Assumptions the paper leaves open (paper profile)\n")
+    w(f"1. **Valve gain** {op['valve_gain_Pa_per_V'] / 1e3:g} kPa/V, identified from the claims by `rigctl study "
+      "identify` (the 85 % pins it); the gains 7.5 / 15 / 0.05 read per millimetre of gap error. The loop sees only "
+      "their product: gains x 0.5 / x 2 below are also valve gain x 0.5 / x 2.")
+    w(f"2. **Loop rate** {op['rate_hz'] / 1e3:g} kHz: the paper's equations are continuous; the claims only bound "
+      "the rate from below (a 2 kHz PID cannot reach them).")
+    w(f"3. **Set point** {op['set_point_m'] * 1e6:.1f} um, identified (the 42 % pins it).")
+    w(f"4. **Passive supply pressure** {op['passive_supply_pressure_Pa'] / 1e3:.2f} kPa: the claims do not decide "
+      "it; kept where the THB floats the unloaded rotor near 99 um.")
+    w("5. **Taper fraction, cavitation, chamber force**: as in config/paper.toml (half of each pad tapered, "
+      "Reynolds condition, the chamber's pi R_in^2 p_s on the disk); the claims do not decide the taper.")
+    w("6. Not from the paper: clamping anti-windup, valve 0..10 V, sensor 1 as the gap signal, seed 0.\n")
+    if plan["skipped_labels"]:
         w("**Skipped in this run** (each needs a film table of its own; run without `--quick`): "
-          + ", ".join(v.label for v in skipped) + ".\n")
-    w(f"### Sensitivity at A_D = {SENSITIVITY_AMPLITUDE_N:g} N\n")
-    w("| variant | THB mean gap, um | ATHB mean gap, um | THB p-p, um | ATHB p-p, um | osc. reduction (p-p) | "
-      "osc. reduction (max dev) | THB power, W | ATHB power, W | power reduction | ATHB valve at a limit |")
-    w("|---|---|---|---|---|---|---|---|---|---|---|")
+          + ", ".join(plan["skipped_labels"]) + ".\n")
+    a = plan["sensitivity_amplitude_N"]
+    w(f"### Sensitivity at A_D = {a:g} N (paper profile)\n")
+    w("| variant | THB mean gap, um | ATHB mean gap, um | THB p-p, um | ATHB p-p, um | oscillation, ATHB vs THB | "
+      "THB power, W | ATHB power, W | power, ATHB vs THB |")
+    w("|---|---|---|---|---|---|---|---|---|")
     for r in res["sensitivity"]:
         w(f"| {r['label']} | {r['passive_gap_mean_um']:.1f} | {r['active_gap_mean_um']:.1f} | {r['passive_pp_um']:.1f} | "
-          f"{r['active_pp_um']:.1f} | {pct(r['oscillation_reduction_pp'])} | {pct(r['oscillation_reduction_maxdev'])} | "
-          f"{r['passive_power_W']:.2f} | {r['active_power_W']:.2f} | {pct(r['power_reduction'])} | "
-          f"{100 * r['active_valve_saturated_fraction']:.0f} % |")
+          f"{r['active_pp_um']:.1f} | {less_more(r['oscillation_reduction_pp'])} | {r['passive_power_W']:.2f} | "
+          f"{r['active_power_W']:.2f} | {less_more(r['power_reduction'])} |")
     w("")
-    w(_sensitivity_text(res["sensitivity"]))
     w("## Files\n")
     w("- `pressure.png`, `temperature.png`: Fig. 4, the film at the set point gap and the passive supply pressure.\n"
-      "- `fig7_trajectories.png` / `.csv`: Fig. 7, true gap vs time per A_D, THB and ATHB (CSV at 1 kHz, um).\n"
-      "- `fig8_comparison.png` / `.csv`: Fig. 8, magnitude of oscillation (both measures) and mean power loss vs A_D.\n"
+      "- `fig7_trajectories.png` / `.csv` (paper profile), `fig7_trajectories_rig.png` / `.csv`: Fig. 7, true gap vs "
+      "time per A_D, THB and ATHB, with a zoom on the last 0.5 s (CSV at 1 kHz, um).\n"
+      "- `fig8_comparison.png` (paper profile), `fig8_comparison_rig.png`, `fig8_comparison.csv` (both): Fig. 8, "
+      "bars of THB and ATHB per A_D, magnitude of oscillation and mean power loss.\n"
       "- `sensitivity.csv`, `results.json` (every figure of every case), `runs/<case>/`: the recorded runs "
       "(`rigctl replay`, `rigctl.data.runs.open_run`).\n")
     p = out / "report.md"
@@ -124,72 +151,25 @@ def write_report(res: dict[str, Any], skipped: Sequence[Variant], out: Path) -> 
 
 
 def _why(res: dict[str, Any]) -> str:
-    """The physics behind the verdicts, with this run's numbers."""
-    h, main = res["headline"], res["main"]
-    P, A, M = main["passive"], main["active"], main["passive_mean_load"]
-    i = AMPLITUDES_N.index(SENSITIVITY_AMPLITUDE_N)
-    sens = {r["variant"]: r for r in res["sensitivity"]}
-    # The headings follow this run's verdicts (claims 0: oscillation, 3: power loss).
-    v_osc, v_pow = res["claims"][0]["verdict"], res["claims"][3]["verdict"]
+    """What makes the paper profile and the rig differ, from this run's numbers."""
+    i = AMPLITUDES_N.index(res["plan"]["sensitivity_amplitude_N"])
+    P, A = res["main"]["passive"][i], res["main"]["active"][i]
+    rP, rA = res["rig"]["main"]["passive"][i], res["rig"]["main"]["active"][i]
+    op, rop = res["operating_point"], res["rig_operating_point"]
     lines = [
-        f"- **The active bearing holds its set point; the passive one sinks.** The ATHB's mean gap stays at "
-        f"{A[i]['gap_mean_m'] * 1e6:.1f} um at A_D = 50 N by raising the mean supply pressure to "
-        f"{A[i]['supply_pressure_mean_Pa'] / 1e3:.1f} kPa; the THB at constant "
-        f"{P[i]['supply_pressure_mean_Pa'] / 1e3:.1f} kPa sinks to {P[i]['gap_mean_m'] * 1e6:.1f} um under the mean "
-        f"load -A_D (from {P[0]['gap_mean_m'] * 1e6:.1f} um at 25 N to {P[-1]['gap_mean_m'] * 1e6:.1f} um at 75 N).",
-        f"- **Power loss: {v_pow}.** Friction goes as 1/h: the ATHB's larger gap costs less "
-        f"({A[0]['power_mean_W']:.1f}..{A[-1]['power_mean_W']:.1f} W against the THB's "
-        f"{P[0]['power_mean_W']:.1f}..{P[-1]['power_mean_W']:.1f} W), nearly constant because its gap is. The "
-        f"reduction ({pct(h['power_reduction'][0])} at 25 N to {pct(h['power_reduction'][-1])} at 75 N) is set by "
-        "how far the THB sinks, i.e. by the passive supply pressure assumed; against a THB sized for the mean load "
-        f"(about the same mean gap) the power reduction is {_by_ad(h['power_reduction_vs_mean_load_passive'], M)}.",
-        f"- **Oscillation: {v_osc}.** The film is much softer at the ATHB's gap than at the sunk THB's "
-        "(K grows roughly as 1/h^3, and the squeeze damping likewise), and the loop cannot make up for it at the "
-        "load's frequencies: with the valve's 32 Hz corner (T_sv = 5 ms) the PID rejects only about 30 % of the "
-        "8 Hz and 24 Hz components (sensitivity 0.72 / 0.70, docs/control.md). So the ATHB oscillates "
-        f"{'more' if A[i]['pp_m'] > P[i]['pp_m'] else 'less'} than the THB ({A[i]['pp_m'] * 1e6:.0f} against "
-        f"{P[i]['pp_m'] * 1e6:.0f} um peak-to-peak at 50 N), and grows with A_D "
-        f"({A[0]['pp_m'] * 1e6:.0f} to {A[-1]['pp_m'] * 1e6:.0f} um). Where the load lifts off (F -> 0) the "
-        "larger supply pressure the ATHB needs for the mean load pushes the rotor far up.",
-        f"- **Against a THB sized for the mean load** (resting at the set point under m g + A_D, so at about the "
-        f"ATHB's mean gap) the reduction of the peak-to-peak is {_by_ad(h['oscillation_reduction_pp_vs_mean_load_passive'], M)}: "
-        "there the loop's rejection of the load shows, and the THB's larger constant pressure makes it "
-        "float high and loose whenever the load releases.",
+        f"- **At A_D = {AMPLITUDES_N[i]:g} N** the paper profile's ATHB oscillates {A['pp_m'] * 1e6:.1f} um "
+        f"peak-to-peak against its THB's {P['pp_m'] * 1e6:.1f} um ({less_more(1 - A['pp_m'] / P['pp_m'])}); the "
+        f"realizable rig's ATHB {rA['pp_m'] * 1e6:.1f} um against {rP['pp_m'] * 1e6:.1f} um "
+        f"({less_more(1 - rA['pp_m'] / rP['pp_m'])}).",
+        f"- **The loop gain.** The paper profile's K_sv x Kp is "
+        f"{op['valve_gain_Pa_per_V'] * op['gains'][0] / 1e6:.3g} kPa per um of gap error, the rig's "
+        f"{rop['valve_gain_Pa_per_V'] * rop['gains'][0] / 1e6:.3g} kPa/um: with the 5 ms servovalve only a high loop "
+        "gain rejects the load's 8 and 24 Hz components. A high gain needs the fast, clean loop: at 2 kHz the "
+        "PID's delay (1.5 periods) and its derivative of noisy probes make such a gain unstable "
+        "(`rigctl study identify`'s map of valve gain x loop rate; docs/study.md).",
+        f"- **The power loss** follows the mean gap (about as 1/h): the ATHB holds its set point "
+        f"({A['gap_mean_m'] * 1e6:.1f} um in the paper profile, {rA['gap_mean_m'] * 1e6:.1f} um on the rig) while the THB "
+        f"sinks under the mean load to {P['gap_mean_m'] * 1e6:.1f} um; the reduction is set by how far apart the two "
+        "mean gaps are, i.e. by the set point and the THB's pressure.",
     ]
-    if any(m["tripped"] for m in M):
-        lines.append(
-            "- A THB sized for the mean load does not survive the larger amplitudes: when F(t) returns to 0 its "
-            "hydrostatic force alone exceeds the rotor's weight, the rotor lifts past the gap limit "
-            "(`safety.max_gap_m`) and the rig trips to its safe state (marked n/a). The ATHB avoids this by "
-            "lowering the pressure as the gap opens.")
-    g2 = sens.get("gains_x2")
-    if g2:
-        lines.append(f"- Doubling the gains (or the valve gain) gives {pct(g2['oscillation_reduction_pp'])} "
-                     f"(p-p) at 50 N: more gain helps a little; the valve's lag, not the gains, bounds it.")
-    lines.append("- 85 % less oscillation would need the loop to cancel most of the 8 and 24 Hz load, i.e. far "
-                 "more servo bandwidth than a first-order valve with T_sv = 5 ms gives; and the comparison "
-                 "depends on the THB's pressure, which the paper does not give (docs/study.md has what a faster "
-                 "valve does: `--set sim.valve_time_constant_s=...`).\n")
     return "\n".join(lines) + "\n"
-
-
-def _by_ad(values: Sequence[float], rows: Sequence[dict]) -> str:
-    """'x at 25 N, y at 35 N, ...' with tripped runs as n/a."""
-    return ", ".join(f"{'n/a (tripped)' if r['tripped'] else pct(v)} at {a:g} N"
-                     for v, r, a in zip(values, rows, AMPLITUDES_N))
-
-
-def _sensitivity_text(rows: list[dict]) -> str:
-    """One line per assumption: how far it moves the headline reductions at 50 N."""
-    base = rows[0]
-    groups: dict[str, list[dict]] = {}
-    for r in rows[1:]:
-        groups.setdefault(r["group"], []).append(r)
-    out = [f"Baseline at 50 N: oscillation reduction {pct(base['oscillation_reduction_pp'])} (p-p), "
-           f"power reduction {pct(base['power_reduction'])}. Change under each assumption "
-           "(percentage points of the reduction):\n"]
-    for g, rs in groups.items():
-        parts = [f"{r['label']}: oscillation {100 * (r['oscillation_reduction_pp'] - base['oscillation_reduction_pp']):+.0f}, "
-                 f"power {100 * (r['power_reduction'] - base['power_reduction']):+.0f}" for r in rs]
-        out.append(f"- **{g}**: " + "; ".join(parts))
-    return "\n".join(out) + "\n"
