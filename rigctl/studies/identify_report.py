@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from rigctl.config import default_path
 from rigctl.studies.claims import AMPLITUDES_N
 from rigctl.studies.identify_fit import DELTA_J, Fit, Surface
 from rigctl.studies.identify_plots import oscillation_map, power_map, profiles
@@ -48,7 +49,7 @@ def report(res: dict[str, Any]) -> str:
     w("# Identification of the paper's open parameters from its claims\n")
     w(f"{'Quick run (coarse film grid, small table, 3 s runs: figures indicative only)' if plan['quick'] else 'Full run'}: "
       f"{plan['duration_s']:g} s per case on the virtual clock, the last {plan['window_s']:g} s analysed; base "
-      f"configuration `{plan['config']}`" + (f" with `{' '.join(plan['overrides'])}`" if plan["overrides"] else "")
+      f"configuration `{_name(plan['config'])}`" + (f" with `{' '.join(plan['overrides'])}`" if plan["overrides"] else "")
       + f"; {res['cases']} cases ({res['resumed_cases']} resumed); {res['elapsed_s']:.0f} s in all.\n")
     w("## Estimate\n")
     w(f"J = {res['J_check']:.2f} at the estimate from its own runs ({res['J_min']:.2f} on the response surface; "
@@ -122,6 +123,11 @@ def report(res: dict[str, Any]) -> str:
       f"({Point(**res['nominal']).describe()}); the estimate minimises J on it, and its own runs check it. "
       "See docs/study.md.\n")
     return "\n".join(L) + "\n"
+
+
+def _name(path: str) -> str:
+    """The base configuration as the report names it: the packaged default as config/paper-sim.toml."""
+    return "config/paper-sim.toml" if path == str(default_path("paper-sim.toml")) else path
 
 
 def _change(x: float) -> str:

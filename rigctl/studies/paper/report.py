@@ -9,9 +9,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Sequence
 
+from rigctl.config import default_path
 from rigctl.studies.claims import PAPER_CLAIMS
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
+
+
+def _name(path: str, default: str) -> str:
+    """A configuration as the report names it: the packaged default as config/<name>."""
+    return f"config/{default}" if path == str(default_path(default)) else path
 
 
 def _per_ad(values: Sequence[float]) -> str:
@@ -52,9 +58,9 @@ def write_report(res: dict[str, Any], out: Path) -> Path:
     w(f"{'Quick run (coarse film grid, small table, short runs: figures indicative only)' if plan['quick'] else 'Full run'}; "
       f"{len(res['cases'])} cases ({res['resumed_cases']} resumed), {res['elapsed_s']:.0f} s in all"
       + (f"; every case with `{' '.join(plan['overrides'])}`" if plan["overrides"] else "") + ".\n")
-    w(f"- **Paper profile** `{plan['config']}`: the paper's simulation as the paper ran it, {_setup(op)}; "
+    w(f"- **Paper profile** `{_name(plan['config'], 'paper-sim.toml')}`: the paper's simulation as the paper ran it, {_setup(op)}; "
       f"{plan['duration_s']:g} s runs, the last {plan['window_s']:g} s analysed.")
-    w(f"- **Realizable rig** `{plan['rig']}`: {_setup(rop)}; {plan['rig_duration_s']:g} s runs, the last "
+    w(f"- **Realizable rig** `{_name(plan['rig'], 'sim.toml')}`: {_setup(rop)}; {plan['rig_duration_s']:g} s runs, the last "
       f"{plan['rig_window_s']:g} s analysed.\n")
     w("## Headline\n")
     w("Each figure is the ATHB against the THB at the same A_D: *less* where the active bearing has less.\n")
