@@ -56,7 +56,7 @@ Each case is a run folder under OUT/runs/<case>/: running the same command again
 
 _EPILOG = """\
 examples:
-  rigctl study paper --quick                 # about a minute: coarse grid, 4 s / 8 s runs
+  rigctl study paper --quick                 # under a minute: coarse grid, 4 s / 8 s runs
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
   rigctl study paper --rig my-rig.toml       # another realizable rig beside the paper profile
@@ -96,8 +96,8 @@ def _register_paper(ssub: argparse._SubParsersAction) -> None:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help="short runs (paper profile 4 s, rig 8 s, the last 2 s analysed), coarse film grid and small "
-                   "film table; skips the taper and cavitation sensitivities (they need film tables of their own). "
-                   "For tests and a first look.")
+                   "film table; of the sensitivities only gains x 2 and the passive pressure -/+30 %%. For tests and a "
+                   "first look.")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default studies/paper, or studies/paper-quick with --quick); "
                    "the same command on the same folder resumes")

@@ -40,12 +40,10 @@ class Plan:
     rig_duration_s: float
     rig_window_s: float
     quick: bool
-    skipped: tuple[str, ...] = ()
 
 
 FULL = Plan(duration_s=12.0, window_s=4.0, rig_duration_s=12.0, rig_window_s=4.0, quick=False)
-QUICK = Plan(duration_s=4.0, window_s=2.0, rig_duration_s=8.0, rig_window_s=2.0, quick=True,
-             skipped=("taper", "cavitation"))
+QUICK = Plan(duration_s=4.0, window_s=2.0, rig_duration_s=8.0, rig_window_s=2.0, quick=True)
 
 
 @dataclass(frozen=True)
@@ -60,7 +58,8 @@ class Variant:
         sets: ``--set`` overrides (besides the passive voltage, computed per variant).
         modes: which bearings it changes (the other is the baseline's).
         passive_scale: the THB's supply pressure relative to the configured one.
-        new_table: needs its own film table (skipped by --quick).
+        quick: runs with --quick too (the others are skipped: a film table of their own, or
+            a 20 kHz ATHB case each, and nothing the quick tests need).
     """
 
     key: str
@@ -69,7 +68,7 @@ class Variant:
     sets: tuple[str, ...] = ()
     modes: tuple[str, ...] = ("passive", "active")
     passive_scale: float = 1.0
-    new_table: bool = False
+    quick: bool = False
 
 
 def variants(gains: tuple[float, float, float], set_point_m: float) -> list[Variant]:
@@ -86,15 +85,15 @@ def variants(gains: tuple[float, float, float], set_point_m: float) -> list[Vari
 
     return [
         Variant("gains_x0.5", "gains", "gains x 0.5 (= valve gain x 0.5)", g(0.5), ("active",)),
-        Variant("gains_x2", "gains", "gains x 2 (= valve gain x 2)", g(2.0), ("active",)),
-        Variant("taper_0.3", "taper", "taper fraction 0.3", ("bearing.taper_fraction=0.3",), new_table=True),
-        Variant("taper_0.7", "taper", "taper fraction 0.7", ("bearing.taper_fraction=0.7",), new_table=True),
+        Variant("gains_x2", "gains", "gains x 2 (= valve gain x 2)", g(2.0), ("active",), quick=True),
+        Variant("taper_0.3", "taper", "taper fraction 0.3", ("bearing.taper_fraction=0.3",)),
+        Variant("taper_0.7", "taper", "taper fraction 0.7", ("bearing.taper_fraction=0.7",)),
         Variant("full_film", "cavitation", "cavitation: full film (negative pressures kept)",
-                ('solver.cavitation="full_film"',), new_table=True),
+                ('solver.cavitation="full_film"',)),
         Variant("sp_-10um", "set_point", "set point - 10 um", sp(-10e-6), ("active",)),
         Variant("sp_+10um", "set_point", "set point + 10 um", sp(+10e-6), ("active",)),
-        Variant("ps_-30pct", "passive_pressure", "passive supply pressure - 30 %", (), ("passive",), 0.7),
-        Variant("ps_+30pct", "passive_pressure", "passive supply pressure + 30 %", (), ("passive",), 1.3),
+        Variant("ps_-30pct", "passive_pressure", "passive supply pressure - 30 %", (), ("passive",), 0.7, quick=True),
+        Variant("ps_+30pct", "passive_pressure", "passive supply pressure + 30 %", (), ("passive",), 1.3, quick=True),
         Variant("no_chamber", "chamber", "load capacity without the chamber's pi R_in^2 p_s",
                 ("sim.chamber_force=false",)),
     ]

@@ -131,7 +131,7 @@ def write_report(res: dict[str, Any], out: Path) -> Path:
       "Reynolds condition, the chamber's pi R_in^2 p_s on the disk); the claims do not decide the taper.")
     w("6. Not from the paper: clamping anti-windup, valve 0..10 V, sensor 1 as the gap signal, seed 0.\n")
     if plan["skipped_labels"]:
-        w("**Skipped in this run** (each needs a film table of its own; run without `--quick`): "
+        w("**Skipped in this run** (run without `--quick` for them): "
           + ", ".join(plan["skipped_labels"]) + ".\n")
     a = plan["sensitivity_amplitude_N"]
     w(f"### Sensitivity at A_D = {a:g} N (paper profile)\n")

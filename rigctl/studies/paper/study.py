@@ -159,7 +159,7 @@ def run_paper_study(out: str | Path, quick: bool = False, executor: str | None =
     c = paper.cfg.control
     skipped, run_variants = [], []
     for var in variants((c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm), paper.set_point_m):
-        if quick and var.new_table:
+        if quick and not var.quick:
             skipped.append(var)
             continue
         run_variants.append(var)

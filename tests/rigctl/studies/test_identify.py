@@ -96,13 +96,13 @@ def test_a_folder_with_other_settings_is_refused(quick):
 
 
 def test_the_identifier_recovers_a_known_valve_gain(tmp_path):
-    # Claims computed on a configuration with K_sv = 250 kPa/V (between the grid's 150 and
-    # 400 kPa/V), everything else held at that configuration's values.
+    # Claims computed on a configuration with K_sv = 250 kPa/V (between the grid's 200 and
+    # 300 kPa/V), everything else held at that configuration's values.
     truth = QUICK.grid.replace(valve_gain_Pa_per_V=[2.5e5], rate_hz=[10000.0], set_point_m=[120e-6],
                                passive_supply_pressure_Pa=[3000.0])
     t = run_identify(tmp_path / "truth", quick=True, executor="local:2", grid=truth, progress=False)
     targets = {c["key"]: c["value"] for c in t["claims"]}
-    grid = truth.replace(valve_gain_Pa_per_V=[1.5e5, 4e5])
+    grid = truth.replace(valve_gain_Pa_per_V=[1e5, 2e5, 3e5, 4e5])
     r = run_identify(tmp_path / "fit", quick=True, executor="local:2", grid=grid,
                      claims=with_targets(targets), progress=False)
     # Within 10 % (the mesh's step is 2 %; between nodes the surface interpolates in log K).

@@ -96,7 +96,9 @@ def test_outputs_figures_and_wording(study):
     for heading in ("## Headline", "### Per bearing, realizable rig", "## The paper's claims", "### Why the two differ",
                     "## Assumptions the paper leaves open", "**Skipped in this run**"):
         assert heading in report, heading
-    assert res["plan"]["skipped"] == ["taper_0.3", "taper_0.7", "full_film"]
+    # --quick runs the gains x 2 and passive pressure variants only, and says what it skipped.
+    assert res["plan"]["skipped"] == ["gains_x0.5", "taper_0.3", "taper_0.7", "full_film", "sp_-10um", "sp_+10um",
+                                      "no_chamber"]
 
 
 def test_running_again_resumes_every_case(study):
