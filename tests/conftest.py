@@ -1,4 +1,5 @@
 """Suite-wide fixtures, and the helpers folder on the import path."""
+import json
 import os
 import sys
 from pathlib import Path
@@ -36,3 +37,14 @@ def quick_paper_study(tmp_path_factory, film_table_cache):
 
     out = tmp_path_factory.mktemp("paper")
     return out, run_paper_study(out, quick=True, executor="local:2", progress=False)
+
+
+@pytest.fixture(scope="session")
+def quick_identification(tmp_path_factory, film_table_cache):
+    """One quick identification for the suite: (its folder, its results.json). The identify
+    tests read it; the documented `rigctl study identify --quick` resumes it."""
+    from rigctl.cli import main  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("identify")
+    assert main(["study", "identify", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
+    return out, json.loads((out / "results.json").read_text())

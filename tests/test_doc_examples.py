@@ -60,6 +60,7 @@ SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
                    "(rigctl.studies.sweep.QUICK_SETS)"),
     ("rigctl study paper", "--quick; one output folder per set of --set overrides (so it resumes), the "
                            "suite's quick study for none"),
+    ("rigctl study identify", "--quick --quiet; the suite's quick identification (it resumes)"),
     ("rigctl study quality", "--quick --duration 1 --window 0.5 --quiet, one output folder (its cases "
                              "resume); set points 80 99 um, roughness 0.4 um and A_D 50 N unless the "
                              "command gives its own"),
@@ -165,6 +166,7 @@ class Places:
 
     run_dir: Path
     paper_dir: Path
+    identify_dir: Path
 
 
 def shorten(argv: list[str], places: Places) -> list[str]:
@@ -185,6 +187,8 @@ def shorten(argv: list[str], places: Places) -> list[str]:
         sets = _sets(argv)
         argv = _set(argv, "--out", "studies/paper-" + re.sub(r"\W+", "_", "-".join(sets)) if sets
                     else str(places.paper_dir))
+    elif command == ["study", "identify"]:
+        argv = _set(_set(argv, "--quick"), "--out", str(places.identify_dir)) + ["--quiet"]
     elif command == ["study", "quality"]:
         argv = _set(_set(_set(argv, "--quick"), "--duration", "1"), "--window", "0.5") + ["--quiet"]
         argv = _set(argv, "--out", "quality")  # one folder: the cases an earlier example ran resume
@@ -209,13 +213,13 @@ def workspace(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def places(workspace, quick_paper_study) -> Places:
+def places(workspace, quick_paper_study, quick_identification) -> Places:
     root = workspace / "example-runs"
     argv = ["run", "--clock", "virtual", "--duration", "1", "--quiet", "--out", str(root), *_quick_sets()]
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(argv) == 0
     (run,) = root.iterdir()
-    return Places(run, quick_paper_study[0])
+    return Places(run, quick_paper_study[0], quick_identification[0])
 
 
 _DONE: dict[tuple[str, ...], int] = {}

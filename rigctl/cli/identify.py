@@ -42,8 +42,10 @@ profiles.png/.csv, results.json; the runs under OUT/runs/<case>/.
 
 _EPILOG = f"""\
 examples:
-  rigctl study identify --quick                    # {len(QUICK.grid.valve_gain_Pa_per_V)} valve gains x {len(QUICK.grid.rate_hz)} rates ..., 3 s runs: under a minute
+  rigctl study identify --quick                    # a small grid, 3 s runs: under a minute on 2 cores
   rigctl study identify --executor local:2         # the full grid, 6 s runs (several minutes)
+
+other grids and readings (each a study of its own, in its own --out):
   rigctl study identify --valve-gains-kPa-per-V 100 200 300 500 --rates-kHz 20
   rigctl study identify --claim oscillation_up_to=0.80 --out studies/identify-80
   rigctl study identify --taper-fractions 0.5      # hold the taper fraction (no extra film tables)

@@ -59,9 +59,11 @@ examples:
   rigctl study paper --quick                 # under a minute: coarse grid, 4 s / 8 s runs
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
-  rigctl study paper --rig my-rig.toml       # another realizable rig beside the paper profile
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
-  rigctl study paper --set sim.valve_time_constant_s=0.001   # what a faster valve would do (both)
+  rigctl study paper --set sim.valve_time_constant_s=0.001 --out studies/paper-fast-valve   # a faster valve (both)
+
+other configurations (a study of their own):
+  rigctl study paper --rig my-rig.toml --out studies/paper-my-rig   # another realizable rig beside the profile
 
 definitions: magnitude of oscillation = peak-to-peak of the true gap over the analysis window
 (the headline), and the largest deviation from the set point; power loss = mean of the friction

@@ -8,7 +8,6 @@ module. Tolerances are stated with each check; the full identification is in doc
 from __future__ import annotations
 
 import csv
-import json
 
 import numpy as np
 import pytest
@@ -22,10 +21,8 @@ from rigctl.studies.identify_space import Grid, Point
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
-    out = tmp_path_factory.mktemp("identify")
-    assert main(["study", "identify", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
-    return out, json.loads((out / "results.json").read_text())
+def quick(quick_identification):
+    return quick_identification
 
 
 def claim(res, key):
