@@ -42,7 +42,7 @@ from rigctl.studies.identify_fit import Design, Surface, fit, sensitivity
 from rigctl.studies.identify_space import Grid, Point
 from rigctl.studies.identify_report import write_outputs
 from rigctl.studies.paper.physics import float_pressure, run_figures
-from rigctl.studies.paper.plan import AMPLITUDES_N
+from rigctl.studies.paper.plan import AMPLITUDES_N, PAPER_PID
 from rigctl.studies.simulated import sim_config
 from rigctl.studies.sweep import QUICK_SETS, Case, close_executor, make_executor, run_sweep
 
@@ -116,7 +116,7 @@ class _Cases:
     def athb(self, K: float, rate: float, sp: float, taper: float, a: float) -> Case:
         v = self.start_pressure(sp, taper) / K
         name = f"athb_K{_num(K)}_f{_rate(rate)}_sp{_num(sp * 1e6)}_t{_num(taper)}_A{a:g}"
-        sets = self.common + (
+        sets = self.common + PAPER_PID + (
             'control.mode="active"', f"sim.load.amplitude_N={a!r}", f"sim.valve_gain_Pa_per_V={K!r}",
             f"loop.rate_hz={rate!r}", f"control.set_point_m={sp!r}", f"bearing.taper_fraction={taper!r}",
             f"control.passive_valve_voltage_V={v!r}", f"sim.initial_valve_voltage_V={v!r}")

@@ -16,6 +16,9 @@ POWER_SAMPLE_HZ = 100.0
 TRAJECTORY_CSV_HZ = 1000.0
 #: Length of Fig. 7's zoom panel, s: about four periods of the load's 0.126 s pattern.
 ZOOM_S = 0.5
+#: The paper's ATHB: its PID on one probe (the paper profile's cases and the identification's;
+#: the realizable rig beside the paper profile runs its own law).
+PAPER_PID: tuple[str, ...] = ('control.law="pid"', 'estimator.mode="sensor"')
 #: Loop rate of the passive bearing's cases, Hz: its valve voltage is constant, and the
 #: plant integrates the same 50 us RK4 steps at any loop rate.
 THB_RATE_HZ = 2000.0

@@ -28,11 +28,16 @@ def _setup(op: dict[str, Any]) -> str:
     """One line: how a configuration runs its loop."""
     df = op["derivative_filter_s"]
     noise = op["gap_noise_m"]
-    return (f"{op['rate_hz'] / 1e3:g} kHz loop, "
-            f"{'no derivative filter' if not df else f'{df * 1e3:g} ms derivative filter'}, "
+    ksv = op["valve_gain_Pa_per_V"]
+    if op["law"] == "pid":
+        law = (f"the paper's PID ({'no derivative filter' if not df else f'{df * 1e3:g} ms derivative filter'}; "
+               f"K_sv x Kp = {ksv * op['gains'][0] / 1e6:.3g} kPa per um of gap error)")
+    else:
+        law = f"the {op['law']} law (docs/control.md)"
+    return (f"{law}, {op['rate_hz'] / 1e3:g} kHz loop, gap from "
+            f"{'one probe' if op['estimator'] == 'sensor' else 'the plane fit of four probes'}, "
             f"{'noise-free probes' if not noise else f'{noise * 1e6:g} um probe noise'}, valve gain "
-            f"{op['valve_gain_Pa_per_V'] / 1e3:g} kPa/V (K_sv x Kp = {op['valve_gain_Pa_per_V'] * op['gains'][0] / 1e6:.3g} "
-            f"kPa per um of gap error), set point {op['set_point_m'] * 1e6:.1f} um, THB at "
+            f"{ksv / 1e3:g} kPa/V, set point {op['set_point_m'] * 1e6:.1f} um, THB at "
             f"{op['passive_supply_pressure_Pa'] / 1e3:.2f} kPa")
 
 
@@ -167,15 +172,25 @@ def _why(res: dict[str, Any]) -> str:
         f"peak-to-peak against its THB's {P['pp_m'] * 1e6:.1f} um ({less_more(1 - A['pp_m'] / P['pp_m'])}); the "
         f"realizable rig's ATHB {rA['pp_m'] * 1e6:.1f} um against {rP['pp_m'] * 1e6:.1f} um "
         f"({less_more(1 - rA['pp_m'] / rP['pp_m'])}).",
-        f"- **The loop gain.** The paper profile's K_sv x Kp is "
-        f"{op['valve_gain_Pa_per_V'] * op['gains'][0] / 1e6:.3g} kPa per um of gap error, the rig's "
-        f"{rop['valve_gain_Pa_per_V'] * rop['gains'][0] / 1e6:.3g} kPa/um: with the 5 ms servovalve only a high loop "
-        "gain rejects the load's 8 and 24 Hz components. A high gain needs the fast, clean loop: at 2 kHz the "
-        "PID's delay (1.5 periods) and its derivative of noisy probes make such a gain unstable "
-        "(`rigctl study identify`'s map of valve gain x loop rate; docs/study.md).",
+        _loop_line(op, rop),
         f"- **The power loss** follows the mean gap (about as 1/h): the ATHB holds its set point "
         f"({A['gap_mean_m'] * 1e6:.1f} um in the paper profile, {rA['gap_mean_m'] * 1e6:.1f} um on the rig) while the THB "
         f"sinks under the mean load to {P['gap_mean_m'] * 1e6:.1f} um; the reduction is set by how far apart the two "
         "mean gaps are, i.e. by the set point and the THB's pressure.",
     ]
     return "\n".join(lines) + "\n"
+
+
+def _loop_line(op: dict[str, Any], rop: dict[str, Any]) -> str:
+    """Why the two loops reject the load differently."""
+    gain = op["valve_gain_Pa_per_V"] * op["gains"][0] / 1e6
+    head = (f"- **The loop.** The paper profile's PID has K_sv x Kp = {gain:.3g} kPa per um of gap error: with the "
+            "5 ms servovalve only a high loop gain rejects the load's 8 and 24 Hz components, and such a gain needs "
+            "a fast, clean loop (a PID sampled at 2 kHz is unstable from about 100 kPa/V even on noise-free probes: "
+            "`rigctl study identify`'s map of valve gain x loop rate, docs/study.md).")
+    if rop["law"] == "pid":
+        rgain = rop["valve_gain_Pa_per_V"] * rop["gains"][0] / 1e6
+        return head + (f" The realizable rig runs the same PID at {rop['rate_hz'] / 1e3:g} kHz with "
+                       f"K_sv x Kp = {rgain:.3g} kPa/um, a weak loop.")
+    return head + (f" The realizable rig runs its own {rop['law']} law at {rop['rate_hz'] / 1e3:g} kHz "
+                   "(docs/control.md), designed for its loop rate and noisy probes.")

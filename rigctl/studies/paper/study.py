@@ -23,7 +23,7 @@ from rigctl.data.runs import open_run
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.paper.figures import fig4, fig7, fig8, write_sensitivity_csv
 from rigctl.studies.paper.physics import float_pressure, run_figures
-from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, NEARLY_CONSTANT, QUICK, REPRODUCED_WITHIN,
+from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, NEARLY_CONSTANT, PAPER_PID, QUICK, REPRODUCED_WITHIN,
                                        SENSITIVITY_AMPLITUDE_N, THB_RATE_HZ, variants)
 from rigctl.studies.paper.report import write_report
 from rigctl.studies.paper.results import claim_objective, claims, headline, sensitivity
@@ -33,9 +33,6 @@ from rigctl.studies.sweep import QUICK_SETS, Case, run_sweep
 #: The default configurations: the paper profile and the realizable rig beside it.
 PAPER_SIM_CONFIG = default_path("paper-sim.toml")
 RIG_CONFIG = default_path("sim.toml")
-#: The paper's ATHB: its PID on one probe (the paper profile's cases; the realizable rig runs
-#: its own law).
-PAPER_PID: tuple[str, ...] = ('control.law="pid"', 'estimator.mode="sensor"')
 
 
 @dataclass
@@ -231,5 +228,5 @@ def _operating_point(p: _Profile) -> dict[str, Any]:
     return {"config": p.config, "set_point_m": p.set_point_m, "passive_supply_pressure_Pa": p.passive_Pa,
             "start_supply_pressure_Pa": p.start_Pa, "passive_valve_voltage_V": c.passive_valve_voltage_V,
             "valve_gain_Pa_per_V": p.ksv, "rate_hz": p.rate_hz, "derivative_filter_s": c.derivative_filter_s,
-            "gains": [c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm],
-            "gap_noise_m": p.gap_noise_m}
+            "gains": [c.kp_V_per_mm, c.ki_V_per_mm_s, c.kd_V_s_per_mm], "law": c.law,
+            "estimator": p.cfg.estimator.mode, "gap_noise_m": p.gap_noise_m}
