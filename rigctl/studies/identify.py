@@ -15,7 +15,7 @@ the paper's load, from the base configuration (default ``config/paper-sim.toml``
    taper), at every set point (nominal valve gain and rate), and the THB at every
    passive supply pressure. The nominal point is the base configuration's values, each
    moved to the nearest grid value. The THB's valve voltage is constant, so its cases
-   run at 2 kHz: the plant integrates the same 50 us RK4 steps at any loop rate.
+   run at 2 kHz: the loop rate only sets where the plant's substeps end (docs/study.md).
 2. *taper* (when more than one taper fraction is tried): both bearings at every taper
    fraction at the first estimate (each fraction needs a film table of its own).
 3. *check*: both bearings at the estimate; its residuals are the ones reported.

@@ -19,8 +19,9 @@ ZOOM_S = 0.5
 #: The paper's ATHB: its PID on one probe (the paper profile's cases and the identification's;
 #: the realizable rig beside the paper profile runs its own law).
 PAPER_PID: tuple[str, ...] = ('control.law="pid"', 'estimator.mode="sensor"')
-#: Loop rate of the passive bearing's cases, Hz: its valve voltage is constant, and the
-#: plant integrates the same 50 us RK4 steps at any loop rate.
+#: Loop rate of the passive bearing's cases, Hz: its valve voltage is constant, so the loop
+#: rate only sets where the plant's substeps end (at 2 and 20 kHz its peak-to-peak and power
+#: agree to 0.001 um and 0.1 mW; docs/study.md).
 THB_RATE_HZ = 2000.0
 #: "Nearly constant over A_D": spread (max - min) / mean below this.
 NEARLY_CONSTANT = 0.15

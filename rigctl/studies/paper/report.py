@@ -120,7 +120,7 @@ def write_report(res: dict[str, Any], out: Path) -> Path:
       "- **THB** (passive): `control.mode = \"passive\"`, the configuration's constant valve voltage "
       "(`control.passive_valve_voltage_V`), i.e. a constant supply pressure; it starts at rest at that pressure. "
       "**ATHB**: the PID on the gap error; it starts at rest at its set point. Its valve voltage being constant, "
-      "the THB runs at 2 kHz (the plant integrates the same 50 us steps at any loop rate).\n"
+      "the THB runs at 2 kHz (the loop rate only sets where the plant's substeps end).\n"
       "- **Load**: F(t) = A_D sin(w t/10 + pi/2) sin(w t/5 + pi/2) - A_D with w = 500 rad/s: 8 Hz and 24 Hz "
       "components of A_D/2 on a mean of -A_D (towards the bearing, like the weight), between -2 A_D and 0.\n")
     w("## Assumptions the paper leaves open (paper profile)\n")
