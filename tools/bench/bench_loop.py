@@ -95,7 +95,7 @@ def real(seconds: float, spin_s: float, rates: list[float]) -> None:
             s = res.summary
             print(f"  {'rigctl loop @ %g Hz' % rate:<28s} {s['lateness_p50_s'] * 1e6:8.1f} {s['lateness_p99_s'] * 1e6:8.1f} "
                   f"{s['lateness_p99_9_s'] * 1e6:8.1f} {s['lateness_max_s'] * 1e6:9.1f} {s['missed_ticks']:>8d}")
-            ticks = s["ticks"] + s["missed_ticks"]
+            ticks = s["loop_ticks"] + s["missed_ticks"]
             print(f"  {'':<28s} p99 ratio rigctl/bare = {s['lateness_p99_s'] * 1e6 / max(lat['p99'], 1e-3):.2f}; "
                   f"missed {100.0 * s['missed_ticks'] / max(ticks, 1):.2f} % of deadlines; tick compute "
                   f"p50 {s['compute_p50_s'] * 1e6:.1f} us, p99 {s['compute_p99_s'] * 1e6:.1f} us")
