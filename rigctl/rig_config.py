@@ -18,9 +18,8 @@ from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConf
 from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
-from rigctl.control.estimate import DEFAULTS as ESTIMATOR
 from rigctl.control.observer_design import ObserverWeights
-from rigctl.control.safety import DEFAULTS as SAFETY
+from rigctl.control.settings import EstimatorSettings, SafetySettings
 
 OBSERVER = ObserverWeights()
 
@@ -115,53 +114,18 @@ class ControlSection(_Section):
         return self
 
 
-class EstimatorSection(_Section):
-    """The gap estimator (defaults: :data:`rigctl.control.estimate.DEFAULTS`)."""
+class EstimatorSection(EstimatorSettings):
+    """The gap estimator: :class:`rigctl.control.settings.EstimatorSettings`, one source
+    for the section and :class:`~rigctl.control.estimate.GapEstimator` alike."""
 
-    mode: Literal["sensor", "mean"] = Field(
-        "mean", description="the plane-fit mean of the healthy probes (runout cancels) or one chosen sensor (the paper's rig)")
-    sensor: int = Field(1, ge=1, le=4, description="the chosen gap sensor")
-    probe_angles_deg: tuple[float, float, float, float] = (0.0, 90.0, 180.0, 270.0)
-    probe_radius_m: float = Field(0.05, gt=0)
-    stale_ticks: int = Field(ESTIMATOR.stale_ticks, ge=0, description="identical readings in a row that mark a sensor stuck (0 = off)")
-    disagreement_m: float = Field(ESTIMATOR.disagreement_m, gt=0, description="distance from the others' median that marks a sensor unhealthy, m")
-    drift_m: float | None = Field(ESTIMATOR.drift_m, gt=0, description="drift against the others that votes a sensor out, m (none = off)")
-    drift_tau_s: float = Field(ESTIMATOR.drift_tau_s, gt=0, le=100, description="low-pass time constant of the drift detector, s")
-
-    @model_validator(mode="after")
-    def _stale(self) -> "EstimatorSection":
-        if self.stale_ticks == 1:
-            raise ValueError("estimator.stale_ticks = 1: allowed 0 (off) or >= 2")
-        return self
+    model_config = ConfigDict(extra="forbid", frozen=False)
 
 
-class SafetySection(_Section):
-    """The safety monitor's limits (defaults: :data:`rigctl.control.safety.DEFAULTS`)."""
+class SafetySection(SafetySettings):
+    """The interlocks' limits: :class:`rigctl.control.settings.SafetySettings`, one source
+    for the section and :class:`~rigctl.control.safety.SafetyMonitor` alike."""
 
-    min_gap_m: float = Field(SAFETY.min_gap_m, ge=0, description="trip below this gap, m")
-    max_gap_m: float = Field(SAFETY.max_gap_m, gt=0, description="trip above this gap, m")
-    max_supply_pressure_Pa: float = Field(SAFETY.max_supply_pressure_Pa, gt=0,
-                                          description="trip above this supply pressure, Pa")
-    min_healthy_sensors: int = Field(SAFETY.min_healthy_sensors, ge=1, le=4)
-    max_consecutive_late: int = Field(SAFETY.max_consecutive_late, ge=1,
-                                      description="late ticks in a row that trip the watchdog")
-    limit_ticks: int = Field(SAFETY.limit_ticks, ge=1,
-                             description="ticks a limit must be exceeded before it trips (debounce)")
-    max_inflow_temperature_C: float = Field(SAFETY.max_inflow_temperature_C, description="trip above this inflow temperature, degC")
-    max_failed_reads: int = Field(SAFETY.max_failed_reads, ge=1, description="failed reads in a row that trip")
-    min_running_pressure_Pa: float = Field(SAFETY.min_running_pressure_Pa, ge=0,
-                                           description="pump lost: pressure below this while the valve asks for twice it, Pa (0 = off)")
-    pump_grace_s: float = Field(SAFETY.pump_grace_s, ge=0, le=60, description="how long the pressure may stay low before 'pump lost', s")
-    late_threshold_s: float | None = Field(None, gt=0, description="a tick later than this counts as late, s (none: only missed deadlines)")
-    warn_gap_margin_m: float = Field(SAFETY.warn_gap_margin_m, ge=0, description="warning band inside the gap limits, m")
-    warn_pressure_fraction: float = Field(SAFETY.warn_pressure_fraction, gt=0, le=1,
-                                          description="warning above this fraction of max_supply_pressure_Pa")
-
-    @model_validator(mode="after")
-    def _order(self) -> "SafetySection":
-        if not self.min_gap_m < self.max_gap_m:
-            raise ValueError(f"safety.min_gap_m = {self.min_gap_m} must be below safety.max_gap_m = {self.max_gap_m}")
-        return self
+    model_config = ConfigDict(extra="forbid", frozen=False)
 
 
 class LoopSection(_Section):

@@ -79,23 +79,14 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         ramp_rate=c.ramp_rate_m_s,
         anti_windup=c.anti_windup,
     )
-    estimator = GapEstimator(mode=e.mode, sensor=e.sensor, probe_angles_deg=e.probe_angles_deg,
-                             probe_radius_m=e.probe_radius_m, stale_ticks=e.stale_ticks,
-                             disagreement_m=e.disagreement_m, drift_m=e.drift_m, drift_tau_s=e.drift_tau_s,
-                             period_s=period)
+    estimator = GapEstimator(e, period_s=period)
     facts = rig.plant_facts()
     # The pump check compares the pressure with what the valve asks for (K_sv u): without
     # a known valve gain it cannot, and is off.
     valve_gain = c.observer.valve_gain_Pa_per_V or (facts.valve_gain_Pa_per_V if facts else None)
-    safety = SafetyMonitor(min_gap_m=s.min_gap_m, max_gap_m=s.max_gap_m,
-                           max_supply_pressure_Pa=s.max_supply_pressure_Pa,
-                           min_healthy_sensors=s.min_healthy_sensors,
-                           max_consecutive_late=s.max_consecutive_late, limit_ticks=s.limit_ticks,
-                           late_threshold_s=s.late_threshold_s, warn_gap_margin_m=s.warn_gap_margin_m,
-                           warn_pressure_fraction=s.warn_pressure_fraction,
-                           max_inflow_temperature_C=s.max_inflow_temperature_C, max_failed_reads=s.max_failed_reads,
-                           min_running_pressure_Pa=s.min_running_pressure_Pa if valve_gain else 0.0,
-                           pump_grace_s=s.pump_grace_s, valve_gain_Pa_per_V=valve_gain or 1.0)
+    if not valve_gain:
+        s = s.model_copy(update={"min_running_pressure_Pa": 0.0})
+    safety = SafetyMonitor(s, valve_gain_Pa_per_V=valve_gain or 1.0)
     if c.law == "observer" and observer is None:
         observer = observer_for(cfg, rig, period)
     if lp.clock == "virtual":

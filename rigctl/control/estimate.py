@@ -51,32 +51,24 @@ Python view, with the same numbers as the tick uses.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
 from rigctl.control import layout as L
+from rigctl.control.checks import number
 from rigctl.control.estimate_kernel import (
     N_OUT, OUT_FALLBACK, OUT_GAP, OUT_H0, OUT_MASK, OUT_N, OUT_RESIDUAL, OUT_RUNOUT, OUT_TILT_X,
     OUT_TILT_Y, estimate, new_event_buffer, plane_fits, reset_votes,
 )
+from rigctl.control.settings import EstimatorSettings
 
 N_SENSORS = 4
 _MODES = ("sensor", "mean")
 
 
-@dataclass(frozen=True)
-class EstimatorDefaults:
-    """Defaults of :class:`GapEstimator` and of the rig configuration's ``[estimator]`` (SI)."""
-
-    stale_ticks: int = 200
-    disagreement_m: float = 50e-6
-    drift_m: float = 10e-6
-    drift_tau_s: float = 0.1
-
-
-DEFAULTS = EstimatorDefaults()
+#: The defaults, of :class:`GapEstimator` and of the rig configuration's ``[estimator]`` alike.
+DEFAULTS = EstimatorSettings()
 
 
 class GapEstimate(NamedTuple):
@@ -101,61 +93,38 @@ class GapEstimator:
     """Gap, tilt, runout and health from four gap sensors.
 
     Args:
-        mode: ``"sensor"`` (one chosen sensor) or ``"mean"`` (plane centre / mean
-            of the healthy sensors).
-        sensor: the chosen sensor, 1..4.
-        probe_angles_deg: angular positions of sensors 1..4, deg.
-        probe_radius_m: radius of the probe circle, m.
-        stale_ticks: consecutive identical values that make a sensor stale (0 = off).
-        disagreement_m: distance from the median of the others that makes a sensor
-            unhealthy, m (None = off).
-        drift_m: drift against the others that votes a sensor out, m (None = off).
-        drift_tau_s: low-pass time constant of the drift detector, s.
+        settings: the estimator's settings (:class:`~rigctl.control.settings.EstimatorSettings`,
+            the rig configuration's ``[estimator]``); without them, ``**values`` are its
+            fields (``mode``, ``sensor``, ``probe_angles_deg``, ``probe_radius_m``,
+            ``stale_ticks``, ``disagreement_m``, ``drift_m``, ``drift_tau_s``; units in
+            their names) and the rest its defaults.
         period_s: time between two updates, s (the drift filter's step).
+
+    Raises:
+        ValueError: a value out of its range (``pydantic.ValidationError`` names the key),
+            or four collinear probes.
     """
 
-    def __init__(
-        self,
-        mode: str = "sensor",
-        sensor: int = 1,
-        probe_angles_deg: Sequence[float] = (0.0, 90.0, 180.0, 270.0),
-        probe_radius_m: float = 0.05,
-        stale_ticks: int = DEFAULTS.stale_ticks,
-        disagreement_m: float | None = DEFAULTS.disagreement_m,
-        drift_m: float | None = DEFAULTS.drift_m,
-        drift_tau_s: float = DEFAULTS.drift_tau_s,
-        period_s: float = 5e-4,
-    ) -> None:
-        if mode not in _MODES:
-            raise ValueError(f"mode={mode!r}; allowed: {', '.join(_MODES)}")
-        if not isinstance(sensor, int) or not 1 <= sensor <= N_SENSORS:
-            raise ValueError(f"sensor={sensor!r}; allowed: an integer 1..{N_SENSORS}")
-        angles = tuple(float(a) for a in probe_angles_deg)
-        if len(angles) != N_SENSORS:
-            raise ValueError(f"probe_angles_deg={probe_angles_deg!r}; allowed: {N_SENSORS} angles in deg")
-        r = float(probe_radius_m)
-        if not (r > 0.0 and r < 10.0):
-            raise ValueError(f"probe_radius_m={probe_radius_m!r} m; allowed: 0 < r < 10 m")
-        if not isinstance(stale_ticks, int) or stale_ticks < 0 or stale_ticks == 1:
-            raise ValueError(f"stale_ticks={stale_ticks!r}; allowed: an integer >= 2, or 0 = off")
-        for name, v in (("disagreement_m", disagreement_m), ("drift_m", drift_m)):
-            if v is not None and not (math.isfinite(float(v)) and float(v) > 0.0):
-                raise ValueError(f"{name}={v!r} m; allowed: > 0 m or None")
-        for name, v in (("drift_tau_s", drift_tau_s), ("period_s", period_s)):
-            if not (math.isfinite(float(v)) and float(v) > 0.0):
-                raise ValueError(f"{name}={v!r} s; allowed: > 0 s")
-        self.mode = mode
-        self.sensor = sensor
-        self.probe_angles_deg = angles
-        self.probe_radius_m = r
-        self.stale_ticks = stale_ticks
-        self.disagreement_m = None if disagreement_m is None else float(disagreement_m)
-        self.drift_m = None if drift_m is None else float(drift_m)
-        self.drift_tau_s = float(drift_tau_s)
+    def __init__(self, settings: EstimatorSettings | None = None, *, period_s: float = 5e-4,
+                 **values: Any) -> None:
+        if settings is None:
+            settings = EstimatorSettings(**values)
+        elif values:
+            raise TypeError(f"GapEstimator: settings or values ({', '.join(values)}), not both")
+        period_s = number("period_s", period_s, "a finite number > 0 s", positive=True)
+        self.settings = settings
+        self.mode = settings.mode
+        self.sensor = settings.sensor
+        self.probe_angles_deg = angles = settings.probe_angles_deg
+        self.probe_radius_m = r = settings.probe_radius_m
+        self.stale_ticks = settings.stale_ticks
+        self.disagreement_m = settings.disagreement_m
+        self.drift_m = settings.drift_m
+        self.drift_tau_s = settings.drift_tau_s
         self.xy = probe_xy(angles, r)
         self.pinv, self.valid = plane_fits(self.xy)
         if not self.valid[(1 << N_SENSORS) - 1]:
-            raise ValueError(f"probe_angles_deg={probe_angles_deg!r}: the four probes are collinear; "
+            raise ValueError(f"estimator.probe_angles_deg = {angles!r}: the four probes are collinear; "
                              "allowed: angles that span a plane")
         self.P = np.zeros(L.N_P)
         self.configure(self.P, float(period_s))

@@ -10,7 +10,7 @@ loop commands the rig's safe state. docs/safety.md is the safety model.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -19,43 +19,13 @@ from rigctl.control.checks import number
 from rigctl.control.estimate_kernel import new_event_buffer
 from rigctl.control.frame import SafetyState, TripCause, WarningFlag
 from rigctl.control.interlocks import clear_trip, interlocks
+from rigctl.control.settings import SafetySettings
 
 _TRIPPED = SafetyState.TRIPPED
 
 
-@dataclass(frozen=True)
-class SafetyDefaults:
-    """The default limits: of :class:`SafetyMonitor` and of the rig configuration's
-    ``[safety]`` section alike (SI)."""
-
-    min_gap_m: float = 5e-6
-    max_gap_m: float = 400e-6
-    # Below the default pressure transducer's 100 kPa full scale: a limit the sensor
-    # cannot see could never trip.
-    max_supply_pressure_Pa: float = 90e3
-    max_inflow_temperature_C: float = 60.0
-    min_healthy_sensors: int = 2
-    max_consecutive_late: int = 50
-    limit_ticks: int = 3
-    max_failed_reads: int = 3
-    min_running_pressure_Pa: float = 500.0
-    pump_grace_s: float = 0.1
-    warn_gap_margin_m: float = 5e-6
-    warn_pressure_fraction: float = 0.9
-
-
-DEFAULTS = SafetyDefaults()
-
-
-def _positive(name: str, value: float, unit: str) -> float:
-    return number(name, value, f"a finite number > 0 {unit}", positive=True)
-
-
-def _count(name: str, value: int, lo: int, hi: int | None = None, note: str = "") -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < lo or (hi is not None and value > hi):
-        rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
-        raise ValueError(f"{name}={value!r}; allowed: an integer {rng}{note}")
-    return value
+#: The default limits, of :class:`SafetyMonitor` and of the rig configuration's ``[safety]`` alike.
+DEFAULTS = SafetySettings()
 
 
 def describe(cause: TripCause | int, value: float, limit: float, operator_reason: str = "") -> str:
@@ -140,72 +110,39 @@ class SafetyMonitor:
     """Limits and watchdog (defaults: :data:`DEFAULTS`).
 
     Args:
-        min_gap_m: minimum estimated gap, m.
-        max_gap_m: maximum estimated gap, m.
-        max_supply_pressure_Pa: maximum supply pressure (gauge), Pa.
-        min_healthy_sensors: fewest healthy gap sensors allowed (0..4).
-        max_consecutive_late: consecutive late ticks that trip (0 = watchdog off).
-        late_threshold_s: a tick starting later than this is late, s (None: only
-            missed deadlines count).
-        limit_ticks: consecutive ticks beyond a gap/pressure/temperature limit that trip (>= 1).
-        warn_gap_margin_m: warning band inside the gap limits, m.
-        warn_pressure_fraction: warning above this fraction of the maximum pressure.
-        max_inflow_temperature_C: maximum inflow temperature, degC.
-        max_failed_reads: failed reads in a row that trip (>= 1).
-        min_running_pressure_Pa: with the pump on and the valve asking for at least
-            twice this, a measured pressure below it for ``pump_grace_s`` trips
-            (pump lost), Pa (0 = off).
-        pump_grace_s: see ``min_running_pressure_Pa``, s.
+        settings: the limits (:class:`~rigctl.control.settings.SafetySettings`, the rig
+            configuration's ``[safety]``, which documents each one); without them,
+            ``**values`` are its fields (``min_gap_m``, ``max_gap_m``,
+            ``max_supply_pressure_Pa``, ``max_consecutive_late``, ...; units in their
+            names) and the rest its defaults.
         valve_gain_Pa_per_V: the valve's gain, for the pump check's target pressure, Pa/V.
+
+    Raises:
+        ValueError: a value out of its range (``pydantic.ValidationError`` names the key).
     """
 
-    def __init__(
-        self,
-        min_gap_m: float = DEFAULTS.min_gap_m,
-        max_gap_m: float = DEFAULTS.max_gap_m,
-        max_supply_pressure_Pa: float = DEFAULTS.max_supply_pressure_Pa,
-        min_healthy_sensors: int = DEFAULTS.min_healthy_sensors,
-        max_consecutive_late: int = DEFAULTS.max_consecutive_late,
-        late_threshold_s: float | None = None,
-        limit_ticks: int = DEFAULTS.limit_ticks,
-        warn_gap_margin_m: float = DEFAULTS.warn_gap_margin_m,
-        warn_pressure_fraction: float = DEFAULTS.warn_pressure_fraction,
-        max_inflow_temperature_C: float = DEFAULTS.max_inflow_temperature_C,
-        max_failed_reads: int = DEFAULTS.max_failed_reads,
-        min_running_pressure_Pa: float = DEFAULTS.min_running_pressure_Pa,
-        pump_grace_s: float = DEFAULTS.pump_grace_s,
-        valve_gain_Pa_per_V: float = 1e5,
-    ) -> None:
-        self.min_gap_m = _positive("min_gap_m", min_gap_m, "m")
-        self.max_gap_m = _positive("max_gap_m", max_gap_m, "m")
-        if not self.min_gap_m < self.max_gap_m:
-            raise ValueError(f"min_gap_m={min_gap_m!r} m, max_gap_m={max_gap_m!r} m; allowed: min_gap_m < max_gap_m")
-        self.max_supply_pressure_Pa = _positive("max_supply_pressure_Pa", max_supply_pressure_Pa, "Pa")
-        self.max_inflow_temperature_C = number("max_inflow_temperature_C", max_inflow_temperature_C,
-                                               "a finite temperature, degC")
-        self.min_healthy_sensors = _count("min_healthy_sensors", min_healthy_sensors, 0, 4)
-        self.max_consecutive_late = _count("max_consecutive_late", max_consecutive_late, 0, note=" (0 = off)")
-        self.late_threshold_s = None if late_threshold_s is None else _positive(
-            "late_threshold_s", late_threshold_s, "s")
-        self.limit_ticks = _count("limit_ticks", limit_ticks, 1)
-        self.max_failed_reads = _count("max_failed_reads", max_failed_reads, 1)
-        m = number("warn_gap_margin_m", warn_gap_margin_m, "a finite number of m")
-        if not 0.0 <= m < 0.5 * (self.max_gap_m - self.min_gap_m):
-            raise ValueError(f"warn_gap_margin_m={warn_gap_margin_m!r} m; allowed: 0 <= margin < "
-                             f"(max_gap_m - min_gap_m)/2")
-        self.warn_gap_margin_m = m
-        f = number("warn_pressure_fraction", warn_pressure_fraction, "0 < f <= 1")
-        if not 0.0 < f <= 1.0:
-            raise ValueError(f"warn_pressure_fraction={warn_pressure_fraction!r}; allowed: 0 < f <= 1")
-        self.warn_pressure_fraction = f
-        p_run = number("min_running_pressure_Pa", min_running_pressure_Pa, ">= 0 Pa")
-        if p_run < 0:
-            raise ValueError(f"min_running_pressure_Pa={min_running_pressure_Pa!r} Pa; allowed: >= 0 Pa (0 = off)")
-        self.min_running_pressure_Pa = p_run
-        self.pump_grace_s = number("pump_grace_s", pump_grace_s, ">= 0 s")
-        if self.pump_grace_s < 0:
-            raise ValueError(f"pump_grace_s={pump_grace_s!r} s; allowed: >= 0 s")
-        self.valve_gain_Pa_per_V = _positive("valve_gain_Pa_per_V", valve_gain_Pa_per_V, "Pa/V")
+    def __init__(self, settings: SafetySettings | None = None, *, valve_gain_Pa_per_V: float = 1e5,
+                 **values: Any) -> None:
+        if settings is None:
+            settings = SafetySettings(**values)
+        elif values:
+            raise TypeError(f"SafetyMonitor: settings or values ({', '.join(values)}), not both")
+        self.settings = settings
+        self.min_gap_m = settings.min_gap_m
+        self.max_gap_m = settings.max_gap_m
+        self.max_supply_pressure_Pa = settings.max_supply_pressure_Pa
+        self.max_inflow_temperature_C = settings.max_inflow_temperature_C
+        self.min_healthy_sensors = settings.min_healthy_sensors
+        self.max_consecutive_late = settings.max_consecutive_late
+        self.late_threshold_s = settings.late_threshold_s
+        self.limit_ticks = settings.limit_ticks
+        self.max_failed_reads = settings.max_failed_reads
+        self.warn_gap_margin_m = settings.warn_gap_margin_m
+        self.warn_pressure_fraction = settings.warn_pressure_fraction
+        self.min_running_pressure_Pa = settings.min_running_pressure_Pa
+        self.pump_grace_s = settings.pump_grace_s
+        self.valve_gain_Pa_per_V = number("valve_gain_Pa_per_V", valve_gain_Pa_per_V,
+                                          "a finite number > 0 Pa/V", positive=True)
         self.P = np.zeros(L.N_P)
         self.configure(self.P)
         self.S = np.zeros(L.N_S)

@@ -10,10 +10,10 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-from drivers.backends.can import CanConfig
 from drivers.channels import ChannelMap
-from drivers.emulators.can_device import CanDevice, SlcanPty
 from drivers.emulators.serial_device import SerialEmulator
+from drivers.errors import BackendUnavailableError
+from drivers.registry import HARDWARE_HINT
 from drivers.emulators.signals import SimSignals
 from rigctl.rig_config import RigConfig
 from rigctl.session import build_rig
@@ -37,10 +37,21 @@ class Emulator:
         self.signals.close()
 
 
+def _can_device() -> tuple[Any, Any, Any]:
+    try:  # optional dependency: python-can (the hardware extra), needed by the CAN device only
+        from drivers.backends.can import CanConfig
+        from drivers.emulators.can_device import CanDevice, SlcanPty
+    except ModuleNotFoundError as e:
+        raise BackendUnavailableError("can", e.name, HARDWARE_HINT) from None
+    return CanConfig, CanDevice, SlcanPty
+
+
 def start_emulator(cfg: RigConfig, kind: str, seed: int | None = None) -> Emulator:
     """Build the configuration's simulated rig and serve it as a ``serial`` or ``can`` device."""
     if kind not in ("serial", "can"):
         raise ValueError(f"emulate {kind!r}; allowed: serial, can")
+    if kind == "can":  # before the rig is built: a missing library is said at once
+        CanConfig, CanDevice, SlcanPty = _can_device()
     sim_cfg = copy.deepcopy(cfg)
     sim_cfg.rig.backend = "sim"
     rig = build_rig(sim_cfg, ChannelMap(cfg.channels), seed)

@@ -77,12 +77,12 @@ def test_two_probes_plain_mean_no_tilt():
 
 
 def test_no_healthy_sensor_gives_nan():
-    e = GapEstimator().update([40 * UM] * 4, [False] * 4)
+    e = GapEstimator(mode="sensor").update([40 * UM] * 4, [False] * 4)
     assert math.isnan(e.gap_m) and e.sensor_ok == 0 and e.n_healthy == 0 and e.fallback
 
 
 def test_stale_sensor():
-    est = GapEstimator(stale_ticks=5, disagreement_m=None)
+    est = GapEstimator(mode="sensor", stale_ticks=5, disagreement_m=None)
     masks = []
     for k in range(8):
         g = [40 * UM, (40 + 0.01 * k) * UM, (40 - 0.01 * k) * UM, (40 + 0.02 * k) * UM]
@@ -95,14 +95,14 @@ def test_stale_sensor():
 
 
 def test_stale_off():
-    est = GapEstimator(stale_ticks=0, disagreement_m=None)
+    est = GapEstimator(mode="sensor", stale_ticks=0, disagreement_m=None)
     for _ in range(1000):
         e = est.update([40 * UM] * 4, OK4)
     assert e.sensor_ok == 0b1111
 
 
 def test_disagreement_with_four_and_three():
-    est = GapEstimator(disagreement_m=10 * UM, stale_ticks=0)
+    est = GapEstimator(mode="sensor", disagreement_m=10 * UM, stale_ticks=0)
     g = [40 * UM, 41 * UM, 39 * UM, 80 * UM]  # sensor 4 far from the median of the others
     e = est.update(g, OK4)
     assert e.sensor_ok == 0b0111
@@ -115,13 +115,13 @@ def test_disagreement_with_four_and_three():
 
 
 def test_disagreement_needs_two_others():
-    est = GapEstimator(disagreement_m=1 * UM, stale_ticks=0)
+    est = GapEstimator(mode="sensor", disagreement_m=1 * UM, stale_ticks=0)
     e = est.update([40 * UM, 60 * UM, 0, 0], [True, True, False, False])
     assert e.sensor_ok == 0b0011  # cannot vote with one other
 
 
 def test_nan_reading_is_unhealthy():
-    e = GapEstimator(disagreement_m=None).update([math.nan, 40 * UM, 40 * UM, 40 * UM], OK4)
+    e = GapEstimator(mode="sensor", disagreement_m=None).update([math.nan, 40 * UM, 40 * UM, 40 * UM], OK4)
     assert e.sensor_ok == 0b1110 and e.fallback and e.gap_m == pytest.approx(40 * UM)
 
 
@@ -138,3 +138,20 @@ def test_nan_reading_is_unhealthy():
 def test_bad_parameters(kwargs, word):
     with pytest.raises(ValueError, match=word):
         GapEstimator(**kwargs)
+
+
+def test_estimator_takes_the_configuration_section():
+    # One schema: the [estimator] section is the estimator's settings, so a configuration
+    # value reaches the estimator unchanged and a bad one is refused in both places alike.
+    from rigctl.rig_config import EstimatorSection
+
+    section = EstimatorSection(mode="sensor", sensor=3, stale_ticks=7, drift_m=None)
+    est = GapEstimator(section, period_s=1e-3)
+    assert (est.mode, est.sensor, est.stale_ticks, est.drift_m) == ("sensor", 3, 7, None)
+    for bad in ({"sensor": 5}, {"drift_tau_s": 0.0}, {"probe_radius_m": float("inf")}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EstimatorSection(**bad)
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            GapEstimator(**bad)
+    with pytest.raises(TypeError, match="not both"):
+        GapEstimator(section, sensor=2)

@@ -110,7 +110,7 @@ def make_loop(rig=None, mode="active", period_s=5e-4, pid=None, safety=None, eve
                      error_scale=1e6)
     safety = safety or SafetyMonitor(min_gap_m=5 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6)
     ev = events if events is not None else []
-    loop = ControlLoop(rig, StandInChannels(), GapEstimator(disagreement_m=20 * UM), pid, safety,
+    loop = ControlLoop(rig, StandInChannels(), GapEstimator(mode="sensor", disagreement_m=20 * UM), pid, safety,
                        VirtualClock(period_s), publish=frames.append, mode=mode,
                        passive_valve_voltage_V=kw.pop("passive_valve_voltage_V", 5.0),
                        set_point_m=kw.pop("set_point_m", 40 * UM),
@@ -330,7 +330,7 @@ def test_exception_in_publish_still_safe():
     def bad_publish(frame):
         raise OSError("queue gone")
 
-    loop = ControlLoop(rig, StandInChannels(), GapEstimator(), PID(kp=0.05, ki=20.0, kd=0.0,
+    loop = ControlLoop(rig, StandInChannels(), GapEstimator(mode="sensor"), PID(kp=0.05, ki=20.0, kd=0.0,
                        output_limits=(0, 10), error_scale=1e6), SafetyMonitor(), VirtualClock(5e-4),
                        publish=bad_publish, set_point_m=40 * UM)
     with pytest.raises(OSError):
