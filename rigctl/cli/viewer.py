@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from typing import Any
 
@@ -31,6 +32,17 @@ class _ViewerAction(argparse.Action):
         setattr(namespace, self.dest, items)
 
 
+def _frames_per_second(text: str) -> float:
+    """``--viewer-hz``: a positive, finite number of frames per second of rig time."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; allowed: frames per second > 0") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text}; allowed: a finite number of frames per second > 0")
+    return v
+
+
 def add_viewer_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--viewer spawn|connect [URL]|serve [[HOST:]PORT]`` (repeatable) and ``--rrd FILE``."""
     g = parser.add_argument_group(
@@ -45,7 +57,7 @@ def add_viewer_arguments(parser: argparse.ArgumentParser) -> None:
                         "connect with `rerun rerun+http://HOST:PORT/proxy`). Repeatable.")
     g.add_argument("--rrd", dest="rrd", metavar="FILE", default=None,
                    help="also write the live view to an .rrd file (open it later with `rerun FILE`)")
-    g.add_argument("--viewer-hz", dest="viewer_hz", type=float, default=None, metavar="HZ",
+    g.add_argument("--viewer-hz", dest="viewer_hz", type=_frames_per_second, default=None, metavar="HZ",
                    help="show at most this many frames per second of rig time (default: every frame)")
 
 

@@ -3,20 +3,29 @@
 Sinks: ``"spawn"`` (a local viewer; without a display it says what to do instead and
 carries on without it), ``"connect"`` / ``"connect:URL"`` / ``("connect", URL)`` (a
 running viewer or server), ``"serve"`` / ``"serve:PORT"`` / ``"serve:HOST:PORT"`` (a gRPC
-server a viewer on another screen connects to; bound to 127.0.0.1 unless a host is
-given), ``"rrd:FILE"`` / ``("rrd", FILE)`` (an ``.rrd`` file). Several at once.
+server a viewer on another screen connects to), ``"rrd:FILE"`` / ``("rrd", FILE)`` (an
+``.rrd`` file). Several at once.
+
+Local by default (:mod:`rigctl.view.bind`): the spawned viewer listens on 127.0.0.1
+(``rerun --bind 127.0.0.1``), and so does the server unless an address is given; a port
+held by a listener open to the network is not reused for a spawned viewer; a server that
+cannot listen is an error (:class:`LiveViewError`), never "serving on".
 """
 from __future__ import annotations
 
 import os
 import shutil
+import signal
+import stat
 import sys
 import uuid
 from pathlib import Path
 from typing import Any, Sequence
 
 import rerun as rr
-from rerun._spawn import _spawn_viewer  # the SDK's own spawn, given the viewer binary found here
+import rerun_bindings  # the SDK's native part: its spawn takes the viewer's own arguments
+
+from rigctl.view.bind import LOCAL_HOST, BindError, claim_port, is_loopback, listeners, parse_host, wait_listening
 
 DEFAULT_SERVE_PORT = 9876
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
@@ -101,6 +110,7 @@ def open_stream(sinks: Sequence[Any], application_id: str = "rigctl", blueprint:
     messages: list[str] = []
     native: list[Any] = []
     described: list[str] = []
+    serving: list[tuple[str, int]] = []
     for kind, arg in parsed:
         if kind == "spawn":
             if not has_display():
@@ -111,30 +121,99 @@ def open_stream(sinks: Sequence[Any], application_id: str = "rigctl", blueprint:
                 messages.append("--viewer spawn skipped: no `rerun` viewer binary found (pip install "
                                 "rerun-sdk); use --rrd FILE instead")
                 continue
-            try:
-                _spawn_viewer(port=spawn_port, executable_path=exe)
-            except Exception as exc:  # no crash for a viewer that cannot start
-                messages.append(f"--viewer spawn failed ({exc}); use --rrd FILE or --viewer serve instead")
+            text = _spawn_local_viewer(exe, spawn_port, messages)
+            if text is None:
                 continue
-            native.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{spawn_port}/proxy"))
-            described.append(f"spawned viewer on port {spawn_port}")
+            native.append(rr.GrpcSink(f"rerun+http://{LOCAL_HOST}:{spawn_port}/proxy"))
+            described.append(text)
         elif kind == "connect":
             native.append(rr.GrpcSink(arg))
             described.append(f"viewer at {arg}")
         elif kind == "serve":
-            host, port = arg
+            host, port = _serve_address(*arg)
             sink = rr.GrpcServerSink(host, port)
             native.append(sink)
+            serving.append((host, port))
             uri = getattr(sink, "uri", f"rerun+http://{host}:{port}/proxy")
-            described.append(f"serving on {uri} (connect with: rerun {uri})")
+            open_to = "" if is_loopback(host) else (
+                "; open to the network without authentication: anyone who can reach this machine can read the run")
+            described.append(f"serving on {uri} (connect with: rerun {uri}){open_to}")
         elif kind == "rrd":
-            arg.parent.mkdir(parents=True, exist_ok=True)
+            _check_rrd(arg)
             native.append(rr.FileSink(str(arg)))
             described.append(f"file {arg}")
     if not native:
         return None, described, messages
     rec = rr.RecordingStream(application_id, recording_id=uuid.uuid4())
     rec.set_sinks(*native)
+    for host, port in serving:
+        # The server binds in the background; a bind that failed only shows in its log.
+        if not wait_listening(host, port):
+            rec.disconnect()
+            raise LiveViewError(f"--viewer serve {host}:{port}: the server is not listening (another program "
+                                "took the port?); choose another port")
     if blueprint is not None:
         rec.send_blueprint(blueprint, make_active=True, make_default=True)
     return rec, described, messages
+
+
+def _spawn_local_viewer(exe: str, port: int, messages: list[str]) -> str | None:
+    """Start a viewer listening on the loopback address only, or use the local one already
+    there; the description of the sink, or None (with a message) when there is none."""
+    held = listeners(port)
+    if held:
+        network = [a for a in held if not is_loopback(a)]
+        if network:
+            raise LiveViewError(
+                f"--viewer spawn: port {port} is taken by a listener on {', '.join(sorted(set(network)))}, open to "
+                f"the network; rigctl's viewer listens on {LOCAL_HOST} only: stop that one, or send to it on "
+                "purpose with --viewer connect")
+        return f"the viewer already listening on {LOCAL_HOST}:{port}"
+    try:
+        pid = rerun_bindings.spawn(port=port, executable_path=exe, extra_args=["--bind", LOCAL_HOST],
+                                   extra_env=[("RERUN_APP_ONLY", "true")])
+    except Exception as exc:  # no crash for a viewer that cannot start
+        messages.append(f"--viewer spawn failed ({exc}); use --rrd FILE or --viewer serve instead")
+        return None
+    network = [a for a in (listeners(port) or []) if not is_loopback(a)]
+    if network:
+        # A viewer that ignored --bind: it must not serve the run to the network.
+        if pid:
+            os.kill(pid, signal.SIGTERM)
+        raise LiveViewError(f"--viewer spawn: the viewer listens on {', '.join(network)} despite --bind "
+                            f"{LOCAL_HOST}; it was stopped")
+    return f"spawned viewer on {LOCAL_HOST}:{port}"
+
+
+def _serve_address(host: str, port: int) -> tuple[str, int]:
+    """The checked address of ``--viewer serve`` (port 0: a free one); LiveViewError when
+    it is not one this machine can listen on."""
+    try:
+        ip = parse_host(host)
+    except ValueError:
+        raise LiveViewError(f"--viewer serve {host}:{port}: {host!r} is not an IP address (give one of this "
+                            f"machine's, {LOCAL_HOST} by default, 0.0.0.0 for every interface)") from None
+    try:
+        return ip, claim_port(ip, port)
+    except BindError as exc:
+        raise LiveViewError(f"--viewer serve: {exc.strerror}; choose another address or port") from None
+
+
+def _check_rrd(path: Path) -> None:
+    """An ``.rrd`` target is a new or regular file in a folder that takes it."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise LiveViewError(f"--rrd {path}: is a folder; give a file name, e.g. {path / 'live.rrd'}")
+    if st is not None and stat.S_ISLNK(st.st_mode):
+        raise LiveViewError(f"--rrd {path}: is a symbolic link; rigctl does not write through links")
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise LiveViewError(f"--rrd {path}: is a device node, FIFO or socket; give a regular file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "ab"):
+            pass
+    except OSError as exc:
+        raise LiveViewError(f"--rrd {path}: cannot write it: {exc.strerror or exc}") from None
