@@ -8,6 +8,7 @@ naming the key, the value and what is allowed.
 from __future__ import annotations
 
 import copy
+import math
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -59,13 +60,20 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str], sections: It
 def read_toml(path: str | Path) -> dict[str, Any]:
     """Parse a TOML file with errors that name the file."""
     p = Path(path)
-    if not p.is_file():
+    if not p.exists():
         raise ConfigError(f"configuration file {str(p)!r} does not exist")
+    if not p.is_file():
+        raise ConfigError(f"configuration file {str(p)!r} is not a file")
     try:
         with p.open("rb") as f:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML: {e}") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{p}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start}); "
+                          "a TOML file is UTF-8") from None
+    except OSError as e:
+        raise ConfigError(f"configuration file {str(p)!r} cannot be read: {e.strerror or e}") from None
 
 
 def read_default(name: str) -> dict[str, Any]:
@@ -115,8 +123,31 @@ def _add_allowed_keys(message: str, model: type[BaseModel]) -> str:
     return "\n".join(out)
 
 
+def non_finite(data: Any, prefix: str = "") -> list[str]:
+    """One line per number in ``data`` (nested tables and arrays) that is NaN or infinite.
+
+    Every quantity of a configuration is a finite number (a limit that is off is a key
+    left out, not an infinity), so this one rule covers every float key of every
+    section, the backends' sections included.
+    """
+    lines: list[str] = []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            lines += non_finite(v, f"{prefix}.{k}" if prefix else str(k))
+    elif isinstance(data, (list, tuple)):
+        for i, v in enumerate(data):
+            lines += non_finite(v, f"{prefix}[{i}]")
+    elif isinstance(data, float) and not math.isfinite(data):
+        lines.append(f"{prefix} = {data!r}: must be a finite number")
+    return lines
+
+
 def validate(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> BaseModel:
-    """Validate ``data`` against ``model`` or raise :class:`ConfigError` with readable lines."""
+    """Validate ``data`` against ``model`` or raise :class:`ConfigError` with readable lines
+    (every non-finite number is refused first, see :func:`non_finite`)."""
+    bad = non_finite(data, prefix.rstrip("."))
+    if bad:
+        raise ConfigError("\n".join(bad))
     try:
         return model.model_validate(data)
     except ValidationError as e:

@@ -162,8 +162,10 @@ def cmd_equilibrium(args: argparse.Namespace) -> int:
 def cmd_map(args: argparse.Namespace) -> int:
     cfg = _config(args)
     pr = Problem.from_config(cfg)
-    if any(h <= 0 for h in args.h_um):
-        raise ConfigError(f"--h-um {args.h_um}: film thicknesses must be > 0 um")
+    if not all(h > 0 and math.isfinite(h) for h in args.h_um):
+        raise ConfigError(f"--h-um {args.h_um}: film thicknesses must be finite numbers > 0 um")
+    if not all(math.isfinite(p) for p in args.ps_kPa):
+        raise ConfigError(f"--ps-kPa {args.ps_kPa}: supply pressures must be finite numbers of kPa (gauge)")
     rows = []
     prev = None
     for ps in args.ps_kPa:
