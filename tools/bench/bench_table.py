@@ -4,6 +4,8 @@
     .venv/bin/python tools/bench/bench_table.py --repeats 3      # interleaved repeats, medians and ratios
     .venv/bin/python tools/bench/bench_table.py --variants       # also the paper study's taper and cavitation tables
     .venv/bin/python tools/bench/bench_table.py --error 200      # also the error at 200 random points
+    .venv/bin/python tools/bench/bench_table.py --squeeze --no-baseline --repeats 0  # the squeeze batch alone
+    .venv/bin/python tools/bench/bench_table.py --split --no-baseline --repeats 0    # THD vs squeeze CPU, per table
 
 Builds go through :func:`model.table_build.build_table` (no cache). The baseline is the
 node-by-node build this one replaced: one :func:`model.film.solve` per table value,
@@ -28,7 +30,8 @@ import numpy as np  # noqa: E402
 from model import ModelConfig, Problem  # noqa: E402
 from model.film import solve  # noqa: E402
 from model.film_table import FilmTable, FilmTableSpec, squeeze_scale_rad_s, table_axes  # noqa: E402
-from model.table_build import build_table, reference_force  # noqa: E402
+from model.squeeze_nodes import squeeze_nodes  # noqa: E402
+from model.table_build import _Builder, build_table, reference_force  # noqa: E402
 
 #: The paper study's variants that need a table of their own (rigctl.studies.paper).
 VARIANTS = {
@@ -70,6 +73,57 @@ def timed(fn, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN201
     return out, time.perf_counter() - w, time.process_time() - c
 
 
+def squeeze_cost(repeats: int) -> None:
+    """CPU time of one node's squeeze solves: batched, and one :func:`model.film.solve`
+    each (from the same start), at three nodes across the envelope; medians."""
+    cfg = ModelConfig()
+    pr = Problem.from_config(cfg)
+    spec = FilmTableSpec()
+    omega_s = squeeze_scale_rad_s(spec, cfg.operating.speed_rad_s)
+    _, _, z = table_axes(spec, omega_s)
+    for h, p_s in ((10e-6, 3000.0), (100e-6, 5000.0), (400e-6, 50e3)):
+        base = solve(pr, film_thickness_m=h, supply_pressure_Pa=p_s)
+        hdot = h * omega_s * np.sinh(np.delete(z, spec.n_v // 2))
+        args = (pr.gap(h), base.viscosity_Pa_s, pr.r, pr.dr, pr.dtheta, pr.area, cfg.operating.speed_rad_s, False,
+                hdot, p_s, 0.0, 0.0, True, 0.0, pr.omega_sor, cfg.solver.pressure_tolerance, cfg.solver.max_sweeps,
+                base.pressure_Pa, pr.pads, pr.chamber_area_m2)
+        squeeze_nodes(*args)
+        batched, single = [], []
+        for _ in range(repeats):
+            c = time.thread_time()
+            squeeze_nodes(*args)
+            batched.append(time.thread_time() - c)
+            c = time.thread_time()
+            for v in hdot:
+                solve(pr, film_thickness_m=h, supply_pressure_Pa=p_s, squeeze_velocity_m_s=float(v),
+                      viscosity_Pa_s=base.viscosity_Pa_s, initial=base)
+            single.append(time.thread_time() - c)
+        b, n = statistics.median(batched), statistics.median(single)
+        print(f"  squeeze solves of the node h = {h * 1e6:g} um, p_s = {p_s / 1e3:g} kPa ({hdot.size} hdot): "
+              f"batched {b * 1e3:.2f} ms CPU, one solve each {n * 1e3:.2f} ms: {n / b:.1f}x")
+
+
+def cpu_split(name: str, cfg: ModelConfig, spec: FilmTableSpec) -> None:
+    """CPU time of the THD solves at rest and of the squeeze batches of one table, built
+    node by node in this thread (the build's own steps, timed apart)."""
+    bld = _Builder(cfg, spec, cfg.operating.speed_rad_s)
+    below: list = [None] * spec.n_p
+    rest = squeeze = 0.0
+    iterations = 0
+    for i in range(spec.n_h):
+        for j in range(spec.n_p):
+            c = time.thread_time()
+            below[j] = bld.rest(i, j, below[j])
+            rest += time.thread_time() - c
+            iterations += below[j].iterations
+            c = time.thread_time()
+            bld.squeeze(i, j, below[j])
+            squeeze += time.thread_time() - c
+    nodes = spec.n_h * spec.n_p
+    print(f"  {name:10s} CPU: THD solves at rest {rest:.2f} s ({iterations} THD iterations, "
+          f"{rest / nodes * 1e3:.1f} ms per node), squeeze batches {squeeze:.2f} s ({squeeze / nodes * 1e3:.1f} ms per node)")
+
+
 def table_error(table: FilmTable, cfg: ModelConfig, spec: FilmTableSpec, n: int, seed: int = 7) -> np.ndarray:
     """|F_table - F_solver| / max(|F_solver|, 1 N) at n points: h log-uniform, p_s uniform,
     hdot asinh-spread over +-0.05 m/s (the sampling of docs/sim.md and the tests)."""
@@ -98,38 +152,50 @@ def main() -> None:
     ap.add_argument("--no-baseline", action="store_true", help="skip the node-by-node baseline")
     ap.add_argument("--variants", action="store_true", help="also build the paper study's variant tables")
     ap.add_argument("--error", type=int, default=0, metavar="N", help="error vs the full solver at N points")
+    ap.add_argument("--squeeze", action="store_true", help="also time one node's squeeze solves (15 repeats)")
+    ap.add_argument("--split", action="store_true",
+                    help="also the CPU time of the THD solves and the squeeze batches, per table")
     args = ap.parse_args()
 
+    if args.squeeze:
+        squeeze_cost(15)
+    if args.split:
+        for name, sets in {"default": {}, **VARIANTS}.items():
+            cpu_split(name, ModelConfig(**sets), FilmTableSpec())
+
     cfg, spec = ModelConfig(), FilmTableSpec()
-    build_table(ModelConfig(solver={"n_r": 21, "n_theta": 32}), FilmTableSpec.quick(n_h=4, n_p=4, n_v=5))  # compile
-    print(f"default table {spec.n_h}x{spec.n_p}x{spec.n_v} on the {cfg.solver.n_r}x{cfg.solver.n_theta} grid; "
-          f"{args.repeats} interleaved repeat(s)")
-    runs: dict[str, list[tuple[float, float]]] = {}
-    table = None
-    ref = None
-    for _ in range(args.repeats):
-        if not args.no_baseline:
-            ref, w, c = timed(node_by_node, cfg, spec)
-            runs.setdefault("node by node, 1 thread (baseline)", []).append((w, c))
-        table, w, c = timed(build_table, cfg, spec, workers=1)
-        runs.setdefault("batched, 1 thread", []).append((w, c))
-        table, w, c = timed(build_table, cfg, spec, workers=args.workers)
-        runs.setdefault(f"batched, {args.workers} threads", []).append((w, c))
-    print(f"  load average over the last minutes: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"(on {os.cpu_count()} CPUs; above it, others' work shares them)")
-    walls = {}
-    for name, v in runs.items():
-        walls[name] = statistics.median(x[0] for x in v)
-        print(f"  {name:36s} wall median {walls[name]:6.2f} s  (runs {', '.join(f'{x[0]:.2f}' for x in v)}); "
-              f"CPU median {statistics.median(x[1] for x in v):6.2f} s")
-    if ref is not None:
-        base = walls["node by node, 1 thread (baseline)"]
-        for name, w in walls.items():
-            print(f"  speed-up of '{name}' over the baseline: {base / w:.1f}x")
-        d = np.abs(table.force_N - ref) / np.maximum(np.abs(ref), 1.0)
-        print(f"  batched vs node-by-node table values: max {d.max():.1e}, median {np.median(d):.1e} (relative)")
-    if args.error:
-        print(f"  error vs the full solver at {args.error} points: {_stats(table_error(table, cfg, spec, args.error))}")
+    if args.repeats > 0:
+        coarse = ModelConfig(solver={"n_r": 21, "n_theta": 32})
+        build_table(coarse, FilmTableSpec.quick(n_h=4, n_p=4, n_v=5))  # compiles the kernels
+        print(f"default table {spec.n_h}x{spec.n_p}x{spec.n_v} on the {cfg.solver.n_r}x{cfg.solver.n_theta} grid; "
+              f"{args.repeats} interleaved repeat(s)")
+        runs: dict[str, list[tuple[float, float]]] = {}
+        table = None
+        ref = None
+        for _ in range(args.repeats):
+            if not args.no_baseline:
+                ref, w, c = timed(node_by_node, cfg, spec)
+                runs.setdefault("node by node, 1 thread (baseline)", []).append((w, c))
+            table, w, c = timed(build_table, cfg, spec, workers=1)
+            runs.setdefault("batched, 1 thread", []).append((w, c))
+            table, w, c = timed(build_table, cfg, spec, workers=args.workers)
+            runs.setdefault(f"batched, {args.workers} threads", []).append((w, c))
+        print(f"  load average over the last minutes: {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+              f"(on {os.cpu_count()} CPUs; above it, others' work shares them)")
+        walls = {}
+        for name, v in runs.items():
+            walls[name] = statistics.median(x[0] for x in v)
+            print(f"  {name:36s} wall median {walls[name]:6.2f} s  (runs {', '.join(f'{x[0]:.2f}' for x in v)}); "
+                  f"CPU median {statistics.median(x[1] for x in v):6.2f} s")
+        if ref is not None:
+            base = walls["node by node, 1 thread (baseline)"]
+            for name, w in walls.items():
+                if not name.startswith("node by node"):
+                    print(f"  speed-up of '{name}' over the baseline: {base / w:.1f}x")
+            d = np.abs(table.force_N - ref) / np.maximum(np.abs(ref), 1.0)
+            print(f"  batched vs node-by-node table values: max {d.max():.1e}, median {np.median(d):.1e} (relative)")
+        if args.error:
+            print(f"  error vs the full solver at {args.error} points: {_stats(table_error(table, cfg, spec, args.error))}")
 
     if args.variants:
         total = 0.0
