@@ -44,7 +44,7 @@ def expm(m: np.ndarray) -> np.ndarray:
     """The matrix exponential of a small matrix, by scaling and squaring a Taylor series.
 
     numpy's small products only: scipy's ``expm`` calls BLAS routines that, where BLAS
-    runs several threads (numpy loaded before rigctl set one), cost milliseconds each
+    runs several threads (``OPENBLAS_NUM_THREADS`` above 1; rigctl sets 1), cost milliseconds each
     for a 6 x 6 matrix on a loaded machine. The series runs to order 18 after scaling
     to a norm of at most 1/2 (truncation below 1e-22 relative), then squares back.
     """

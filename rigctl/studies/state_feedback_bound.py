@@ -48,7 +48,7 @@ def solve_dare(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray, tol: 
     structure-preserving doubling algorithm (quadratic convergence).
 
     numpy's small products and solves only: scipy's ``solve_discrete_are`` calls BLAS
-    routines that, where BLAS runs several threads (numpy loaded before rigctl set one),
+    routines that, where BLAS runs several threads (``OPENBLAS_NUM_THREADS`` above 1; rigctl sets 1),
     cost milliseconds each on a loaded machine, and the bound solves one equation per
     effort weight.
 
