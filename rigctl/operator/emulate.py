@@ -38,9 +38,10 @@ class Emulator:
 
 
 def _can_device() -> tuple[Any, Any, Any]:
-    try:  # optional dependency: python-can (the hardware extra), needed by the CAN device only
-        from drivers.backends.can import CanConfig
-        from drivers.emulators.can_device import CanDevice, SlcanPty
+    # python-can (the hardware extra) is needed by the CAN device only
+    try:
+        from drivers.backends.can import CanConfig  # optional dependency: python-can
+        from drivers.emulators.can_device import CanDevice, SlcanPty  # optional dependency: python-can
     except ModuleNotFoundError as e:
         raise BackendUnavailableError("can", e.name, HARDWARE_HINT) from None
     return CanConfig, CanDevice, SlcanPty
