@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="run a recorded session of the rig (the simulated rig by default)",
         description=(
             "Run the fixed-rate control loop on the configured rig and record it. With no arguments: the "
-            "simulated rig of config/sim.toml, active control (PID on the gap) at the configured set point, "
+            "simulated rig of config/sim.toml, active control of the gap (the configured control law, control.law) at the configured set point, "
             "the paper's axial load with A_D = 50 N, a few seconds on the real clock; then a summary. "
             "The run folder (recording.arrow, config.toml, events.jsonl, summary.json, session.json) goes under "
             "runs/. In a terminal a live console shows the session and takes commands (Esc: E-STOP); without "
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="override a configuration key by its dotted name (repeatable), e.g. control.set_point_m=90e-6")
     r.add_argument("--duration", type=float, metavar="S", help="run length, s (loop.duration_s)")
     r.add_argument("--clock", choices=("real", "virtual"), help="real: wall-clock deadlines; virtual: as fast as possible (loop.clock)")
-    r.add_argument("--mode", choices=("active", "passive", "manual"), help="active: PID on the gap (ATHB); passive: constant valve voltage (THB) (control.mode)")
+    r.add_argument("--mode", choices=("active", "passive", "manual"), help="active: the control law on the gap (ATHB; control.law: observer by default, or the paper's pid); passive: constant valve voltage (THB) (control.mode)")
     r.add_argument("--out", metavar="DIR", help="folder for run folders (recording.root, default runs/)")
     r.add_argument("--seed", type=int, help="seed of the simulated rig's noise (deterministic runs)")
     r.add_argument("--quiet", action="store_true", help="no progress line")

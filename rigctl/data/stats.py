@@ -98,5 +98,6 @@ class RunStats:
             for q, name in ((50, "p50"), (99, "p99"), (99.9, "p99_9")):
                 out[f"lateness_{name}_s"] = float(np.percentile(late, q)) if late.size else nan
             out["lateness_max_s"] = float(late.max()) if late.size else nan
-            out["compute_p99_s"] = float(np.percentile(comp, 99)) if comp.size else nan
+            for q, name in ((50, "p50"), (99, "p99")):
+                out[f"compute_{name}_s"] = float(np.percentile(comp, q)) if comp.size else nan
             return out
