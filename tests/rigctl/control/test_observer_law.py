@@ -77,6 +77,16 @@ def test_default_law_beats_the_passive_bearing_by_60_percent(amplitude_N):
     assert np.all(act["safety"][t > 0.5] == 0)
 
 
+def test_at_5_kHz_the_default_law_beats_the_passive_bearing_by_85_percent():
+    # A faster loop leaves the law less delay to fight: at loop.rate_hz = 5000, with the
+    # same probe noise, the paper's "up to 85 % less" is met at A_D = 50 N on a digital loop
+    # (measured on the full table: 5.2 against 44.7 um, 88 % less).
+    act, loop = session(["loop.rate_hz=5000"])
+    pas, _ = session(["loop.rate_hz=5000", 'control.mode="passive"'])
+    assert np.diff(act["t_s"][:3]) == pytest.approx([2e-4, 2e-4])
+    assert pp(act) <= 0.15 * pp(pas)
+
+
 def test_a_model_30_percent_off_still_beats_the_passive_bearing():
     # The law is designed from the film at the set point; a film 30 % stiffer and a valve
     # 30 % slower than the design assumes still leave it well inside the 60 % goal.
