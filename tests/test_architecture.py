@@ -14,8 +14,6 @@ from importlinter.cli import lint_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("rigctl", "drivers", "model")
-#: The tick's room is being rewritten (a compiled tick); its imports are its own business.
-EXEMPT = (ROOT / "rigctl" / "control",)
 
 
 def test_the_import_contracts_hold():
@@ -37,8 +35,17 @@ def test_imports_sit_at_the_top_of_modules():
     bad = []
     for package in PACKAGES:
         for path in sorted((ROOT / package).rglob("*.py")):
-            if any(path.is_relative_to(d) for d in EXEMPT):
-                continue
             bad += [f"{path.relative_to(ROOT)}:{n}: {text}" for n, text in _function_imports(path)]
     assert not bad, ("imports inside functions (move them to the top, or mark an optional dependency "
                      "with a comment saying so):\n" + "\n".join(bad))
+
+
+def test_no_source_file_is_over_500_lines():
+    # A file past 500 lines is doing more than one job: split it by job.
+    long = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            n = len(path.read_text().splitlines())
+            if n > 500:
+                long.append(f"{path.relative_to(ROOT)}: {n} lines")
+    assert not long, "source files over 500 lines:\n" + "\n".join(long)

@@ -15,25 +15,8 @@ The arithmetic of a tick is :func:`rigctl.control.tick.tick`, the same compiled 
 batch loop on the virtual clock runs (:mod:`rigctl.control.batch`); this module is the
 Python composition around it: clock, rig, commands, events.
 
-Default rate: 2 kHz
--------------------
-* The closed loop has modes of a few hundred hertz (rotor mass on the film
-  stiffness) and the servovalve corner is 1/(2 pi T_sv) = 32 Hz for
-  T_sv = 5 ms, so the useful control bandwidth is some tens of hertz while the
-  loop must not alias or destabilise the few-hundred-hertz modes.
-* A sampled loop adds about 1.5 periods of delay (zero-order hold plus one tick
-  of computation). At 2 kHz that is 0.75 ms: 27 deg of phase at a 100 Hz
-  crossover, 8 deg at 30 Hz, acceptable; at 1 kHz it doubles (54 deg at 100 Hz),
-  which eats most of a PID's phase margin once the valve lag is added.
-* A 300-500 Hz mode gets 4-7 samples per cycle at 2 kHz (Nyquist 1 kHz), enough
-  for the derivative term (filtered at 1 ms, 160 Hz) to see and damp it.
-* Upward, 5 kHz (200 us period) leaves too little room for the jitter of a
-  shared, non-RT machine (its bare-loop p99 lateness is tens of microseconds,
-  its worst case hundreds) and for the Python tick itself; and the virtual-clock
-  target of 20 000 ticks/s would be only 4x real time.
-So 2 kHz: delay small against the valve and the closed-loop modes, timing
-feasible on ordinary hardware. The loop runs at up to 20 kHz (``loop.rate_hz``); the
-observer law gains most from 5 kHz (docs/control.md).
+Default rate: 2 kHz, up to 20 kHz (``loop.rate_hz``); why, and what 5 kHz gains:
+docs/control.md ("Default rate: 2 kHz").
 
 Operator commands (set point, mode, gains, manual voltage, pump, safety reset,
 trip, mark, stop) may be called from any thread: they are validated in the
@@ -73,7 +56,7 @@ from rigctl.control.tick import tick as tick_kernel
 
 __all__ = ["DEFAULT_PERIOD_S", "DEFAULT_RATE_HZ", "SET_POINT_MAX_M", "ChannelMap", "ControlLoop", "frame_tuple"]
 
-#: Default loop rate, Hz (see the module docstring).
+#: Default loop rate, Hz (docs/control.md, "Default rate: 2 kHz").
 DEFAULT_RATE_HZ = 2000.0
 DEFAULT_PERIOD_S = 1.0 / DEFAULT_RATE_HZ
 

@@ -15,7 +15,7 @@ import pyarrow as pa
 
 from drivers.recording import StreamRead, read_stream
 from rigctl.control.frame import DTYPE, FIELD_NAMES
-from rigctl.data.recorder import frame_schema
+from rigctl.data.recording_schema import frame_schema
 
 log = logging.getLogger(__name__)
 

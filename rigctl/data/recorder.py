@@ -8,34 +8,8 @@ hand-off, converts the frames to columns with :func:`rigctl.control.frame.to_col
 appends them as one record batch to ``recording.arrow`` (an Arrow IPC *stream*: it has
 no footer, so every prefix that ends on a message boundary is a valid recording).
 
-Durability
-    After every batch the bytes are handed to the OS (``pyarrow.OSFile`` writes go
-    straight to the kernel; there is no user-space buffer), so a SIGKILL of the process
-    loses nothing that was written: the page cache belongs to the kernel. ``os.fsync``
-    runs every ``fsync_interval_s`` (default ``0.0``: after every batch, which costs about
-    1 ms p50 / 3 ms p99 on the development machine, off the loop thread) so that a power
-    loss or kernel crash loses no more than a SIGKILL would.
-
-Crash-loss bound (SIGKILL)
-    Let ``R`` be the publish rate (frames/s), ``T`` the batch interval (s) and ``w`` the
-    time the writer needs to convert and write one batch plus its wake-up latency. The
-    writer drains at ``d_k`` and the batch is on disk at ``d_k + w``; the next drain is
-    at ``d_k + T``. A kill at any time ``t`` loses exactly the frames published after the
-    last drain whose batch completed, so::
-
-        lost <= R * (T + w)           (steady state, writer keeping up)
-        lost <= max_batch_rows + max_pending   (always: one batch in flight + the hand-off)
-
-    At 1 kHz with the default T = 50 ms and w of about 1 ms that is at most ~51 frames.
-    ``tests/rigctl/data/test_recorder_kill.py`` checks the bound with a real SIGKILL.
-
-Bounded memory
-    The hand-off holds at most ``max_pending`` frames (default 131 072, about 2 min at
-    1 kHz, ~1.3 kB per 37-field tuple, so ~170 MB worst case). If the writer falls behind
-    past that bound, :meth:`Recorder.publish` drops the *new* frame and counts it
-    (:attr:`Recorder.dropped`) instead of blocking the loop; the writer thread reports
-    new drops through ``on_event("dropped", ...)`` at most once a second and at close.
-    At the target rate nothing is dropped (see ``tools/bench/bench_recorder.py``).
+Durability, the crash-loss bound and the bounded hand-off: docs/recording.md ("Batching and
+fsync policy"). The format and the per-batch checksums: :mod:`rigctl.data.recording_schema`.
 """
 from __future__ import annotations
 
@@ -54,25 +28,14 @@ import pyarrow as pa
 import pyarrow.ipc as ipc
 
 from drivers.recording import RECORDING_NAME
-from drivers.recording_checksum import SCHEMA_CRC_KEY, batch_metadata, column_crc32, schema_crc32
-from rigctl.control.frame import DTYPE, FIELD_NAMES, FIELDS, EventKind, to_columns
+from drivers.recording_checksum import batch_metadata
+from rigctl.control.frame import EventKind, to_columns
+from rigctl.data.recording_schema import batch_arrays, block_to_columns, frame_schema
 
 log = logging.getLogger(__name__)
 
 
-#: Schema metadata written into every recording: the format version (2: every batch
-#: carries its index, row count and CRC-32, see drivers.recording_checksum).
-SCHEMA_METADATA = {b"rigctl.recording": b"2"}
-
 EventCallback = Callable[[str, dict], None]
-
-
-def block_to_columns(block: np.ndarray) -> np.ndarray:
-    """A block of frames (float rows in FIELD_NAMES order) as a structured array of DTYPE."""
-    cols = np.empty(len(block), dtype=DTYPE)
-    for j, name in enumerate(FIELD_NAMES):
-        cols[name] = block[:, j]
-    return cols
 
 
 def describe_failure(exc: BaseException, path: os.PathLike | str) -> str:
@@ -82,17 +45,6 @@ def describe_failure(exc: BaseException, path: os.PathLike | str) -> str:
         return f"cannot write {path}: {os.strerror(errno)} (errno {errno})"
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     return f"writing {path} failed: {type(exc).__name__}" + (f": {text}" if text else "")
-
-
-def frame_schema() -> pa.Schema:
-    """Arrow schema of a recording: one column per frame field, with its description."""
-    fields = [
-        pa.field(name, pa.from_numpy_dtype(np.dtype(dt)), nullable=False,
-                 metadata={b"description": desc.encode()})
-        for name, dt, desc in FIELDS
-    ]
-    crc = schema_crc32(pa.schema(fields))
-    return pa.schema(fields, metadata={**SCHEMA_METADATA, SCHEMA_CRC_KEY: f"{crc:08x}".encode()})
 
 
 @dataclass(frozen=True)
@@ -160,13 +112,11 @@ class Recorder:
         on_failure: Optional[Callable[[BaseException], None]] = None,
     ) -> None:
         if not (0.0 < batch_interval_s <= 0.1):
-            raise ValueError(
-                f"batch_interval_s={batch_interval_s!r}: must be in (0, 0.1] s "
-                "(a batch at least every 100 ms bounds what a crash can lose)")
-        if max_batch_rows < 1:
-            raise ValueError(f"max_batch_rows={max_batch_rows!r}: must be >= 1")
-        if max_pending < 1:
-            raise ValueError(f"max_pending={max_pending!r}: must be >= 1")
+            raise ValueError(f"batch_interval_s={batch_interval_s!r}: must be in (0, 0.1] s "
+                             "(a batch at least every 100 ms bounds what a crash can lose)")
+        for key, value in (("max_batch_rows", max_batch_rows), ("max_pending", max_pending)):
+            if value < 1:
+                raise ValueError(f"{key}={value!r}: must be >= 1")
         if fsync_interval_s is not None and fsync_interval_s < 0:
             raise ValueError(f"fsync_interval_s={fsync_interval_s!r}: must be >= 0 or None")
         run_dir = Path(run_dir)
@@ -380,17 +330,7 @@ class Recorder:
             return self._convert_one_by_one(frames, exc)
 
     def _write_frames(self, cols: np.ndarray, now_s: float) -> bool:
-        # Strided views of the structured array: contiguous copies convert fastest. The
-        # writer yields the GIL between columns: a batch holds it for a few microseconds
-        # at a time, not the ~0.3 ms of the whole conversion, so a real-clock loop thread
-        # waiting on it is not made late.
-        arrays = []
-        crc = 0
-        for name in FIELD_NAMES:
-            col = np.ascontiguousarray(cols[name])
-            crc = column_crc32(col, crc)
-            arrays.append(pa.array(col))
-            time.sleep(0)
+        arrays, crc = batch_arrays(cols)
         batch = pa.RecordBatch.from_arrays(arrays, schema=self._schema)
         self._writer.write_batch(batch, custom_metadata=batch_metadata(self._batches, len(cols), crc))
         # OSFile has no user-space buffer; flush() is kept so a buffered file could be

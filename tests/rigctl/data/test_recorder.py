@@ -12,7 +12,8 @@ import pytest
 from rigctl.control.frame import DTYPE, FIELD_NAMES, to_columns
 from drivers.recording import END_OF_STREAM, RECORDING_NAME
 from rigctl.data.reading import read_recording, read_recording_stream, table_to_frames
-from rigctl.data.recorder import Recorder, frame_schema
+from rigctl.data.recorder import Recorder
+from rigctl.data.recording_schema import frame_schema
 
 
 def frame(i: int, rate_hz: float = 1000.0) -> tuple:
