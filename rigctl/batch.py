@@ -45,6 +45,8 @@ def run_sim_batch(data: tuple, arena: np.ndarray, block: np.ndarray, n: int, fir
     for k in range(n):
         t = (first_tick + k) * period_s
         ok = plant_read(data, t, volts, truth)
+        if not ok:
+            volts[:] = np.nan  # no reading, as the tick-by-tick loop records a failed read
         frame = block[k]
         u = tick(volts, ok, t, t, 0.0, 0.0, missed_total, truth, arena, frame)
         if frame[F_SAFETY] == _TRIPPED or P[P_OUTPUTS] == 0.0:

@@ -65,3 +65,14 @@ def test_a_probe_fault_in_a_batch_is_handled_at_its_tick():
     assert np.array_equal(a[:, i], b[:, i])
     k = int(np.argmax(b[:, i] != 15))
     assert k == 600 and b[k, i] == 0b1101  # from the first faulty reading: the railed probe is out
+
+
+def test_a_failed_read_in_a_batch_is_recorded_as_the_loop_records_it():
+    # No reading (NaN raw volts) on the failed reads, on both paths.
+    sets = ['sim.faults=[{kind="read_timeout", start_s=0.2, duration_s=0.0008}]']
+    a, _ = frames(sets, batched=False, seconds=0.6)
+    b, _ = frames(sets, batched=True, seconds=0.6)
+    keep = [i for i, n in enumerate(FIELD_NAMES) if n != "compute_s"]
+    assert np.array_equal(a[:, keep], b[:, keep], equal_nan=True)
+    raw = b[:, INDEX["raw_gap_1_V"]]
+    assert np.isnan(raw[400:402]).all() and not np.isnan(raw[402:]).any()
