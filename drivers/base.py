@@ -232,6 +232,17 @@ class Rig(ABC):
         """The rig's compiled read and write, or None (the loop then calls read and write)."""
         return None
 
+    def fault(self, keys: Mapping[str, Any]) -> Any:
+        """A fault to inject, checked: ``keys`` as the backend's fault schema names them (the
+        simulated rig: a ``[[sim.faults]]`` table). Raises ValueError naming the key, or
+        for a rig that cannot inject faults (hardware: the default)."""
+        raise ValueError(f"rig.backend = {self.name!r} cannot inject faults (the simulated rig can)")
+
+    def inject(self, fault: Any) -> dict[str, Any]:
+        """Inject a fault :meth:`fault` checked, from the next read on (called between
+        ticks); the fault's keys as applied (its start filled in), for the event log."""
+        raise ValueError(f"rig.backend = {self.name!r} cannot inject faults (the simulated rig can)")
+
     def plant_facts(self) -> PlantFacts | None:
         """What this rig knows of its mechanics, or None (hardware: the configuration says it)."""
         return None

@@ -40,13 +40,13 @@ virtual clock, so both clocks run the same arithmetic and the same noise.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from drivers.backends import sim_kernel as K
-from drivers.backends.sim_faults import FaultConfig, add_fault, clear_channel_faults, fault_table
+from drivers.backends.sim_faults import FaultConfig, add_fault, fault_from_keys, fault_keys, fault_table
 from drivers.base import (Clock, Command, CompiledPlant, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig,
                           Truth, as_config)
 from drivers.channels import ChannelMap
@@ -287,26 +287,20 @@ class SimRig(Rig):
         self._data = self._pack()
         self._facts = None
 
-    def inject(self, fault: FaultConfig | dict) -> int:
+    def fault(self, keys: Mapping[str, Any]) -> FaultConfig:
+        """A fault given by command (the keys of ``[[sim.faults]]``), checked against the
+        plant's time: without ``start_s`` it starts with the next read
+        (:func:`~drivers.backends.sim_faults.fault_from_keys`)."""
+        return fault_from_keys(keys, self._t)
+
+    def inject(self, fault: FaultConfig | Mapping[str, Any]) -> dict[str, Any]:
         """Add a fault (a :class:`FaultConfig` or its keys; times are plant time since open, s).
 
-        Returns its row in the fault table. Raises ValueError for a bad fault or a full table.
+        Returns the fault's keys as added. Raises ValueError for a bad fault or a full table.
         """
-        f = fault if isinstance(fault, FaultConfig) else FaultConfig.model_validate(fault)
-        return add_fault(self._faults, f)
-
-    def set_probe_fault(self, probe: int, kind: str, offset_m: float = 0.0) -> None:
-        """A fault on gap probe ``probe`` (1..4) from the next read on: ``stuck`` (holds its
-        reading), ``offset`` (reads ``offset_m`` more, m), ``dead`` (out of its raw range)
-        or ``none`` (healthy again)."""
-        if probe not in (1, 2, 3, 4):
-            raise ValueError(f"probe={probe!r}; allowed: 1, 2, 3, 4")
-        if kind not in ("stuck", "offset", "dead", "none"):
-            raise ValueError(f"kind={kind!r}; allowed: stuck, offset, dead, none")
-        clear_channel_faults(self._faults, probe - 1)
-        if kind != "none":
-            self.inject({"kind": f"probe_{kind}", "channel": f"gap_{probe}", "start_s": self._t,
-                         "offset": float(offset_m)})
+        f = fault if isinstance(fault, FaultConfig) else self.fault(fault)
+        add_fault(self._faults, f)
+        return fault_keys(f)
 
     def write(self, command: Command) -> None:
         """Hold the valve voltage (clamped; NaN -> safe voltage) and pump output until the next write.

@@ -20,16 +20,18 @@ kind               what the rig does                           keys
 =================  ==========================================  =========================
 
 ``channel`` is one of ``gap_1`` .. ``gap_4``, ``supply_pressure``, ``inflow_temperature``.
-The compiled plant (:mod:`drivers.backends.sim_kernel`) applies the table; a session
-plan or a Python caller adds faults while running (:meth:`SimRig.inject`).
+The compiled plant (:mod:`drivers.backends.sim_kernel`) applies the table. A fault given
+by command while running (a session plan's ``fault`` step, ``rigctl ctl fault``, a Python
+caller: :meth:`SimRig.fault` then :meth:`SimRig.inject`) has the same kinds and keys
+(:func:`fault_from_keys`); without ``start_s`` it starts when the command is applied.
 """
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal, Mapping
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from drivers.backends import sim_kernel as K
 from drivers.base import INPUT_CHANNELS
@@ -63,16 +65,16 @@ class FaultConfig(BaseModel):
     @model_validator(mode="after")
     def _check(self) -> "FaultConfig":
         if self.kind in _ON_A_CHANNEL and self.channel is None:
-            raise ValueError(f"sim.faults: kind = {self.kind!r} needs a channel ({', '.join(INPUT_CHANNELS)})")
+            raise ValueError(f"kind = {self.kind!r} needs a channel ({', '.join(INPUT_CHANNELS)})")
         if self.kind not in _ON_A_CHANNEL and self.kind != "pressure_drift" and self.channel is not None:
-            raise ValueError(f"sim.faults: kind = {self.kind!r} takes no channel (got {self.channel!r})")
+            raise ValueError(f"kind = {self.kind!r} takes no channel (got {self.channel!r})")
         if self.end_s is not None and self.duration_s is not None:
-            raise ValueError("sim.faults: give end_s or duration_s, not both")
+            raise ValueError("give end_s or duration_s, not both")
         if self.kind in ("load_spike", "read_timeout") and self.end_s is None and self.duration_s is None:
-            raise ValueError(f"sim.faults: kind = {self.kind!r} needs duration_s (or end_s)")
+            raise ValueError(f"kind = {self.kind!r} needs duration_s (or end_s)")
         end = self.end
         if not end > self.start_s:
-            raise ValueError(f"sim.faults: end_s = {end} must be after start_s = {self.start_s}")
+            raise ValueError(f"end_s = {end} must be after start_s = {self.start_s}")
         return self
 
     @property
@@ -94,6 +96,42 @@ class FaultConfig(BaseModel):
                     "probe_noise": self.std, "probe_offset": self.offset, "load_spike": self.force_N}.get(self.kind, 0.0)
         r[K.F_HELD] = math.nan
         return r
+
+
+#: The keys of a fault, in ``[[sim.faults]]`` and in a command alike.
+FAULT_KEYS: tuple[str, ...] = tuple(FaultConfig.model_fields)
+
+
+def fault_from_keys(keys: Mapping[str, Any], now_s: float = 0.0) -> FaultConfig:
+    """A fault given by command: the keys of a ``[[sim.faults]]`` table, starting at
+    ``start_s`` (plant time since open, s; not before ``now_s``) or, without it, at ``now_s``.
+
+    Raises:
+        ValueError: one line naming the key, the value and what is allowed (a missing or
+            unknown kind, an unknown key, a start in the past, a value the schema refuses).
+    """
+    kind = keys.get("kind")
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"kind = {kind!r}; allowed: {', '.join(FAULT_KINDS)}")
+    unknown = [k for k in keys if k not in FAULT_KEYS]
+    if unknown:
+        raise ValueError(f"unknown key {unknown[0]} (value {keys[unknown[0]]!r}); allowed keys: {', '.join(FAULT_KEYS)}")
+    start = keys.get("start_s")
+    if isinstance(start, (int, float)) and not isinstance(start, bool) and start < now_s:
+        raise ValueError(f"start_s = {start}: allowed from now ({now_s:.4f} s of plant time) on")
+    try:
+        return FaultConfig.model_validate({"start_s": now_s, **keys})
+    except ValidationError as e:
+        err = e.errors()[0]
+        msg = err["msg"].removeprefix("Value error, ").replace("Input should be", "must be")
+        if not err["loc"]:
+            raise ValueError(msg) from None
+        raise ValueError(f"{'.'.join(map(str, err['loc']))} = {err['input']!r}: {msg}") from None
+
+
+def fault_keys(fault: FaultConfig) -> dict[str, Any]:
+    """The keys that say what ``fault`` is (those not at their defaults, and ``start_s``)."""
+    return {"kind": fault.kind, "start_s": fault.start_s, **fault.model_dump(exclude_defaults=True)}
 
 
 def fault_table(faults: list[FaultConfig]) -> np.ndarray:
@@ -119,10 +157,3 @@ def add_fault(table: np.ndarray, fault: FaultConfig) -> int:
     i = int(free[0])
     table[i] = fault.row()
     return i
-
-
-def clear_channel_faults(table: np.ndarray, channel: int) -> None:
-    """Remove every fault on input ``channel`` (index into INPUT_CHANNELS)."""
-    on = (table[:, K.F_KIND] != K.NO_FAULT) & (table[:, K.F_CHANNEL] == channel)
-    table[on] = 0.0
-    table[on, K.F_HELD] = math.nan

@@ -171,6 +171,7 @@ class EventKind(_Named):
     PLAN = 18           # a session plan's step started, finished or aborted
     SESSION = 19        # session metadata: operator, rig, notes, calibration files
     PROBE = 20          # a gap probe's health changed (ProbeFault)
+    INJECT = 21         # a fault injected into the rig by command (the simulated rig's faults)
 
 
 #: Events that are operator commands (a controller replay applies them again).

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from rigctl.control import layout as L
 from rigctl.control.checks import number
@@ -40,6 +40,7 @@ def _finite(name: str, value: float, unit: str) -> float:
 class CommandQueue:
     """The command half of :class:`rigctl.control.loop.ControlLoop` (its state lives there)."""
 
+    rig: Any
     arrays: TickArrays
     safety: Any
     on_event: EventCallback | None
@@ -135,6 +136,14 @@ class CommandQueue:
         """Put a mark in the event log."""
         return self._queue(_E.MARK, {"text": str(text)}, source)
 
+    def inject_fault(self, keys: Mapping[str, Any], source: str = "python") -> Ticket:
+        """Inject a fault into the rig (the simulated rig: the keys of a ``[[sim.faults]]``
+        table; without ``start_s`` it starts at the tick that applies the command). Checked
+        now and again when applied; ValueError names the key, the value and what is allowed."""
+        keys = dict(keys)
+        self.rig.fault(keys)
+        return self._queue(_E.INJECT, {"fault": keys}, source)
+
     def disarm(self, source: str = "python") -> Ticket:
         """Running -> armed: the outputs go back to the safe state, the probes are still read."""
         return self._queue(_E.DISARM, {}, source)
@@ -175,7 +184,18 @@ class CommandQueue:
                 self._event(t, _E.REFUSED, {"command": kind.label, "source": ticket.source,
                                             "state": state.label, "reason": why})
                 continue
-            if kind == _E.SET_POINT:
+            if kind == _E.INJECT:
+                try:
+                    # Checked again here: its start is now, unless it names one.
+                    applied = self.rig.inject(self.rig.fault(d["fault"]))
+                except ValueError as e:
+                    why = str(e).splitlines()[0]
+                    ticket.settle(False, t, why)
+                    self._event(t, _E.REFUSED, {"command": kind.label, "source": ticket.source,
+                                                "state": state.label, "reason": why})
+                    continue
+                d = {"fault": applied}
+            elif kind == _E.SET_POINT:
                 P[L.P_SP_TARGET] = d["set_point_m"]
                 if d["ramp_rate_m_s"] != "keep":
                     P[L.P_RAMP] = d["ramp_rate_m_s"] or 0.0

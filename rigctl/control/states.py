@@ -44,7 +44,7 @@ IDLE, ARMED, RUNNING, TRIPPED, STOPPED = (SessionState.IDLE, SessionState.ARMED,
 
 #: Operator commands, by their event kind label.
 COMMANDS = ("set_point", "mode", "manual_voltage", "gains", "pump", "reset", "trip", "mark",
-            "disarm", "stop")
+            "disarm", "stop", "inject")
 
 # Why a command is refused in a state ({state} and {reason} are filled in). A command
 # missing from a state's row is allowed there.

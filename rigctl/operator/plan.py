@@ -21,7 +21,8 @@ key's name::
 ``wait``       a delay (``after_s``) and/or a condition with ``timeout_s``:
                ``supply_pressure_above_Pa``, ``gap_above_m``, ``gap_within_m`` (of the set point)
 ``load``       simulated rig: a load profile (``kind`` and its keys, as ``[sim.load]``)
-``fault``      simulated rig: ``probe`` (1..4), ``kind`` (stuck, offset, dead, none), ``offset_m``
+``fault``      simulated rig: a fault (``kind`` and its keys, as ``[[sim.faults]]``; without
+               ``start_s`` it starts at the step)
 ``mark``       ``note``
 ``stop``       (none)
 =============  ===========================================================================
@@ -42,10 +43,10 @@ from typing import Any, Iterator, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from drivers.backends.sim_faults import fault_from_keys
 from drivers.loads import parse_load
 from rigctl.config import ConfigError, format_validation_error
 from rigctl.control.frame import INDEX
-from rigctl.control.states import CommandRefused
 
 #: Largest set point a plan may ask for, m (the loop's own bound).
 _SET_POINT_MAX_M = 5e-3
@@ -124,10 +125,13 @@ class LoadStep(_Step):
 
 
 class FaultStep(_Step):
+    model_config = ConfigDict(extra="allow")  # the fault's own keys, checked by fault_from_keys
     do: Literal["fault"]
-    probe: int = Field(ge=1, le=4)
-    kind: Literal["stuck", "offset", "dead", "none"]
-    offset_m: float = 0.0
+    kind: str
+
+    def fault(self) -> dict[str, Any]:
+        """The fault's keys (those of a ``[[sim.faults]]`` table)."""
+        return {k: v for k, v in self.model_dump().items() if k not in ("do", "at_s", "after_s")}
 
 
 class MarkStep(_Step):
@@ -198,6 +202,11 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
                 msg = format_validation_error(e) if isinstance(e, ValidationError) else str(e)
                 # The load profiles are a union told apart by kind: drop its "<kind>." prefix.
                 raise ConfigError(f"{where}: {msg.splitlines()[0].replace(f'{step.kind}.', '', 1)}") from None
+        if isinstance(step, FaultStep):
+            try:
+                fault_from_keys(step.fault())
+            except ValueError as e:
+                raise ConfigError(f"{where}: {e}") from None
         if step.at_s is not None:
             if step.at_s < last_at:
                 raise ConfigError(f"{where}: at_s = {step.at_s} is before an earlier step's at_s = {last_at}")
@@ -257,7 +266,7 @@ class PlanRunner:
             else:
                 try:
                     self._do(step)
-                except CommandRefused as e:
+                except ValueError as e:  # refused by the state (CommandRefused), or by the rig
                     return self._abort(t, self.i, str(e))
             self._event(t, self.i, "done")
             self.t_prev_done = t
@@ -303,7 +312,7 @@ class PlanRunner:
             loop.rig.set_load(parse_load({k: v for k, v in step.model_dump().items()
                                           if k not in ("do", "at_s", "after_s")}))
         elif isinstance(step, FaultStep):
-            loop.rig.set_probe_fault(step.probe, step.kind, step.offset_m)
+            send(loop.inject_fault(step.fault(), source=src))
 
 
 def join_plans(plans: list[Plan]) -> Plan:

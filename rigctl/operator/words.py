@@ -18,6 +18,9 @@ words                          loop command
 ``reset``                      ``reset_safety``
 ``disarm``                     ``disarm`` (running -> armed)
 ``stop``                       ``stop``
+``fault KIND [KEY=VALUE...]``  ``inject_fault``: the simulated rig's fault of a
+                               ``[[sim.faults]]`` table (its kinds and keys); without
+                               ``start_s``, from the tick that applies it
 =============================  =====================================================
 """
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import math
 from typing import Any, Callable
 
+from drivers.backends.sim_faults import FAULT_KINDS, fault_from_keys
 from rigctl.control.commands import Ticket
 from rigctl.control.frame import INDEX, Mode, SafetyState
 from rigctl.control.states import CommandRefused
@@ -43,6 +47,7 @@ USAGE: dict[str, str] = {
     "reset": "reset",
     "disarm": "disarm",
     "stop": "stop",
+    "fault": "fault KIND [KEY=VALUE ...]",
 }
 
 #: How long a caller waits for the loop to drain a command, s (a loop that is not
@@ -62,6 +67,26 @@ def _number(word: str, text: str, unit: str) -> float:
     if not math.isfinite(v):
         raise WordError(f"{word}: {text!r} must be a finite number of {unit}")
     return v
+
+
+def _fault_keys(args: list[str]) -> dict[str, Any]:
+    """``KIND KEY=VALUE ...`` as the keys of a fault (numbers where they read as one), checked."""
+    if not args:
+        raise WordError(f"fault needs a kind: {USAGE['fault']}; kinds: {', '.join(FAULT_KINDS)}")
+    keys: dict[str, Any] = {"kind": args[0]}
+    for a in args[1:]:
+        key, eq, text = a.partition("=")
+        if not eq or not key:
+            raise WordError(f"fault: {a!r} is not KEY=VALUE: {USAGE['fault']}")
+        try:
+            keys[key] = float(text)
+        except ValueError:
+            keys[key] = text
+    try:
+        fault_from_keys(keys)
+    except ValueError as e:
+        raise WordError(f"fault: {e}") from None
+    return keys
 
 
 def parse(argv: list[str]) -> tuple[str, Callable[[Any, str], Ticket] | None]:
@@ -111,6 +136,9 @@ def parse(argv: list[str]) -> tuple[str, Callable[[Any, str], Ticket] | None]:
             raise WordError(f"mark needs a text: {USAGE[word]}")
         text = " ".join(args)
         return word, lambda loop, src: loop.mark(text, source=src)
+    if word == "fault":
+        keys = _fault_keys(args)
+        return word, lambda loop, src: loop.inject_fault(keys, source=src)
     if word == "trip":
         reason = " ".join(args) or "operator trip"
         return word, lambda loop, src: loop.trip(reason, source=src)

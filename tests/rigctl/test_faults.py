@@ -20,11 +20,15 @@ import numpy as np
 import pytest
 
 from drivers.backends.sim import SimConfig
+from drivers.backends.sim_faults import FAULT_KINDS
+from drivers.channels import ChannelMap
 from rigctl.cli import main
-from rigctl.control.frame import SafetyState, TripCause
+from rigctl.control.frame import FIELD_NAMES, SafetyState, TripCause, to_columns
 from rigctl.data.outcome import EXIT_STATUS, TRIPPED
 from rigctl.data.runs import Run, open_run
+from rigctl.operator.words import WordError, execute, parse
 from rigctl.rig_config import load_rig_config
+from rigctl.session import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
@@ -264,3 +268,95 @@ def test_a_read_timeout_trips_on_the_max_failed_reads_th_failed_read(tmp_path):
     n = SAFETY.max_failed_reads
     assert k == K0 + n - 1 and d["cause"] == TripCause.READ_FAILED.label and d["value"] == d["limit"] == n
     assert np.isnan(s.f["raw_gap_1_V"][K0:K0 + 20]).all()
+
+
+# --- the same faults by command ----------------------------------------------------------
+
+#: One fault of every kind, one after another, each short enough to trip nothing.
+SEQUENCE = (
+    '{kind = "probe_noise", channel = "gap_1", start_s = 0.10, end_s = 0.15, std = 1e-6}',
+    '{kind = "probe_offset", channel = "gap_2", start_s = 0.15, end_s = 0.20, offset = 1e-6}',
+    '{kind = "load_spike", start_s = 0.20, duration_s = 0.02, force_N = -50.0}',
+    '{kind = "read_timeout", start_s = 0.25, duration_s = 0.0008}',
+    '{kind = "probe_stuck", channel = "gap_3", start_s = 0.30, end_s = 0.35}',
+    '{kind = "probe_drift", channel = "gap_4", start_s = 0.35, end_s = 0.40, rate_per_s = 1e-5}',
+    '{kind = "pressure_drift", start_s = 0.40, end_s = 0.45, rate_per_s = 1e5}',
+    '{kind = "valve_stuck", start_s = 0.45, end_s = 0.47}',
+    '{kind = "pump_stop", start_s = 0.47, end_s = 0.50}',
+    '{kind = "probe_fail", channel = "gap_1", start_s = 0.50, end_s = 0.55, value_V = 9.99}',
+    '{kind = "probe_dead", channel = "gap_2", start_s = 0.55, end_s = 0.60}',
+)
+
+
+def test_every_kind_injected_by_a_plan_step_gives_the_frames_of_the_configured_fault(tmp_path):
+    """A plan's ``fault`` step takes the keys of ``[[sim.faults]]``: each of SEQUENCE given by
+    a step 10 ms before its start_s records the same frames as from configuration, and an
+    ``inject`` event with the source ``plan``."""
+    kinds = {t.split('"')[1] for t in SEQUENCE}
+    assert kinds == set(FAULT_KINDS)
+    configured = session(tmp_path / "config", *SEQUENCE, duration_s=0.7)
+    plan = tmp_path / "faults.toml"
+    steps = []
+    for t in SEQUENCE:
+        keys = t.strip("{}")
+        start = float(keys.split("start_s = ")[1].split(",")[0])
+        steps.append(f'[[step]]\ndo = "fault"\nat_s = {start - 0.01:.2f}\n' + keys.replace(", ", "\n") + "\n")
+    plan.write_text("".join(steps))
+    rc = main(["run", "--out", str(tmp_path / "plan"), "--quiet", "--clock", "virtual", "--duration", "0.7",
+               *FAST, "--plan", str(plan)])
+    assert rc == 0
+    planned = open_run(next((tmp_path / "plan").iterdir()))
+    assert configured.rc == 0 and configured.run.summary["trips"] == 0
+    for name in FIELD_NAMES:
+        if name != "compute_s":
+            np.testing.assert_array_equal(planned.frames[name], configured.f[name], err_msg=name)
+    injected = [e["detail"] for e in planned.events if e["kind"] == "inject"]
+    assert [d["fault"]["kind"] for d in injected] == [t.split('"')[1] for t in SEQUENCE]
+    assert all(d["source"] == "plan" for d in injected)
+    assert injected[3]["fault"] == {"kind": "read_timeout", "start_s": 0.25, "duration_s": 0.0008}
+
+
+def test_a_fault_by_command_starts_at_the_tick_that_applies_it(tmp_path):
+    """``rigctl ctl fault KIND KEY=VALUE ...`` (the words of the control socket) on a loop of
+    the virtual clock: without start_s the fault acts from the tick that drains the command;
+    a bad kind, key or value, or a start in the past, is refused in one line naming it."""
+    cfg, _ = load_rig_config(None, [*QUICK_SETS, 'loop.clock="virtual"'])
+    cm = ChannelMap(cfg.channels)
+    rig = build_rig(cfg, cm, 5)
+    events, blocks = [], []
+    loop = build_loop(cfg, rig, cm, None, lambda t, k, d: events.append((t, k, d)), publish_block=blocks.append)
+    replies = []
+
+    def at_100_ms(t):  # the loop's timer, as a plan's: on the loop thread at the start of a tick
+        replies.append(execute(loop, ["fault", "probe_fail", "channel=gap_3", "value_V=0"], "socket", wait_s=0))
+        replies.append(execute(loop, ["fault", "pump_stop", "start_s=0.01"], "socket", wait_s=0))
+        return math.inf
+
+    loop.on_due, loop.due_s = at_100_ms, 0.1
+    try:
+        loop.run(0.15)
+    finally:
+        rig.close()
+    assert replies[0]["ok"] and replies[0]["queued"]
+    assert not replies[1]["ok"] and "start_s = 0.01: allowed from now (0.0995 s of plant time) on" in replies[1]["error"]
+    f = to_columns([tuple(r) for r in np.concatenate(blocks)])
+    k = int(np.argmax(f["sensor_ok"] != 0b1111))
+    assert k == round(0.1 / DT) and f["sensor_ok"][k] == 0b1011  # the first tick after the command
+    (t, _, d), = [e for e in events if e[1] == "inject"]
+    assert d["source"] == "socket" and d["fault"]["kind"] == "probe_fail" and d["fault"]["channel"] == "gap_3"
+    assert round(t / DT) == k and d["fault"]["start_s"] < t
+    for words, message in [
+        (["fault"], "fault needs a kind: fault KIND [KEY=VALUE ...]; kinds: probe_fail,"),
+        (["fault", "probe_melt"], "fault: kind = 'probe_melt'; allowed: probe_fail, probe_stuck,"),
+        (["fault", "pump_stop", "probe=2"], "fault: unknown key probe (value 2.0); allowed keys: kind, channel,"),
+        (["fault", "probe_drift", "channel=gap_1", "rate_per_s=inf"], "fault: rate_per_s = inf: must be less than"),
+        (["fault", "probe_stuck", "channel"], "fault: 'channel' is not KEY=VALUE"),
+    ]:
+        with pytest.raises(WordError) as e:
+            parse(words)
+        assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_rigctl_ctl_refuses_a_bad_fault_before_looking_for_a_session(tmp_path, capsys):
+    assert main(["ctl", "--root", str(tmp_path), "fault", "valve_stuck", "channel=gap_1"]) == 2
+    assert "fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err

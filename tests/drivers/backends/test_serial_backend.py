@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import importlib.util
 import pathlib
+import time
 
 import numpy as np
 import pytest
@@ -71,6 +72,27 @@ def test_close_goes_safe_first(emu):
     r.close()
     assert emu.log[-1] == "SAFE 1.500000 1" and emu.valve_V == 1.5 and emu.pump_on
     r.close()  # idempotent
+
+
+def test_a_host_that_stops_talking_leaves_the_device_on_its_safe_outputs():
+    # The device-side watchdog the backend arms at open (SAFE): a host that dies (no close,
+    # no safe state of its own) leaves the outputs to the device, which drives the SAFE ones.
+    e = serial_emulator.SerialEmulator.start(watchdog_s=0.2)
+    r = SerialRig({"port": e.port, "timeout_s": 0.5, "safe_valve_voltage_V": 0.5})
+    try:
+        r.open(Clock())
+        assert e.safe == (0.5, False)
+        r.write(Command(4.0, True))
+        r.read()
+        assert (e.valve_V, e.pump_on) == (4.0, True) and e.watchdog_trips == 0
+        deadline = time.monotonic() + 5.0  # the watchdog's 0.2 s, on a loaded machine
+        while e.watchdog_trips == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert (e.valve_V, e.pump_on) == (0.5, False) and e.watchdog_trips == 1
+        assert e.log[-1] == "READ"  # the host said nothing more: the device did it alone
+    finally:
+        r.close()
+        e.stop()
 
 
 def test_silent_device_times_out(emu, rig):

@@ -64,7 +64,10 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
     ('[[step]]\ndo = "wait"\ngap_above_m = 90e-6\n', 'step 1 (do = "wait"): gap_above_m needs timeout_s'),
     ('[[step]]\ndo = "stop"\nat_s = 1\nafter_s = 2\n', "give at_s or after_s, not both"),
     ('[[step]]\ndo = "load"\nkind = "paper"\namplitude_N = -3\n', 'step 1 (do = "load"): amplitude_N'),
-    ('[[step]]\ndo = "fault"\nprobe = 5\nkind = "stuck"\n', 'probe = 5: must be less than or equal to 4'),
+    ('[[step]]\ndo = "fault"\nkind = "probe_stuck"\nchannel = "gap_5"\n', 'step 1 (do = "fault"): channel = \'gap_5\': must be'),
+    ('[[step]]\ndo = "fault"\nkind = "stuck"\n', "kind = 'stuck'; allowed: probe_fail, probe_stuck,"),
+    ('[[step]]\ndo = "fault"\nkind = "pump_stop"\nprobe = 2\n', "unknown key probe (value 2); allowed keys: kind, channel,"),
+    ('[[step]]\ndo = "fault"\nkind = "load_spike"\nforce_N = 5.0\n', "kind = 'load_spike' needs duration_s"),
     ('[steps]\nx = 1\n', "unknown table or key 'steps'"),
 ])
 def test_a_bad_plan_is_refused_naming_the_step_and_the_key(tmp_path, text, message):
@@ -98,7 +101,7 @@ def test_a_refused_step_aborts_the_rest_of_the_plan(tmp_path):
 
 def test_sim_load_and_fault_steps(tmp_path):
     p = tmp_path / "faults.toml"
-    p.write_text('[[step]]\ndo = "fault"\nprobe = 2\nkind = "dead"\nat_s = 0.1\n'
+    p.write_text('[[step]]\ndo = "fault"\nkind = "probe_dead"\nchannel = "gap_2"\nat_s = 0.1\n'
                  '[[step]]\ndo = "load"\nkind = "constant"\nforce_N = -20.0\nat_s = 0.2\n')
     assert run(tmp_path / "r", "--plan", str(p), "--duration", "0.4") == 0
     f = open_run(next((tmp_path / "r").iterdir())).frames
