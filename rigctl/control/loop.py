@@ -51,8 +51,7 @@ from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue,
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
 from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED
-from rigctl.control.tick import F_COMPUTE, F_SAFETY, N_FIELDS, N_TRUTH
-from rigctl.control.tick import tick as tick_kernel
+from rigctl.control.tick import F_COMPUTE, F_SAFETY, N_FIELDS, N_TRUTH, O_P, O_S, tick as tick_kernel
 
 __all__ = ["DEFAULT_PERIOD_S", "DEFAULT_RATE_HZ", "SET_POINT_MAX_M", "ChannelMap", "ControlLoop", "frame_tuple"]
 
@@ -326,10 +325,11 @@ class ControlLoop(CommandQueue):
             self._filled = 0
 
     def _warm_up(self) -> None:
-        """One tick on a copy of the arrays before the clock starts: numba loads (or, on a
-        fresh install, compiles) the tick here, not inside the first deadline."""
-        tick_kernel(np.zeros(6), False, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(N_TRUTH), self.arrays.arena.copy(),
-                    np.zeros(N_FIELDS))
+        """The tick and the commands' kernels on a copy of the arrays before the clock starts:
+        numba loads (or, fresh, compiles) all the loop thread calls here, not in a deadline."""
+        arena = self.arrays.arena.copy()
+        tick_kernel(np.zeros(6), False, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(N_TRUTH), arena, np.zeros(N_FIELDS))
+        self._warm_up_commands(arena[O_P:O_P + L.N_P], arena[O_S:O_S + L.N_S])
 
     def _start(self) -> None:
         """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""

@@ -14,6 +14,8 @@ import math
 from collections import deque
 from typing import Any, Callable, Mapping
 
+import numpy as np
+
 from rigctl.control import layout as L
 from rigctl.control.checks import number
 from rigctl.control.commands import Ticket
@@ -73,6 +75,14 @@ class CommandQueue:
         if not 0.0 < v <= SET_POINT_MAX_M:
             raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m <= {SET_POINT_MAX_M} m")
         return v
+
+    @staticmethod
+    def _warm_up_commands(P: np.ndarray, S: np.ndarray) -> None:
+        """Call the commands' compiled kernels once, on copies of the tick's ``P`` and ``S``:
+        numba loads (or compiles) them before the clock starts, not in a tick's slot."""
+        pid_retune(P, S, 0.0, 0.0, 0.0)
+        clear_trip(S)
+        reset_votes(S)
 
     # ------------------------------------------------- operator commands (any thread)
     def _queue(self, kind: EventKind, detail: dict, source: str) -> Ticket:
