@@ -57,6 +57,10 @@ class _Step(BaseModel):
     at_s: float | None = Field(None, ge=0, description="session time of the step, s")
     after_s: float | None = Field(None, ge=0, description="delay after the previous step, s")
 
+    def own_keys(self) -> dict[str, Any]:
+        """The step's keys but ``do`` and its time (a load profile's or a fault's own keys)."""
+        return {k: v for k, v in self.model_dump().items() if k not in ("do", "at_s", "after_s")}
+
     @model_validator(mode="after")
     def _one_time(self) -> "_Step":
         if self.at_s is not None and self.after_s is not None:
@@ -129,10 +133,6 @@ class FaultStep(_Step):
     do: Literal["fault"]
     kind: str
 
-    def fault(self) -> dict[str, Any]:
-        """The fault's keys (those of a ``[[sim.faults]]`` table)."""
-        return {k: v for k, v in self.model_dump().items() if k not in ("do", "at_s", "after_s")}
-
 
 class MarkStep(_Step):
     do: Literal["mark"]
@@ -197,14 +197,14 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
             raise ConfigError(f"{where}: value_V = {v}: must be within the valve limits {lo}..{hi} V")
         if isinstance(step, LoadStep):
             try:
-                parse_load({k: val for k, val in item.items() if k not in ("do", "at_s", "after_s")})
+                parse_load(step.own_keys())
             except (ValidationError, ValueError) as e:
                 msg = format_validation_error(e) if isinstance(e, ValidationError) else str(e)
                 # The load profiles are a union told apart by kind: drop its "<kind>." prefix.
                 raise ConfigError(f"{where}: {msg.splitlines()[0].replace(f'{step.kind}.', '', 1)}") from None
         if isinstance(step, FaultStep):
             try:
-                fault_from_keys(step.fault())
+                fault_from_keys(step.own_keys())
             except ValueError as e:
                 raise ConfigError(f"{where}: {e}") from None
         if step.at_s is not None:
@@ -309,10 +309,9 @@ class PlanRunner:
         elif isinstance(step, StopStep):
             send(loop.stop(source=src))
         elif isinstance(step, LoadStep):
-            loop.rig.set_load(parse_load({k: v for k, v in step.model_dump().items()
-                                          if k not in ("do", "at_s", "after_s")}))
+            loop.rig.set_load(parse_load(step.own_keys()))
         elif isinstance(step, FaultStep):
-            send(loop.inject_fault(step.fault(), source=src))
+            send(loop.inject_fault(step.own_keys(), source=src))
 
 
 def join_plans(plans: list[Plan]) -> Plan:

@@ -24,7 +24,7 @@ from drivers.backends.sim_faults import FAULT_KINDS
 from drivers.channels import ChannelMap
 from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES, SafetyState, TripCause, to_columns
-from rigctl.data.outcome import EXIT_STATUS, TRIPPED
+from rigctl.data.outcome import COMPLETED, EXIT_STATUS, TRIPPED
 from rigctl.data.runs import Run, open_run
 from rigctl.operator.words import WordError, execute, parse
 from rigctl.rig_config import load_rig_config
@@ -80,7 +80,7 @@ def session(tmp_path: Path, *faults: str, duration_s: float = 0.6) -> Session:
         assert np.all(after["valve_voltage_V"] == SIM.safe_valve_voltage_V) and not after["pump_on"].any()
         assert f["safety"][k - 1] != SafetyState.TRIPPED
     else:
-        assert rc == 0 and run.summary["ended"] == "completed" and run.summary["trips"] == 0
+        assert rc == 0 and run.summary["ended"] == COMPLETED and run.summary["trips"] == 0
     return s
 
 
