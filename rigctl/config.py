@@ -12,7 +12,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, get_args
 
 from pydantic import BaseModel, ValidationError
 
@@ -107,14 +107,18 @@ def format_validation_error(err: ValidationError, prefix: str = "") -> str:
     return "\n".join(lines)
 
 
-def _add_allowed_keys(message: str, model: type[BaseModel]) -> str:
-    """Append the allowed keys of a section to 'unknown key' lines."""
+def add_allowed_keys(message: str, model: type[BaseModel], prefix: str = "") -> str:
+    """Append the allowed keys of a section (or of an item of an array of tables) to
+    'unknown key' lines; ``prefix`` is the part of the keys that names ``model`` itself."""
     out = []
     for line in message.splitlines():
         if line.startswith("unknown key "):
-            parts = line.split()[2].split(".")
+            parts = line.split()[2].removeprefix(prefix).split(".")
             sub: Any = model
             for p in parts[:-1]:
+                if p.isdigit():  # an item of a list of tables: its table's model
+                    sub = next((a for a in get_args(sub) if hasattr(a, "model_fields")), None)
+                    continue
                 f = getattr(sub, "model_fields", {}).get(p)
                 sub = f.annotation if f is not None else None
             if sub is not None and hasattr(sub, "model_fields"):
@@ -151,7 +155,7 @@ def validate(model: type[BaseModel], data: dict[str, Any], prefix: str = "") -> 
     try:
         return model.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(_add_allowed_keys(format_validation_error(e, prefix), model)) from None
+        raise ConfigError(add_allowed_keys(format_validation_error(e, prefix), model, prefix)) from None
 
 
 def load_model_config(path: str | Path | None = None, overrides: Iterable[str] = ()) -> ModelConfig:

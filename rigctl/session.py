@@ -15,15 +15,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, ContextManager, Mapping, Sequence
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 from tqdm import tqdm
 
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
-from drivers.registry import create_rig
+from drivers.registry import create_rig, load_backend
 from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.fanout import fan_out
-from rigctl.config import ConfigError, format_validation_error
+from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
@@ -59,7 +59,11 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
     try:
         return create_rig(name, cfg.backend_section(), context=context)
     except ValidationError as e:
-        raise ConfigError(format_validation_error(e, prefix=f"{name}.")) from None
+        message = format_validation_error(e, prefix=f"{name}.")
+        model = getattr(load_backend(name), "Config", None)
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            message = add_allowed_keys(message, model, f"{name}.")
+        raise ConfigError(message) from None
 
 
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from drivers.backends.sim import SimConfig
-from drivers.backends.sim_faults import FAULT_KINDS
+from drivers.backends.sim_faults import FAULT_KEYS, FAULT_KINDS
 from drivers.channels import ChannelMap
 from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES, SafetyState, TripCause, to_columns
@@ -360,3 +360,12 @@ def test_a_fault_by_command_starts_at_the_tick_that_applies_it(tmp_path):
 def test_rigctl_ctl_refuses_a_bad_fault_before_looking_for_a_session(tmp_path, capsys):
     assert main(["ctl", "--root", str(tmp_path), "fault", "valve_stuck", "channel=gap_1"]) == 2
     assert "fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err
+
+
+def test_a_bad_configured_fault_names_the_key_and_the_allowed_ones(tmp_path, capsys):
+    rc = main(["run", "--out", str(tmp_path), "--clock", "virtual", *FAST,
+               "--set", 'sim.faults=[{kind = "pump_stop", channel_name = "gap_1"}]'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err == ["error: unknown key sim.faults.0.channel_name (value 'gap_1'); "
+                               f"allowed keys: {', '.join(FAULT_KEYS)}"]
+    assert not any(tmp_path.iterdir())
