@@ -106,51 +106,60 @@ def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, conve
     return n
 
 
-@njit(cache=True, nogil=True)
-def _solve(q, cw, ce, cs, cn, bb, ar, hdot, omega_sor, floor, tol, scale, max_sweeps, cols, out, sweeps_out,
-           converged_out, n0):
+def _solve(q, cw, ce, cs, cn, bb, ar, hdot, omega_sor, floor, tol, scale, max_sweeps, out, sweeps_out,
+           converged_out):
     """:func:`_sweeps` to convergence, dropping converged right-hand sides from the batch
-    as they accumulate (a copy of the batch costs about one sweep). ``cols`` maps the
-    batch's columns to the output's; results go to ``out[cols[k]]`` (padded layout
-    stripped), their sweep counts (plus ``n0``) and flags to ``sweeps_out``, ``converged_out``."""
+    as they accumulate (a copy of the batch costs about one sweep). Results go to
+    ``out[k]`` (padded layout stripped), their sweep counts and flags to ``sweeps_out``,
+    ``converged_out``. In Python: a compiled caller would compile :func:`_sweeps` again into
+    itself; these are a few calls per batch."""
     nr, nt = cw.shape
+    floor = q.dtype.type(floor)
+    cols = np.arange(hdot.size)
     n = 0
     while True:
         m = hdot.size
-        w = np.full(m, omega_sor).astype(q.dtype)
-        sweeps = np.full(m, max_sweeps)
+        w = np.full(m, omega_sor, q.dtype)
+        sweeps = np.full(m, max_sweeps, np.int64)
         converged = np.zeros(m, dtype=np.bool_)
-        n = _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, q.dtype.type(floor), tol, scale, sweeps, converged, n,
-                    max_sweeps, max(1, m // 8))
-        keep = 0
-        for k in range(m):
-            if converged[k] or n >= max_sweeps:
-                c = cols[k]
-                for i in range(nr):
-                    for j in range(nt):
-                        out[c, i, j] = q[i + 1, j + 1, k]
-                sweeps_out[c] = n0 + sweeps[k]
-                converged_out[c] = converged[k]
-            else:
-                keep += 1
-        if keep == 0:
+        n = _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, converged, n, max_sweeps,
+                    max(1, m // 8))
+        done = converged | (n >= max_sweeps)
+        c = cols[done]
+        out[c] = q[1:nr + 1, 1:nt + 1, done].transpose(2, 0, 1)
+        sweeps_out[c] = sweeps[done]
+        converged_out[c] = converged[done]
+        if done.all():
             return
-        q2 = np.empty((nr + 2, nt + 2, keep), q.dtype)
-        hdot2 = np.empty(keep, hdot.dtype)
-        scale2 = np.empty(keep)
-        cols2 = np.empty(keep, np.int64)
-        kk = 0
-        for k in range(m):
-            if not converged[k]:
-                q2[:, :, kk] = q[:, :, k]
-                hdot2[kk] = hdot[k]
-                scale2[kk] = scale[k]
-                cols2[kk] = cols[k]
-                kk += 1
-        q, hdot, scale, cols = q2, hdot2, scale2, cols2
+        keep = ~done
+        q, hdot, scale, cols = np.ascontiguousarray(q[:, :, keep]), hdot[keep], scale[keep], cols[keep]
 
 
 @njit(cache=True, nogil=True)
+def _operator(gth, cth, gr, area, p_in, p_out, grooved, p_groove, floor, p, q, coef, scale):
+    """The batch's scaled coefficients and padded start: ``coef`` (6, n_r, n_theta) gets
+    the west, east, south, north, constant and squeeze coefficients over the diagonal,
+    ``q`` the start ``p`` (m, n_r, n_theta) above ``floor`` with the right-hand sides
+    innermost, ``scale`` the pressure scale of each."""
+    nr, nt = area.shape
+    m = p.shape[0]
+    diag, b = _rhs(gth, cth, gr, area, 0.0, p_in, p_out, grooved, p_groove)
+    wrap = 0.0 if grooved else 1.0
+    for i in range(nr):
+        for j in range(nt):
+            inv = 1.0 / diag[i, j]
+            coef[0, i, j] = gth[i, j] * inv * (wrap if j == 0 else 1.0)
+            coef[1, i, j] = gth[i, j + 1] * inv * (wrap if j == nt - 1 else 1.0)
+            coef[2, i, j] = gr[i, j] * inv if i > 0 else 0.0
+            coef[3, i, j] = gr[i + 1, j] * inv if i < nr - 1 else 0.0
+            coef[4, i, j] = b[i, j] * inv
+            coef[5, i, j] = area[i, j] * inv
+            for k in range(m):
+                v = max(p[k, i, j], floor)
+                q[i + 1, j + 1, k] = v
+                scale[k] = max(scale[k], abs(v))
+
+
 def psor_batch(
     gth: np.ndarray,
     cth: np.ndarray,
@@ -175,6 +184,11 @@ def psor_batch(
     to the test of :func:`model.reynolds.psor`; so the result meets the same test as a
     float64 solve (its rounding is float64's), and the float32 phase only warm-starts it.
 
+    The phases are separate compiled kernels composed here: a compiled caller would
+    compile its callees again into itself (numba links and optimises them together),
+    which tripled the first build's compile time; the Python between them is a few
+    calls per table node.
+
     Args:
         gth, cth, gr: face coefficients from :func:`model.reynolds.assemble`.
         area: cell areas, m^2, shape (n_r, n_theta).
@@ -189,49 +203,26 @@ def psor_batch(
     """
     nr, nt = area.shape
     m = hdot.size
-    diag, b = _rhs(gth, cth, gr, area, 0.0, p_in, p_out, grooved, p_groove)
+    floor = float(p_cav) if cavitation else -np.inf
     # Padded, right-hand sides innermost: ghost rows carry zero coefficients (Dirichlet
     # folded into b), ghost columns the periodic neighbours (refreshed every half sweep).
     q = np.zeros((nr + 2, nt + 2, m))
-    cw = np.empty((nr, nt))
-    ce = np.empty((nr, nt))
-    cs = np.empty((nr, nt))
-    cn = np.empty((nr, nt))
-    bb = np.empty((nr, nt))
-    ar = np.empty((nr, nt))
-    wrap = 0.0 if grooved else 1.0
-    floor = p_cav if cavitation else -np.inf
+    coef = np.empty((6, nr, nt))
     scale = np.full(m, max(abs(p_in), abs(p_out), abs(p_groove), 1.0))
-    for i in range(nr):
-        for j in range(nt):
-            inv = 1.0 / diag[i, j]
-            cw[i, j] = gth[i, j] * inv * (wrap if j == 0 else 1.0)
-            ce[i, j] = gth[i, j + 1] * inv * (wrap if j == nt - 1 else 1.0)
-            cs[i, j] = gr[i, j] * inv if i > 0 else 0.0
-            cn[i, j] = gr[i + 1, j] * inv if i < nr - 1 else 0.0
-            bb[i, j] = b[i, j] * inv
-            ar[i, j] = area[i, j] * inv
-            for k in range(m):
-                v = max(p[k, i, j], floor)
-                q[i + 1, j + 1, k] = v
-                scale[k] = max(scale[k], abs(v))
-    cols = np.arange(m)
+    _operator(gth, cth, gr, area, float(p_in), float(p_out), bool(grooved), float(p_groove), floor, p, q, coef,
+              scale)
+    hdot = np.ascontiguousarray(hdot, dtype=np.float64)
     first = np.zeros(m, np.int64)
     ok = np.zeros(m, dtype=np.bool_)
     if tol < SINGLE_TOL:
-        f32 = np.float32
-        _solve(q.astype(f32), cw.astype(f32), ce.astype(f32), cs.astype(f32), cn.astype(f32), bb.astype(f32),
-               ar.astype(f32), hdot.astype(f32), omega_sor, floor, SINGLE_TOL, scale.copy(),
-               min(max_sweeps, SINGLE_MAX_SWEEPS), cols, p,
-               first, ok, 0)
-        for k in range(m):
-            for i in range(nr):
-                for j in range(nt):
-                    q[i + 1, j + 1, k] = max(p[k, i, j], floor)
+        c32 = coef.astype(np.float32)
+        _solve(q.astype(np.float32), c32[0], c32[1], c32[2], c32[3], c32[4], c32[5], hdot.astype(np.float32),
+               float(omega_sor), floor, SINGLE_TOL, scale.copy(), min(int(max_sweeps), SINGLE_MAX_SWEEPS), p, first, ok)
+        q[1:nr + 1, 1:nt + 1, :] = np.maximum(p.transpose(1, 2, 0), floor)
     sweeps = np.zeros(m, np.int64)
     converged = np.zeros(m, dtype=np.bool_)
-    _solve(q, cw, ce, cs, cn, bb, ar, hdot.astype(np.float64), omega_sor, floor, tol, scale, max_sweeps, cols, p,
-           sweeps, converged, 0)
+    _solve(q, coef[0], coef[1], coef[2], coef[3], coef[4], coef[5], hdot, float(omega_sor), floor, float(tol), scale,
+           int(max_sweeps), p, sweeps, converged)
     return sweeps + first, converged
 
 
@@ -285,7 +276,6 @@ def friction_torque(
     return pads * total
 
 
-@njit(cache=True, nogil=True)
 def squeeze_nodes(
     gap: np.ndarray,
     mu: np.ndarray,
@@ -328,15 +318,24 @@ def squeeze_nodes(
     f2 = gap * gap * gap / (12.0 * mu)
     gth, cth, gr = assemble(f2, f1 / f0, r, dr, dth, omega, grooved)
     m = hdot.size
-    nr, nt = gap.shape
-    p = np.empty((m, nr, nt))
-    for k in range(m):
-        p[k] = p_start
+    p = np.empty((m,) + gap.shape)
+    p[:] = p_start
     sweeps, converged = psor_batch(gth, cth, gr, area, hdot, p_s, p_a, grooved, p_groove, cavitation, p_cav,
                                    omega_sor, tol, max_sweeps, p)
     force = np.empty(m)
     power = np.empty(m)
-    for k in range(m):
-        force[k] = pads * np.sum(p[k] * area) + chamber_area * p_s
-        power[k] = omega * friction_torque(p[k], gth, cth, f0, f1, f2, r, dth, dr, omega, grooved, p_groove, pads)
+    _forces(p, area, gth, cth, f0, f1, f2, r, dth, dr, omega, grooved, p_groove, pads, chamber_area * p_s, force, power)
     return force, power, sweeps, converged
+
+
+@njit(cache=True, nogil=True)
+def _forces(p, area, gth, cth, f0, f1, f2, r, dth, dr, omega, grooved, p_groove, pads, chamber, force, power):
+    """Total axial force (pads + ``chamber``, N) and power loss (W) of each solution ``p[k]``."""
+    m, nr, nt = p.shape
+    for k in range(m):
+        load = 0.0
+        for i in range(nr):
+            for j in range(nt):
+                load += p[k, i, j] * area[i, j]
+        force[k] = pads * load + chamber
+        power[k] = omega * friction_torque(p[k], gth, cth, f0, f1, f2, r, dth, dr, omega, grooved, p_groove, pads)
