@@ -23,7 +23,7 @@ import os
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -87,6 +87,12 @@ class Run:
     def frames(self) -> np.ndarray:
         """The recording as a numpy structured array (one row per frame)."""
         return table_to_frames(self.table)
+
+    def columns(self, names: Sequence[str]) -> np.ndarray:
+        """Some fields of the recording as a numpy structured array (one row per frame):
+        what :attr:`frames` holds of them, without converting the other fields (a 20 kHz
+        run of 12 s is 70 MB of frames)."""
+        return table_to_frames(self.table.select(list(names)))
 
     @property
     def complete(self) -> bool:

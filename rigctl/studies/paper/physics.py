@@ -43,6 +43,11 @@ def float_pressure(cfg: Any, extra_load_N: float = 0.0, progress: bool = True) -
             f"does not carry {need:.4g} N there; allowed: a smaller set point or a larger valve gain") from None
 
 
+#: The frame fields :func:`run_figures` and the study's trajectories read from a run.
+FIGURE_FIELDS: tuple[str, ...] = ("t_s", "tick", "safety", "true_gap_m", "power_loss_W", "supply_pressure_Pa",
+                                  "valve_voltage_V", "contact")
+
+
 def run_figures(frames: np.ndarray, set_point_m: float, window_s: float, rate_hz: float,
                 valve_limits_V: tuple[float, float]) -> dict[str, float]:
     """The study's figures of one run over its last ``window_s`` (SI, plus um/kPa copies).

@@ -22,7 +22,7 @@ from rigctl.config import ConfigError, default_path
 from rigctl.data.runs import open_run
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.paper.figures import fig4, fig7, fig8, write_sensitivity_csv
-from rigctl.studies.paper.physics import float_pressure, run_figures
+from rigctl.studies.paper.physics import FIGURE_FIELDS, float_pressure, run_figures
 from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, NEARLY_CONSTANT, PAPER_PID, QUICK, REPRODUCED_WITHIN,
                                        SENSITIVITY_AMPLITUDE_N, THB_RATE_HZ, variants)
 from rigctl.studies.paper.report import write_report
@@ -180,7 +180,7 @@ def run_paper_study(out: str | Path, quick: bool = False, executor: str | None =
     traj: dict[str, dict[str, np.ndarray]] = {"paper": {}, "rig": {}}
     limits = (c.valve_min_V, c.valve_max_V)
     for s, r in zip(specs, results):
-        fr = open_run(r.run_dir).frames
+        fr = open_run(r.run_dir).columns(FIGURE_FIELDS)
         f = run_figures(fr, s.set_point_m, s.window_s, s.rate_hz, limits)
         f.update(profile=s.profile, variant=s.variant, mode=s.mode, amplitude_N=s.amplitude_N,
                  run_dir=str(r.run_dir), resumed=r.resumed, passive_pressure_Pa=s.passive_pressure_Pa)
