@@ -6,6 +6,7 @@
     .venv/bin/python tools/bench/bench_table.py --error 200      # also the error at 200 random points
     .venv/bin/python tools/bench/bench_table.py --squeeze --no-baseline --repeats 0  # the squeeze batch alone
     .venv/bin/python tools/bench/bench_table.py --split --no-baseline --repeats 0    # THD vs squeeze CPU, per table
+    .venv/bin/python tools/bench/bench_table.py --first 3 --no-baseline --repeats 0  # a first session's build
 
 Builds go through :func:`model.table_build.build_table` (no cache). The baseline is the
 node-by-node build this one replaced: one :func:`model.film.solve` per table value,
@@ -124,6 +125,44 @@ def cpu_split(name: str, cfg: ModelConfig, spec: FilmTableSpec) -> None:
           f"{rest / nodes * 1e3:.1f} ms per node), squeeze batches {squeeze:.2f} s ({squeeze / nodes * 1e3:.1f} ms per node)")
 
 
+_FIRST_BUILD = """
+import os, resource, sys, time
+t0 = time.perf_counter()
+from model import ModelConfig
+from model.film_table import FilmTableSpec
+from model.table_build import build_table, default_workers
+t1 = time.perf_counter()
+workers = int(sys.argv[1]) or None
+table = build_table(ModelConfig(), FilmTableSpec(), workers=workers)
+t2 = time.perf_counter()
+ru = resource.getrusage(resource.RUSAGE_SELF)
+print(t1 - t0, t2 - t1, ru.ru_utime + ru.ru_stime, workers or default_workers(), table.build_time_s)
+"""
+
+
+def first_build(repeats: int, workers: int) -> None:
+    """A first session's table build: a fresh interpreter with an empty numba cache (the
+    kernels compile), then one with the kernels cached; wall and CPU (all threads) of each,
+    medians of ``repeats``."""
+    import subprocess
+    import tempfile
+
+    rows: dict[str, list[tuple[float, ...]]] = {"empty numba cache": [], "kernels cached": []}
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="numba-cache-") as d:
+            env = dict(os.environ, NUMBA_CACHE_DIR=d)
+            for name in rows:
+                out = subprocess.run([sys.executable, "-c", _FIRST_BUILD, str(workers)], env=env, check=True,
+                                     capture_output=True, text=True, cwd=Path(__file__).resolve().parents[2])
+                rows[name].append(tuple(float(x) for x in out.stdout.split()))
+    print(f"default table in a fresh interpreter, {repeats} repeat(s), medians; load average "
+          f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
+    for name, v in rows.items():
+        imp, build, cpu, used, _ = (statistics.median(x[i] for x in v) for i in range(5))
+        print(f"  {name:18s} import {imp:5.2f} s, build (with any compile) {build:6.2f} s wall "
+              f"(runs {', '.join(f'{x[1]:.2f}' for x in v)}), process CPU {cpu:6.2f} s, {used:.0f} thread(s)")
+
+
 def table_error(table: FilmTable, cfg: ModelConfig, spec: FilmTableSpec, n: int, seed: int = 7) -> np.ndarray:
     """|F_table - F_solver| / max(|F_solver|, 1 N) at n points: h log-uniform, p_s uniform,
     hdot asinh-spread over +-0.05 m/s (the sampling of docs/sim.md and the tests)."""
@@ -153,10 +192,16 @@ def main() -> None:
     ap.add_argument("--variants", action="store_true", help="also build the paper study's variant tables")
     ap.add_argument("--error", type=int, default=0, metavar="N", help="error vs the full solver at N points")
     ap.add_argument("--squeeze", action="store_true", help="also time one node's squeeze solves (15 repeats)")
+    ap.add_argument("--first", type=int, default=0, metavar="N",
+                    help="also N first-session builds: empty numba cache, then kernels cached (subprocesses)")
     ap.add_argument("--split", action="store_true",
                     help="also the CPU time of the THD solves and the squeeze batches, per table")
+    ap.add_argument("--first-workers", type=int, default=0, metavar="N",
+                    help="threads of the --first builds (default: build_table's own choice)")
     args = ap.parse_args()
 
+    if args.first:
+        first_build(args.first, args.first_workers)
     if args.squeeze:
         squeeze_cost(15)
     if args.split:

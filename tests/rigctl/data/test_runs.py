@@ -124,6 +124,11 @@ def test_create_run_writes_config_events_and_summary(tmp_path: Path) -> None:
     assert r.clean_close and r.complete
     assert r.frames.dtype == DTYPE and len(r.frames) == 1000
     np.testing.assert_array_equal(r.frames["tick"], np.arange(1000))
+    some = r.columns(("t_s", "tick", "safety", "gap_m", "contact"))
+    assert some.dtype.names == ("t_s", "tick", "safety", "gap_m", "contact")
+    for name in some.dtype.names:
+        assert some.dtype[name] == DTYPE[name]
+        np.testing.assert_array_equal(some[name], r.frames[name])
 
 
 def test_events_are_flushed_per_event_and_kinds_checked(tmp_path: Path) -> None:
