@@ -111,8 +111,12 @@ def run_case(config_path: str | None, case: Case, out_root: str) -> tuple[str, d
     return str(res.run_dir), res.summary
 
 
-def make_executor(spec: str | None = None, max_workers: int | None = None) -> cf.Executor:
-    """``local`` / ``local:N`` (processes) or ``dask://HOST:PORT`` (an existing cluster)."""
+def make_executor(spec: str | None = None, max_workers: int | None = None,
+                  connect_timeout_s: float = 10.0) -> cf.Executor:
+    """``local`` / ``local:N`` (processes) or ``dask://HOST:PORT`` (an existing cluster).
+
+    ``connect_timeout_s``: how long to try to reach a Dask scheduler, s.
+    """
     spec = spec or "local"
     if spec.startswith("dask://"):
         try:
@@ -123,7 +127,7 @@ def make_executor(spec: str | None = None, max_workers: int | None = None) -> cf
             ) from None
         address = "tcp://" + spec.removeprefix("dask://")
         try:
-            client = Client(address, timeout="10s")
+            client = Client(address, timeout=f"{connect_timeout_s}s")
         except OSError as e:
             raise ConfigError(f"--executor {spec}: cannot reach the Dask scheduler at {address}: {e}") from None
         ex = client.get_executor()

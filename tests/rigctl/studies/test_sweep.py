@@ -89,4 +89,4 @@ def test_cases_on_a_local_dask_cluster(tmp_path):
 def test_an_unreachable_dask_scheduler_is_a_clear_error():
     pytest.importorskip("distributed")
     with pytest.raises(ConfigError, match="cannot reach the Dask scheduler"):
-        make_executor("dask://127.0.0.1:9")
+        make_executor("dask://127.0.0.1:9", connect_timeout_s=1.0)
