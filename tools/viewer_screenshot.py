@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -58,7 +59,7 @@ def screenshot(rrd: Path, png: Path, *, window_size: str = "1600x1000", at_s: fl
     proc = subprocess.Popen([exe, "--headless", "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen",
                              "--expect-data-soon", "--window-size", window_size],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "RERUN_APP_ONLY": "true"})
+                            env={**os.environ, "RERUN_APP_ONLY": "true"}, start_new_session=True)
     try:
         client = None
         t0 = time.monotonic()
@@ -85,11 +86,29 @@ def screenshot(rrd: Path, png: Path, *, window_size: str = "1600x1000", at_s: fl
         except Exception as e:  # the control API gives up after 15 s (a machine too busy to paint)
             raise TimeoutError(f"the viewer did not answer: {type(e).__name__}: {e}") from e
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """End the viewer and everything it started.
+
+    ``.venv/bin/rerun`` is a Python launcher that runs the viewer binary as its child: ending
+    the launcher alone would leave the viewer running, so the whole process group goes.
+    """
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    try:
+        proc.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        pass
+    # The launcher can end before the viewer it started: whatever is left of the group goes.
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
 
 
 def _last_t(rrd: Path) -> float:

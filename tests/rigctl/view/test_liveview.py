@@ -277,3 +277,21 @@ def test_headless_screenshot_of_the_blueprint(tmp_path):
     h, w = img.shape
     gap_panel = img[int(0.25 * h):int(0.6 * h), int(0.05 * w):int(0.55 * w)]
     assert gap_panel.std() > 5.0
+    # ... and the viewer it started is gone (the launcher's child included).
+    assert not _headless_viewers()
+
+
+def _headless_viewers() -> list[str]:
+    """Command lines of headless rerun viewers that are this process's children or orphans."""
+    found = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        if "--headless" in cmd and "rerun" in cmd and ppid in (1, os.getpid()):
+            found.append(cmd)
+    return found
