@@ -249,8 +249,11 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             if observer is not None:
                 write_law(run.path, observer)
             # Frames reach the recorder in blocks: a virtual-clock run of the simulated
-            # rig then goes in compiled batches (rigctl.control.batch).
-            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, run.publish_block)
+            # rig then goes in compiled batches (rigctl.control.batch). With no deadline
+            # to keep, the virtual clock waits for the writer rather than outrun the disk
+            # and drop frames; the real clock never waits (its drops are counted).
+            sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
+            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink)
             watch.attach(loop)
             bar = Progress(cfg.loop.duration_s, loop, stream) if progress and foreground is None else None
             end = "error"

@@ -29,8 +29,8 @@ import pyarrow.ipc as ipc
 
 from drivers.recording import RECORDING_NAME
 from drivers.recording_checksum import batch_metadata
-from rigctl.control.frame import EventKind, to_columns
-from rigctl.data.recording_schema import batch_arrays, block_to_columns, frame_schema
+from rigctl.control.frame import EventKind
+from rigctl.data.recording_schema import batch_arrays, frame_schema, items_to_columns
 
 log = logging.getLogger(__name__)
 
@@ -206,6 +206,23 @@ class Recorder:
         else:
             self._dropped += n
 
+    def publish_block_waiting(self, block: np.ndarray, timeout_s: float = 60.0) -> None:
+        """:meth:`publish_block` for a producer with no deadline (the virtual clock): wait
+        until the hand-off has room for the block, so a loop that runs faster than the
+        disk takes loses nothing. Without a writer thread (``start=False``) the wait
+        writes the pending batches itself. Gives up (and drops, counted) only when the
+        writer has stopped or made no room for ``timeout_s`` s."""
+        n = len(block)
+        give_up = self._clock() + timeout_s
+        while (self._rows_in - self._rows_out + n > self._limit and n <= self._limit
+               and self._error is None and not self._closing and self._clock() < give_up):
+            if self._thread is None:
+                if not self.pump(force=True):
+                    break
+            else:
+                time.sleep(self.batch_interval_s / 10)
+        self.publish_block(block)
+
     # ---------------------------------------------------------------- writer side
     @property
     def dropped(self) -> int:
@@ -306,28 +323,13 @@ class Recorder:
         return written
 
     def _write_items(self, items: list, now_s: float) -> bool:
-        # Consecutive tuples convert together; a block converts by columns.
-        parts, run = [], []
-        for item in items:
-            if isinstance(item, tuple):
-                run.append(item)
-                continue
-            if run:
-                parts.append(self._tuples_to_columns(run))
-                run = []
-            parts.append(block_to_columns(item))
-        if run:
-            parts.append(self._tuples_to_columns(run))
-        parts = [p for p in parts if p is not None and len(p)]
-        if not parts:
-            return False
-        return self._write_frames(parts[0] if len(parts) == 1 else np.concatenate(parts), now_s)
-
-    def _tuples_to_columns(self, frames: list) -> Optional[np.ndarray]:
-        try:
-            return to_columns(frames)
-        except (ValueError, TypeError, OverflowError) as exc:
-            return self._convert_one_by_one(frames, exc)
+        cols, bad, error = items_to_columns(items)
+        if bad:
+            self._rejected += bad
+            self._emit(EventKind.FAULT, {"source": "recorder", "rejected_frames": bad,
+                                         "error": f"malformed frame: {error}"})
+            log.error("recorder: %d malformed frame(s) rejected: %s", bad, error)
+        return cols is not None and self._write_frames(cols, now_s)
 
     def _write_frames(self, cols: np.ndarray, now_s: float) -> bool:
         arrays, crc = batch_arrays(cols)
@@ -357,23 +359,6 @@ class Recorder:
                 self._on_batch = None
                 self._emit(EventKind.FAULT, {"source": "recorder", "error": f"batch consumer failed: {exc}"})
         return True
-
-    def _convert_one_by_one(self, frames: list, exc: BaseException) -> Optional[np.ndarray]:
-        # One malformed frame must not cost the whole batch: keep the good ones.
-        good = []
-        bad = 0
-        for f in frames:
-            try:
-                good.append(to_columns([f]))
-            except (ValueError, TypeError, OverflowError):
-                bad += 1
-        self._rejected += bad
-        self._emit(EventKind.FAULT, {"source": "recorder", "rejected_frames": bad,
-                             "error": f"malformed frame: {exc}"})
-        log.error("recorder: %d malformed frame(s) rejected: %s", bad, exc)
-        if not good:
-            return None
-        return np.concatenate(good)
 
     def _report_drops(self, now_s: float, final: bool) -> None:
         # Only hand-off drops: malformed frames were reported as a fault already.

@@ -14,7 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from drivers.recording_checksum import SCHEMA_CRC_KEY, column_crc32, schema_crc32
-from rigctl.control.frame import DTYPE, FIELD_NAMES, FIELDS
+from rigctl.control.frame import DTYPE, FIELD_NAMES, FIELDS, to_columns
 
 #: Schema metadata written into every recording: the format version (2: every batch
 #: carries its index, row count and CRC-32, see drivers.recording_checksum).
@@ -39,6 +39,43 @@ def frame_schema() -> pa.Schema:
     ]
     crc = schema_crc32(pa.schema(fields))
     return pa.schema(fields, metadata={**SCHEMA_METADATA, SCHEMA_CRC_KEY: f"{crc:08x}".encode()})
+
+
+def items_to_columns(items: list) -> tuple[np.ndarray | None, int, BaseException | None]:
+    """What the recorder's hand-off held (frame tuples and blocks of frames) as one
+    structured array of DTYPE; with the count of malformed frames left out and the first
+    error (None, 0, None: nothing to write)."""
+    parts: list[np.ndarray] = []
+    run: list[tuple] = []
+    bad, error = 0, None
+
+    def tuples() -> None:
+        # Consecutive tuples convert together; one malformed frame costs only itself.
+        nonlocal bad, error
+        try:
+            parts.append(to_columns(run))
+        except (ValueError, TypeError, OverflowError) as exc:
+            error = error or exc
+            for f in run:
+                try:
+                    parts.append(to_columns([f]))
+                except (ValueError, TypeError, OverflowError):
+                    bad += 1
+        run.clear()
+
+    for item in items:
+        if isinstance(item, tuple):
+            run.append(item)
+            continue
+        if run:
+            tuples()
+        parts.append(block_to_columns(item))
+    if run:
+        tuples()
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return None, bad, error
+    return (parts[0] if len(parts) == 1 else np.concatenate(parts)), bad, error
 
 
 def batch_arrays(cols: np.ndarray) -> tuple[list[pa.Array], int]:

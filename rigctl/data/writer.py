@@ -62,7 +62,8 @@ def _folder_name(now: _dt.datetime, name: Optional[str]) -> str:
 class RunFolder:
     """A run being recorded. Made by :func:`create_run`; use as a context manager.
 
-    ``publish(frame)`` hands a frame to the recorder (never blocks); ``event(kind,
+    ``publish(frame)`` hands a frame to the recorder (never blocks; ``publish_block`` a
+    block of frames, ``publish_block_waiting`` one that waits for room); ``event(kind,
     t_s=None, **detail)`` appends to the event log; ``summary`` is a dict the caller
     fills with its figures (e.g. ``gap_mean_m``) before :meth:`close` writes it.
     Leaving the ``with`` block by an exception (Ctrl-C included) logs a ``fault`` (or
@@ -92,6 +93,7 @@ class RunFolder:
         # Bound once: the loop calls these every tick or batch.
         self.publish: Callable[[tuple], None] = recorder.publish
         self.publish_block: Callable[[Any], None] = recorder.publish_block
+        self.publish_block_waiting: Callable[[Any], None] = recorder.publish_block_waiting
 
     # ------------------------------------------------------------------ failure
     def add_failure_callback(self, callback: Callable[[str], None]) -> None:

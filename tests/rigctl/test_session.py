@@ -37,6 +37,19 @@ def test_two_virtual_runs_with_one_seed_record_identical_frames(tmp_path):
     assert not ta.column("raw_gap_1_V").equals(tc.column("raw_gap_1_V"))  # another seed, other noise
 
 
+def test_a_virtual_run_faster_than_its_writer_records_every_tick(tmp_path, monkeypatch):
+    # The virtual clock has no deadline: it waits for the writer instead of dropping frames.
+    # A hand-off of 1024 frames against 20 000 ticks at 20 kHz makes the loop outrun it.
+    import rigctl.session as session_module
+
+    real_create_run = session_module.create_run
+    monkeypatch.setattr(session_module, "create_run", lambda *a, **kw: real_create_run(*a, max_pending=1024, **kw))
+    res, _ = session(tmp_path, "loop.duration_s=1.0", "loop.rate_hz=20000")
+    run = open_run(res.run_dir)
+    assert res.summary["dropped_frames"] == 0
+    np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(20000))
+
+
 def test_active_loop_holds_its_set_point_under_the_paper_load_and_passive_does_not(tmp_path):
     active, cfg = session(tmp_path / "a", "loop.duration_s=12", 'control.mode="active"')
     passive, _ = session(tmp_path / "p", "loop.duration_s=12", 'control.mode="passive"')

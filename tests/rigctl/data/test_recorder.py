@@ -125,6 +125,37 @@ def test_full_hand_off_drops_and_reports_without_raising(tmp_path: Path) -> None
     np.testing.assert_array_equal(read_recording(tmp_path).column("tick"), np.arange(10))
 
 
+def block(i0: int, n: int) -> np.ndarray:
+    """Frames i0 .. i0 + n - 1 as a float block (what the loop hands over in batches)."""
+    return np.array([frame(i) for i in range(i0, i0 + n)], dtype=float)
+
+
+def test_waiting_publisher_loses_nothing_where_the_plain_one_drops(tmp_path: Path) -> None:
+    # A producer far faster than the writer (every batch takes 5 ms, the hand-off holds
+    # 64 frames): publish_block drops what does not fit; publish_block_waiting waits for
+    # room and every frame reaches the disk in order.
+    for waiting, folder in ((False, tmp_path / "plain"), (True, tmp_path / "waiting")):
+        folder.mkdir()
+        rec = Recorder(folder, max_pending=64, batch_interval_s=0.002, on_batch=lambda cols: time.sleep(0.005))
+        put = rec.publish_block_waiting if waiting else rec.publish_block
+        for k in range(50):
+            put(block(32 * k, 32))
+        stats = rec.close()
+        if waiting:
+            assert stats.dropped == 0 and stats.frames_written == 1600
+            np.testing.assert_array_equal(read_recording(folder).column("tick"), np.arange(1600))
+        else:
+            assert stats.dropped > 0 and stats.frames_written + stats.dropped == 1600
+
+
+def test_waiting_publisher_without_a_writer_thread_writes_itself(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path, max_pending=16, clock=FakeClock(), start=False)
+    for k in range(10):
+        rec.publish_block_waiting(block(8 * k, 8))
+    assert rec.dropped == 0
+    assert rec.close().frames_written == 80
+
+
 def test_malformed_frame_is_rejected_not_fatal(tmp_path: Path) -> None:
     events: list[str] = []
     rec = Recorder(tmp_path, start=False, on_event=lambda k, d: events.append(k))
