@@ -63,15 +63,27 @@ def items_to_columns(items: list) -> tuple[np.ndarray | None, int, BaseException
                     bad += 1
         run.clear()
 
+    blocks: list[np.ndarray] = []
+
+    def floats() -> None:
+        # Consecutive blocks join as plain floats and convert once: joining structured
+        # arrays costs numpy a field-by-field promotion each time.
+        parts.append(block_to_columns(blocks[0] if len(blocks) == 1 else np.concatenate(blocks)))
+        blocks.clear()
+
     for item in items:
         if isinstance(item, tuple):
+            if blocks:
+                floats()
             run.append(item)
             continue
         if run:
             tuples()
-        parts.append(block_to_columns(item))
+        blocks.append(item)
     if run:
         tuples()
+    if blocks:
+        floats()
     parts = [p for p in parts if len(p)]
     if not parts:
         return None, bad, error
