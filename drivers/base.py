@@ -130,6 +130,20 @@ class CompiledPlant:
     data: tuple
 
 
+def entry_point(dispatcher: Any) -> Any:
+    """The compiled function behind a numba dispatcher that has been called once.
+
+    Calling it skips the dispatcher's type resolution of every argument, which for the
+    simulated plant's tuple of arrays costs more than the plant itself; the arguments must
+    have the types of that first call. Falls back to the dispatcher when there is not
+    exactly one compiled version.
+    """
+    overloads = getattr(dispatcher, "overloads", {})
+    if len(overloads) == 1:
+        return next(iter(overloads.values())).entry_point
+    return dispatcher
+
+
 #: The safe state of a rig that does not configure its own: valve at 0 V, pump off.
 DEFAULT_SAFE_COMMAND = Command(0.0, False)
 
@@ -204,6 +218,22 @@ class Rig(ABC):
     @abstractmethod
     def write(self, command: Command) -> None:
         """Drive the servovalve voltage and the pump output."""
+
+    def read_into(self, volts: np.ndarray) -> float:
+        """Acquire every input channel once into ``volts`` (:data:`INPUT_CHANNELS` order, V);
+        return the acquisition time, s. Raises what :meth:`read` raises.
+
+        What the loop calls every tick: the default copies :meth:`read`'s sample; a backend
+        overrides it to read without allocating (the simulated rig).
+        """
+        sample = self.read()
+        volts[:] = sample.volts
+        return sample.t
+
+    def write_output(self, valve_voltage_V: float, pump_on: bool) -> None:
+        """:meth:`write` of the command ``(valve_voltage_V, pump_on)``: what the loop calls
+        every tick; a backend overrides it to write without building the :class:`Command`."""
+        self.write(Command(valve_voltage_V, pump_on))
 
     @abstractmethod
     def safe_state(self) -> None:

@@ -48,7 +48,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 from drivers.backends import sim_kernel as K
 from drivers.backends.sim_faults import FaultConfig, add_fault, fault_from_keys, fault_keys, fault_table
 from drivers.base import (Clock, Command, CompiledPlant, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig,
-                          Truth, as_config)
+                          Truth, as_config, entry_point)
 from drivers.channels import ChannelMap
 from drivers.errors import DeviceTimeoutError, DriverError
 from drivers.film_cache import load_or_build
@@ -191,10 +191,12 @@ class SimRig(Rig):
         self._truth = np.zeros(5)
         lim = np.column_stack((cm.min_V, cm.max_V))
         self._lim = lim
+        self._vcal = np.ascontiguousarray(cm.valve_coefficients, dtype=float)
         self._data = self._pack()
         self._facts: PlantFacts | None = None
         self._read = K.plant_read
-        self._write = K.plant_write
+        self._command = K.plant_command
+        self._hold_safe = K.plant_hold_safe
         self._clock: Clock | None = None
         self._reset()
 
@@ -205,7 +207,7 @@ class SimRig(Rig):
         return (self._ps, self._pp, np.radians(np.asarray(self.config.probe_angles_deg, dtype=float)),
                 tab.force_coef, tab.force_par, tab.power_coef, tab.power_par, lp.params, lp.table_t, lp.table_f,
                 np.ascontiguousarray(cm.coefficients, dtype=float), self._lim,
-                np.ascontiguousarray(cm.valve_coefficients, dtype=float), self._faults, self._rng)
+                self._vcal, self._faults, self._rng)
 
     # --- state --------------------------------------------------------------
     def _reset(self) -> None:
@@ -260,8 +262,11 @@ class SimRig(Rig):
         K.plant_read(self._data, 1e-6, self._volts, self._truth)
         K.plant_write(self._data, float("nan"), False)
         K.plant_safe(self._data)
-        self._read = K.entry_point(K.plant_read)
-        self._write = K.entry_point(K.plant_write)
+        K.plant_command(self._ps, self._pp, self._vcal, self._faults, float("nan"), False)
+        K.plant_hold_safe(self._ps, self._pp, self._faults)
+        self._read = entry_point(K.plant_read)
+        self._command = entry_point(K.plant_command)
+        self._hold_safe = entry_point(K.plant_hold_safe)
 
     def compiled_plant(self) -> CompiledPlant:
         """The compiled read and write for the loop's batch on the virtual clock."""
@@ -273,12 +278,19 @@ class SimRig(Rig):
         Raises:
             DeviceTimeoutError: an injected read timeout is active.
         """
-        if self._clock is None:
+        t = self.read_into(self._volts)
+        return RawSample(float(t), self._volts.copy())
+
+    def read_into(self, volts: np.ndarray) -> float:
+        """:meth:`read` into ``volts`` (a float64 array of 6, C-contiguous), allocating nothing;
+        returns the acquisition time, s."""
+        clock = self._clock
+        if clock is None:
             raise DriverError("sim: read() before open()")
-        t = float(self._clock.now())
-        if not self._read(self._data, t, self._volts, self._truth):
+        t = clock.now()
+        if not self._read(self._data, t, volts, self._truth):
             raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")
-        return RawSample(t, self._volts.copy())
+        return t
 
     def set_load(self, config: Any) -> None:
         """Replace the external load profile (a load configuration, see :mod:`drivers.loads`)
@@ -308,7 +320,12 @@ class SimRig(Rig):
         ``command.valve_voltage_V`` is the DAQ output; the valve sees it through the valve
         channel's calibration (an amplifier's gain), as on the rig.
         """
-        self._write(self._data, float(command.valve_voltage_V), bool(command.pump_on))
+        self._command(self._ps, self._pp, self._vcal, self._faults, float(command.valve_voltage_V),
+                      bool(command.pump_on))
+
+    def write_output(self, valve_voltage_V: float, pump_on: bool) -> None:
+        """:meth:`write` of ``(valve_voltage_V, pump_on)`` without the :class:`Command`."""
+        self._command(self._ps, self._pp, self._vcal, self._faults, valve_voltage_V, pump_on)
 
     @property
     def safe_command(self) -> Command:
@@ -317,7 +334,7 @@ class SimRig(Rig):
 
     def safe_state(self) -> None:
         """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``."""
-        K.plant_safe(self._data)
+        self._hold_safe(self._ps, self._pp, self._faults)
 
     def close(self) -> None:
         """Safe state; the simulation can be reopened."""

@@ -51,20 +51,6 @@ MAX_FAULTS = 32
 (NO_FAULT, PROBE_FAIL, PROBE_STUCK, PROBE_DRIFT, PROBE_NOISE, PROBE_OFFSET, PROBE_DEAD, VALVE_STUCK,
  PUMP_STOP, LOAD_SPIKE, READ_TIMEOUT) = range(11)
 
-def entry_point(dispatcher: Any) -> Any:
-    """The compiled function behind a numba dispatcher that has been called once.
-
-    Calling it skips the dispatcher's type resolution of every argument, which for the
-    plant's tuple of arrays costs more than the plant itself; the arguments must have
-    the types of that first call. Falls back to the dispatcher when there is not
-    exactly one compiled version.
-    """
-    overloads = getattr(dispatcher, "overloads", {})
-    if len(overloads) == 1:
-        return next(iter(overloads.values())).entry_point
-    return dispatcher
-
-
 #: The data tuple's members, in order.
 DATA = ("ps", "pp", "phi", "force_coef", "force_par", "power_coef", "power_par", "load_par", "load_t",
         "load_f", "cal", "lim", "valve_cal", "faults", "rng")
@@ -273,11 +259,11 @@ def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray
 
 
 @njit(cache=True)
-def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
-    """Hold a command until the next read: the DAQ's valve output ``u_daq`` (V) through the
-    valve channel's calibration (NaN: the safe voltage), clamped to the valve's range, and
-    the pump. A stuck valve keeps its voltage."""
-    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = data
+def plant_command(ps: np.ndarray, pp: np.ndarray, vcal: np.ndarray, faults: np.ndarray, u_daq: float,
+                  pump_on: bool) -> None:
+    """:func:`plant_write` over the four arrays it uses (what the rig's ``write`` calls from
+    Python: each array argument costs some 30 ns to cross into compiled code, the whole
+    data tuple 0.5 us)."""
     if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
         u = pp[SAFE_V] if u_daq != u_daq else _horner(vcal, u_daq)
         if u < pp[VMIN]:
@@ -289,9 +275,22 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
 
 
 @njit(cache=True)
-def plant_safe(data: tuple) -> None:
-    """The safe state: valve at the safe voltage, pump to its safe state (a stuck valve stays)."""
-    ps, pp = data[0], data[1]
-    if fault_active(data[13], VALVE_STUCK, ps[T]) < 0:
+def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
+    """Hold a command until the next read: the DAQ's valve output ``u_daq`` (V) through the
+    valve channel's calibration (NaN: the safe voltage), clamped to the valve's range, and
+    the pump. A stuck valve keeps its voltage."""
+    plant_command(data[0], data[1], data[12], data[13], u_daq, pump_on)
+
+
+@njit(cache=True)
+def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
+    """:func:`plant_safe` over the three arrays it uses."""
+    if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
         ps[VALVE] = pp[SAFE_V]
     ps[PUMP] = pp[SAFE_PUMP]
+
+
+@njit(cache=True)
+def plant_safe(data: tuple) -> None:
+    """The safe state: valve at the safe voltage, pump to its safe state (a stuck valve stays)."""
+    plant_hold_safe(data[0], data[1], data[13])

@@ -39,7 +39,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from drivers.base import Command, Rig
+from drivers.base import Rig, entry_point
 from drivers.errors import DeviceTimeoutError
 from rigctl.control import layout as L
 from rigctl.control.estimate import GapEstimator
@@ -66,6 +66,10 @@ _TRIPPED = float(SafetyState.TRIPPED)
 _BATCH_TICKS = 1024
 _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
+# State slots step reads, as offsets into the tick's arena.
+_O_LAST_PUMP = O_S + L.S_LAST_PUMP
+_O_NEV = O_S + L.S_NEV
+_ns = time.perf_counter_ns
 
 
 class WaitClock(Protocol):
@@ -187,6 +191,7 @@ class ControlLoop(CommandQueue):
             manual_valve_voltage_V=manual, valve_limits_V=(lo, hi), slew_V_per_s=slew_V_per_s, pump_on=pump_on,
             safe_valve_voltage_V=self.safe_valve_voltage_V, safe_pump_on=self.safe_pump_on, handover_s=handover_s)
         P, S = self.arrays.P, self.arrays.S
+        self._arena = self.arrays.arena
         # The Python objects become views of the tick's numbers: one state, two ways to read it.
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
@@ -197,8 +202,12 @@ class ControlLoop(CommandQueue):
         # Tick by tick, frames are handed on every 10 ms of loop time (well inside the
         # recorder's batch interval), not every tick.
         self._flush_every = max(1, min(_BATCH_TICKS, round(0.01 / self._period)))
+        self._rows = list(self._block)  # the block's rows as views, made once
+        self._volts = np.zeros(6)
         self._no_reading = np.full(6, math.nan)
         self._truth = np.zeros(N_TRUTH)
+        self._tick = tick_kernel
+        self._bind()
         self._trip_reason = ""
         self.open_rig = open_rig
         self._opened = False
@@ -271,41 +280,52 @@ class ControlLoop(CommandQueue):
         S[L.S_NEV] = 0.0
 
     # ---------------------------------------------------------------- the tick
+    def _bind(self) -> None:
+        """The bound methods ``step`` calls every tick, looked up once per run (a run may
+        follow a change of clock or rig)."""
+        clock, rig = self.clock, self.rig
+        self._wait_next = clock.wait_next
+        self._read_into = rig.read_into
+        self._fill_truth = rig.fill_truth
+        self._write_output = rig.write_output
+        self._safe_state = rig.safe_state
+
     def step(self) -> tuple | None:
         """Run one tick (wait for its deadline first); return its frame when ``publish`` is set."""
-        clock = self.clock
-        tick_start, deadline, missed = clock.wait_next()
-        c0 = time.perf_counter_ns()
+        tick_start, deadline, missed = self._wait_next()
+        c0 = _ns()
         if tick_start >= self.due_s:
             self.due_s = self.on_due(tick_start)
         if self._cmds:
             self._drain(tick_start)
-        rig = self.rig
+        volts = self._volts
         try:
-            sample = rig.read()
-            volts, t_acq, read_ok = sample.volts, sample.t, True
+            t_acq = self._read_into(volts)
+            read_ok = True
         except DeviceTimeoutError:
             # A read that timed out is a tick without measurements: the interlocks count
             # them (safety.max_failed_reads) and the outputs hold meanwhile.
             volts, t_acq, read_ok = self._no_reading, tick_start, False
         truth = self._truth
-        rig.fill_truth(truth)
+        self._fill_truth(truth)
         # The frame goes straight into the block the recorder gets every few ticks.
-        row = self._block[self._filled]
-        u = tick_kernel(volts, read_ok, tick_start, t_acq, tick_start - deadline, float(missed),
-                        float(clock.missed_total), truth, self.arrays.arena, row)
-        S = self.arrays.S
-        if row[F_SAFETY] == _TRIPPED or self._state != RUNNING:  # tripped or armed: the safe state
-            rig.safe_state()
+        filled = self._filled
+        row = self._rows[filled]
+        arena = self._arena
+        u = self._tick(volts, read_ok, tick_start, t_acq, tick_start - deadline, float(missed),
+                       float(self.clock.missed_total), truth, arena, row)
+        if row[F_SAFETY] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
+            self._safe_state()
         else:
-            rig.write(Command(u, S[L.S_LAST_PUMP] != 0.0))
-        row[F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9
+            self._write_output(u, arena[_O_LAST_PUMP] != 0.0)
+        row[F_COMPUTE] = (_ns() - c0) * 1e-9
         self._row = row
         self.tick += 1
-        self._filled += 1
-        if S[L.S_NEV]:
+        filled += 1
+        self._filled = filled
+        if arena[_O_NEV]:
             self._kernel_events(tick_start)
-        if self._filled >= self._flush_every:
+        if filled >= self._flush_every:
             self._flush()
         pub = self.publish
         if pub is not None:
@@ -330,6 +350,8 @@ class ControlLoop(CommandQueue):
         arena = self.arrays.arena.copy()
         tick_kernel(np.zeros(6), False, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(N_TRUTH), arena, np.zeros(N_FIELDS))
         self._warm_up_commands(arena[O_P:O_P + L.N_P], arena[O_S:O_S + L.N_S])
+        # Called every tick: the compiled tick itself, past the dispatcher's type checks.
+        self._tick = entry_point(tick_kernel)
 
     def _start(self) -> None:
         """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""
@@ -377,6 +399,7 @@ class ControlLoop(CommandQueue):
                 self.rig.open(clock)
                 self._opened = True
             self._warm_up()
+            self._bind()
             clock.start()
             self._start()
             self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
