@@ -219,14 +219,18 @@ class Rig(ABC):
     def write(self, command: Command) -> None:
         """Drive the servovalve voltage and the pump output."""
 
-    def read_into(self, volts: np.ndarray) -> float:
-        """Acquire every input channel once into ``volts`` (:data:`INPUT_CHANNELS` order, V);
-        return the acquisition time, s. Raises what :meth:`read` raises.
+    def read_into(self, volts: np.ndarray, truth: np.ndarray) -> float:
+        """Acquire every input channel once into ``volts`` (:data:`INPUT_CHANNELS` order, V)
+        and the truth into ``truth`` (:meth:`fill_truth`, also when the read fails); return
+        the acquisition time, s. Raises what :meth:`read` raises.
 
         What the loop calls every tick: the default copies :meth:`read`'s sample; a backend
         overrides it to read without allocating (the simulated rig).
         """
-        sample = self.read()
+        try:
+            sample = self.read()
+        finally:
+            self.fill_truth(truth)
         volts[:] = sample.volts
         return sample.t
 

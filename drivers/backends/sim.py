@@ -189,6 +189,7 @@ class SimRig(Rig):
         self._rng = K.seed_state(c.seed)
         self._volts = np.zeros(6)
         self._truth = np.zeros(5)
+        self._truth_read = self._truth
         lim = np.column_stack((cm.min_V, cm.max_V))
         self._lim = lim
         self._vcal = np.ascontiguousarray(cm.valve_coefficients, dtype=float)
@@ -244,6 +245,7 @@ class SimRig(Rig):
     def advance_to(self, t_s: float) -> None:
         """Integrate the plant up to ``t_s`` (s since open) and sample the sensors; earlier times are ignored."""
         K.plant_read(self._data, float(t_s) + self._pp[K.T0], self._volts, self._truth)
+        self._truth_read = self._truth
 
     # --- Rig interface ---------------------------------------------------------
     def open(self, clock: Clock) -> None:
@@ -278,17 +280,18 @@ class SimRig(Rig):
         Raises:
             DeviceTimeoutError: an injected read timeout is active.
         """
-        t = self.read_into(self._volts)
+        t = self.read_into(self._volts, self._truth)
         return RawSample(float(t), self._volts.copy())
 
-    def read_into(self, volts: np.ndarray) -> float:
-        """:meth:`read` into ``volts`` (a float64 array of 6, C-contiguous), allocating nothing;
-        returns the acquisition time, s."""
+    def read_into(self, volts: np.ndarray, truth: np.ndarray) -> float:
+        """:meth:`read` into ``volts`` and the truth into ``truth`` (float64 arrays of 6 and 5,
+        C-contiguous), allocating nothing; returns the acquisition time, s."""
         clock = self._clock
         if clock is None:
             raise DriverError("sim: read() before open()")
         t = clock.now()
-        if not self._read(self._data, t, volts, self._truth):
+        self._truth_read = truth  # what fill_truth copies until the next read
+        if not self._read(self._data, t, volts, truth):
             raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")
         return t
 
@@ -357,7 +360,7 @@ class SimRig(Rig):
 
     def fill_truth(self, out: np.ndarray) -> None:
         """True gap (m), external force (N), film force (N), power loss (W), contact of the last read."""
-        out[:] = self._truth
+        out[:] = self._truth_read
 
     def truth(self) -> Truth:
         """The plant's state at the last advance (SI)."""

@@ -286,7 +286,6 @@ class ControlLoop(CommandQueue):
         clock, rig = self.clock, self.rig
         self._wait_next = clock.wait_next
         self._read_into = rig.read_into
-        self._fill_truth = rig.fill_truth
         self._write_output = rig.write_output
         self._safe_state = rig.safe_state
 
@@ -299,15 +298,14 @@ class ControlLoop(CommandQueue):
         if self._cmds:
             self._drain(tick_start)
         volts = self._volts
+        truth = self._truth
         try:
-            t_acq = self._read_into(volts)
+            t_acq = self._read_into(volts, truth)
             read_ok = True
         except DeviceTimeoutError:
             # A read that timed out is a tick without measurements: the interlocks count
             # them (safety.max_failed_reads) and the outputs hold meanwhile.
             volts, t_acq, read_ok = self._no_reading, tick_start, False
-        truth = self._truth
-        self._fill_truth(truth)
         # The frame goes straight into the block the recorder gets every few ticks.
         filled = self._filled
         row = self._rows[filled]
