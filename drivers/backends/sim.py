@@ -202,13 +202,18 @@ class SimRig(Rig):
         self._reset()
 
     def _pack(self) -> tuple:
-        """The compiled plant's data (drivers.backends.sim_kernel.DATA order)."""
+        """The compiled plant's data (:func:`drivers.backends.sim_kernel.pack`); the rig's
+        arrays become views into it (a new pack carries their values over)."""
         tab, lp, cm = self.table, self.load, self.channel_map
         self._pp[K.LOAD_CODE] = lp.code
-        return (self._ps, self._pp, np.radians(np.asarray(self.config.probe_angles_deg, dtype=float)),
-                tab.force_coef, tab.force_par, tab.power_coef, tab.power_par, lp.params, lp.table_t, lp.table_f,
-                np.ascontiguousarray(cm.coefficients, dtype=float), self._lim,
-                self._vcal, self._faults, self._rng)
+        data, v = K.pack({
+            "ps": self._ps, "pp": self._pp, "phi": np.radians(np.asarray(self.config.probe_angles_deg, dtype=float)),
+            "force_coef": tab.force_coef, "force_par": tab.force_par, "power_coef": tab.power_coef,
+            "power_par": tab.power_par, "load_par": lp.params, "load_t": lp.table_t, "load_f": lp.table_f,
+            "cal": np.asarray(cm.coefficients, dtype=float), "lim": self._lim, "valve_cal": self._vcal,
+            "faults": self._faults, "rng": self._rng})
+        self._ps, self._pp, self._lim, self._vcal, self._faults = v["ps"], v["pp"], v["lim"], v["valve_cal"], v["faults"]
+        return data
 
     # --- state --------------------------------------------------------------
     def _reset(self) -> None:

@@ -9,8 +9,11 @@ power loss, contact). :func:`plant_write` holds a command until the next read.
 compiled batch loop (:mod:`rigctl.control.batch`) calls them directly, so both clocks run
 the same arithmetic and, for one seed, the same noise.
 
-Every array the two functions use travels in one tuple (:func:`make_data`), in the order
-of :data:`DATA`.
+Every array the two functions use travels in one tuple, ``(arena, force_coef, power_coef,
+rng)`` (:func:`pack`): the small arrays of :data:`DATA` are views into the one float
+arena, at offsets its parameters hold, because each array crossing from Python into
+compiled code costs some 35 ns (the fifteen arrays of the tuple they once were, half a
+microsecond of every read).
 
 Noise: xoshiro256** (Blackman and Vigna) seeded by splitmix64 from the configuration's
 seed, normal deviates by the polar Box-Muller method; deterministic for a seed, and the
@@ -42,7 +45,10 @@ N_PS = 15
 # --- parameters (pp) -----------------------------------------------------------------
 (MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
  RUNOUT_PHASE, GAP_NOISE, P_NOISE, T_SUPPLY, T_NOISE, LEVELS, VMIN, VMAX, SAFE_V, SAFE_PUMP, LOAD_CODE,
- T0, N_PP) = range(27)
+ T0,
+ # where the arena's arrays start (pack): each ends where the next starts
+ O_PHI, O_FPAR, O_PPAR, O_LPAR, O_LT, O_LF, O_CAL, O_LIM, O_VCAL, O_FAULTS, O_END,
+ N_PP) = range(38)
 
 # --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
 F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
@@ -51,9 +57,55 @@ MAX_FAULTS = 32
 (NO_FAULT, PROBE_FAIL, PROBE_STUCK, PROBE_DRIFT, PROBE_NOISE, PROBE_OFFSET, PROBE_DEAD, VALVE_STUCK,
  PUMP_STOP, LOAD_SPIKE, READ_TIMEOUT) = range(11)
 
-#: The data tuple's members, in order.
+#: The plant's arrays, in the order :func:`unpack` gives them.
 DATA = ("ps", "pp", "phi", "force_coef", "force_par", "power_coef", "power_par", "load_par", "load_t",
         "load_f", "cal", "lim", "valve_cal", "faults", "rng")
+#: The arena's arrays (all but the table's coefficients and the noise state), in their order there.
+_PACKED = ("ps", "pp", "phi", "force_par", "power_par", "load_par", "load_t", "load_f", "cal", "lim", "valve_cal",
+           "faults")
+
+
+def pack(arrays: dict[str, np.ndarray]) -> tuple[tuple, dict[str, np.ndarray]]:
+    """The compiled plant's data from its arrays (by the names of :data:`DATA`), and views
+    into its arena of the packed ones, shaped as given (what the rig reads and writes
+    between calls). ``pp``'s offset slots are filled in."""
+    sizes = [np.asarray(arrays[n]).size for n in _PACKED]
+    arena = np.zeros(sum(sizes))
+    views, o = {}, 0
+    for name, n in zip(_PACKED, sizes):
+        a = np.asarray(arrays[name], dtype=float)
+        v = arena[o:o + n].reshape(a.shape)
+        v[...] = a
+        views[name] = v
+        o += n
+    pp = views["pp"]
+    if pp.size != N_PP or views["ps"].size != N_PS or views["faults"].shape != (MAX_FAULTS, N_FCOLS):
+        raise ValueError("sim_kernel.pack: ps, pp or faults of the wrong size")
+    o = N_PS + N_PP
+    for slot, name in zip(range(O_PHI, O_END + 1), _PACKED[2:] + ("end",)):
+        pp[slot] = o
+        o += views[name].size if name != "end" else 0
+    data = (arena, np.ascontiguousarray(arrays["force_coef"], dtype=float),
+            np.ascontiguousarray(arrays["power_coef"], dtype=float), arrays["rng"])
+    return data, views
+
+
+@njit(cache=True)
+def unpack(data: tuple) -> tuple:
+    """The plant's arrays (:data:`DATA` order) as views into the data's arena."""
+    arena, fc, pc, rng = data
+    ps = arena[:N_PS]
+    pp = arena[N_PS:N_PS + N_PP]
+    o_cal = int(pp[O_CAL])
+    o_lim = int(pp[O_LIM])
+    o_faults = int(pp[O_FAULTS])
+    cal = arena[o_cal:o_lim].reshape((6, (o_lim - o_cal) // 6))
+    lim = arena[o_lim:o_lim + 12].reshape((6, 2))
+    faults = arena[o_faults:o_faults + MAX_FAULTS * N_FCOLS].reshape((MAX_FAULTS, N_FCOLS))
+    return (ps, pp, arena[int(pp[O_PHI]):int(pp[O_FPAR])], fc, arena[int(pp[O_FPAR]):int(pp[O_PPAR])], pc,
+            arena[int(pp[O_PPAR]):int(pp[O_LPAR])], arena[int(pp[O_LPAR]):int(pp[O_LT])],
+            arena[int(pp[O_LT]):int(pp[O_LF])], arena[int(pp[O_LF]):o_cal], cal, lim,
+            arena[int(pp[O_VCAL]):o_faults], faults, rng)
 
 
 @njit(cache=True, inline="always")
@@ -183,7 +235,7 @@ def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray
     power loss W, contact 1/0). Returns False when an injected read timeout is active
     (``volts`` then holds the last reading; the caller treats the read as failed).
     """
-    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = data
+    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = unpack(data)
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
@@ -279,7 +331,8 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
     """Hold a command until the next read: the DAQ's valve output ``u_daq`` (V) through the
     valve channel's calibration (NaN: the safe voltage), clamped to the valve's range, and
     the pump. A stuck valve keeps its voltage."""
-    plant_command(data[0], data[1], data[12], data[13], u_daq, pump_on)
+    d = unpack(data)
+    plant_command(d[0], d[1], d[12], d[13], u_daq, pump_on)
 
 
 @njit(cache=True)
@@ -293,4 +346,5 @@ def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
 @njit(cache=True)
 def plant_safe(data: tuple) -> None:
     """The safe state: valve at the safe voltage, pump to its safe state (a stuck valve stays)."""
-    plant_hold_safe(data[0], data[1], data[13])
+    d = unpack(data)
+    plant_hold_safe(d[0], d[1], d[13])
