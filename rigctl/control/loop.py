@@ -51,7 +51,7 @@ from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue,
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
 from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED
-from rigctl.control.tick import F_COMPUTE, F_SAFETY, N_FIELDS, N_TRUTH, O_P, O_S, tick as tick_kernel
+from rigctl.control.tick import F_COMPUTE, N_FIELDS, N_TRUTH, O_P, O_S, tick as tick_kernel
 
 __all__ = ["DEFAULT_PERIOD_S", "DEFAULT_RATE_HZ", "SET_POINT_MAX_M", "ChannelMap", "ControlLoop", "frame_tuple"]
 
@@ -68,6 +68,7 @@ _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
 # State slots step reads, as offsets into the tick's arena.
 _O_LAST_PUMP = O_S + L.S_LAST_PUMP
+_O_STATE = O_S + L.S_STATE
 _O_NEV = O_S + L.S_NEV
 _ns = time.perf_counter_ns
 
@@ -192,6 +193,7 @@ class ControlLoop(CommandQueue):
             safe_valve_voltage_V=self.safe_valve_voltage_V, safe_pump_on=self.safe_pump_on, handover_s=handover_s)
         P, S = self.arrays.P, self.arrays.S
         self._arena = self.arrays.arena
+        self._arena_mv = memoryview(self._arena)
         # The Python objects become views of the tick's numbers: one state, two ways to read it.
         for obj in (estimator, controller, safety):
             obj.P, obj.S = P, S
@@ -284,6 +286,7 @@ class ControlLoop(CommandQueue):
         """The bound methods ``step`` calls every tick, looked up once per run (a run may
         follow a change of clock or rig)."""
         clock, rig = self.clock, self.rig
+        self._clock = clock
         self._wait_next = clock.wait_next
         self._read_into = rig.read_into
         self._write_output = rig.write_output
@@ -311,17 +314,19 @@ class ControlLoop(CommandQueue):
         row = self._rows[filled]
         arena = self._arena
         u = self._tick(volts, read_ok, tick_start, t_acq, tick_start - deadline, float(missed),
-                       float(self.clock.missed_total), truth, arena, row)
-        if row[F_SAFETY] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
+                       float(self._clock.missed_total), truth, arena, row)
+        mv = self._arena_mv  # its floats as Python floats, cheaper than numpy scalars
+        # S_STATE: the state the interlocks just set, the frame's safety
+        if mv[_O_STATE] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
             self._safe_state()
         else:
-            self._write_output(u, arena[_O_LAST_PUMP] != 0.0)
+            self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
         row[F_COMPUTE] = (_ns() - c0) * 1e-9
         self._row = row
         self.tick += 1
         filled += 1
         self._filled = filled
-        if arena[_O_NEV]:
+        if mv[_O_NEV]:
             self._kernel_events(tick_start)
         if filled >= self._flush_every:
             self._flush()
