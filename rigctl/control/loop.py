@@ -4,15 +4,15 @@ One tick (see ``ARCHITECTURE.md``)::
 
     clock.wait_next()                  # absolute deadline (real) or +1 period (virtual)
     drain operator commands            # thread-safe queue -> events
-    rig.read()                         # raw volts, acquisition time
+    rig.read_into(volts, truth)        # raw volts, acquisition time
     tick(...)                          # compiled (rigctl.control.tick): calibrate, estimate,
                                        # interlocks, control law, limit, valve calibration, frame
-    rig.write(Command) | rig.safe_state()
+    rig.write_output(u, pump) | rig.safe_state()
     kernel events -> on_event          # safety transitions, probe health, fallback
     frame -> publish(frame)            # plain tuple in rigctl.control.frame.FIELD_NAMES order
 
 The arithmetic of a tick is :func:`rigctl.control.tick.tick`, the same compiled code the
-batch loop on the virtual clock runs (:mod:`rigctl.control.batch`); this module is the
+batch loop on the virtual clock runs (:mod:`rigctl.batch`); this module is the
 Python composition around it: clock, rig, commands, events.
 
 Default rate: 2 kHz, up to 20 kHz (``loop.rate_hz``); why, and what 5 kHz gains:
@@ -44,6 +44,7 @@ from drivers.errors import DeviceTimeoutError
 from rigctl.control import layout as L
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
+from rigctl.control.loop_batches import BATCH_TICKS as _BATCH_TICKS, BatchRuns
 from rigctl.control.loop_setup import ChannelMap, frame_tuple, tick_arrays
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue, EventCallback,
@@ -62,8 +63,6 @@ DEFAULT_PERIOD_S = 1.0 / DEFAULT_RATE_HZ
 LAWS = {law.label: law for law in Law}
 _E = EventKind
 _TRIPPED = float(SafetyState.TRIPPED)
-#: Most ticks of one compiled batch (the block of frames it fills).
-_BATCH_TICKS = 1024
 _F_GAP = INDEX["gap_m"]
 _F_P = INDEX["supply_pressure_Pa"]
 # State slots step reads, as offsets into the tick's arena.
@@ -85,7 +84,7 @@ class WaitClock(Protocol):
     def wait_next(self) -> tuple[float, float, int]: ...
 
 
-class ControlLoop(CommandQueue):
+class ControlLoop(BatchRuns, CommandQueue):
     """Fixed-rate loop: read, tick (estimate, interlocks, law, limit, frame), write, publish.
 
     Args:
@@ -441,72 +440,6 @@ class ControlLoop(CommandQueue):
         summary = self.summary(done)
         self._event(clock.now(), _E.STOP, summary)
         return summary
-
-    def _batch_plant(self) -> Callable[..., int] | None:
-        """The compiled batch when this run can go in batches, else None.
-
-        Batches need the virtual clock (nothing to wait for), a compiled batch for the rig,
-        and frames consumed in blocks: a per-frame ``publish`` may act on each frame before
-        the next tick, which only the tick-by-tick loop honours.
-        """
-        if self.publish is not None or getattr(self.clock, "kind", "") != "virtual":
-            return None
-        return self.batch
-
-    def _run_batches(self, runner: Callable[..., int], n_ticks: int | None, end_deadline: float,
-                     progress: Callable[[int, float], Any] | None, every: int) -> int:
-        """The virtual-clock run in compiled batches; the ticks run.
-
-        A batch ends at the next plan step (``due_s``), progress call, tick budget or the
-        end of the run, and after a tick that raised an event; commands queued meanwhile
-        are applied at the start of the next batch, as at the start of a tick.
-        """
-        clock = self.clock
-        period = self._period
-        block = self._block
-        arena = self.arrays.arena
-        volts = np.zeros(6)
-        truth = self._truth
-        S = self.arrays.S
-        done = 0
-        end_ticks = math.inf if end_deadline == math.inf else math.floor(end_deadline / period) + 1
-        while not self._stop and (n_ticks is None or done < n_ticks):
-            k0 = clock.ticks
-            t0 = k0 * period
-            if t0 >= self.due_s:
-                self.due_s = self.on_due(t0)
-            if self._cmds:
-                self._drain(t0)
-                if self._stop:
-                    break
-            n = _BATCH_TICKS
-            if n_ticks is not None:
-                n = min(n, n_ticks - done)
-            n = int(min(n, end_ticks - k0))
-            if self.due_s != math.inf:
-                n = min(n, max(1, math.ceil((self.due_s - t0) / period - 1e-9)))
-            if progress is not None:
-                n = min(n, every - done % every)
-            if n <= 0:
-                break
-            c0 = time.perf_counter_ns()
-            data = self.rig.compiled_plant().data  # this batch's: a new load replaces it
-            k = runner(data, arena, block, n, k0, period, float(clock.missed_total), volts, truth)
-            block[:k, F_COMPUTE] = (time.perf_counter_ns() - c0) * 1e-9 / k  # per tick, on average
-            clock.skip(k)
-            done += k
-            self.tick += k
-            self._last[:] = block[k - 1]
-            self._row = self._last
-            if S[L.S_NEV]:
-                self._kernel_events((k0 + k - 1) * period)
-            if self.publish_block is not None:
-                self.publish_block(block[:k].copy())
-            if progress is not None and done % every == 0:
-                progress(done, float(self._row[0]))
-            if clock.ticks >= end_ticks:
-                break
-        return done
 
     def summary(self, ticks: int) -> dict:
         """What a run ends with: ticks, missed ticks, loop time, safety state, reason and cause, mode."""
