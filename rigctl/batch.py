@@ -21,7 +21,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
-from drivers.backends.sim_kernel import plant_read, plant_safe, plant_write
+from drivers.backends.sim_kernel import plant_command, plant_hold_safe, plant_read, plant_read_arrays, plant_write, unpack
 from drivers.base import CompiledPlant
 from rigctl.control.layout import N_P, N_S, P_OUTPUTS, S_LAST_PUMP, S_NEV
 from rigctl.control.tick import F_SAFETY, O_P, O_S, tick
@@ -42,17 +42,19 @@ def run_sim_batch(data: tuple, arena: np.ndarray, block: np.ndarray, n: int, fir
     """
     P = arena[O_P:O_P + N_P]
     S = arena[O_S:O_S + N_S]
+    d = unpack(data)  # once per batch: the views cost more than the plant's arithmetic
+    ps, pp, vcal, faults = d[0], d[1], d[12], d[13]
     for k in range(n):
         t = (first_tick + k) * period_s
-        ok = plant_read(data, t, volts, truth)
+        ok = plant_read_arrays(d, t, volts, truth)
         if not ok:
             volts[:] = np.nan  # no reading, as the tick-by-tick loop records a failed read
         frame = block[k]
         u = tick(volts, ok, t, t, 0.0, 0.0, missed_total, truth, arena, frame)
         if frame[F_SAFETY] == _TRIPPED or P[P_OUTPUTS] == 0.0:
-            plant_safe(data)
+            plant_hold_safe(ps, pp, faults)
         else:
-            plant_write(data, u, S[S_LAST_PUMP] != 0.0)
+            plant_command(ps, pp, vcal, faults, u, S[S_LAST_PUMP] != 0.0)
         if S[S_NEV] != 0.0:
             return k + 1
     return n

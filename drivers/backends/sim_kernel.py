@@ -235,7 +235,14 @@ def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray
     power loss W, contact 1/0). Returns False when an injected read timeout is active
     (``volts`` then holds the last reading; the caller treats the read as failed).
     """
-    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = unpack(data)
+    return plant_read_arrays(unpack(data), t_clock, volts, truth)
+
+
+@njit(cache=True)
+def plant_read_arrays(arrays: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray) -> bool:
+    """:func:`plant_read` over the data's arrays as :func:`unpack` gives them (what a
+    compiled loop calls, unpacking once per batch rather than once per tick)."""
+    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
