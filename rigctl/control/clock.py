@@ -16,7 +16,9 @@ Real clock: deadlines are absolute, ``t0 + k * period`` on a monotonic
 nanosecond clock (``time.perf_counter_ns``), so lateness never accumulates.
 Waiting is ``"sleep"`` (``time.sleep`` only; cheapest, OS wake-up jitter),
 ``"spin"`` (busy-wait; best timing, one core at 100 %) or ``"hybrid"`` (sleep
-until ``spin_s`` before the deadline, then spin; the default).
+until ``spin_s`` before the deadline, then spin; the default). The spin runs in
+compiled code with the GIL released (:mod:`rigctl.control.spin`), so the other
+threads (the recorder's writer above all) run while the loop waits.
 
 Late ticks: when ``wait_next`` is entered after tick k's deadline (the previous
 tick overran), tick k starts immediately as a *late* tick if it is late by less
@@ -42,6 +44,9 @@ import os
 import time
 import warnings
 from typing import Callable, Iterable
+
+from rigctl.control import spin
+from rigctl.control.spin import spin_until
 
 _WAITS = ("hybrid", "sleep", "spin")
 PR_SET_TIMERSLACK = 29
@@ -223,6 +228,10 @@ class RealClock:
         self.rt_messages: list[str] = []
         self._time_ns = time_ns
         self._sleep = sleep
+        # The spin without the GIL reads perf_counter_ns's clock, so only with that clock.
+        self._spin_nogil = spin.AVAILABLE and time_ns is time.perf_counter_ns and wait != "sleep"
+        if self._spin_nogil:
+            spin_until(0)  # compiled now, long before the first deadline (once per process)
         self._period_ns = max(1, round(self.period_s * 1e9))
         self._spin_ns = round(spin_s * 1e9)
         self._max_late_ns = round(max_lateness_s * 1e9)
@@ -295,8 +304,12 @@ class RealClock:
                     if rem > 0:
                         self._sleep(rem * 1e-9)
                 now = time_ns()
-                while now < deadline:
-                    now = time_ns()
+                if now < deadline:
+                    if self._spin_nogil:
+                        now = spin_until(deadline)
+                    else:
+                        while now < deadline:
+                            now = time_ns()
         self._k = k + 1
         return (now - t0) * 1e-9, (deadline - t0) * 1e-9, missed
 

@@ -44,6 +44,7 @@ from drivers.errors import DeviceTimeoutError
 from rigctl.control import layout as L
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
+from rigctl.control.heap import freeze_heap, thaw_heap
 from rigctl.control.loop_batches import BATCH_TICKS as _BATCH_TICKS, BatchRuns
 from rigctl.control.loop_setup import ChannelMap, frame_tuple, tick_arrays
 from rigctl.control.observer_design import ObserverDesign
@@ -396,12 +397,16 @@ class ControlLoop(BatchRuns, CommandQueue):
         end_deadline = math.inf if duration_s is None else duration_s - 1e-9 * period
         self._stop = False
         done = 0
+        frozen = False
         try:
             if self.open_rig and not self._opened:
                 self.rig.open(clock)
                 self._opened = True
             self._warm_up()
             self._bind()
+            if getattr(clock, "kind", "") == "real":  # a full collection would stall the loop (heap.py)
+                freeze_heap()
+                frozen = True
             clock.start()
             self._start()
             self._event(0.0, _E.START, {"mode": self.mode, "set_point_m": self.set_point_m,
@@ -435,6 +440,9 @@ class ControlLoop(BatchRuns, CommandQueue):
             except Exception:
                 pass
             raise
+        finally:
+            if frozen:
+                thaw_heap()
         self._flush()
         self.rig.safe_state()
         summary = self.summary(done)

@@ -1,8 +1,13 @@
 """Clocks: the virtual one exactly, the real one's deadline logic on a fake time source."""
 from __future__ import annotations
 
+import sys
+import threading
+import time
+
 import pytest
 
+from rigctl.control import spin
 from rigctl.control.clock import RealClock, RealTimeError, VirtualClock, configure_realtime
 
 
@@ -209,3 +214,61 @@ def test_strict_realtime_raises_clear_error(monkeypatch):
     with pytest.warns(clock_mod.RealTimeWarning, match="permission denied"):
         c.start()
     assert c.rt_messages[0].startswith("failed")
+
+
+
+def _first_run_of_another_thread(wait_for_deadline, now) -> tuple[float, float]:
+    """``(when another Python thread first ran, the deadline)``, both by ``now()`` (s),
+    while ``wait_for_deadline()`` waits for that deadline and returns it. The interpreter's
+    forced GIL switches are set 10 s apart, so the other thread can run before the
+    deadline only if the wait releases the GIL."""
+    first: list[float] = []
+    go, stop = threading.Event(), threading.Event()
+
+    def other() -> None:
+        go.wait()
+        first.append(now())
+        stop.wait()  # gives the GIL back at once
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(10.0)
+    try:
+        worker = threading.Thread(target=other)
+        worker.start()
+        time.sleep(0.05)  # the other thread waits for go
+        go.set()  # now it waits for the GIL
+        deadline = wait_for_deadline()
+        stop.set()
+        worker.join()
+    finally:
+        sys.setswitchinterval(old)
+    return first[0], deadline
+
+
+@pytest.mark.skipif(not spin.AVAILABLE, reason="no clock_gettime to spin on without the GIL")
+def test_spin_until_reaches_its_deadline_without_holding_the_gil():
+    def wait() -> float:
+        deadline_ns = time.perf_counter_ns() + 200_000_000
+        assert spin.spin_until(deadline_ns) >= deadline_ns
+        assert time.perf_counter_ns() >= deadline_ns
+        return deadline_ns * 1e-9
+
+    ran, deadline = _first_run_of_another_thread(wait, time.perf_counter)
+    assert ran < deadline  # a spin holding the GIL keeps the other thread out until it ends
+
+
+@pytest.mark.skipif(not spin.AVAILABLE, reason="no clock_gettime to spin on without the GIL")
+@pytest.mark.parametrize("wait", ["spin", "hybrid"])
+def test_the_real_clock_spins_without_holding_the_gil(wait):
+    # What keeps the recorder's writer going at 5 kHz, where the spin fills the period.
+    clock = RealClock(0.3, wait=wait, spin_s=0.3)
+    clock.start()
+    clock.wait_next()  # tick 0: time zero
+
+    def next_tick() -> float:
+        start, deadline, missed = clock.wait_next()
+        assert missed == 0 and start >= deadline == pytest.approx(0.3)
+        return deadline
+
+    ran, deadline = _first_run_of_another_thread(next_tick, clock.now)
+    assert ran < deadline

@@ -1,6 +1,7 @@
 """The control loop on a tiny fake rig (first-order plant), on the virtual clock."""
 from __future__ import annotations
 
+import gc
 import math
 import threading
 from collections import deque
@@ -364,6 +365,31 @@ def test_real_clock_same_loop_code():
     # Real time: periods and lateness are measured, not assumed (no timing bounds asserted).
     assert np.all(arr["lateness_s"] >= 0.0)
     assert arr["missed_ticks"][-1] >= 0
+
+
+def test_a_real_clock_run_freezes_the_heap_and_thaws_it_on_every_exit():
+    # A full collection of the session's heap holds the GIL for tens of ms (heap.py): the
+    # real-clock run freezes what exists at its start and gives it back at its end.
+    assert gc.get_freeze_count() == 0
+    seen = []
+    loop, rig, frames, ev = make_loop()
+    loop.clock = RealClock(1e-3, wait="hybrid")
+    loop.run(n_ticks=20, progress=lambda tick, t: seen.append(gc.get_freeze_count()), progress_every_s=5e-3)
+    assert seen and min(seen) > 1000  # the interpreter alone has thousands of objects
+    assert gc.get_freeze_count() == 0
+
+    # ... also when the run ends in an exception
+    loop, rig, frames, ev = make_loop(rig=FirstOrderRig(fail_at_read=5))
+    loop.clock = RealClock(1e-3, wait="hybrid")
+    with pytest.raises(RuntimeError):
+        loop.run(n_ticks=20)
+    assert gc.get_freeze_count() == 0
+
+    # The virtual clock does not pause to collect: nothing is frozen there.
+    seen.clear()
+    loop, rig, frames, ev = make_loop()
+    loop.run(n_ticks=20, progress=lambda tick, t: seen.append(gc.get_freeze_count()), progress_every_s=5e-3)
+    assert seen and max(seen) == 0
 
 
 @pytest.mark.parametrize("kwargs, word", [
