@@ -56,21 +56,31 @@ class RunStats:
             self._compute.append(cols["compute_s"].astype(np.float32))
             self.missed_ticks = int(cols["missed_ticks"][-1])
             self.t_last_s = float(cols["t_s"][-1])
-            s = cols[cols["t_s"] >= self.settle_s]
-            if len(s) == 0:
+            # The few fields used, each indexed on its own: indexing the whole structured
+            # array copies all its fields (5x the time, on the writer thread, holding the GIL
+            # a real-clock loop waits for).
+            steady = cols["t_s"] >= self.settle_s
+            n = int(np.count_nonzero(steady))
+            if n == 0:
                 return
-            self.steady += len(s)
-            gap = s["gap_m"]
+            whole = n == len(cols)
+
+            def field(name: str) -> np.ndarray:
+                return cols[name] if whole else cols[name][steady]
+
+            self.steady += n
+            gap = field("gap_m")
+            err = field("error_m")
             self._sum_gap += float(gap.sum())
-            self._sum_err2 += float(np.square(s["error_m"]).sum())
-            self._sum_err += float(s["error_m"].sum())
+            self._sum_err2 += float(np.dot(err, err))
+            self._sum_err += float(err.sum())
             self._gap_min = min(self._gap_min, float(gap.min()))
             self._gap_max = max(self._gap_max, float(gap.max()))
-            tg = s["true_gap_m"]
+            tg = field("true_gap_m")
             if np.isfinite(tg).any():
                 self._true_min = min(self._true_min, float(np.nanmin(tg)))
                 self._true_max = max(self._true_max, float(np.nanmax(tg)))
-            sample = s[s["tick"] % self.decimation == 0]["power_loss_W"]
+            sample = field("power_loss_W")[field("tick") % self.decimation == 0]
             sample = sample[np.isfinite(sample)]
             self._power_sum += float(sample.sum())
             self._power_n += len(sample)
