@@ -47,47 +47,70 @@ class RunStats:
         self._compute: list[np.ndarray] = []
         self.missed_ticks = 0
         self.t_last_s = math.nan
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
+        self._chunk_rows = max(1, int(rate_hz))  # a second of frames
 
     def add(self, cols: np.ndarray) -> None:
-        """Consume one batch (structured array of :data:`rigctl.control.frame.DTYPE`)."""
+        """Take one batch (structured array of :data:`rigctl.control.frame.DTYPE`).
+
+        The figures are brought up to date once a second of frames has gathered (and by
+        :meth:`result`): this runs on the recorder's writer thread, holding the GIL a
+        real-clock loop waits for at its deadlines, and at these sizes a numpy call costs
+        mostly its overhead (at 5 kHz, taking each batch on its own about doubled the
+        loop's missed deadlines: docs/benchmarks.md, "Real clock").
+        """
         with self._lock:
-            self.frames += len(cols)
-            self._lateness.append(cols["lateness_s"].astype(np.float32))
-            self._compute.append(cols["compute_s"].astype(np.float32))
-            self.missed_ticks = int(cols["missed_ticks"][-1])
-            self.t_last_s = float(cols["t_s"][-1])
-            # The few fields used, each indexed on its own: indexing the whole structured
-            # array copies all its fields (5x the time, on the writer thread, holding the GIL
-            # a real-clock loop waits for).
-            steady = cols["t_s"] >= self.settle_s
-            n = int(np.count_nonzero(steady))
-            if n == 0:
-                return
-            whole = n == len(cols)
+            self._pending.append(cols)
+            self._pending_rows += len(cols)
+            if self._pending_rows >= self._chunk_rows:
+                self._consume()
 
-            def field(name: str) -> np.ndarray:
-                return cols[name] if whole else cols[name][steady]
+    def _consume(self) -> None:
+        pending, self._pending, self._pending_rows = self._pending, [], 0
+        if not pending:
+            return
 
-            self.steady += n
-            gap = field("gap_m")
-            err = field("error_m")
-            self._sum_gap += float(gap.sum())
-            self._sum_err2 += float(np.dot(err, err))
-            self._sum_err += float(err.sum())
-            self._gap_min = min(self._gap_min, float(gap.min()))
-            self._gap_max = max(self._gap_max, float(gap.max()))
-            tg = field("true_gap_m")
-            if np.isfinite(tg).any():
-                self._true_min = min(self._true_min, float(np.nanmin(tg)))
-                self._true_max = max(self._true_max, float(np.nanmax(tg)))
-            sample = field("power_loss_W")[field("tick") % self.decimation == 0]
-            sample = sample[np.isfinite(sample)]
-            self._power_sum += float(sample.sum())
-            self._power_n += len(sample)
+        def joined(name: str) -> np.ndarray:
+            return np.concatenate([c[name] for c in pending]) if len(pending) > 1 else pending[0][name]
+
+        t = joined("t_s")
+        self.frames += len(t)
+        self._lateness.append(joined("lateness_s").astype(np.float32))
+        self._compute.append(joined("compute_s").astype(np.float32))
+        self.missed_ticks = int(pending[-1]["missed_ticks"][-1])
+        self.t_last_s = float(t[-1])
+        steady = t >= self.settle_s
+        n = int(np.count_nonzero(steady))
+        if n == 0:
+            return
+        whole = n == len(t)
+
+        def field(name: str) -> np.ndarray:
+            a = joined(name)
+            return a if whole else a[steady]
+
+        self.steady += n
+        gap = field("gap_m")
+        err = field("error_m")
+        self._sum_gap += float(gap.sum())
+        self._sum_err2 += float(np.dot(err, err))
+        self._sum_err += float(err.sum())
+        self._gap_min = min(self._gap_min, float(gap.min()))
+        self._gap_max = max(self._gap_max, float(gap.max()))
+        tg = field("true_gap_m")
+        if np.isfinite(tg).any():
+            self._true_min = min(self._true_min, float(np.nanmin(tg)))
+            self._true_max = max(self._true_max, float(np.nanmax(tg)))
+        sample = field("power_loss_W")[field("tick") % self.decimation == 0]
+        sample = sample[np.isfinite(sample)]
+        self._power_sum += float(sample.sum())
+        self._power_n += len(sample)
 
     def result(self) -> dict[str, Any]:
         """The summary figures (SI; NaN where there is nothing to say)."""
         with self._lock:
+            self._consume()
             late = np.concatenate(self._lateness) if self._lateness else np.zeros(0, np.float32)
             comp = np.concatenate(self._compute) if self._compute else np.zeros(0, np.float32)
             n = self.steady
