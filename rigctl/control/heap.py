@@ -2,8 +2,8 @@
 
 A full collection of CPython's cyclic garbage collector walks every tracked object and
 holds the GIL while it does: in a session process (numba, scipy, pyarrow, the rig's
-configuration) some 240,000 objects and 70-80 ms on this project's test machine
-(docs/benchmarks.md), that is 70-80 missed ticks at 1 kHz and 350-400 at 5 kHz, whenever
+configuration) some 236,000 objects and 54-97 ms on a 2-vCPU machine
+(docs/benchmarks.md), that is 54-97 missed ticks at 1 kHz and 270-480 at 5 kHz, whenever
 the allocations of any thread (the recorder's, the console's) happen to trigger one.
 
 :func:`freeze_heap` collects once before the clock starts and moves what survives to the
