@@ -199,6 +199,7 @@ class SimRig(Rig):
         self._command = K.plant_command
         self._hold_safe = K.plant_hold_safe
         self._clock: Clock | None = None
+        self._anchor = False  # True from open to the first read (see open)
         self._reset()
 
     def _pack(self) -> tuple:
@@ -254,11 +255,20 @@ class SimRig(Rig):
 
     # --- Rig interface ---------------------------------------------------------
     def open(self, clock: Clock) -> None:
-        """Start the simulation at ``clock.now()`` from the initial equilibrium."""
+        """Start the simulation at ``clock.now()`` from the initial equilibrium.
+
+        If the clock is started after open (its time zero moved back: a loop starts its
+        clock after opening the rig, whose kernels compile here, seconds on a fresh
+        install, on the clock's time since it was made), the first read finds the clock's
+        time before the plant's start and starts the plant there instead; else the plant
+        would stand frozen until the clock caught up with it (on a fresh install, the
+        whole of the quick start's 5 s session).
+        """
         self._warm_up()
         self._clock = clock
         self._reset()
         self._pp[K.T0] = float(clock.now())
+        self._anchor = True
 
     def _warm_up(self) -> None:
         """One throwaway read and write: numba compiles (or loads from its cache) the hot
@@ -275,8 +285,18 @@ class SimRig(Rig):
         self._command = entry_point(K.plant_command)
         self._hold_safe = entry_point(K.plant_hold_safe)
 
+    def _restart_at(self, t: float) -> None:
+        """At the first read after open: a clock time before the plant's start means the
+        clock was started (its time zero moved) after open; the plant starts at ``t``."""
+        self._anchor = False
+        if t < self._pp[K.T0]:
+            self._pp[K.T0] = t
+
     def compiled_plant(self) -> CompiledPlant:
-        """The compiled read and write for the loop's batch on the virtual clock."""
+        """The compiled read and write for the loop's batch on the virtual clock (its
+        first call starts the plant's time, as a first read does)."""
+        if self._anchor and self._clock is not None:
+            self._restart_at(float(self._clock.now()))
         return CompiledPlant(K.plant_read, K.plant_write, K.plant_safe, self._data)
 
     def read(self) -> RawSample:
@@ -295,6 +315,8 @@ class SimRig(Rig):
         if clock is None:
             raise DriverError("sim: read() before open()")
         t = clock.now()
+        if self._anchor:
+            self._restart_at(t)
         self._truth_read = truth  # what fill_truth copies until the next read
         if not self._read(self._data, t, volts, truth):
             raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")

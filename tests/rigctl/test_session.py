@@ -150,3 +150,25 @@ def test_runs_lists_the_recorded_sessions(tmp_path, capsys):
     assert "gap " in row and "loss " in row
     assert "active" in row and "virtual" in row and "completed" in row and "complete" in row
     assert "DAMAGED" not in out
+
+
+def test_a_slow_start_does_not_freeze_the_simulated_rig(tmp_path, monkeypatch):
+    # On a fresh install the simulated rig compiles its kernels as it opens, after the
+    # loop's clock exists and before it starts (seconds); the paper's load must act from
+    # the first tick anyway.
+    from drivers.backends.sim import SimRig
+
+    warm_up = SimRig._warm_up
+
+    def slow_warm_up(self):
+        warm_up(self)
+        time.sleep(1.0)
+
+    monkeypatch.setattr(SimRig, "_warm_up", slow_warm_up)
+    cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.6", f'recording.root="{tmp_path}"',
+                                      *FAST])
+    res = run_session(cfg, raw, seed=3, progress=False)
+    cols = open_run(res.run_dir).columns(["t_s", "true_gap_m"])
+    early = cols["true_gap_m"][cols["t_s"] < 0.5]
+    # The load moves the rotor micrometres in the first half second; a frozen plant not at all.
+    assert np.ptp(early) > 0.5e-6

@@ -321,3 +321,17 @@ def test_without_supply_pressure_the_option_changes_nothing(table, model_cfg):
     a = still(table, model_cfg, initial_valve_voltage_V=0.0)
     b = still(table, model_cfg, initial_valve_voltage_V=0.0, chamber_force=False)
     assert a.truth().gap_m == b.truth().gap_m
+
+
+def test_a_clock_started_after_open_does_not_freeze_the_plant(table, model_cfg):
+    # A loop opens the rig, compiles its kernels (seconds on a fresh install), then starts
+    # its clock, whose time zero moves: the plant must not wait out those seconds frozen.
+    clock = Clock()
+    rig = make(table, model_cfg)
+    clock.t = 7.5  # the clock's time at open, before the loop's clock.start()
+    rig.open(clock)
+    for k in range(200):  # the clock restarted at 0
+        clock.t = k * DT
+        rig.read()
+        rig.write(Command(rig.config.initial_valve_voltage_V, True))
+    assert rig._t == pytest.approx(199 * DT, abs=1e-9)  # plant time, s
