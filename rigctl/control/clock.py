@@ -46,7 +46,7 @@ import warnings
 from typing import Callable, Iterable
 
 from rigctl.control import spin
-from rigctl.control.spin import spin_until
+from rigctl.control.spin import spin_buffer, spin_until
 
 _WAITS = ("hybrid", "sleep", "spin")
 PR_SET_TIMERSLACK = 29
@@ -230,8 +230,9 @@ class RealClock:
         self._sleep = sleep
         # The spin without the GIL reads perf_counter_ns's clock, so only with that clock.
         self._spin_nogil = spin.AVAILABLE and time_ns is time.perf_counter_ns and wait != "sleep"
+        self._spin_buffer = spin_buffer()
         if self._spin_nogil:
-            spin_until(0)  # compiled now, long before the first deadline (once per process)
+            spin_until(0, self._spin_buffer)  # compiled now, long before the first deadline (once per process)
         self._period_ns = max(1, round(self.period_s * 1e9))
         self._spin_ns = round(spin_s * 1e9)
         self._max_late_ns = round(max_lateness_s * 1e9)
@@ -306,7 +307,7 @@ class RealClock:
                 now = time_ns()
                 if now < deadline:
                     if self._spin_nogil:
-                        now = spin_until(deadline)
+                        now = spin_until(deadline, self._spin_buffer)
                     else:
                         while now < deadline:
                             now = time_ns()

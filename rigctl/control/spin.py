@@ -23,7 +23,7 @@ import time
 import numpy as np
 from numba import njit
 
-__all__ = ["AVAILABLE", "spin_until"]
+__all__ = ["AVAILABLE", "spin_buffer", "spin_until"]
 
 _CLOCK_MONOTONIC = 1
 
@@ -57,14 +57,17 @@ if AVAILABLE:
             if now >= deadline_ns:
                 return now
 
-_TS = np.zeros(2, dtype=np.int64)
+def spin_buffer() -> np.ndarray:
+    """The ``struct timespec`` a spinning thread reads the clock into (one per thread)."""
+    return np.zeros(2, dtype=np.int64)
 
 
-def spin_until(deadline_ns: int) -> int:
+def spin_until(deadline_ns: int, buffer: np.ndarray | None = None) -> int:
     """Busy-wait until ``time.perf_counter_ns() >= deadline_ns`` (ns), the GIL released;
-    return that time, ns. Only one thread may spin at a time (the loop's)."""
+    return that time, ns. ``buffer``: a :func:`spin_buffer` of the calling thread's own
+    (threads spinning at once must not share one), else a new one."""
     if AVAILABLE:
-        return int(_spin(deadline_ns, _TS))
+        return int(_spin(deadline_ns, spin_buffer() if buffer is None else buffer))
     now = time.perf_counter_ns()
     while now < deadline_ns:
         now = time.perf_counter_ns()

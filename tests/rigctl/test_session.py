@@ -162,13 +162,13 @@ def test_a_slow_start_does_not_freeze_the_simulated_rig(tmp_path, monkeypatch):
 
     def slow_warm_up(self):
         warm_up(self)
-        time.sleep(1.0)
+        time.sleep(0.5)
 
     monkeypatch.setattr(SimRig, "_warm_up", slow_warm_up)
-    cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.6", f'recording.root="{tmp_path}"',
+    cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.4", f'recording.root="{tmp_path}"',
                                       *FAST])
     res = run_session(cfg, raw, seed=3, progress=False)
     cols = open_run(res.run_dir).columns(["t_s", "true_gap_m"])
-    early = cols["true_gap_m"][cols["t_s"] < 0.5]
-    # The load moves the rotor micrometres in the first half second; a frozen plant not at all.
+    early = cols["true_gap_m"][cols["t_s"] < 0.35]
+    # The load moves the rotor micrometres in a third of a second; a frozen plant not at all.
     assert np.ptp(early) > 0.5e-6
