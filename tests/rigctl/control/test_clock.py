@@ -232,15 +232,16 @@ def _first_run_of_another_thread(wait_for_deadline, now) -> tuple[float, float]:
 
     old = sys.getswitchinterval()
     sys.setswitchinterval(10.0)
+    worker = threading.Thread(target=other, daemon=True)
     try:
-        worker = threading.Thread(target=other)
         worker.start()
         time.sleep(0.05)  # the other thread waits for go
         go.set()  # now it waits for the GIL
         deadline = wait_for_deadline()
-        stop.set()
-        worker.join()
     finally:
+        go.set()
+        stop.set()  # also when the wait failed: no thread left waiting
+        worker.join(timeout=10.0)
         sys.setswitchinterval(old)
     return first[0], deadline
 
