@@ -228,11 +228,10 @@ class RealClock:
         self.rt_messages: list[str] = []
         self._time_ns = time_ns
         self._sleep = sleep
-        # The spin without the GIL reads perf_counter_ns's clock, so only with that clock.
-        self._spin_nogil = spin.AVAILABLE and time_ns is time.perf_counter_ns and wait != "sleep"
+        # The spin without the GIL reads perf_counter_ns's clock, so only with that clock;
+        # compiled here, long before the first deadline (once per process).
+        self._spin_nogil = time_ns is time.perf_counter_ns and wait != "sleep" and spin.prepare()
         self._spin_buffer = spin_buffer()
-        if self._spin_nogil:
-            spin_until(0, self._spin_buffer)  # compiled now, long before the first deadline (once per process)
         self._period_ns = max(1, round(self.period_s * 1e9))
         self._spin_ns = round(spin_s * 1e9)
         self._max_late_ns = round(max_lateness_s * 1e9)

@@ -23,7 +23,7 @@ import time
 import numpy as np
 from numba import njit
 
-__all__ = ["AVAILABLE", "spin_buffer", "spin_until"]
+__all__ = ["AVAILABLE", "prepare", "spin_buffer", "spin_until"]
 
 _CLOCK_MONOTONIC = 1
 
@@ -56,6 +56,19 @@ if AVAILABLE:
             now = ts[0] * 1_000_000_000 + ts[1]
             if now >= deadline_ns:
                 return now
+
+def prepare() -> bool:
+    """Compile the spin (a fraction of a second, once per process) and say whether it can
+    spin without the GIL here; where numba cannot compile the call into libc, the spin
+    falls back to Python."""
+    global AVAILABLE
+    if AVAILABLE:
+        try:
+            _spin(0, spin_buffer())
+        except Exception:  # noqa: BLE001  (a numba or libc that will not do: the Python spin)
+            AVAILABLE = False
+    return AVAILABLE
+
 
 def spin_buffer() -> np.ndarray:
     """The ``struct timespec`` a spinning thread reads the clock into (one per thread)."""

@@ -273,3 +273,16 @@ def test_the_real_clock_spins_without_holding_the_gil(wait):
 
     ran, deadline = _first_run_of_another_thread(next_tick, clock.now)
     assert ran < deadline
+
+
+def test_a_spin_that_cannot_compile_falls_back_to_python(monkeypatch):
+    def broken(deadline_ns, ts):
+        raise RuntimeError("numba could not compile the call into libc")
+
+    monkeypatch.setattr(spin, "AVAILABLE", True)
+    monkeypatch.setattr(spin, "_spin", broken, raising=False)
+    clock = RealClock(2e-3, wait="spin")
+    assert spin.AVAILABLE is False
+    clock.start()
+    ticks = [clock.wait_next() for _ in range(5)]
+    assert all(start >= deadline for start, deadline, _ in ticks)  # spun to each deadline
