@@ -49,6 +49,8 @@ _gettime = _clock_gettime()
 AVAILABLE = _gettime is not None
 
 if AVAILABLE:
+    # Not cached: the compiled code holds the address of libc's clock_gettime, which is
+    # this process's own.
     @njit(nogil=True, cache=False)
     def _spin(deadline_ns: int, ts: np.ndarray) -> int:
         while True:
@@ -56,6 +58,7 @@ if AVAILABLE:
             now = ts[0] * 1_000_000_000 + ts[1]
             if now >= deadline_ns:
                 return now
+
 
 def prepare() -> bool:
     """Compile the spin (a fraction of a second, once per process) and say whether it can
