@@ -128,19 +128,6 @@ class SafetyMonitor:
         elif values:
             raise TypeError(f"SafetyMonitor: settings or values ({', '.join(values)}), not both")
         self.settings = settings
-        self.min_gap_m = settings.min_gap_m
-        self.max_gap_m = settings.max_gap_m
-        self.max_supply_pressure_Pa = settings.max_supply_pressure_Pa
-        self.max_inflow_temperature_C = settings.max_inflow_temperature_C
-        self.min_healthy_sensors = settings.min_healthy_sensors
-        self.max_consecutive_late = settings.max_consecutive_late
-        self.late_threshold_s = settings.late_threshold_s
-        self.limit_ticks = settings.limit_ticks
-        self.max_failed_reads = settings.max_failed_reads
-        self.warn_gap_margin_m = settings.warn_gap_margin_m
-        self.warn_pressure_fraction = settings.warn_pressure_fraction
-        self.min_running_pressure_Pa = settings.min_running_pressure_Pa
-        self.pump_grace_s = settings.pump_grace_s
         self.valve_gain_Pa_per_V = number("valve_gain_Pa_per_V", valve_gain_Pa_per_V,
                                           "a finite number > 0 Pa/V", positive=True)
         self.P = np.zeros(L.N_P)
@@ -155,15 +142,7 @@ class SafetyMonitor:
 
     def configure(self, P: np.ndarray) -> None:
         """Write these limits into a tick parameter array ``P``."""
-        configure(P, min_gap_m=self.min_gap_m, max_gap_m=self.max_gap_m,
-                  max_supply_pressure_Pa=self.max_supply_pressure_Pa,
-                  max_inflow_temperature_C=self.max_inflow_temperature_C,
-                  min_healthy_sensors=self.min_healthy_sensors, max_consecutive_late=self.max_consecutive_late,
-                  late_threshold_s=self.late_threshold_s, limit_ticks=self.limit_ticks,
-                  max_failed_reads=self.max_failed_reads, min_running_pressure_Pa=self.min_running_pressure_Pa,
-                  pump_grace_s=self.pump_grace_s, warn_gap_margin_m=self.warn_gap_margin_m,
-                  warn_pressure_fraction=self.warn_pressure_fraction,
-                  valve_gain_Pa_per_V=self.valve_gain_Pa_per_V)
+        configure(P, **self.settings.model_dump(), valve_gain_Pa_per_V=self.valve_gain_Pa_per_V)
 
     @property
     def state(self) -> SafetyState:
