@@ -20,11 +20,13 @@ default a build uses as many threads as CPUs are idle (:func:`default_workers`).
 from __future__ import annotations
 
 import os
+import subprocess
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 
 import numpy as np
 
+from model import compile_ahead
 from model.config import ModelConfig
 from model.film import SolveResult, solve
 from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, squeeze_scale_rad_s, table_axes, table_key
@@ -84,8 +86,10 @@ def _squeeze_jfo(problem: Problem, base: SolveResult, h: float, p_s: float, hdot
 class _Builder:
     """The solves of one table; :meth:`node` fills one (h, p_s) column of hdot values."""
 
-    def __init__(self, model_config: ModelConfig, spec: FilmTableSpec, speed: float) -> None:
+    def __init__(self, model_config: ModelConfig, spec: FilmTableSpec, speed: float,
+                 compiling: subprocess.Popen | None = None) -> None:
         self.cfg, self.spec, self.speed = model_config, spec, speed
+        self.compiling = compiling  # the process compiling the squeeze kernels, if any
         self.problem = Problem.from_config(model_config)
         self.omega_s = squeeze_scale_rad_s(spec, speed)
         self.h, self.ps, self.z = table_axes(spec, self.omega_s)
@@ -112,6 +116,7 @@ class _Builder:
         if sv.cavitation == "jfo":
             f, w, bad = _squeeze_jfo(pr, base, h, p_s, hdot, self.speed)
         else:
+            compile_ahead.finish(self.compiling)  # then the kernels load from numba's cache
             p_a = op.ambient_pressure_Pa
             p_g = p_s if b.groove_pressure == "supply" else p_a
             f, w, _, ok = squeeze_nodes(
@@ -150,32 +155,54 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
             depend on it.
     """
     t0 = time.perf_counter()
+    # A first build: the squeeze kernels compile in another process while this one
+    # compiles the THD kernels and solves the first nodes at rest (model.compile_ahead).
+    compiling = compile_ahead.start() if model_config.solver.cavitation != "jfo" else None
     speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
-    bld = _Builder(model_config, spec, speed)
+    bld = _Builder(model_config, spec, speed, compiling)
     total = spec.n_h * spec.n_p
     bad = done = 0
 
-    def node(i: int, j: int, below: SolveResult | None) -> tuple[SolveResult, int]:
+    def node(i: int, j: int, below: SolveResult | None, squeeze: bool) -> tuple[SolveResult, int | None]:
         base = bld.rest(i, j, below)
-        return base, bld.squeeze(i, j, base)
+        return base, (bld.squeeze(i, j, base) if squeeze else None)
+
+    def ready() -> bool:  # the squeeze kernels are compiled (or compile here)
+        return compiling is None or compiling.poll() is not None
 
     pool = ThreadPoolExecutor(max_workers=max(1, min(workers or default_workers(), spec.n_p)),
                               thread_name_prefix="film-table")
     try:
-        pending: dict[Future, tuple[int, int]] = {pool.submit(node, 0, j, None): (0, j) for j in range(spec.n_p)}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        # A node is its THD solve at rest and then its squeeze batch, in one task. While
+        # the squeeze kernels are still compiling elsewhere, the THD solves go on up each
+        # column and the batches wait in ``held`` (a task waiting for them would hold a thread).
+        held: list[tuple[int, int, SolveResult]] = []
+        pending: dict[Future, tuple[int, int]] = {
+            pool.submit(node, 0, j, None, ready()): (0, j) for j in range(spec.n_p)}
+        while pending or held:
+            if held and (ready() or not pending):
+                compile_ahead.finish(compiling)
+                for i, j, base in held:
+                    pending[pool.submit(lambda i, j, b: (b, bld.squeeze(i, j, b)), i, j, base)] = (-1 - i, j)
+                held.clear()
+            finished, _ = wait(pending, timeout=None if ready() else 0.05, return_when=FIRST_COMPLETED)
             for fut in finished:
                 i, j = pending.pop(fut)
                 base, n_bad = fut.result()
+                if i < 0:  # a held batch, done
+                    i = -1 - i
+                elif i + 1 < spec.n_h:  # the next node of this p_s column starts from this one
+                    pending[pool.submit(node, i + 1, j, base, ready())] = (i + 1, j)
+                if n_bad is None:
+                    held.append((i, j, base))
+                    continue
                 bad += n_bad
                 done += 1
-                if i + 1 < spec.n_h:  # the next node of this p_s column starts from this one
-                    pending[pool.submit(node, i + 1, j, base)] = (i + 1, j)
                 if progress is not None:
                     progress(done, total)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
+        compile_ahead.finish(compiling)
     return FilmTable(
         spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=bld.h,
         supply_pressure_Pa=bld.ps, z=bld.z, force_N=bld.force, power_loss_W=bld.power,

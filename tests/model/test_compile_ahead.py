@@ -1,0 +1,49 @@
+"""A first build's squeeze kernels, compiled by another process into numba's cache.
+
+In a fresh interpreter with an empty numba cache: the cache has no squeeze kernels, a
+build starts the compiling process, holds its squeeze batches until it has finished and
+then loads the kernels from the cache instead of compiling them (no cache miss: the
+child compiled them for the argument types a build passes), and the table is the one a
+build with the kernels already cached makes, bit for bit.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SCRIPT = """
+import numpy as np
+from model import ModelConfig, compile_ahead, squeeze_nodes as sn
+import model.table_build as tb
+from model.film_table import FilmTableSpec
+
+assert not compile_ahead.squeeze_kernels_cached()
+started = []
+start = compile_ahead.start
+compile_ahead.start = lambda: started.append(start()) or started[-1]
+cfg = ModelConfig(solver={"n_r": 21, "n_theta": 32})
+spec = FilmTableSpec.quick(n_h=5, n_p=4, n_v=7)
+first = tb.build_table(cfg, spec, workers=2)
+assert started and started[0] is not None and started[0].returncode == 0, started
+assert compile_ahead.squeeze_kernels_cached()
+for k in (sn._sweeps, sn._operator, sn._forces):
+    assert sum(k.stats.cache_misses.values()) == 0, (k, k.stats)
+    assert sum(k.stats.cache_hits.values()) >= 1, (k, k.stats)
+again = tb.build_table(cfg, spec, workers=1)
+assert started[1] is None  # cached now: no process
+np.testing.assert_array_equal(first.force_N, again.force_N)
+np.testing.assert_array_equal(first.power_loss_W, again.power_loss_W)
+print("ok")
+"""
+
+
+def test_first_build_loads_the_squeeze_kernels_another_process_compiled(tmp_path):
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, cwd=ROOT, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
