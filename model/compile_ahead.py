@@ -23,6 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
+from model import squeeze_nodes as sn
+from model.config import ModelConfig
+from model.problem import Problem
+
 #: The package root (the folder holding ``model/``), put on the child's import path.
 _ROOT = Path(__file__).resolve().parents[1]
 
@@ -38,8 +42,6 @@ def _is_cached(dispatcher: object) -> bool:
 
 def squeeze_kernels_cached() -> bool:
     """True when the squeeze batch's kernels are (or may be) in numba's on-disk cache."""
-    from model import squeeze_nodes as sn
-
     return all(_is_cached(k) for k in (sn._sweeps, sn._operator, sn._forces))
 
 
@@ -73,9 +75,6 @@ def finish(proc: subprocess.Popen | None, timeout_s: float = 120.0) -> None:
 def warm_up() -> None:
     """Compile the squeeze batch's kernels for the argument types a table build passes
     (what the child process runs): one batch on a tiny grid of the same types."""
-    from model import ModelConfig, Problem
-    from model.squeeze_nodes import squeeze_nodes
-
     cfg = ModelConfig(solver={"n_r": 11, "n_theta": 16})  # the coarsest grid allowed
     pr = Problem.from_config(cfg)
     sv = cfg.solver
@@ -84,7 +83,7 @@ def warm_up() -> None:
     mu = np.full(gap.shape, cfg.fluid.viscosity_Pa_s)
     p_start = np.full(gap.shape, 1000.0)
     hdot = np.delete(np.array([-1e-3, 0.0, 1e-3]), 1)
-    squeeze_nodes(gap, mu, pr.r, pr.dr, pr.dtheta, pr.area, float(cfg.operating.speed_rad_s), False, hdot,
-                  2000.0, float(cfg.operating.ambient_pressure_Pa), 0.0, True, float(sv.cavitation_pressure_Pa),
-                  float(pr.omega_sor), float(sv.pressure_tolerance), int(sv.max_sweeps), p_start, int(pr.pads),
-                  float(pr.chamber_area_m2))
+    sn.squeeze_nodes(gap, mu, pr.r, pr.dr, pr.dtheta, pr.area, float(cfg.operating.speed_rad_s), False, hdot,
+                     2000.0, float(cfg.operating.ambient_pressure_Pa), 0.0, True,
+                     float(sv.cavitation_pressure_Pa), float(pr.omega_sor), float(sv.pressure_tolerance),
+                     int(sv.max_sweeps), p_start, int(pr.pads), float(pr.chamber_area_m2))

@@ -16,6 +16,10 @@ number of threads or their timing (tested bit for bit). Threads pay only on idle
 the kernel's autogroup scheduler shares a busy machine between sessions, not threads,
 and threads that take turns at the GIL there wait for the scheduler at each turn; so by
 default a build uses as many threads as CPUs are idle (:func:`default_workers`).
+
+A first build (numba's cache empty) has the squeeze kernels compiled by a second process
+(:mod:`model.compile_ahead`) while this one compiles the THD kernels and solves the nodes
+at rest; their squeeze batches are held until it has finished.
 """
 from __future__ import annotations
 

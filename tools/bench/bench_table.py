@@ -136,14 +136,17 @@ workers = int(sys.argv[1]) or None
 table = build_table(ModelConfig(), FilmTableSpec(), workers=workers)
 t2 = time.perf_counter()
 ru = resource.getrusage(resource.RUSAGE_SELF)
-print(t1 - t0, t2 - t1, ru.ru_utime + ru.ru_stime, workers or default_workers(), table.build_time_s)
+rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the process compiling the squeeze kernels, if any
+print(t1 - t0, t2 - t1, ru.ru_utime + ru.ru_stime, workers or default_workers(), table.build_time_s,
+      rc.ru_utime + rc.ru_stime)
 """
 
 
 def first_build(repeats: int, workers: int) -> None:
     """A first session's table build: a fresh interpreter with an empty numba cache (the
     kernels compile), then one with the kernels cached; wall and CPU (all threads) of each,
-    medians of ``repeats``."""
+    and the CPU of the process that compiles the squeeze kernels meanwhile
+    (:mod:`model.compile_ahead`); medians of ``repeats``."""
     import subprocess
     import tempfile
 
@@ -158,9 +161,10 @@ def first_build(repeats: int, workers: int) -> None:
     print(f"default table in a fresh interpreter, {repeats} repeat(s), medians; load average "
           f"{', '.join(f'{x:.1f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     for name, v in rows.items():
-        imp, build, cpu, used, _ = (statistics.median(x[i] for x in v) for i in range(5))
+        imp, build, cpu, used, _, child = (statistics.median(x[i] for x in v) for i in range(6))
         print(f"  {name:18s} import {imp:5.2f} s, build (with any compile) {build:6.2f} s wall "
-              f"(runs {', '.join(f'{x[1]:.2f}' for x in v)}), process CPU {cpu:6.2f} s, {used:.0f} thread(s)")
+              f"(runs {', '.join(f'{x[1]:.2f}' for x in v)}), process CPU {cpu:6.2f} s "
+              f"+ {child:5.2f} s compiling elsewhere, {used:.0f} thread(s)")
 
 
 def table_error(table: FilmTable, cfg: ModelConfig, spec: FilmTableSpec, n: int, seed: int = 7) -> np.ndarray:
