@@ -16,12 +16,18 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 __version__ = "0.1.0"
 
+from importlib.util import find_spec as _find_spec  # noqa: E402
 from pathlib import Path as _Path  # noqa: E402
 
-import drivers as _drivers  # noqa: E402  (after the BLAS setting above: it imports numpy)
-import model as _model  # noqa: E402
 from drivers.kernel_cache import forget_stale_kernels as _forget  # noqa: E402
 
+
+def _package_dir(name: str) -> _Path:
+    # Found without importing the package: a process that needs none of the film model
+    # (the recorder's writer process) does not pay for loading it.
+    return _Path(_find_spec(name).origin).resolve().parent
+
+
 # The tick and the compiled batch are compiled with the drivers' and the model's kernels.
-_forget(_Path(__file__).resolve().parent, [_Path(__file__).resolve().parent, _Path(_drivers.__file__).resolve().parent,
-                                           _Path(_model.__file__).resolve().parent])
+_forget(_Path(__file__).resolve().parent, [_Path(__file__).resolve().parent, _package_dir("drivers"),
+                                           _package_dir("model")])

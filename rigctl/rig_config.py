@@ -147,6 +147,10 @@ class RecordingSection(_Section):
     name: str | None = Field(None, description="appended to the run folder's name")
     batch_interval_s: float = Field(0.05, gt=0, le=0.1, description="a batch reaches the disk at least this often, s")
     fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
+    writer: Literal["auto", "thread", "process"] = Field(
+        "auto", description="where the recording is written: a process of its own fed through shared memory "
+                            "(keeps the loop's GIL free; Linux x86-64), a thread of the loop's process, or auto: "
+                            "the process on the real clock where it can run, else the thread")
 
 
 class SessionSection(_Section):

@@ -35,7 +35,7 @@ from rigctl.control.observer_design import ObserverDesign
 from rigctl.batch import batch_for
 from rigctl.law_design import observer_for, write_law
 from rigctl.rig_config import RigConfig
-from rigctl.data.writer import RunFolder, create_run
+from rigctl.data.writer import RunFolder, choose_writer, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
 from rigctl.session_end import SessionWatch, interrupts_once
@@ -221,15 +221,16 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
     if rig.config is not None:
         # The backend's own section with its defaults filled in: exactly what ran.
         record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
-    stats = RunStats(cfg.loop.rate_hz, cfg.loop.settle_s)
+    # The run statistics are made on the writer's side (a writer process makes its own).
+    stats = (f"{RunStats.__module__}:{RunStats.__name__}", {"rate_hz": cfg.loop.rate_hz, "settle_s": cfg.loop.settle_s})
     run: RunFolder = create_run(
         cfg.recording.root, cfg.recording.name, record,
         batch_interval_s=cfg.recording.batch_interval_s,
         fsync_interval_s=cfg.recording.fsync_interval_s,
-        on_batch=stats.add if liveview is None else fan_out(stats.add, liveview.publish_batch),
+        on_batch=liveview.publish_batch if liveview is not None else None, consumer=stats,
+        writer=choose_writer(cfg.recording.writer, cfg.loop.clock),
         start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
     )
-    run.summary_sources.append(stats.result)
     watch = SessionWatch(run)
     ss = cfg.session
     run.summary_sources.append(lambda: judge(

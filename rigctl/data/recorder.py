@@ -24,13 +24,11 @@ from pathlib import Path
 from typing import Any, Callable, Optional
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.ipc as ipc
 
 from drivers.recording import RECORDING_NAME
-from drivers.recording_checksum import batch_metadata
 from rigctl.control.frame import EventKind
-from rigctl.data.recording_schema import batch_arrays, frame_schema, items_to_columns
+from rigctl.data.batch_file import BatchFile, ConsumerSpec, make_consumer
+from rigctl.data.recording_schema import items_to_columns
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +43,19 @@ def describe_failure(exc: BaseException, path: os.PathLike | str) -> str:
         return f"cannot write {path}: {os.strerror(errno)} (errno {errno})"
     text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
     return f"writing {path} failed: {type(exc).__name__}" + (f": {text}" if text else "")
+
+
+def check_settings(batch_interval_s: float, max_batch_rows: int, max_pending: int,
+                   fsync_interval_s: Optional[float]) -> None:
+    """Raise ValueError naming the first recorder setting out of its range."""
+    if not (0.0 < batch_interval_s <= 0.1):
+        raise ValueError(f"batch_interval_s={batch_interval_s!r}: must be in (0, 0.1] s "
+                         "(a batch at least every 100 ms bounds what a crash can lose)")
+    for key, value in (("max_batch_rows", max_batch_rows), ("max_pending", max_pending)):
+        if value < 1:
+            raise ValueError(f"{key}={value!r}: must be >= 1")
+    if fsync_interval_s is not None and fsync_interval_s < 0:
+        raise ValueError(f"fsync_interval_s={fsync_interval_s!r}: must be >= 0 or None")
 
 
 @dataclass(frozen=True)
@@ -86,6 +97,9 @@ class Recorder:
         clock: monotonic clock, s (injectable for tests).
         on_batch: called on the writer thread with each batch's structured array
             (:data:`rigctl.control.frame.DTYPE`) after it is written.
+        consumer: a batch consumer by name (:data:`rigctl.data.batch_file.ConsumerSpec`),
+            made here and fed each batch after it is written, like ``on_batch``; its
+            ``result()`` is :meth:`consumer_result` after :meth:`close`.
         on_failure: called once, on the thread that found it, with the exception
             that stopped the writer (a full disk, a read-only folder, any error of
             the writer thread): the owner stops the rig, since nothing is recorded
@@ -110,15 +124,9 @@ class Recorder:
         start: bool = True,
         on_batch: Optional[Callable[[np.ndarray], None]] = None,
         on_failure: Optional[Callable[[BaseException], None]] = None,
+        consumer: Optional[ConsumerSpec] = None,
     ) -> None:
-        if not (0.0 < batch_interval_s <= 0.1):
-            raise ValueError(f"batch_interval_s={batch_interval_s!r}: must be in (0, 0.1] s "
-                             "(a batch at least every 100 ms bounds what a crash can lose)")
-        for key, value in (("max_batch_rows", max_batch_rows), ("max_pending", max_pending)):
-            if value < 1:
-                raise ValueError(f"{key}={value!r}: must be >= 1")
-        if fsync_interval_s is not None and fsync_interval_s < 0:
-            raise ValueError(f"fsync_interval_s={fsync_interval_s!r}: must be >= 0 or None")
+        check_settings(batch_interval_s, max_batch_rows, max_pending, fsync_interval_s)
         run_dir = Path(run_dir)
         if not run_dir.is_dir():
             raise FileNotFoundError(f"run folder {run_dir} does not exist")
@@ -146,16 +154,9 @@ class Recorder:
         self._dropped_reported = 0
         self._last_drop_report_s = -float("inf")
 
-        self._schema = frame_schema()
-        self._file = pa.OSFile(str(self.path), "wb")
-        self._writer = ipc.new_stream(self._file, self._schema)
-        self._frames_written = 0
-        self._batches = 0
-        self._bytes = 0
-        self._fsyncs = 0
-        self._last_fsync_s = -float("inf")
-        self._t_first = float("nan")
-        self._t_last = float("nan")
+        self._consumer = make_consumer(consumer)
+        self._out = BatchFile.create(self.path, fsync_interval_s)
+        self._consumer_result: dict[str, Any] = {}
         # Batch cuts follow a fixed schedule (not "interval after the last cut") so
         # that late wake-ups do not accumulate into fewer, longer batches.
         self._next_cut_s = clock() + self.batch_interval_s
@@ -164,7 +165,6 @@ class Recorder:
         # write (a stalled disk) shows as a pass that does not end.
         self._last_pass_s = clock()
         self._writing_since: Optional[float] = None   # start of the write in progress
-        self._clean_close = False
 
         self._close_lock = threading.RLock()
         self._closing = False
@@ -269,18 +269,24 @@ class Recorder:
 
     def stats(self) -> RecorderStats:
         """Snapshot of the counters."""
+        out = self._out
         return RecorderStats(
-            frames_written=self._frames_written,
-            batches=self._batches,
+            frames_written=out.frames_written,
+            batches=out.batches,
             dropped=self.dropped,
             pending=self.pending,
-            bytes_written=self._bytes,
-            fsyncs=self._fsyncs,
-            t_first_s=self._t_first,
-            t_last_s=self._t_last,
-            clean_close=self._clean_close,
+            bytes_written=out.bytes_written,
+            fsyncs=out.fsyncs,
+            t_first_s=out.t_first_s,
+            t_last_s=out.t_last_s,
+            clean_close=out.clean_close,
             error=None if self._error is None else repr(self._error),
         )
+
+    def consumer_result(self) -> dict[str, Any]:
+        """The batch consumer's ``result()`` once the recorder is closed ({} before, or
+        without a consumer, or when it failed)."""
+        return dict(self._consumer_result)
 
     def pump(self, now_s: Optional[float] = None, *, force: bool = False) -> int:
         """Write the pending frames as batches if a batch is due; return batches written.
@@ -332,31 +338,17 @@ class Recorder:
         return cols is not None and self._write_frames(cols, now_s)
 
     def _write_frames(self, cols: np.ndarray, now_s: float) -> bool:
-        arrays, crc = batch_arrays(cols)
-        batch = pa.RecordBatch.from_arrays(arrays, schema=self._schema)
-        self._writer.write_batch(batch, custom_metadata=batch_metadata(self._batches, len(cols), crc))
-        # OSFile has no user-space buffer; flush() is kept so a buffered file could be
-        # swapped in without losing the guarantee.
-        self._file.flush()
-        if self.fsync_interval_s is not None and (
-                now_s - self._last_fsync_s >= self.fsync_interval_s):
-            os.fsync(self._file.fileno())
-            self._fsyncs += 1
-            self._last_fsync_s = now_s
-        n = len(cols)
-        if self._frames_written == 0:
-            self._t_first = float(cols["t_s"][0])
-        self._t_last = float(cols["t_s"][-1])
-        self._frames_written += n
-        self._batches += 1
-        self._bytes = self._file.tell()
-        if self._on_batch is not None:
-            # Off the loop thread: consumers such as run statistics see every batch once
-            # it is safely on disk; their failure must not stop the recording.
+        self._out.write(cols, now_s)
+        # Off the loop thread: consumers such as run statistics see every batch once it
+        # is safely on disk; their failure must not stop the recording.
+        for name in ("_on_batch", "_consumer"):
+            target = getattr(self, name)
+            if target is None:
+                continue
             try:
-                self._on_batch(cols)
+                target(cols) if name == "_on_batch" else target.add(cols)
             except Exception as exc:  # noqa: BLE001
-                self._on_batch = None
+                setattr(self, name, None)
                 self._emit(EventKind.FAULT, {"source": "recorder", "error": f"batch consumer failed: {exc}"})
         return True
 
@@ -398,13 +390,16 @@ class Recorder:
     def _finish(self) -> None:
         """Drain everything, write the end-of-stream marker, close the file."""
         self.pump(self._clock(), force=True)
-        self._writer.close()          # writes the end-of-stream marker
-        if self.fsync_interval_s is not None:
-            os.fsync(self._file.fileno())
-            self._fsyncs += 1
-        self._bytes = self._file.tell()
-        self._file.close()
-        self._clean_close = True
+        self._out.finish()
+        self._take_consumer_result()
+
+    def _take_consumer_result(self) -> None:
+        if self._consumer is not None:
+            try:
+                self._consumer_result = dict(self._consumer.result())
+            except Exception as exc:  # noqa: BLE001  (the recording itself is fine)
+                log.exception("recorder: batch consumer's result failed")
+                self._emit(EventKind.FAULT, {"source": "recorder", "error": f"batch consumer failed: {exc}"})
 
     def _fail(self, exc: BaseException) -> None:
         first = self._error is None
@@ -417,10 +412,8 @@ class Recorder:
             except Exception:  # the owner's reaction must not hide the failure itself
                 log.exception("recorder: on_failure callback failed")
         self._emit(EventKind.FAULT, {"source": "recorder", "error": repr(exc)})
-        try:
-            self._file.close()
-        except Exception:
-            pass
+        self._out.close_quietly()
+        self._take_consumer_result()  # the figures of what was written
 
     # ----------------------------------------------------------------- shutdown
     def close(self, timeout_s: float = 10.0) -> RecorderStats:
@@ -450,7 +443,7 @@ class Recorder:
                             f"recorder writer did not finish within {timeout_s} s")
                         log.error("recorder: %s; %s may lack its end-of-stream marker",
                                   self._error, self.path)
-                elif self._error is None and not self._clean_close:
+                elif self._error is None and not self._out.clean_close:
                     self._finish()
             except BaseException as exc:
                 self._fail(exc)

@@ -30,7 +30,10 @@ from rigctl.data.events import EVENTS_NAME, EventLog
 from drivers.recording import RECORDING_NAME
 from rigctl.data.files import iso_utc, utc_now, write_json_atomic
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, ending, exit_text
+from rigctl.data import frame_ring
+from rigctl.data.batch_file import ConsumerSpec
 from rigctl.data.recorder import Recorder, describe_failure
+from rigctl.data.recorder_process import ProcessRecorder
 from rigctl.data.runs import CONFIG_NAME, SUMMARY_KEYS, SUMMARY_NAME
 
 log = logging.getLogger(__name__)
@@ -38,6 +41,23 @@ log = logging.getLogger(__name__)
 #: Space held from a run's creation for its last event and summary.json, freed at close.
 RESERVE_NAME = "close.reserve"
 RESERVE_BYTES = 64 * 1024
+#: Where a recording's writer runs (create_run's ``writer``).
+WRITERS = ("thread", "process")
+
+
+def choose_writer(setting: str, clock: str) -> str:
+    """The writer (:data:`WRITERS`) for ``recording.writer = setting`` on a ``clock`` loop:
+    ``auto`` takes the process on the real clock where it can run
+    (:func:`rigctl.data.frame_ring.supported`), else the thread. Raises ValueError for a
+    setting this machine cannot honour."""
+    if setting == "auto":
+        return "process" if clock == "real" and frame_ring.supported() else "thread"
+    if setting not in WRITERS:
+        raise ValueError(f"recording.writer = {setting!r}; allowed: auto, {', '.join(WRITERS)}")
+    if setting == "process" and not frame_ring.supported():
+        raise ValueError("recording.writer = \"process\" needs Linux on x86-64 (shared-memory frame ring); "
+                         "allowed here: auto, thread")
+    return setting
 
 
 class RunFolderError(OSError):
@@ -70,7 +90,7 @@ class RunFolder:
     an interrupted ``stop``) event and still closes the recording cleanly.
     """
 
-    def __init__(self, path: Path, config: Mapping[str, Any], recorder: Recorder,
+    def __init__(self, path: Path, config: Mapping[str, Any], recorder: Recorder | ProcessRecorder,
                  events: EventLog, start_utc: _dt.datetime, clock: Callable[[], float]):
         self.path = path
         self.name = path.name
@@ -262,6 +282,8 @@ def create_run(
     start_detail: Optional[Mapping[str, Any]] = None,
     clock: Callable[[], float] = time.monotonic,
     on_batch: Optional[Callable[[Any], None]] = None,
+    consumer: Optional[ConsumerSpec] = None,
+    writer: str = "thread",
 ) -> RunFolder:
     """Create a run folder under ``root`` and start recording into it.
 
@@ -270,7 +292,15 @@ def create_run(
     (``start_detail`` as its detail) and starts a :class:`~rigctl.data.recorder.Recorder`
     (``batch_interval_s`` s, ``fsync_interval_s`` s, ``max_batch_rows`` and
     ``max_pending`` frames; see there). ``name`` is appended to the folder name.
+
+    ``writer``: ``"thread"`` (a writer thread in this process) or ``"process"`` (a writer
+    process fed through shared memory, :class:`~rigctl.data.recorder_process.ProcessRecorder`:
+    what a real-clock loop wants, as the writing then takes none of its GIL). ``consumer``
+    names a batch consumer (:data:`~rigctl.data.batch_file.ConsumerSpec`, e.g. the run
+    statistics) run on the writer's side; its result joins the summary at close.
     """
+    if writer not in WRITERS:
+        raise ValueError(f"writer={writer!r}; allowed: {', '.join(WRITERS)}")
     config = dict(config) if config is not None else {}
     text = dumps_toml(config)                     # fail before creating anything
     root = Path(root)
@@ -313,9 +343,14 @@ def create_run(
             os.fsync(f.fileno())
         events = EventLog(path / EVENTS_NAME, clock=clock)
         events.log(EventKind.START, 0.0, run=path.name, **dict(start_detail or {}))
-        recorder = Recorder(path, batch_interval_s, max_batch_rows,
-                            fsync_interval_s=fsync_interval_s, max_pending=max_pending,
-                            on_event=on_event, clock=clock, on_batch=on_batch, on_failure=on_failure)
+        if writer == "process":
+            recorder: Recorder | ProcessRecorder = ProcessRecorder(
+                path, batch_interval_s, max_batch_rows, fsync_interval_s=fsync_interval_s, max_pending=max_pending,
+                on_event=on_event, on_batch=on_batch, on_failure=on_failure, consumer=consumer)
+        else:
+            recorder = Recorder(path, batch_interval_s, max_batch_rows,
+                                fsync_interval_s=fsync_interval_s, max_pending=max_pending, on_event=on_event,
+                                clock=clock, on_batch=on_batch, on_failure=on_failure, consumer=consumer)
     except BaseException as exc:
         # Nothing was recorded: leave no half-made folder behind.
         if events is not None:
@@ -326,5 +361,7 @@ def create_run(
                                  f"{exc.strerror or exc}") from None
         raise
     run = RunFolder(path, config, recorder, events, now, clock)
+    if consumer is not None:
+        run.summary_sources.append(recorder.consumer_result)
     holder["run"] = run
     return run

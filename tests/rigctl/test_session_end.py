@@ -2,10 +2,13 @@
 summary always says how it ended, and a second Ctrl-C cannot cut the close short."""
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -14,6 +17,7 @@ import pytest
 from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES
 from rigctl.data.outcome import EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
+from rigctl.data import frame_ring
 from rigctl.data.recorder import Recorder
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
@@ -81,13 +85,43 @@ def test_a_writer_that_dies_stops_the_rig(tmp_path, capsys, monkeypatch) -> None
         return real(self, frames, now_s)
 
     monkeypatch.setattr(Recorder, "_write_frames", dies_on_the_second_batch)
-    rc = _run(tmp_path, "--clock", "real", "--duration", "3")
+    rc = _run(tmp_path, "--clock", "real", "--duration", "3", "--set", 'recording.writer="thread"')
     err = capsys.readouterr().err
     s = _summary(_only_run(tmp_path))
     assert rc == 4 and s["ended"] == RECORDING_FAILED
     assert "RuntimeError: writer thread killed" in s["recording_failure"]
     assert s["safety"] == TRIPPED and s["loop_t_end_s"] < 1.0
     assert "error: recording failed" in err and "Traceback" not in err
+
+
+@pytest.mark.skipif(not frame_ring.supported(), reason="the writer process needs Linux on x86-64")
+def test_a_writer_process_that_is_killed_stops_the_rig(tmp_path) -> None:
+    def kill_when_running(loop, run):
+        # An attachment runs beside the loop: kill the writer once the loop is under way.
+        @contextlib.contextmanager
+        def attach():
+            def kill():
+                while loop.tick < 500:
+                    time.sleep(0.01)
+                os.kill(run.recorder.writer_pid, signal.SIGKILL)
+            t = threading.Thread(target=kill, daemon=True)
+            t.start()
+            yield
+        return attach()
+
+    from rigctl.rig_config import load_rig_config
+    from rigctl.session import run_session
+
+    cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="real"', "loop.duration_s=3",
+                                      f'recording.root="{tmp_path}"', 'recording.writer="process"'])
+    result = run_session(cfg, raw, seed=1, progress=False, attachments=[kill_when_running])
+    s = result.summary
+    assert s["ended"] == RECORDING_FAILED and s["exit_status"] == 4
+    assert "writer process" in s["recording_failure"] and "stopped" in s["recording_failure"]
+    assert s["safety"] == TRIPPED and s["loop_t_end_s"] < 1.5
+    # What was written before the kill is whole, verified batches.
+    run = open_run(result.run_dir)
+    assert run.integrity == "truncated" and run.table.num_rows == s["frames"] > 0
 
 
 def test_a_stalled_writer_is_a_failed_recording(tmp_path, monkeypatch) -> None:
