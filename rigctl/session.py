@@ -8,6 +8,8 @@ closed, the recording is drained and closed cleanly, ``summary.json`` is written
 """
 from __future__ import annotations
 
+import os
+
 import sys
 import threading
 from contextlib import ExitStack
@@ -186,6 +188,15 @@ def _run_loop(loop: ControlLoop, duration_s: float, n_ticks: int | None, bar: Pr
     return out["summary"]
 
 
+def writer_cpus(loop_cpus: Sequence[int] | None) -> list[int] | None:
+    """The CPUs for a writer process: those of this process but the loop's (None: no
+    choice to make, the loop is not pinned or has every CPU)."""
+    if not loop_cpus or not hasattr(os, "sched_getaffinity"):
+        return None
+    rest = sorted(set(os.sched_getaffinity(0)) - set(loop_cpus))
+    return rest or None
+
+
 def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
                 progress: bool = True, stream: Any = None, liveview: Any = None,
                 attachments: Sequence[Attachment] = (), foreground: Foreground | None = None,
@@ -228,7 +239,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
         batch_interval_s=cfg.recording.batch_interval_s,
         fsync_interval_s=cfg.recording.fsync_interval_s,
         on_batch=liveview.publish_batch if liveview is not None else None, consumer=stats,
-        writer=choose_writer(cfg.recording.writer, cfg.loop.clock),
+        writer=choose_writer(cfg.recording.writer, cfg.loop.clock), writer_cpus=writer_cpus(cfg.loop.cpu_affinity),
         start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
     )
     watch = SessionWatch(run)

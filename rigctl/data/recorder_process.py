@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterable, Optional
 
 import numpy as np
 
@@ -59,7 +59,9 @@ class ProcessRecorder:
     ``on_batch`` runs in this process, on a thread of its own fed with the blocks the loop
     publishes (the live view): it costs this process's GIL, as with the writer thread.
     ``start_timeout_s``: how long the writer process may take to start before the health
-    check fails the recording, s.
+    check fails the recording, s. ``writer_cpus``: CPUs the writer process may run on
+    (None: those of this process), so that it can be kept off the loop's CPU; a refusal
+    by the OS is logged, not raised.
     """
 
     def __init__(
@@ -75,6 +77,7 @@ class ProcessRecorder:
         on_failure: Optional[Callable[[BaseException], None]] = None,
         consumer: Optional[ConsumerSpec] = None,
         start_timeout_s: float = 30.0,
+        writer_cpus: Optional[Iterable[int]] = None,
     ) -> None:
         check_settings(batch_interval_s, max_batch_rows, max_pending, fsync_interval_s)
         if not R.supported():
@@ -118,6 +121,12 @@ class ProcessRecorder:
         finally:
             os.close(file_fd)
         self._ring.close_fd()
+        self.writer_cpus = None if writer_cpus is None else sorted({int(c) for c in writer_cpus})
+        if self.writer_cpus:
+            try:
+                os.sched_setaffinity(self._proc.pid, self.writer_cpus)
+            except (OSError, AttributeError) as exc:
+                log.warning("recorder: could not pin the writer process to CPUs %s: %s", self.writer_cpus, exc)
         self._started_s = time.monotonic()
         self._header = self._ring.header
         self._listener = threading.Thread(target=self._listen, name=f"recorder-listener:{run_dir.name}", daemon=True)

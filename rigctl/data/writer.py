@@ -22,7 +22,7 @@ import shutil
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional
+from typing import Any, Callable, Iterable, Mapping, Optional
 
 from rigctl.control.frame import EventKind
 from rigctl.data.config_toml import dumps_toml
@@ -284,6 +284,7 @@ def create_run(
     on_batch: Optional[Callable[[Any], None]] = None,
     consumer: Optional[ConsumerSpec] = None,
     writer: str = "thread",
+    writer_cpus: Optional[Iterable[int]] = None,
 ) -> RunFolder:
     """Create a run folder under ``root`` and start recording into it.
 
@@ -298,6 +299,7 @@ def create_run(
     what a real-clock loop wants, as the writing then takes none of its GIL). ``consumer``
     names a batch consumer (:data:`~rigctl.data.batch_file.ConsumerSpec`, e.g. the run
     statistics) run on the writer's side; its result joins the summary at close.
+    ``writer_cpus``: the CPUs a writer process may use (None: this process's).
     """
     if writer not in WRITERS:
         raise ValueError(f"writer={writer!r}; allowed: {', '.join(WRITERS)}")
@@ -346,7 +348,8 @@ def create_run(
         if writer == "process":
             recorder: Recorder | ProcessRecorder = ProcessRecorder(
                 path, batch_interval_s, max_batch_rows, fsync_interval_s=fsync_interval_s, max_pending=max_pending,
-                on_event=on_event, on_batch=on_batch, on_failure=on_failure, consumer=consumer)
+                on_event=on_event, on_batch=on_batch, on_failure=on_failure, consumer=consumer,
+                writer_cpus=writer_cpus)
         else:
             recorder = Recorder(path, batch_interval_s, max_batch_rows,
                                 fsync_interval_s=fsync_interval_s, max_pending=max_pending, on_event=on_event,

@@ -1,6 +1,6 @@
 """Helper process for the recorder kill test: a fake loop publishing frames at a known rate.
 
-Usage: python recorder_producer.py ROOT RATE_HZ COUNT_FILE EVERY_N END [END_AFTER_FRAMES]
+Usage: python recorder_producer.py ROOT RATE_HZ COUNT_FILE EVERY_N END [END_AFTER_FRAMES [WRITER]]
 
 Prints the run folder on its first stdout line, then publishes frames with ``tick`` =
 0, 1, 2, ... and ``t_s`` = tick / RATE_HZ, paced on absolute deadlines. After every
@@ -10,6 +10,8 @@ pwrite: a kill cannot tear it). END says how the producer ends:
 - ``forever``: runs until killed (SIGKILL test);
 - ``interrupt``: raises KeyboardInterrupt after END_AFTER_FRAMES frames (Ctrl-C path);
 - ``error``: raises RuntimeError after END_AFTER_FRAMES frames (error path).
+
+WRITER is create_run's ``writer`` (``thread``, the default, or ``process``).
 """
 from __future__ import annotations
 
@@ -42,8 +44,9 @@ def main(argv: list[str]) -> int:
     rate_hz = float(rate_hz)
     every_n = int(every_n)
     end_after = int(argv[5]) if len(argv) > 5 else -1
+    writer = argv[6] if len(argv) > 6 else "thread"
     fd = os.open(count_file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    with create_run(root, name="producer", config={"rate_hz": rate_hz}) as run:
+    with create_run(root, name="producer", config={"rate_hz": rate_hz}, writer=writer) as run:
         print(run.path, flush=True)
         t0 = time.monotonic()
         i = 0

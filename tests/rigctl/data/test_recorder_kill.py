@@ -11,6 +11,7 @@ file being written only every EVERY_N frames.
 """
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from drivers.recording import END_OF_STREAM, RECORDING_NAME
+from rigctl.data import frame_ring
 from rigctl.data.reading import read_recording_stream
 from rigctl.data.runs import open_run
 
@@ -32,11 +34,14 @@ BATCH_INTERVAL_S = 0.05          # the Recorder default the producer uses
 WRITER_SLACK_S = 0.1
 
 
-def _start(tmp_path: Path, end: str, end_after: int = -1) -> tuple[subprocess.Popen, Path, Path]:
+def _start(tmp_path: Path, end: str, end_after: int = -1,
+           writer: str = "thread") -> tuple[subprocess.Popen, Path, Path]:
     count_file = tmp_path / "published.txt"
     args = [sys.executable, str(PRODUCER), str(tmp_path / "runs"), str(RATE_HZ),
-            str(count_file), str(EVERY_N), end, str(end_after)]
-    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            str(count_file), str(EVERY_N), end, str(end_after), writer]
+    # A process group of its own, so a test can signal it as a terminal's Ctrl-C would.
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     line = proc.stdout.readline().strip()
     if not line:
         proc.kill()
@@ -89,11 +94,46 @@ def test_sigkill_loses_at_most_one_batch_interval(tmp_path: Path, min_batches: i
     np.testing.assert_allclose(table.column("gap_m").to_numpy(), ticks * 1e-6)
 
 
+@pytest.mark.skipif(not frame_ring.supported(), reason="the writer process needs Linux on x86-64")
+@pytest.mark.parametrize("min_batches", [3, 8])
+def test_sigkill_with_a_writer_process_loses_nothing_handed_over(tmp_path: Path, min_batches: int) -> None:
+    """The loop's process killed: its writer process writes every frame already handed over
+    (the producer hands over each frame as it makes it), then leaves the stream unended."""
+    proc, run_dir, count_file = _start(tmp_path, "forever", writer="process")
+    try:
+        _wait_for_batches(run_dir, min_batches)
+        time.sleep(float(np.random.default_rng(min_batches).uniform(0, BATCH_INTERVAL_S)))
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        proc.stdout.close()
+        proc.stderr.close()
+    published_at_least = int(count_file.read_text())
+    # The writer outlives its parent by the time it takes to drain the ring.
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        run = open_run(run_dir)
+        if run.table.num_rows >= published_at_least:
+            break
+        time.sleep(0.05)
+    time.sleep(0.3)  # a last batch in flight
+    run = open_run(run_dir)
+    n = run.table.num_rows
+    assert run.summary is None and not run.complete   # killed: no summary, no end-of-stream marker
+    ticks = run.table.column("tick").to_numpy()
+    np.testing.assert_array_equal(ticks, np.arange(n))
+    # Every frame published before the last count-file write, and at most the few since.
+    assert published_at_least <= n <= published_at_least + EVERY_N
+    np.testing.assert_allclose(run.table.column("gap_m").to_numpy(), ticks * 1e-6)
+
+
+@pytest.mark.parametrize("writer", ["thread", pytest.param("process", marks=pytest.mark.skipif(
+    not frame_ring.supported(), reason="the writer process needs Linux on x86-64"))])
 @pytest.mark.parametrize("end, exit_prefix", [("interrupt", "interrupted"),
                                               ("error", "error: RuntimeError")])
-def test_producer_exception_closes_cleanly(tmp_path: Path, end: str, exit_prefix: str) -> None:
+def test_producer_exception_closes_cleanly(tmp_path: Path, end: str, exit_prefix: str, writer: str) -> None:
     frames = 300
-    proc, run_dir, _ = _start(tmp_path, end, end_after=frames)
+    proc, run_dir, _ = _start(tmp_path, end, end_after=frames, writer=writer)
     _, err = proc.communicate(timeout=20)
     assert proc.returncode != 0                 # the exception propagated
     run = open_run(run_dir)
@@ -111,11 +151,14 @@ def test_producer_exception_closes_cleanly(tmp_path: Path, end: str, exit_prefix
         assert "fault" in kinds
 
 
-def test_sigint_closes_cleanly(tmp_path: Path) -> None:
-    """A real Ctrl-C (SIGINT) to a running producer: the run closes cleanly."""
-    proc, run_dir, count_file = _start(tmp_path, "forever")
+@pytest.mark.parametrize("writer", ["thread", pytest.param("process", marks=pytest.mark.skipif(
+    not frame_ring.supported(), reason="the writer process needs Linux on x86-64"))])
+def test_sigint_closes_cleanly(tmp_path: Path, writer: str) -> None:
+    """A real Ctrl-C (SIGINT to the producer's process group, as a terminal sends it): the
+    run closes cleanly; a writer process is not cut short by it."""
+    proc, run_dir, count_file = _start(tmp_path, "forever", writer=writer)
     _wait_for_batches(run_dir, 3)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     proc.communicate(timeout=20)
     run = open_run(run_dir)
     assert run.summary is not None and run.summary["clean_close"] is True
