@@ -239,6 +239,11 @@ class Rig(ABC):
         every tick; a backend overrides it to write without building the :class:`Command`."""
         self.write(Command(valve_voltage_V, pump_on))
 
+    def idle_until(self, t_s: float) -> None:
+        """The loop has written its command and waits for its next deadline, ``t_s`` (s, on
+        the rig's clock). Hardware has nothing to do; a simulated rig integrates its plant
+        ahead here, off the tick's time. The default does nothing."""
+
     @abstractmethod
     def safe_state(self) -> None:
         """Valve to its safe voltage, pump as configured for the safe state."""

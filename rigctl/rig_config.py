@@ -132,7 +132,9 @@ class LoopSection(_Section):
     rate_hz: float = Field(DEFAULT_RATE_HZ, ge=10, le=20000, description="loop rate, Hz")
     clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
     duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
-    wait: Literal["hybrid", "sleep", "spin"] = Field("hybrid", description="real clock: sleep then spin, sleep only, spin only")
+    wait: Literal["hybrid", "sleep", "spin"] = Field(
+        "spin", description="real clock: spin only (the loop keeps its CPU and its caches warm: docs/control.md), "
+                            "sleep then spin the last spin_s, sleep only")
     # 0.4 ms: the oversleep of a shared VM's timer reaches a few hundred microseconds at
     # p99; spinning through it halves the 2 kHz loop's p99 lateness (docs/benchmarks.md).
     spin_s: float = Field(4e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")

@@ -277,11 +277,13 @@ class SimRig(Rig):
         self._reset()
         self._pp[K.T0] = 0.0
         K.plant_read(self._data, 1e-6, self._volts, self._truth)
+        K.plant_advance(self._data, 2e-6)
         K.plant_write(self._data, float("nan"), False)
         K.plant_safe(self._data)
         K.plant_command(self._ps, self._pp, self._vcal, self._faults, float("nan"), False)
         K.plant_hold_safe(self._ps, self._pp, self._faults)
         self._read = entry_point(K.plant_read)
+        self._advance = entry_point(K.plant_advance)
         self._command = entry_point(K.plant_command)
         self._hold_safe = entry_point(K.plant_hold_safe)
 
@@ -321,6 +323,17 @@ class SimRig(Rig):
         if not self._read(self._data, t, volts, truth):
             raise DeviceTimeoutError(f"sim: injected read timeout at {self._t:.4f} s")
         return t
+
+    def idle_until(self, t_s: float) -> None:
+        """Integrate the plant ahead to clock time ``t_s`` (s) under the command just written.
+
+        The real-clock loop calls this after its write, in the wait for the next deadline
+        ``t_s``: the film's physics then runs between the samples, as the real rig's does,
+        and the next read only integrates the little time since that deadline before it
+        samples. The trajectory is the same (the step is only cut in two); nothing is drawn.
+        """
+        if self._clock is not None and not self._anchor:
+            self._advance(self._data, t_s)
 
     def set_load(self, config: Any) -> None:
         """Replace the external load profile (a load configuration, see :mod:`drivers.loads`)

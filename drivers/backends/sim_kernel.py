@@ -239,21 +239,40 @@ def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray
 
 
 @njit(cache=True)
+def plant_advance_arrays(arrays: tuple, t_clock: float) -> None:
+    """Integrate the plant to the clock time ``t_clock`` (s) under the command it holds,
+    sampling nothing (earlier times are ignored). The pump, a pump stop and a load spike
+    are taken at the plant's time before the step."""
+    ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
+    t1 = t_clock - pp[T0]
+    t0 = ps[T]
+    if t1 > t0:
+        pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
+        p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
+        spike = fault_active(faults, LOAD_SPIKE, t0)
+        extra = faults[spike, F_A] if spike >= 0 else 0.0
+        ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
+                               pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+        ps[T] = t1
+
+
+@njit(cache=True)
+def plant_advance(data: tuple, t_clock: float) -> None:
+    """:func:`plant_advance_arrays` over the plant's data (what the rig calls from Python
+    while the loop waits for its next deadline)."""
+    plant_advance_arrays(unpack(data), t_clock)
+
+
+@njit(cache=True)
 def plant_read_arrays(arrays: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray) -> bool:
     """:func:`plant_read` over the data's arrays as :func:`unpack` gives them (what a
     compiled loop calls, unpacking once per batch rather than once per tick)."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
-    t1 = t_clock - pp[T0]
     t0 = ps[T]
-    pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
-    p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
     spike = fault_active(faults, LOAD_SPIKE, t0)
     extra = faults[spike, F_A] if spike >= 0 else 0.0
     lcode = int(pp[LOAD_CODE])
-    if t1 > t0:
-        ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
-                               pp[K_C], pp[C_C], fc, fpar, lcode, lpar, lt, lf, pp[A_OFF], extra)
-        ps[T] = t1
+    plant_advance_arrays(arrays, t_clock)
     t = ps[T]
     h, hv, p = ps[H], ps[V], ps[PS]
     f_load = load_at(lcode, lpar, lt, lf, t) + extra

@@ -291,6 +291,10 @@ class ControlLoop(BatchRuns, CommandQueue):
         self._read_into = rig.read_into
         self._write_output = rig.write_output
         self._safe_state = rig.safe_state
+        # On the real clock the simulated rig's physics runs in the wait after the write
+        # (Rig.idle_until), not in the next tick's read; the virtual clock's ticks keep the
+        # batch's arithmetic (one integration per tick), so their frames stay the batch's.
+        self._idle_until = rig.idle_until if getattr(clock, "kind", "") == "real" else None
 
     def step(self) -> tuple | None:
         """Run one tick (wait for its deadline first); return its frame when ``publish`` is set."""
@@ -322,6 +326,8 @@ class ControlLoop(BatchRuns, CommandQueue):
         else:
             self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
         row[F_COMPUTE] = (_ns() - c0) * 1e-9
+        if self._idle_until is not None:
+            self._idle_until(deadline + self._period)
         self._row = row
         self.tick += 1
         filled += 1

@@ -80,17 +80,18 @@ def virtual(seconds: float, repeats: int) -> None:
     print(f"  plant step alone (read + write, from Python): {statistics.median(plant) * 1e6:.2f} us per tick")
 
 
-def real(seconds: float, spin_s: float, rates: list[float]) -> None:
-    print(f"real clock, hybrid wait spinning the last {spin_s * 1e6:.0f} us, {seconds:g} s each; lateness in us")
+def real(seconds: float, wait: str, spin_s: float, rates: list[float]) -> None:
+    how = f"hybrid wait spinning the last {spin_s * 1e6:.0f} us" if wait == "hybrid" else f"{wait} wait"
+    print(f"real clock, {how}, {seconds:g} s each; lateness in us")
     print(f"  {'loop':<28s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s} {'missed':>8s}")
     for rate in rates:
-        bare = measure(None, rate, seconds, wait="hybrid", spin_s=spin_s)
+        bare = measure(None, rate, seconds, wait=wait, spin_s=spin_s)
         lat = bare["lateness_us"]
         print(f"  {'bare loop @ %g Hz' % rate:<28s} {lat['p50']:8.1f} {lat['p99']:8.1f} {lat['p99.9']:8.1f} {lat['max']:9.1f} "
               f"{bare['missed']:>8d}")
         with tempfile.TemporaryDirectory() as tmp:
             cfg, raw = load_rig_config(None, ['loop.clock="real"', f"loop.duration_s={seconds}", f"loop.rate_hz={rate}",
-                                              f'recording.root="{tmp}"', 'loop.wait="hybrid"', f"loop.spin_s={spin_s}"])
+                                              f'recording.root="{tmp}"', f'loop.wait="{wait}"', f"loop.spin_s={spin_s}"])
             res = run_session(cfg, raw, seed=1, progress=False)
             s = res.summary
             print(f"  {'rigctl loop @ %g Hz' % rate:<28s} {s['lateness_p50_s'] * 1e6:8.1f} {s['lateness_p99_s'] * 1e6:8.1f} "
@@ -109,12 +110,15 @@ def main() -> None:
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--rates-hz", type=float, nargs="+", default=[1000.0, DEFAULT_RATE_HZ, 5000.0],
                     help="real-clock loop rates, Hz")
+    ap.add_argument("--wait", choices=("spin", "hybrid", "sleep"), default=None,
+                    help="real-clock wait (default: the configuration's, loop.wait)")
     ap.add_argument("--spin-s", type=float, default=None, help="hybrid wait's spin window, s (default: the configuration's)")
     args = ap.parse_args()
     virtual(args.virtual_seconds, args.repeats)
     if not args.skip_real:
-        spin = args.spin_s if args.spin_s is not None else load_rig_config()[0].loop.spin_s
-        real(args.seconds, spin, args.rates_hz)
+        loop_cfg = load_rig_config()[0].loop
+        spin = args.spin_s if args.spin_s is not None else loop_cfg.spin_s
+        real(args.seconds, args.wait or loop_cfg.wait, spin, args.rates_hz)
 
 
 if __name__ == "__main__":

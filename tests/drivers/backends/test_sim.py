@@ -335,3 +335,43 @@ def test_a_clock_started_after_open_does_not_freeze_the_plant(table, model_cfg):
         rig.read()
         rig.write(Command(rig.config.initial_valve_voltage_V, True))
     assert rig._t == pytest.approx(199 * DT, abs=1e-9)  # plant time, s
+
+
+def test_integrating_ahead_in_the_wait_keeps_the_trajectory_and_the_noise(table, model_cfg):
+    # The real-clock loop lets the plant integrate to the next deadline after its write
+    # (idle_until); its reads, a little after each deadline, then integrate only the rest.
+    # The step is cut in two, so the trajectory agrees to the integration's own rounding,
+    # and nothing is drawn, so the sensor noise is the same draw for draw.
+    def trajectory(ahead: bool):
+        rig = make(table, model_cfg, seed=5)
+        clock = Clock()
+        rig.open(clock)
+        gaps, volts = [], []
+        for k in range(400):
+            clock.t = k * DT + 3e-6 * (k % 7)  # reads a few us late, as on the real clock
+            volts.append(rig.read().volts.copy())
+            gaps.append(rig.truth().gap_m)
+            rig.write(Command(0.4 + 0.3 * math.sin(k / 25), True))
+            if ahead:
+                rig.idle_until((k + 1) * DT)
+        return np.array(gaps), np.array(volts)
+
+    g0, v0 = trajectory(False)
+    g1, v1 = trajectory(True)
+    assert np.ptp(g0) > 1e-6                        # the valve moves the rotor: a real test
+    # The RK4 step cut in two moves the gap by picometres (the 250 us step itself is good to
+    # 13 nm, docs/sim.md): 0.1 nm, a millionth of the gap, bounds it with room.
+    err = np.max(np.abs(g1 - g0))
+    assert err < 1e-10, err
+    # The quantised volts are the same draws of the same noise (the ADC rounds away the pm).
+    assert np.mean(np.all(v1 == v0, axis=1)) > 0.99
+
+
+def test_integrating_ahead_before_the_first_read_does_nothing(table, model_cfg):
+    rig = make(table, model_cfg)
+    clock = Clock()
+    rig.open(clock)
+    rig.idle_until(1.0)                              # the plant starts at the first read
+    clock.t = 0.0
+    rig.read()
+    assert rig._t == pytest.approx(0.0, abs=1e-12)

@@ -425,3 +425,40 @@ def test_failing_safe_state_does_not_mask_the_original_error():
     with pytest.raises(RuntimeError, match="sensor bus fault"):
         loop.run(n_ticks=10)
     assert ev[-1][1] == "error" and "rig unreachable" in ev[-1][2]["safe_state_error"]
+
+
+class IdleRecordingRig(FirstOrderRig):
+    """Notes each idle_until call, with the clock's time when it came."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.idles: list[tuple[float, float]] = []
+
+    def idle_until(self, t_s: float) -> None:
+        self.idles.append((self.clock.now(), t_s))
+
+
+@pytest.mark.parametrize("clock_kind", ["real", "virtual"])
+def test_on_the_real_clock_the_rig_gets_the_wait_to_the_next_deadline(clock_kind):
+    from tests.rigctl.control.test_clock import FakeTime
+
+    rig = IdleRecordingRig()
+    period = 5e-4
+    if clock_kind == "real":
+        ft = FakeTime(spin_step_ns=1000)
+        clock = RealClock(period, wait="hybrid", spin_s=2e-4, time_ns=ft.time_ns, sleep=ft.sleep)
+    else:
+        clock = VirtualClock(period)
+    loop = ControlLoop(rig, StandInChannels(), GapEstimator(mode="sensor", disagreement_m=20 * UM),
+                       PID(kp=0.05, ki=20.0, kd=0.0, output_limits=(0.0, 10.0), error_scale=1e6),
+                       SafetyMonitor(min_gap_m=5 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6),
+                       clock, publish=lambda f: None, mode="active", set_point_m=40 * UM)
+    loop.run(n_ticks=20)
+    if clock_kind == "virtual":
+        assert rig.idles == []   # the virtual clock keeps one integration per tick (the batch's)
+        return
+    assert len(rig.idles) == 20
+    for k, (now, until) in enumerate(rig.idles):
+        assert until == pytest.approx((k + 1) * period, abs=1e-12)  # the next tick's deadline
+        assert now < until                                         # called before it, after the write
+    assert len(rig.writes) == 20
