@@ -223,6 +223,11 @@ class Recorder:
                 time.sleep(self.batch_interval_s / 10)
         self.publish_block(block)
 
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """True: a writer thread is ready from its start (the writer process's counterpart
+        waits for its process)."""
+        return self._error is None
+
     # ---------------------------------------------------------------- writer side
     @property
     def dropped(self) -> int:

@@ -170,6 +170,18 @@ class ProcessRecorder:
             time.sleep(self.batch_interval_s / 10)
         self.publish_block(block)
 
+    def wait_ready(self, timeout_s: float = 30.0) -> bool:
+        """Wait (at most ``timeout_s``, s) until the writer process has started and written
+        the schema; return whether it has. A real-clock session waits here before its
+        clock starts, so the writer's start-up (its imports, half a second of CPU) does not
+        compete with the first deadlines."""
+        deadline = time.monotonic() + timeout_s
+        while not self._header[R.READY]:
+            if self._done.is_set() or self._error is not None or time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
+
     # ---------------------------------------------------------------- state
     @property
     def dropped(self) -> int:

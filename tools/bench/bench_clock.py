@@ -31,6 +31,7 @@ def measure(
     seconds: float,
     wait: str = "hybrid",
     spin_s: float = 2e-4,
+    keep: bool = False,
     **rt: object,
 ) -> dict:
     """Run ``loop_body`` once per tick on a real clock; return timing statistics.
@@ -41,6 +42,7 @@ def measure(
         seconds: duration, s.
         wait: wait strategy of :class:`rigctl.control.clock.RealClock`.
         spin_s: hybrid spin window, s.
+        keep: also return every tick's lateness (``lateness_s``, an array, s).
         **rt: real-time knobs passed to :class:`RealClock` (``rt_priority``,
             ``cpu_affinity``, ``timer_slack_ns``).
 
@@ -73,7 +75,7 @@ def measure(
     late_us = late[:n] * 1e6
     body_us = body[:n] * 1e-3
     deadlines = clock.ticks
-    return {
+    out = {
         "rate_hz": rate_hz,
         "seconds": seconds,
         "wait": wait,
@@ -94,6 +96,9 @@ def measure(
         },
         "rt_messages": list(clock.rt_messages),
     }
+    if keep:
+        out["lateness_s"] = late[:n].copy()
+    return out
 
 
 def format_row(label: str, s: dict) -> str:

@@ -10,6 +10,7 @@
    (this machine's floor).
 
     python tools/bench/bench_loop.py [--seconds 60] [--virtual-seconds 20] [--rates-hz 1000 2000 5000] [--skip-real]
+    python tools/bench/bench_loop.py --skip-virtual --interleave 6 --seconds 60   # bare and rigctl alternated
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np  # noqa: E402
 from bench_clock import measure  # noqa: E402
 
 from drivers.base import Command  # noqa: E402
@@ -29,6 +31,7 @@ from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.control.clock import VirtualClock  # noqa: E402
 from rigctl.control.loop import DEFAULT_RATE_HZ  # noqa: E402
 from rigctl.rig_config import load_rig_config  # noqa: E402
+from rigctl.data.runs import open_run  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig, run_session  # noqa: E402
 
@@ -80,6 +83,49 @@ def virtual(seconds: float, repeats: int) -> None:
     print(f"  plant step alone (read + write, from Python): {statistics.median(plant) * 1e6:.2f} us per tick")
 
 
+def _pct(a: np.ndarray, q: float) -> float:
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def interleaved(seconds: float, wait: str, spin_s: float, rates: list[float], rounds: int) -> None:
+    """Per rate, ``rounds`` alternations of a bare loop and a rigctl session of
+    ``seconds / rounds`` each, so both meet the same moments of the machine's noise; the
+    lateness of each kind pooled over its rounds (rigctl's from its recordings), the first
+    ``loop.settle_s`` of each left out of both (the missed deadlines are of whole runs)."""
+    part = seconds / rounds
+    settle_s = load_rig_config()[0].loop.settle_s
+    print(f"real clock, {wait} wait, {rounds} alternations of {part:g} s per kind and rate; lateness in us, pooled")
+    print(f"  {'loop':<28s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>9s} {'missed':>8s}")
+    for rate in rates:
+        bare_late, rig_late, rig_comp, ratios = [], [], [], []
+        bare_missed = rig_missed = rig_deadlines = bare_deadlines = 0
+        for _ in range(rounds):
+            b = measure(None, rate, part, wait=wait, spin_s=spin_s, keep=True)
+            bare_late.append(b["lateness_s"][int(settle_s * rate):])
+            bare_missed += b["missed"]
+            bare_deadlines += b["ticks"] + b["missed"]
+            with tempfile.TemporaryDirectory() as tmp:
+                cfg, raw = load_rig_config(None, ['loop.clock="real"', f"loop.duration_s={part}", f"loop.rate_hz={rate}",
+                                                  f'recording.root="{tmp}"', f'loop.wait="{wait}"', f"loop.spin_s={spin_s}"])
+                res = run_session(cfg, raw, seed=1, progress=False)
+                frames = open_run(res.run_dir).frames
+                steady = np.asarray(frames["t_s"]) >= settle_s
+                rig_late.append(np.asarray(frames["lateness_s"])[steady])
+                rig_comp.append(np.asarray(frames["compute_s"])[steady])
+                rig_missed += res.summary["missed_ticks"]
+                rig_deadlines += res.summary["loop_ticks"] + res.summary["missed_ticks"]
+            ratios.append(_pct(rig_late[-1], 99) / max(_pct(bare_late[-1], 99), 1e-9))
+        bl, rl, rc = (np.concatenate(x) * 1e6 for x in (bare_late, rig_late, rig_comp))
+        for name, lat, missed, n in (("bare loop", bl, bare_missed, bare_deadlines), ("rigctl loop", rl, rig_missed, rig_deadlines)):
+            print(f"  {name + ' @ %g Hz' % rate:<28s} {_pct(lat, 50):8.1f} {_pct(lat, 99):8.1f} {_pct(lat, 99.9):8.1f} "
+                  f"{lat.max():9.1f} {missed:>8d}")
+        print(f"  {'':<28s} pooled p99 ratio rigctl/bare = {_pct(rl, 99) / max(_pct(bl, 99), 1e-3):.2f} "
+              f"(per round: {', '.join(f'{r:.2f}' for r in ratios)}); rigctl missed "
+              f"{100.0 * rig_missed / max(rig_deadlines, 1):.2f} % of deadlines, bare "
+              f"{100.0 * bare_missed / max(bare_deadlines, 1):.2f} %; tick compute p50 {_pct(rc, 50):.1f} us, "
+              f"p99 {_pct(rc, 99):.1f} us", flush=True)
+
+
 def real(seconds: float, wait: str, spin_s: float, rates: list[float]) -> None:
     how = f"hybrid wait spinning the last {spin_s * 1e6:.0f} us" if wait == "hybrid" else f"{wait} wait"
     print(f"real clock, {how}, {seconds:g} s each; lateness in us")
@@ -110,12 +156,20 @@ def main() -> None:
     ap.add_argument("--skip-real", action="store_true")
     ap.add_argument("--rates-hz", type=float, nargs="+", default=[1000.0, DEFAULT_RATE_HZ, 5000.0],
                     help="real-clock loop rates, Hz")
+    ap.add_argument("--interleave", type=int, default=0, metavar="N",
+                    help="real clock: N alternations of bare and rigctl per rate, the lateness pooled (0: one of each)")
+    ap.add_argument("--skip-virtual", action="store_true")
     ap.add_argument("--wait", choices=("spin", "hybrid", "sleep"), default=None,
                     help="real-clock wait (default: the configuration's, loop.wait)")
     ap.add_argument("--spin-s", type=float, default=None, help="hybrid wait's spin window, s (default: the configuration's)")
     args = ap.parse_args()
-    virtual(args.virtual_seconds, args.repeats)
-    if not args.skip_real:
+    if not args.skip_virtual:
+        virtual(args.virtual_seconds, args.repeats)
+    if not args.skip_real and args.interleave > 0:
+        loop_cfg = load_rig_config()[0].loop
+        interleaved(args.seconds, args.wait or loop_cfg.wait, args.spin_s if args.spin_s is not None else loop_cfg.spin_s,
+                    args.rates_hz, args.interleave)
+    elif not args.skip_real:
         loop_cfg = load_rig_config()[0].loop
         spin = args.spin_s if args.spin_s is not None else loop_cfg.spin_s
         real(args.seconds, args.wait or loop_cfg.wait, spin, args.rates_hz)

@@ -117,7 +117,7 @@ def test_a_held_writer_process_makes_drops_that_are_counted_and_reported(tmp_pat
     rec = ProcessRecorder(tmp_path, batch_interval_s=0.01, max_pending=100,
                           on_event=lambda kind, detail: events.append((kind, detail)))
     try:
-        _until(lambda: rec._header[R.READY] == 1.0)
+        assert rec.wait_ready(10.0) and rec._header[R.READY] == 1.0
         os.kill(rec.writer_pid, signal.SIGSTOP)
         blocks = _blocks(8, 30)
         for b in blocks:
