@@ -58,6 +58,22 @@ def check_settings(batch_interval_s: float, max_batch_rows: int, max_pending: in
         raise ValueError(f"fsync_interval_s={fsync_interval_s!r}: must be >= 0 or None")
 
 
+def wait_patiently(finished: Callable[[], bool], wait: Callable[[float], Any], timeout_s: float,
+                   path: os.PathLike | str) -> None:
+    """Wait until ``finished()``, calling ``wait(s)`` a tenth of a second at a time, for at
+    most ``timeout_s`` (s). A Ctrl-C meanwhile is logged and the wait goes on: a second
+    interrupt while a writer drains must not leave ``path`` without its end-of-stream marker."""
+    deadline = time.monotonic() + timeout_s
+    while not finished():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            wait(min(left, 0.1))
+        except KeyboardInterrupt:
+            log.warning("recorder: interrupt while closing; finishing %s first", path)
+
+
 @dataclass(frozen=True)
 class RecorderStats:
     """Counters of a recorder at one instant.
@@ -442,7 +458,7 @@ class Recorder:
                     self._stop.set()
                 elif t is not None:
                     self._stop.set()
-                    self._join(t, timeout_s)
+                    wait_patiently(lambda: not t.is_alive(), t.join, timeout_s, self.path)
                     if t.is_alive():
                         self._error = TimeoutError(
                             f"recorder writer did not finish within {timeout_s} s")
@@ -456,20 +472,6 @@ class Recorder:
                 self._closed = True
                 atexit.unregister(self.close)
             return self.stats()
-
-    def _join(self, t: threading.Thread, timeout_s: float) -> None:
-        # A second Ctrl-C while the writer drains must not abandon the file without
-        # its end-of-stream marker: keep waiting (bounded by timeout_s), then go on.
-        deadline = time.monotonic() + timeout_s
-        while t.is_alive():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            try:
-                t.join(min(left, 0.1))
-            except KeyboardInterrupt:
-                log.warning("recorder: interrupt while closing; finishing %s first",
-                            self.path)
 
     def __enter__(self) -> "Recorder":
         return self

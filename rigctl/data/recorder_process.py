@@ -38,7 +38,7 @@ from drivers.recording import RECORDING_NAME
 from rigctl.control.frame import FIELD_NAMES, EventKind
 from rigctl.data import frame_ring as R
 from rigctl.data.batch_file import ConsumerSpec
-from rigctl.data.recorder import EventCallback, RecorderStats, check_settings, describe_failure
+from rigctl.data.recorder import EventCallback, RecorderStats, check_settings, describe_failure, wait_patiently
 from rigctl.data.recording_schema import block_to_columns
 
 log = logging.getLogger(__name__)
@@ -340,7 +340,7 @@ class ProcessRecorder:
                     self._proc.stdin.flush()  # type: ignore[union-attr]
                 except (BrokenPipeError, OSError, ValueError):
                     pass  # already gone: the listener has seen it
-                self._wait_done(timeout_s)
+                wait_patiently(self._done.is_set, self._done.wait, timeout_s, self.path)
                 if not self._done.is_set():
                     self._error = self._error or TimeoutError(
                         f"recorder writer process did not finish within {timeout_s} s")
@@ -357,19 +357,6 @@ class ProcessRecorder:
                 self._closed = True
                 atexit.unregister(self.close)
             return self.stats()
-
-    def _wait_done(self, timeout_s: float) -> None:
-        # A second Ctrl-C while the writer drains must not abandon the file without its
-        # end-of-stream marker: keep waiting (bounded by timeout_s).
-        deadline = time.monotonic() + timeout_s
-        while not self._done.is_set():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return
-            try:
-                self._done.wait(min(left, 0.1))
-            except KeyboardInterrupt:
-                log.warning("recorder: interrupt while closing; finishing %s first", self.path)
 
     def __enter__(self) -> "ProcessRecorder":
         return self

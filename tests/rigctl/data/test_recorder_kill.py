@@ -49,6 +49,13 @@ def _start(tmp_path: Path, end: str, end_after: int = -1,
     return proc, Path(line), count_file
 
 
+def _kill(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    proc.stdout.close()
+    proc.stderr.close()
+
+
 def _wait_for_batches(run_dir: Path, n: int, timeout_s: float = 10.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -67,10 +74,7 @@ def test_sigkill_loses_at_most_one_batch_interval(tmp_path: Path, min_batches: i
         # Land the kill at an arbitrary phase of the batch cycle.
         time.sleep(float(np.random.default_rng(min_batches).uniform(0, BATCH_INTERVAL_S)))
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-        proc.stdout.close()
-        proc.stderr.close()
+        _kill(proc)
     assert proc.returncode == -signal.SIGKILL
 
     published_at_least = int(count_file.read_text())
@@ -104,10 +108,7 @@ def test_sigkill_with_a_writer_process_loses_nothing_handed_over(tmp_path: Path,
         _wait_for_batches(run_dir, min_batches)
         time.sleep(float(np.random.default_rng(min_batches).uniform(0, BATCH_INTERVAL_S)))
     finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-        proc.stdout.close()
-        proc.stderr.close()
+        _kill(proc)
     published_at_least = int(count_file.read_text())
     # The writer outlives its parent by the time it takes to drain the ring.
     deadline = time.monotonic() + 10.0

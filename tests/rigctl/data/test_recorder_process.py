@@ -42,13 +42,6 @@ def _blocks(n_blocks: int, rows: int, seed: int = 3) -> list[np.ndarray]:
     return out
 
 
-def _until(cond, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.01)
-
-
 # ------------------------------------------------------------------------- the ring
 def test_the_ring_keeps_order_across_its_wrap_and_refuses_what_does_not_fit() -> None:
     ring = R.FrameRing.create(10, 3)
