@@ -45,6 +45,15 @@ log = logging.getLogger(__name__)
 _N_FIELDS = len(FIELD_NAMES)
 
 
+def _child_env() -> dict[str, str]:
+    """This environment, with the folder that holds this ``rigctl`` first on the writer's
+    import path: the writer runs the same code, installed or not."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
+    return env
+
+
 def exception_from(detail: dict[str, Any]) -> BaseException:
     """The writer process's error as an exception of this one (an OSError keeps its errno)."""
     if detail.get("errno") is not None:
@@ -117,7 +126,7 @@ class ProcessRecorder:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", "rigctl.data.recorder_child", json.dumps(args)],
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(self._ring.fd, file_fd),
-                start_new_session=True)
+                start_new_session=True, env=_child_env())
         finally:
             os.close(file_fd)
         self._ring.close_fd()
