@@ -23,7 +23,7 @@ from tqdm import tqdm
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig, load_backend
-from rigctl.control.clock import RealClock, VirtualClock
+from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.estimate import GapEstimator
@@ -210,6 +210,10 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     (name -> content) are written into the run folder and listed with their SHA-256 in
     ``session.json`` beside the operator, rig and notes of ``[session]``.
     """
+    if cfg.loop.clock == "real":
+        problem = rt_throttling_problem(cfg.loop.wait, cfg.loop.spin_s, 1.0 / cfg.loop.rate_hz, cfg.loop.rt_priority)
+        if problem is not None:
+            raise ConfigError(problem)
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
     # From here to the rig's close, a second Ctrl-C (or SIGTERM) cannot cut the close short.

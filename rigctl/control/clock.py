@@ -174,6 +174,39 @@ def configure_realtime(
     return msgs
 
 
+RT_RUNTIME_PATH = "/proc/sys/kernel/sched_rt_runtime_us"
+
+
+def rt_throttling_problem(wait: str, spin_s: float, period_s: float, priority: int | None,
+                          runtime_path: str | None = None) -> str | None:
+    """Why SCHED_FIFO with this wait would stall the loop, or None.
+
+    A SCHED_FIFO thread that never sleeps (``spin``, or ``hybrid`` spinning at least a whole
+    period) uses up the kernel's real-time budget: with ``kernel.sched_rt_runtime_us`` at
+    Linux's default (950000 of every 1000000 us) the kernel stops it for 50 ms every second
+    (measured here: 4.9 % of the deadlines of a 2 kHz loop missed, in 50 ms gaps). Where the
+    budget is off (-1), or cannot be read, there is no problem to report.
+    """
+    if priority is None:
+        return None
+    never_sleeps = wait == "spin" or (wait == "hybrid" and spin_s >= period_s)
+    if not never_sleeps:
+        return None
+    try:
+        with open(runtime_path or RT_RUNTIME_PATH, encoding="ascii") as f:
+            runtime_us = int(f.read().strip())
+    except (OSError, ValueError):
+        return None
+    if runtime_us < 0:
+        return None
+    how = "loop.wait = \"spin\"" if wait == "spin" else f"loop.spin_s = {spin_s:g} s (at least the period, {period_s:g} s)"
+    return (f"loop.rt_priority = {priority} with {how}: a real-time thread that never sleeps is stopped by "
+            f"the kernel for {(1_000_000 - runtime_us) / 1000:g} ms of every second "
+            f"(kernel.sched_rt_runtime_us = {runtime_us}); allowed: loop.wait = \"hybrid\" with loop.spin_s below "
+            f"the period, or the budget off (sysctl kernel.sched_rt_runtime_us=-1, on a machine whose other cores "
+            f"keep the system running)")
+
+
 class RealClock:
     """Absolute deadlines on a monotonic clock; sleep, spin or sleep-then-spin.
 

@@ -286,3 +286,40 @@ def test_a_spin_that_cannot_compile_falls_back_to_python(monkeypatch):
     clock.start()
     ticks = [clock.wait_next() for _ in range(5)]
     assert all(start >= deadline for start, deadline, _ in ticks)  # spun to each deadline
+
+
+@pytest.mark.parametrize("wait, spin_s, runtime, stalls", [
+    ("spin", 4e-4, "950000", True),
+    ("hybrid", 4e-4, "950000", False),     # sleeps before each deadline at 2 kHz: within budget
+    ("hybrid", 6e-4, "950000", True),      # spins the whole 0.5 ms period
+    ("spin", 4e-4, "-1", False),           # the budget is off
+    ("sleep", 4e-4, "950000", False),
+])
+def test_a_fifo_loop_that_never_sleeps_is_refused_while_the_kernel_throttles_it(tmp_path, wait, spin_s, runtime,
+                                                                                stalls):
+    from rigctl.control.clock import rt_throttling_problem
+
+    path = tmp_path / "sched_rt_runtime_us"
+    path.write_text(runtime + "\n")
+    problem = rt_throttling_problem(wait, spin_s, 5e-4, 50, runtime_path=str(path))
+    assert (problem is not None) == stalls
+    if stalls:
+        assert "loop.rt_priority = 50" in problem and "50 ms of every second" in problem
+        assert "950000" in problem and 'loop.wait = "hybrid"' in problem
+    assert rt_throttling_problem(wait, spin_s, 5e-4, None, runtime_path=str(path)) is None
+
+
+def test_a_session_refuses_fifo_with_a_throttled_spin_before_it_makes_a_run_folder(tmp_path, monkeypatch):
+    import rigctl.control.clock as clock_mod
+    from rigctl.config import ConfigError
+    from rigctl.rig_config import load_rig_config
+    from rigctl.session import run_session
+
+    budget = tmp_path / "sched_rt_runtime_us"
+    budget.write_text("950000\n")
+    monkeypatch.setattr(clock_mod, "RT_RUNTIME_PATH", str(budget))
+    cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.rt_priority=10", 'loop.wait="spin"',
+                                      f'recording.root="{tmp_path / "runs"}"'])
+    with pytest.raises(ConfigError, match="rt_priority"):
+        run_session(cfg, raw, progress=False)
+    assert not (tmp_path / "runs").exists()
