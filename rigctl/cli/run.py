@@ -28,7 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "the paper's axial load with A_D = 50 N, a few seconds on the real clock; then a summary. "
             "The run folder (recording.arrow, config.toml, events.jsonl, summary.json, session.json) goes under "
             "runs/. In a terminal a live console shows the session and takes commands (Esc: E-STOP); without "
-            "one, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run folder."
+            "one, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run folder. "
+            "On the real clock the loop spins to each deadline on one CPU (loop.wait; 'hybrid' sleeps first to spare "
+            "it) and the recording is written by a process of its own (recording.writer), so the loop keeps 5 kHz "
+            "(--set loop.rate_hz=5000)."
         ),
         epilog=(
             "examples:\n"
