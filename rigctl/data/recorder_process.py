@@ -174,7 +174,7 @@ class ProcessRecorder:
         """:meth:`publish_block` that waits (up to ``timeout_s`` s) for room in the ring."""
         n = len(block)
         give_up = time.monotonic() + timeout_s
-        while (self._ring.free() < n <= self.max_pending and self._limit and self._error is None
+        while (self._limit and self._error is None and self._ring.free() < n <= self.max_pending
                and time.monotonic() < give_up and self._proc.poll() is None):
             time.sleep(self.batch_interval_s / 10)
         self.publish_block(block)
@@ -365,6 +365,10 @@ class ProcessRecorder:
                     pass
                 self._closed = True
                 atexit.unregister(self.close)
+                if self._done.is_set():
+                    # The writer is gone: the ring's memory goes too; its counters stay readable.
+                    self._header = self._header.copy()
+                    self._ring.close()
             return self.stats()
 
     def __enter__(self) -> "ProcessRecorder":

@@ -139,7 +139,8 @@ def test_frames_after_close_are_dropped_and_counted(tmp_path: Path) -> None:
     rec.publish_block(_blocks(1, 5)[0])
     rec.publish(tuple(range(N)))
     assert first.frames_written == 10 and rec.dropped == 6
-    assert rec.close().frames_written == 10      # idempotent
+    assert rec._ring._mm.closed                  # the shared memory is given back at close
+    assert rec.close().frames_written == 10      # idempotent; the counters stay readable
     assert rec.health() is None
 
 
