@@ -117,16 +117,20 @@ class ProcessRecorder:
         file_fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         try:
             self._ring = R.FrameRing.create(self.max_pending, _N_FIELDS)
-            args = {"ring_fd": self._ring.fd, "file_fd": file_fd, "capacity": self.max_pending,
-                    "n_fields": _N_FIELDS, "batch_interval_s": self.batch_interval_s,
-                    "max_batch_rows": self.max_batch_rows, "max_pending": self.max_pending,
-                    "fsync_interval_s": fsync_interval_s, "consumer": list(consumer) if consumer else None}
-            # A session of its own: a Ctrl-C at the terminal reaches the loop's process,
-            # which closes the writer in order, not the writer mid-batch.
-            self._proc = subprocess.Popen(
-                [sys.executable, "-m", "rigctl.data.recorder_child", json.dumps(args)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(self._ring.fd, file_fd),
-                start_new_session=True, env=_child_env())
+            try:
+                args = {"ring_fd": self._ring.fd, "file_fd": file_fd, "capacity": self.max_pending,
+                        "n_fields": _N_FIELDS, "batch_interval_s": self.batch_interval_s,
+                        "max_batch_rows": self.max_batch_rows, "max_pending": self.max_pending,
+                        "fsync_interval_s": fsync_interval_s, "consumer": list(consumer) if consumer else None}
+                # A session of its own: a Ctrl-C at the terminal reaches the loop's process,
+                # which closes the writer in order, not the writer mid-batch.
+                self._proc = subprocess.Popen(
+                    [sys.executable, "-m", "rigctl.data.recorder_child", json.dumps(args)],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(self._ring.fd, file_fd),
+                    start_new_session=True, env=_child_env())
+            except BaseException:
+                self._ring.close()
+                raise
         finally:
             os.close(file_fd)
         self._ring.close_fd()

@@ -194,3 +194,10 @@ def test_the_writer_process_is_kept_to_the_cpus_it_is_given(tmp_path: Path) -> N
         assert os.sched_getaffinity(rec.writer_pid) == {cpu}
     finally:
         rec.close()
+
+
+def test_a_consumer_that_cannot_travel_to_the_writer_is_refused_at_once(tmp_path: Path) -> None:
+    from rigctl.data.recorder_process import ProcessRecorder
+
+    with pytest.raises(TypeError):
+        ProcessRecorder(tmp_path, consumer=("rigctl.data.stats:RunStats", {"rate_hz": object()}))
