@@ -7,13 +7,15 @@ the run's statistics, holding the loop process's GIL), by the writer process (th
 only copies them into shared memory), and handed to nothing. The loops are the same; the
 difference is the writer's use of the GIL, which the loop thread waits for at each
 deadline it finds the writer holding it. Printed per run and as medians: missed deadlines
-(% of the deadlines), lateness p99 and tick compute p50/p99 (us, from the frames).
+(% of the deadlines), lateness p99 and tick compute p50/p99 (us, from the frames), and the
+writer process's CPU time over the run (% of one CPU).
 
     python tools/bench/bench_writer_gil.py [--seconds 20] [--repeats 3] [--rate-hz 5000]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -57,17 +59,30 @@ def _run(rate_hz: float, seconds: float, writer: str | None, loop_cpus: list[int
                 comp.append(block[:, j_comp].copy())
                 publish(block)
             s = build_loop(cfg, rig, cm, None, None, publish_block=sink).run(seconds)
+            writer_cpu = _cpu_s(run.recorder.writer_pid) if writer == "process" else float("nan")
     finally:
         rig.close()
     lat, cmp_ = np.concatenate(late) * 1e6, np.concatenate(comp) * 1e6
-    return {"missed": 100.0 * s["missed_ticks"] / max(1, s["ticks"] + s["missed_ticks"]),
+    return {"writer_cpu_pct": 100.0 * writer_cpu / seconds,
+            "missed": 100.0 * s["missed_ticks"] / max(1, s["ticks"] + s["missed_ticks"]),
             "late_p99": float(np.percentile(lat, 99)), "compute_p50": float(np.percentile(cmp_, 50)),
             "compute_p99": float(np.percentile(cmp_, 99))}
 
 
+def _cpu_s(pid: int) -> float:
+    """CPU time (user + system) of process ``pid`` so far, s (Linux /proc)."""
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _line(name: str, r: dict[str, float]) -> str:
+    cpu = f"   writer {r['writer_cpu_pct']:4.1f} % of a CPU" if r["writer_cpu_pct"] == r["writer_cpu_pct"] else ""
     return (f"  {name:<22s} missed {r['missed']:6.2f} %   lateness p99 {r['late_p99']:8.1f} us   "
-            f"compute p50 {r['compute_p50']:6.1f} us  p99 {r['compute_p99']:6.1f} us")
+            f"compute p50 {r['compute_p50']:6.1f} us  p99 {r['compute_p99']:6.1f} us{cpu}")
 
 
 def main() -> None:
