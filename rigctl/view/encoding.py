@@ -5,6 +5,8 @@ on everything: ``t`` the rig's acquisition time (a duration in s), ``tick`` the 
 """
 from __future__ import annotations
 
+import time
+
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -98,6 +100,10 @@ def send_frame_columns(rec: Any, column: Callable[[int], np.ndarray], n: int,
             values = np.column_stack([np.asarray(column(int(i)), dtype=np.float64) for i in idx]) * scale
         rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=values))
         sent.append(path)
+        # Yield the GIL between entities: a batch holds it for a tenth of a millisecond at a
+        # time instead of the ~5 ms of all of them, which a real-clock loop waiting for the
+        # GIL at its deadline would lose (ticks missed, a tripped rig at 2 kHz).
+        time.sleep(0)
     if readouts is not None:
         readouts.frames(rec, column, n)
     return sent
@@ -151,7 +157,9 @@ def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperat
     rec.set_time("tick", sequence=int(tick))
     names = ["radius", "angle"]
     rec.log(FILM_PRESSURE_PATH, rr.Tensor(np.asarray(pressure_Pa, dtype=np.float32) * 1e-3, dim_names=names))
+    time.sleep(0)  # the GIL to a real-clock loop between entities (see send_frame_columns)
     rec.log(FILM_TEMPERATURE_PATH, rr.Tensor(np.asarray(temperature_C, dtype=np.float32), dim_names=names))
+    time.sleep(0)
     if geometry is not None:
         send_map(rec, PRESSURE_MAP, geometry, np.asarray(pressure_Pa) * 1e-3, "kPa")
         send_map(rec, TEMPERATURE_MAP, geometry, np.asarray(temperature_C), "°C")

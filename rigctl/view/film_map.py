@@ -8,6 +8,8 @@ for anyone who wants the numbers.
 """
 from __future__ import annotations
 
+import time
+
 from typing import Any
 
 import numpy as np
@@ -51,21 +53,38 @@ def _colours(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return (rgba[:, :3] * 255).astype(np.uint8)
 
 
+def prepare_maps(geometry: PadGeometry) -> None:
+    """Build each kind of thing :func:`send_map` and the film tensors log, once, logging
+    nothing: their first use loads the colour map and rerun's archetype code, tens of
+    milliseconds holding the GIL, which a real-clock loop waiting for it at a deadline would
+    lose (at 2 kHz that alone destabilised the gap). The live view calls this before the
+    session's clock starts."""
+    field = np.linspace(0.0, 1.0, geometry.xy_mm.shape[0])
+    rr.Points2D(geometry.xy_mm, colors=_colours(field, 0.0, 1.0), radii=geometry.radius_mm)
+    rr.Points2D([[0.0, 0.0], [1.0, 1.0]], colors=[220, 220, 220], radii=0.05, labels=["a", "b"], show_labels=True)
+    rr.LineStrips2D([[[0.0, 4.0], [10.0, 4.0]]], labels=["10 mm"], radii=0.3, colors=[200, 200, 200],
+                    show_labels=True)
+    rr.Tensor(np.zeros((2, 2), dtype=np.float32), dim_names=["radius", "angle"])
+
+
 def send_map(rec: Any, root: str, geometry: PadGeometry, field: np.ndarray, unit: str) -> None:
     """Log one field (n_r x n_theta, in ``unit``) under ``root``: the pad, its scale, a 10 mm bar."""
     values = np.asarray(field, dtype=np.float64).ravel()
     finite = values[np.isfinite(values)]
     lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
     rec.log(f"{root}/pad", rr.Points2D(geometry.xy_mm, colors=_colours(values, lo, hi), radii=geometry.radius_mm))
+    time.sleep(0)  # the GIL to a real-clock loop between entities
     x = geometry.x_max_mm + 6.0
     y = np.linspace(0.0, geometry.y_min_mm, _SCALE_POINTS)  # low values at the bottom (y = 0)
     rec.log(f"{root}/scale", rr.Points2D(np.column_stack([np.full(_SCALE_POINTS, x), y]),
                                          colors=_colours(np.linspace(lo, hi, _SCALE_POINTS), lo, hi), radii=1.2))
+    time.sleep(0)  # the GIL to a real-clock loop between entities
     # The scale's ends labelled in light grey (a label takes its point's colour: the dark
     # end of the colour map would hide its own value).
     rec.log(f"{root}/scale_ends", rr.Points2D([[x + 3.0, y[0]], [x + 3.0, y[-1]]], colors=[220, 220, 220],
                                               radii=0.05, labels=[f"{lo:.3g} {unit}", f"{hi:.3g} {unit}"],
                                               show_labels=True))
+    time.sleep(0)  # the GIL to a real-clock loop between entities
     x0 = float(geometry.xy_mm[:, 0].min())
     rec.log(f"{root}/size", rr.LineStrips2D([[[x0, 4.0], [x0 + 10.0, 4.0]]], labels=["10 mm"], radii=0.3,
                                             colors=[200, 200, 200], show_labels=True))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import pickle
 import subprocess
 import sys
@@ -25,6 +26,10 @@ from rigctl.view.film_map import PadGeometry
 log = logging.getLogger(__name__)
 
 _PROBLEMS: dict[str, Any] = {}
+#: The worker's niceness (Linux nice values: 0 is the loop's, 19 the lowest).
+WORKER_NICENESS = 10
+#: The gap of the warm-up solve, m: any gap the solver takes loads the same kernels.
+WARM_UP_GAP_M = 100e-6
 
 
 def solve_film(model_config: dict, film_thickness_m: float, supply_pressure_Pa: float
@@ -88,10 +93,18 @@ class FilmImager:
         self._cv = threading.Condition()
         self.failed = False
         self.images = 0
+        #: True once :meth:`warm_up` has had its answer.
+        self.warmed = False
 
     def _start(self) -> None:
         self._proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        try:
+            # Below the loop: on a machine of few CPUs the scheduler then never puts the
+            # worker's solves before a real-clock loop's deadlines.
+            os.setpriority(os.PRIO_PROCESS, self._proc.pid, WORKER_NICENESS)
+        except (OSError, AttributeError):
+            pass
         self._thread = threading.Thread(target=self._io, name="rigctl-liveview-film", daemon=True)
         self._thread.start()
 
@@ -117,6 +130,34 @@ class FilmImager:
                 if reply[0] != "ok":
                     return
 
+    def warm_up(self, gap_m: float = WARM_UP_GAP_M, timeout_s: float = 60.0) -> bool:
+        """Start the worker and have it solve once, so that it loads (or, on a fresh install,
+        compiles) the film solver's kernels now, waiting at most ``timeout_s`` (s); True when
+        it answered. The live view calls this before the session's clock starts: that
+        start-up, one to several seconds of CPU, would otherwise fall in the first seconds of
+        a real-clock loop, which on two CPUs it made miss deadlines and go unstable."""
+        if self.failed:
+            return False
+        if self._proc is None:
+            self._start()
+        with self._cv:
+            self._busy = True
+            self._request = ((self.model_config, float(gap_m), 0.0), None)
+            self._cv.notify_all()
+        self.wait(timeout_s)
+        with self._cv:
+            res = self._result
+            if res is None:
+                return False  # still solving: poll() discards the answer when it comes
+            self._result = None
+            self._busy = False
+        if res[0][0] != "ok":
+            self.failed = True
+            log.warning("live view: film fields turned off, the solver failed: %s", res[0][1])
+            return False
+        self.warmed = True
+        return True
+
     def offer(self, t_s: float, tick: int, gap_m: float, supply_Pa: float) -> None:
         if self.failed or self._busy or t_s < self._next_t:
             return
@@ -137,11 +178,14 @@ class FilmImager:
         if res is None:
             return
         self._busy = False
-        reply, (t_s, tick) = res
+        reply, at = res
+        if at is None and reply[0] == "ok":
+            return  # the warm-up's answer, come late
         if reply[0] != "ok":
             self.failed = True
             log.warning("live view: film fields turned off, the solver failed: %s", reply[1])
             return
+        t_s, tick = at
         send_film(rec, t_s, tick, reply[1], reply[2], self.geometry)
         self.images += 1
 

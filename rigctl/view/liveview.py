@@ -71,6 +71,7 @@ from rigctl.control.frame import FIELD_NAMES, INDEX
 from rigctl.view.blueprint import default_blueprint
 from rigctl.view.encoding import DROPPED_PATH, N_FIELDS, STATUS_PATH, send_events, send_frame_columns, send_static_names
 from rigctl.view.film_worker import FilmImager, model_dict
+from rigctl.view.film_map import prepare_maps
 from rigctl.view.readouts import Readouts
 from rigctl.view.sinks import LiveViewError, open_stream
 
@@ -137,6 +138,11 @@ class LiveView:
         self._stop = threading.Event()
         mc = model_dict(model_config)
         self._film = FilmImager(mc, 1.0 / film_images_hz) if (mc is not None and film_images_hz > 0) else None
+        if self._film is not None:
+            # Before any loop starts: the worker's start-up and the first use of the maps'
+            # code must not compete with deadlines (rigctl.view.film_map.prepare_maps).
+            self._film.warm_up()
+            prepare_maps(self._film.geometry)
         self._readouts = Readouts()
         bp = None
         if blueprint is True:

@@ -91,6 +91,11 @@ def test_film_images_from_the_model(tmp_path):
     out = tmp_path / "film.rrd"
     view = LiveView([f"rrd:{out}"], rate_hz=1000.0, model_config=ModelConfig(), film_images_hz=1.0,
                     batch_interval_s=0.02)
+    # Ready before any loop starts: the worker has loaded the solver's kernels and answered
+    # (their start-up in a real-clock run's first second made a 2 kHz loop miss deadlines
+    # and lose the gap).
+    assert view._film.warmed and view._film._proc.poll() is None
+    assert view._film.images == 0        # the warm-up's answer is not shown as the rig's film
     for k in range(1500):
         view.publish(synthetic_frame(k))
     stats = view.close(timeout_s=30.0)
