@@ -239,21 +239,32 @@ def plant_read(data: tuple, t_clock: float, volts: np.ndarray, truth: np.ndarray
 
 
 @njit(cache=True)
-def plant_advance_arrays(arrays: tuple, t_clock: float) -> None:
-    """Integrate the plant to the clock time ``t_clock`` (s) under the command it holds,
-    sampling nothing (earlier times are ignored). The pump, a pump stop and a load spike
-    are taken at the plant's time before the step."""
+def _spike_force(faults: np.ndarray, t: float) -> float:
+    """The extra axial force of a load spike active at plant time ``t``, N (0 without one)."""
+    spike = fault_active(faults, LOAD_SPIKE, t)
+    return faults[spike, F_A] if spike >= 0 else 0.0
+
+
+@njit(cache=True)
+def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
+    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N)."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     if t1 > t0:
         pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
         p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
-        spike = fault_active(faults, LOAD_SPIKE, t0)
-        extra = faults[spike, F_A] if spike >= 0 else 0.0
         ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
                                pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
         ps[T] = t1
+
+
+@njit(cache=True)
+def plant_advance_arrays(arrays: tuple, t_clock: float) -> None:
+    """Integrate the plant to the clock time ``t_clock`` (s) under the command it holds,
+    sampling nothing (earlier times are ignored). The pump, a pump stop and a load spike
+    are taken at the plant's time before the step."""
+    _advance_to(arrays, t_clock, _spike_force(arrays[13], arrays[0][T]))
 
 
 @njit(cache=True)
@@ -268,11 +279,10 @@ def plant_read_arrays(arrays: tuple, t_clock: float, volts: np.ndarray, truth: n
     """:func:`plant_read` over the data's arrays as :func:`unpack` gives them (what a
     compiled loop calls, unpacking once per batch rather than once per tick)."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
-    t0 = ps[T]
-    spike = fault_active(faults, LOAD_SPIKE, t0)
-    extra = faults[spike, F_A] if spike >= 0 else 0.0
+    # The spike at the plant's time before the step: the step's force and the truth's.
+    extra = _spike_force(faults, ps[T])
     lcode = int(pp[LOAD_CODE])
-    plant_advance_arrays(arrays, t_clock)
+    _advance_to(arrays, t_clock, extra)
     t = ps[T]
     h, hv, p = ps[H], ps[V], ps[PS]
     f_load = load_at(lcode, lpar, lt, lf, t) + extra
