@@ -11,9 +11,16 @@ once.
 from __future__ import annotations
 
 import hashlib
+from importlib.util import find_spec
 from pathlib import Path
 
 _STAMP = "kernel-sources.stamp"
+
+
+def package_dir(name: str) -> Path:
+    """The folder of the installed package ``name``, found without importing it (a process
+    that needs none of the film model, the recorder's writer, does not pay for loading it)."""
+    return Path(find_spec(name).origin).resolve().parent
 
 
 def _kernel_sources(roots: list[Path]) -> list[Path]:

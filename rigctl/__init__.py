@@ -16,17 +16,10 @@ for _var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 __version__ = "0.1.0"
 
-from importlib.util import find_spec as _find_spec  # noqa: E402
 from pathlib import Path as _Path  # noqa: E402
 
 from drivers.kernel_cache import forget_stale_kernels as _forget  # noqa: E402
-
-
-def _package_dir(name: str) -> _Path:
-    # Found without importing the package: a process that needs none of the film model
-    # (the recorder's writer process) does not pay for loading it.
-    return _Path(_find_spec(name).origin).resolve().parent
-
+from drivers.kernel_cache import package_dir as _package_dir  # noqa: E402
 
 # The tick and the compiled batch are compiled with the drivers' and the model's kernels.
 _forget(_Path(__file__).resolve().parent, [_Path(__file__).resolve().parent, _package_dir("drivers"),
