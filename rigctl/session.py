@@ -9,7 +9,6 @@ closed, the recording is drained and closed cleanly, ``summary.json`` is written
 from __future__ import annotations
 
 import os
-
 import sys
 import threading
 from contextlib import ExitStack
@@ -37,6 +36,7 @@ from rigctl.control.observer_design import ObserverDesign
 from rigctl.batch import batch_for
 from rigctl.law_design import observer_for, write_law
 from rigctl.rig_config import RigConfig
+from rigctl.data.batch_file import consumer_spec
 from rigctl.data.writer import RunFolder, choose_writer, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
@@ -237,7 +237,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
         # The backend's own section with its defaults filled in: exactly what ran.
         record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
     # The run statistics are made on the writer's side (a writer process makes its own).
-    stats = (f"{RunStats.__module__}:{RunStats.__name__}", {"rate_hz": cfg.loop.rate_hz, "settle_s": cfg.loop.settle_s})
+    stats = consumer_spec(RunStats, rate_hz=cfg.loop.rate_hz, settle_s=cfg.loop.settle_s)
     run: RunFolder = create_run(
         cfg.recording.root, cfg.recording.name, record,
         batch_interval_s=cfg.recording.batch_interval_s,

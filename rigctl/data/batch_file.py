@@ -37,6 +37,11 @@ class BatchConsumer(Protocol):
     def result(self) -> dict[str, Any]: ...
 
 
+def consumer_spec(cls: type, **kwargs: Any) -> ConsumerSpec:
+    """The :data:`ConsumerSpec` that makes ``cls(**kwargs)`` (the keywords JSON-able)."""
+    return f"{cls.__module__}:{cls.__qualname__}", kwargs
+
+
 def make_consumer(spec: Optional[ConsumerSpec]) -> Optional[BatchConsumer]:
     """The consumer ``spec`` names (None for None)."""
     if spec is None:

@@ -161,7 +161,11 @@ class ProcessRecorder:
             if self._tap is not None:
                 self._tap.append(block)
             return
-        self._dropped += len(block)
+        self._drop(len(block))
+
+    def _drop(self, n: int) -> None:
+        # Counted here, read by the writer process, which reports the drops as events.
+        self._dropped += n
         self._header[R.DROPPED] = self._dropped
 
     def publish(self, frame: tuple) -> None:
@@ -169,8 +173,7 @@ class ProcessRecorder:
         try:
             row = np.array(frame, dtype=float).reshape(1, _N_FIELDS)
         except (ValueError, TypeError):
-            self._dropped += 1
-            self._header[R.DROPPED] = self._dropped
+            self._drop(1)
             return
         self.publish_block(row)
 

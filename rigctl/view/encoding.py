@@ -6,7 +6,6 @@ on everything: ``t`` the rig's acquisition time (a duration in s), ``tick`` the 
 from __future__ import annotations
 
 import time
-
 from typing import Any, Callable, Sequence
 
 import numpy as np

@@ -9,7 +9,6 @@ for anyone who wants the numbers.
 from __future__ import annotations
 
 import time
-
 from typing import Any
 
 import numpy as np

@@ -152,11 +152,14 @@ class FilmImager:
             self._result = None
             self._busy = False
         if res[0][0] != "ok":
-            self.failed = True
-            log.warning("live view: film fields turned off, the solver failed: %s", res[0][1])
+            self._turn_off(res[0][1])
             return False
         self.warmed = True
         return True
+
+    def _turn_off(self, reason: str) -> None:
+        self.failed = True
+        log.warning("live view: film fields turned off, the solver failed: %s", reason)
 
     def offer(self, t_s: float, tick: int, gap_m: float, supply_Pa: float) -> None:
         if self.failed or self._busy or t_s < self._next_t:
@@ -182,8 +185,7 @@ class FilmImager:
         if at is None and reply[0] == "ok":
             return  # the warm-up's answer, come late
         if reply[0] != "ok":
-            self.failed = True
-            log.warning("live view: film fields turned off, the solver failed: %s", reply[1])
+            self._turn_off(reply[1])
             return
         t_s, tick = at
         send_film(rec, t_s, tick, reply[1], reply[2], self.geometry)

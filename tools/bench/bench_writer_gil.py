@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.control.frame import FIELD_NAMES  # noqa: E402
+from rigctl.data.batch_file import consumer_spec  # noqa: E402
 from rigctl.data.stats import RunStats  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
 from rigctl.rig_config import load_rig_config  # noqa: E402
@@ -47,7 +48,7 @@ def _run(rate_hz: float, seconds: float, writer: str | None, loop_cpus: list[int
     late, comp = [], []
     j_late, j_comp = FIELD_NAMES.index("lateness_s"), FIELD_NAMES.index("compute_s")
     try:
-        stats = (f"{RunStats.__module__}:{RunStats.__name__}", {"rate_hz": rate_hz, "settle_s": cfg.loop.settle_s})
+        stats = consumer_spec(RunStats, rate_hz=rate_hz, settle_s=cfg.loop.settle_s)
         with tempfile.TemporaryDirectory() as tmp, \
                 create_run(tmp, config=raw, consumer=stats, writer=writer or "thread",
                            writer_cpus=writer_cpus(cfg.loop.cpu_affinity)) as run:
