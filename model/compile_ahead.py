@@ -50,10 +50,12 @@ def start() -> subprocess.Popen | None:
     (wait for it before the first squeeze batch) or None."""
     if squeeze_kernels_cached():
         return None
+    # -P: not the current folder first on the import path, which may hold another
+    # checkout's model/ (whose kernels would go to other cache entries); this one's root.
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH")) if p)
     try:
-        return subprocess.Popen([sys.executable, "-c", "from model.compile_ahead import warm_up; warm_up()"],
+        return subprocess.Popen([sys.executable, "-P", "-c", "from model.compile_ahead import warm_up; warm_up()"],
                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
     except OSError:  # no process can be started: compile here
@@ -72,9 +74,26 @@ def finish(proc: subprocess.Popen | None, timeout_s: float = 120.0) -> None:
         proc.wait()
 
 
+def _warm_sweeps() -> None:
+    """Compile the sweeps in both precisions for the argument types
+    :func:`model.squeeze_nodes.psor_batch` passes, on a batch of two 2 x 4 grids."""
+    nr, nt, m = 2, 4, 2
+    for dtype in (np.float32, np.float64):
+        c = np.zeros((nr, nt), dtype)
+        sn._solve(np.zeros((nr + 2, nt + 2, m), dtype), c, c, c, c, c, c, np.zeros(m, dtype), 1.5, 0.0, 1e-3,
+                  np.ones(m), 8, np.empty((m, nr, nt)), np.zeros(m, np.int64), np.zeros(m, np.bool_))
+
+
 def warm_up() -> None:
     """Compile the squeeze batch's kernels for the argument types a table build passes
-    (what the child process runs): one batch on a tiny grid of the same types."""
+    (what the child process runs): the sweeps alone, then one batch on a tiny grid of
+    the same types.
+
+    The sweeps come first because the batch also calls two of the THD solve's kernels
+    (:func:`model.reynolds.assemble`, :func:`model.reynolds._rhs`), which the building
+    process compiles within its first second: after the sweeps (about 1.3 s) they are in
+    the cache and load here, instead of compiling in both processes (0.7 s of CPU)."""
+    _warm_sweeps()
     cfg = ModelConfig(solver={"n_r": 11, "n_theta": 16})  # the coarsest grid allowed
     pr = Problem.from_config(cfg)
     sv = cfg.solver

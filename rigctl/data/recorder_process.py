@@ -26,7 +26,6 @@ import json
 import logging
 import os
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 from drivers.recording import RECORDING_NAME
+from rigctl.child_python import child_env, module_command
 from rigctl.control.frame import FIELD_NAMES, EventKind
 from rigctl.data import frame_ring as R
 from rigctl.data.batch_file import ConsumerSpec
@@ -43,15 +43,6 @@ from rigctl.data.recording_schema import block_to_columns
 
 log = logging.getLogger(__name__)
 _N_FIELDS = len(FIELD_NAMES)
-
-
-def _child_env() -> dict[str, str]:
-    """This environment, with the folder that holds this ``rigctl`` first on the writer's
-    import path: the writer runs the same code, installed or not."""
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    return env
 
 
 def exception_from(detail: dict[str, Any]) -> BaseException:
@@ -125,9 +116,9 @@ class ProcessRecorder:
                 # A session of its own: a Ctrl-C at the terminal reaches the loop's process,
                 # which closes the writer in order, not the writer mid-batch.
                 self._proc = subprocess.Popen(
-                    [sys.executable, "-m", "rigctl.data.recorder_child", json.dumps(args)],
+                    module_command("rigctl.data.recorder_child", json.dumps(args)),
                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, pass_fds=(self._ring.fd, file_fd),
-                    start_new_session=True, env=_child_env())
+                    start_new_session=True, env=child_env())
             except BaseException:
                 self._ring.close()
                 raise

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from model import ModelConfig, Problem, solve
+from rigctl.child_python import child_env, module_command
 from rigctl.view.encoding import send_film
 from rigctl.view.film_map import PadGeometry
 
@@ -97,8 +98,8 @@ class FilmImager:
         self.warmed = False
 
     def _start(self) -> None:
-        self._proc = subprocess.Popen([sys.executable, "-m", __name__], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        self._proc = subprocess.Popen(module_command(__name__), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      stderr=subprocess.DEVNULL, env=child_env())
         try:
             # Below the loop: on a machine of few CPUs the scheduler then never puts the
             # worker's solves before a real-clock loop's deadlines.

@@ -42,8 +42,13 @@ print("ok")
 
 
 def test_first_build_loads_the_squeeze_kernels_another_process_compiled(tmp_path):
+    # Run from a folder holding another (broken) model/: the compiling process must
+    # compile this checkout's kernels all the same (python -c puts the current folder first).
+    decoy = tmp_path / "elsewhere" / "model"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise ImportError('the other checkout')\n")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, cwd=ROOT, capture_output=True, text=True,
-                         timeout=600)
+    out = subprocess.run([sys.executable, "-P", "-c", SCRIPT], env=env, cwd=decoy.parent, capture_output=True,
+                         text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("ok")

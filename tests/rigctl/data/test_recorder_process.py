@@ -103,6 +103,19 @@ def test_the_writer_process_writes_what_the_writer_thread_writes(tmp_path: Path)
         assert a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]), k
 
 
+def test_the_writer_process_runs_this_rigctl_whatever_the_current_folder_holds(tmp_path: Path,
+                                                                              monkeypatch) -> None:
+    # Started in a folder that holds another (broken) rigctl, the writer must still import
+    # the loop's own: python -m would put the current folder first.
+    decoy = tmp_path / "elsewhere" / "rigctl"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise ImportError('the other checkout')\n")
+    monkeypatch.chdir(decoy.parent)
+    blocks = _blocks(5, 20)
+    _, stats, read = _record("process", tmp_path / "run", blocks)
+    assert stats.error is None and stats.frames_written == 100 and read.integrity == "complete"
+
+
 def test_a_held_writer_process_makes_drops_that_are_counted_and_reported(tmp_path: Path) -> None:
     from rigctl.data.recorder_process import ProcessRecorder
 
