@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model import squeeze_nodes as sn
+from model import energy, squeeze_nodes as sn
 from model.config import ModelConfig
 from model.problem import Problem
 
@@ -86,16 +86,20 @@ def _warm_sweeps() -> None:
 
 def warm_up() -> None:
     """Compile the squeeze batch's kernels for the argument types a table build passes
-    (what the child process runs): the sweeps alone, then one batch on a tiny grid of
-    the same types.
+    (what the child process runs), and one of the THD solve's.
 
-    The sweeps come first because the batch also calls two of the THD solve's kernels
+    The order evens out the two processes' compiling (docs/sim.md): first the THD solve's
+    ``dissipation``, which the building process reaches after 2 s of compiling and then
+    loads from the cache; then the sweeps alone; then one batch on a tiny grid of the
+    same types. The batch also calls two of the THD solve's kernels
     (:func:`model.reynolds.assemble`, :func:`model.reynolds._rhs`), which the building
     process compiles within its first second: after the sweeps (about 1.3 s) they are in
     the cache and load here, instead of compiling in both processes (0.7 s of CPU)."""
-    _warm_sweeps()
     cfg = ModelConfig(solver={"n_r": 11, "n_theta": 16})  # the coarsest grid allowed
     pr = Problem.from_config(cfg)
+    grid = np.ones(pr.area.shape)
+    energy.dissipation(pr.gap(50e-6), grid, pr.r, 1.0, grid, grid, pr.area, grid)  # r, area read-only as in a build
+    _warm_sweeps()
     sv = cfg.solver
     h = 50e-6
     gap = pr.gap(h)

@@ -65,7 +65,7 @@ from model.spline import (KIND_POWER, N_PARAMS, P_DX, P_DY, P_DZ, P_HMAX, P_HMIN
                           P_P0, P_PMAX, P_X0, P_Y0, P_Z0, spline3, spline3_value, spline_coefficients)
 
 #: Bump when the table's layout or the way it is built changes (invalidates caches).
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 
 ProgressCallback = Callable[[int, int], None]
 
@@ -100,6 +100,12 @@ class FilmTableSpec(BaseModel):
         50.0, gt=0, description="floor of omega_s in the squeeze scale v0 = h * omega_s, rad/s"
     )
     thermal: bool = Field(True, description="THD solves at hdot = 0 (false: isoviscous)")
+    squeeze_pressure_tolerance: float = Field(
+        1e-6, gt=0, le=1e-3,
+        description="Reynolds tolerance of the frozen-viscosity squeeze solves: largest pressure change in a "
+                    "sweep, relative (the default table's values then lie within 5e-5 of solves at the solver's "
+                    "1e-8, inside the THD solve's own 1e-5 and far inside the interpolation error; docs/sim.md)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> "FilmTableSpec":

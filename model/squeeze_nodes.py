@@ -33,7 +33,8 @@ CHECK_EVERY = 4
 
 
 @njit(cache=True, nogil=True)
-def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, converged, n, max_sweeps, quota):
+def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, converged, n, max_sweeps, quota, dmax,
+            pmax):
     """Red-black projected SOR sweeps over a batch (right-hand sides on the last axis of
     the padded ``q``) until ``quota`` more of them have met ``update <= tol * scale``,
     all have, or ``max_sweeps`` is reached; returns the sweep count ``n`` reached.
@@ -42,12 +43,12 @@ def _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, conve
     pressure per right-hand side costs as much as the update itself), so a right-hand
     side may sweep up to ``CHECK_EVERY - 1`` times past the sweep that met it. ``w`` is
     each right-hand side's relaxation factor, set to 0 once it converges (it then stops
-    changing); works in the dtype of ``q`` (float32 or float64).
+    changing); works in the dtype of ``q`` (float32 or float64). ``dmax``, ``pmax``: work
+    space of the batch's size in that dtype (allocated by the caller: an allocation here
+    compiles numba's ``np.zeros`` once per precision, 0.13 s on a first build).
     """
     nr, nt = cw.shape
     m = hdot.size
-    dmax = np.zeros(m, q.dtype)
-    pmax = np.zeros(m, q.dtype)
     left = 0
     for k in range(m):
         left += not converged[k]
@@ -123,7 +124,7 @@ def _solve(q, cw, ce, cs, cn, bb, ar, hdot, omega_sor, floor, tol, scale, max_sw
         sweeps = np.full(m, max_sweeps, np.int64)
         converged = np.zeros(m, dtype=np.bool_)
         n = _sweeps(q, cw, ce, cs, cn, bb, ar, hdot, w, floor, tol, scale, sweeps, converged, n, max_sweeps,
-                    max(1, m // 8))
+                    max(1, m // 8), np.zeros(m, q.dtype), np.zeros(m, q.dtype))
         done = converged | (n >= max_sweeps)
         c = cols[done]
         out[c] = q[1:nr + 1, 1:nt + 1, done].transpose(2, 0, 1)

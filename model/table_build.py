@@ -126,7 +126,7 @@ class _Builder:
             f, w, _, ok = squeeze_nodes(
                 pr.gap(h), base.viscosity_Pa_s, pr.r, pr.dr, pr.dtheta, pr.area, self.speed,
                 b.pad_boundary == "groove", hdot, p_s, p_a, p_g, sv.cavitation == "reynolds",
-                sv.cavitation_pressure_Pa, pr.omega_sor, sv.pressure_tolerance, sv.max_sweeps,
+                sv.cavitation_pressure_Pa, pr.omega_sor, self.spec.squeeze_pressure_tolerance, sv.max_sweeps,
                 base.pressure_Pa, pr.pads, pr.chamber_area_m2)
             bad = int(np.count_nonzero(~ok))
         others = np.arange(self.spec.n_v) != mid
