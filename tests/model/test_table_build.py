@@ -50,3 +50,20 @@ def test_default_workers_are_the_idle_cpus(monkeypatch):
     assert default_workers() == 2
     monkeypatch.setattr(table_build.os, "getloadavg", lambda: (12.0, 9.0, 8.0))
     assert default_workers() == 1
+
+
+def test_the_squeeze_tolerance_moves_the_table_by_less_than_its_stated_bound():
+    # docs/sim.md: the squeeze solves stop at 1e-6, not the solver's 1e-8; the table's
+    # values move by at most 5e-5 of max(|F|, 1 N) on the default table (bound 1e-4 here).
+    cfg = ModelConfig(solver={"n_r": 21, "n_theta": 32})
+    spec = FilmTableSpec.quick(n_h=5, n_p=4, n_v=7)
+    assert spec.squeeze_pressure_tolerance == 1e-6
+    loose = build_table(cfg, spec, workers=1)
+    tight = build_table(cfg, spec.model_copy(update={"squeeze_pressure_tolerance": 1e-8}), workers=1)
+    assert loose.key != tight.key
+    mid = spec.n_v // 2
+    np.testing.assert_array_equal(loose.force_N[:, :, mid], tight.force_N[:, :, mid])  # the THD solves at rest
+    moved = np.abs(loose.force_N - tight.force_N) / np.maximum(np.abs(tight.force_N), 1.0)
+    assert 0.0 < moved.max() < 1e-4, moved.max()
+    moved_w = np.abs(loose.power_loss_W - tight.power_loss_W) / np.abs(tight.power_loss_W)
+    assert moved_w.max() < 1e-4, moved_w.max()
