@@ -54,18 +54,35 @@ def reference_force(problem: Problem, h_m: float, supply_pressure_Pa: float, squ
     return r.total_force_N, r.power_loss_W
 
 
+def runnable_elsewhere() -> int | None:
+    """Threads runnable on the machine right now, other than the caller (Linux:
+    ``/proc/loadavg``'s count of runnable scheduling entities); None where not known."""
+    try:
+        with open("/proc/loadavg") as f:
+            return max(0, int(f.read().split()[3].split("/")[0]) - 1)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def default_workers() -> int:
-    """Threads for a build: the CPUs this process may run on that are idle, by the
-    1-minute load average (a busy CPU is taken by what else runs; one thread at least)."""
+    """Threads for a build: the CPUs this process may run on that are idle (a busy CPU
+    is taken by what else runs; one thread at least).
+
+    Busy is the 1-minute load average, or what is runnable right now if that is less:
+    the average lags a minute behind, so just after a heavy command (an install, say) it
+    still counts CPUs that are idle now."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
         cpus = os.cpu_count() or 1
     try:
-        idle = cpus - os.getloadavg()[0]
+        busy = os.getloadavg()[0]
     except OSError:  # no load average on this platform
-        idle = cpus
-    return max(1, min(cpus, int(idle + 1.0)))
+        busy = 0.0
+    now = runnable_elsewhere()
+    if now is not None:
+        busy = min(busy, float(now))
+    return max(1, min(cpus, int(cpus - busy + 1.0)))
 
 
 def _squeeze_jfo(problem: Problem, base: SolveResult, h: float, p_s: float, hdot: np.ndarray,

@@ -2,6 +2,8 @@
 thread count."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -44,12 +46,28 @@ def test_jfo_table_is_built_node_by_node():
 
 def test_default_workers_are_the_idle_cpus(monkeypatch):
     monkeypatch.setattr(table_build.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3})
+    monkeypatch.setattr(table_build, "runnable_elsewhere", lambda: 8)
     monkeypatch.setattr(table_build.os, "getloadavg", lambda: (0.2, 0.1, 0.1))
     assert default_workers() == 4
     monkeypatch.setattr(table_build.os, "getloadavg", lambda: (2.5, 2.0, 1.0))
     assert default_workers() == 2
     monkeypatch.setattr(table_build.os, "getloadavg", lambda: (12.0, 9.0, 8.0))
     assert default_workers() == 1
+    # Just after a heavy command the average still counts CPUs that are idle now.
+    monkeypatch.setattr(table_build, "runnable_elsewhere", lambda: 0)
+    assert default_workers() == 4
+    monkeypatch.setattr(table_build, "runnable_elsewhere", lambda: 3)
+    assert default_workers() == 2
+    monkeypatch.setattr(table_build, "runnable_elsewhere", lambda: None)  # not known: the average
+    assert default_workers() == 1
+
+
+def test_runnable_elsewhere_reads_the_machine():
+    n = table_build.runnable_elsewhere()
+    if os.path.exists("/proc/loadavg"):
+        assert n is not None and 0 <= n < 100_000
+    else:
+        assert n is None
 
 
 def test_the_squeeze_tolerance_moves_the_table_by_less_than_its_stated_bound():
