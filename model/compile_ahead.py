@@ -12,7 +12,8 @@ and then loads the kernels from the cache instead of compiling them.
 
 The child runs only when the cache has no squeeze kernels yet (a first build); if it
 fails or is killed, this process compiles them itself, as before. It writes nothing but
-numba's own cache files.
+numba's own cache files. It also compiles one THD kernel (``dissipation``), so that the
+two processes finish compiling at about the same time (:func:`warm_up`).
 """
 from __future__ import annotations
 
