@@ -34,7 +34,9 @@ _ROOT = Path(__file__).resolve().parents[1]
 
 def _is_cached(dispatcher: object) -> bool:
     """Whether numba's cache has an index for this dispatcher (any signature); True if
-    that cannot be told (then nothing is started: the kernels compile here as usual)."""
+    that cannot be told (then nothing is started: the kernels compile here as usual).
+    (The same test for the tick is :func:`drivers.kernel_cache.is_cached`: the film model
+    imports nothing of drivers.)"""
     try:
         return os.path.exists(dispatcher._cache._cache_file._index_path)  # type: ignore[attr-defined]
     except AttributeError:  # another numba version's layout, or caching disabled

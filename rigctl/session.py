@@ -22,6 +22,7 @@ from tqdm import tqdm
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig, load_backend
+from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
@@ -216,6 +217,10 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
             raise ConfigError(problem)
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
+    # On a fresh install the tick compiles in another process from here (the film table,
+    # which keeps both CPUs busy, is built), beside the run folder, the law's design and
+    # the rig's own kernels; the loop's warm-up loads it (rigctl.control.compile_ahead).
+    compile_ahead.start()
     # From here to the rig's close, a second Ctrl-C (or SIGTERM) cannot cut the close short.
     with interrupts_once():
         try:

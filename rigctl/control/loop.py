@@ -41,7 +41,8 @@ import numpy as np
 
 from drivers.base import Rig, entry_point
 from drivers.errors import DeviceTimeoutError
-from rigctl.control import layout as L
+from rigctl.control import compile_ahead, layout as L
+from rigctl.control.compile_ahead import tick_args
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
 from rigctl.control.heap import freeze_heap, thaw_heap
@@ -357,7 +358,8 @@ class ControlLoop(BatchRuns, CommandQueue):
         """The tick and the commands' kernels on a copy of the arrays before the clock starts:
         numba loads (or, fresh, compiles) all the loop thread calls here, not in a deadline."""
         arena = self.arrays.arena.copy()
-        tick_kernel(np.zeros(6), False, 0.0, 0.0, 0.0, 0.0, 0.0, np.zeros(N_TRUTH), arena, np.zeros(N_FIELDS))
+        compile_ahead.finish()  # a first session's tick, compiled meanwhile: it loads from the cache
+        tick_kernel(*tick_args(arena))
         self._warm_up_commands(arena[O_P:O_P + L.N_P], arena[O_S:O_S + L.N_S])
         # Called every tick: the compiled tick itself, past the dispatcher's type checks.
         self._tick = entry_point(tick_kernel)
@@ -405,6 +407,7 @@ class ControlLoop(BatchRuns, CommandQueue):
         done = 0
         frozen = False
         try:
+            compile_ahead.start()  # on a fresh install: the tick compiles elsewhere while the rig opens
             if self.open_rig and not self._opened:
                 self.rig.open(clock)
                 self._opened = True

@@ -1,0 +1,81 @@
+"""A first session's tick, compiled by another process into numba's cache.
+
+In a fresh interpreter with an empty numba cache: the cache has no tick, ``start``
+launches the compiling process (from a folder holding another, broken ``rigctl``: the
+child must compile this checkout's), ``finish`` waits for it, and then the tick for the
+loop's argument types loads from the cache (a hit, no miss: the child compiled the
+overload the loop asks for); once cached, nothing more is started. And the loop starts it
+before opening its rig and waits for it before its own warm-up calls the tick.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from rigctl.control import compile_ahead
+from rigctl.control.clock import VirtualClock
+from rigctl.control.estimate import GapEstimator
+from rigctl.control.loop import ControlLoop
+from rigctl.control.pid import PID
+from rigctl.control.safety import SafetyMonitor
+from tests.rigctl.control.test_loop import UM, FirstOrderRig, StandInChannels
+
+ROOT = Path(__file__).resolve().parents[3]
+
+SCRIPT = """
+import numpy as np
+from numba import typeof
+from drivers.kernel_cache import is_cached
+from rigctl.control import compile_ahead as ca
+from rigctl.control.tick import tick
+
+assert not is_cached(tick)
+ca.start()
+assert ca._pending is not None
+ca.finish()
+assert is_cached(tick) and tick.overloads == {}
+tick.compile(tuple(typeof(a) for a in ca.tick_args(np.zeros(8))))
+assert sum(tick.stats.cache_misses.values()) == 0, tick.stats
+assert sum(tick.stats.cache_hits.values()) == 1, tick.stats
+ca.start()
+assert ca._pending is None  # cached now: no process
+print("ok")
+"""
+
+
+def test_the_tick_loads_from_the_cache_another_process_filled(tmp_path):
+    decoy = tmp_path / "elsewhere" / "rigctl"
+    decoy.mkdir(parents=True)
+    (decoy / "__init__.py").write_text("raise ImportError('the other checkout')\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-P", "-c", SCRIPT], env=env, cwd=decoy.parent, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("ok")
+
+
+class OpenRecordingRig(FirstOrderRig):
+    """Notes the order of the loop's compile-ahead calls and its own open."""
+
+    def __init__(self, calls, **kw):
+        super().__init__(**kw)
+        self.calls = calls
+
+    def open(self, clock):
+        self.calls.append("open")
+        super().open(clock)
+
+
+def test_the_loop_starts_the_compile_before_opening_the_rig_and_waits_before_its_warm_up(monkeypatch):
+    calls: list[str] = []
+    monkeypatch.setattr(compile_ahead, "start", lambda: calls.append("start"))
+    monkeypatch.setattr(compile_ahead, "finish", lambda timeout_s=120.0: calls.append("finish"))
+    rig = OpenRecordingRig(calls)
+    loop = ControlLoop(rig, StandInChannels(), GapEstimator(mode="sensor", disagreement_m=20 * UM),
+                       PID(kp=0.05, ki=20.0, kd=0.0, output_limits=(0.0, 10.0), error_scale=1e6),
+                       SafetyMonitor(min_gap_m=5 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6),
+                       VirtualClock(5e-4), publish=lambda f: None, mode="active", set_point_m=40 * UM)
+    loop.run(n_ticks=5)
+    assert calls == ["start", "open", "finish"]
