@@ -8,12 +8,7 @@ build with the kernels already cached makes, bit for bit.
 """
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers.fresh_numba import run_fresh
 
 SCRIPT = """
 import numpy as np
@@ -42,13 +37,6 @@ print("ok")
 
 
 def test_first_build_loads_the_squeeze_kernels_another_process_compiled(tmp_path):
-    # Run from a folder holding another (broken) model/: the compiling process must
-    # compile this checkout's kernels all the same (python -c puts the current folder first).
-    decoy = tmp_path / "elsewhere" / "model"
-    decoy.mkdir(parents=True)
-    (decoy / "__init__.py").write_text("raise ImportError('the other checkout')\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-P", "-c", SCRIPT], env=env, cwd=decoy.parent, capture_output=True,
-                         text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip().endswith("ok")
+    # From a folder holding another (broken) model/: the compiling process must compile
+    # this checkout's kernels all the same (python -c would put the current folder first).
+    run_fresh(SCRIPT, tmp_path, "model")

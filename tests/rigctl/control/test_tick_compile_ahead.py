@@ -9,20 +9,14 @@ before opening its rig and waits for it before its own warm-up calls the tick.
 """
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
 from rigctl.control import compile_ahead
 from rigctl.control.clock import VirtualClock
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
+from tests.helpers.fresh_numba import run_fresh
 from tests.rigctl.control.test_loop import UM, FirstOrderRig, StandInChannels
-
-ROOT = Path(__file__).resolve().parents[3]
 
 SCRIPT = """
 import numpy as np
@@ -46,14 +40,9 @@ print("ok")
 
 
 def test_the_tick_loads_from_the_cache_another_process_filled(tmp_path):
-    decoy = tmp_path / "elsewhere" / "rigctl"
-    decoy.mkdir(parents=True)
-    (decoy / "__init__.py").write_text("raise ImportError('the other checkout')\n")
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"), PYTHONPATH=str(ROOT))
-    out = subprocess.run([sys.executable, "-P", "-c", SCRIPT], env=env, cwd=decoy.parent, capture_output=True,
-                         text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip().endswith("ok")
+    # From a folder holding another (broken) rigctl/: the compiling process must compile
+    # this checkout's kernels all the same (python -c would put the current folder first).
+    run_fresh(SCRIPT, tmp_path, "rigctl")
 
 
 class OpenRecordingRig(FirstOrderRig):
