@@ -18,14 +18,13 @@ table's kernels, is :mod:`model.compile_ahead`.
 from __future__ import annotations
 
 import subprocess
-import sys
 import threading
 
 import numpy as np
 from numba import typeof
 
 from drivers.kernel_cache import is_cached
-from rigctl.child_python import child_env
+from rigctl.child_python import child_env, module_command
 from rigctl.control.tick import N_FIELDS, N_TRUTH, tick as tick_kernel
 
 _lock = threading.Lock()
@@ -45,9 +44,8 @@ def start() -> None:
         if _pending is not None or is_cached(tick_kernel):
             return
         try:
-            _pending = subprocess.Popen(
-                [sys.executable, "-P", "-c", "from rigctl.control.compile_ahead import warm_up; warm_up()"],
-                env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            _pending = subprocess.Popen(module_command(__name__), env=child_env(), stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         except OSError:  # no process can be started: the loop compiles the tick itself
             _pending = None
 
@@ -71,3 +69,7 @@ def warm_up() -> None:
     """Compile the tick for the loop's argument types, without running it (what the child
     process runs)."""
     tick_kernel.compile(tuple(typeof(a) for a in tick_args(np.zeros(1))))
+
+
+if __name__ == "__main__":
+    warm_up()
