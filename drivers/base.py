@@ -286,6 +286,11 @@ class Rig(ABC):
         """What this rig knows of its mechanics, or None (hardware: the configuration says it)."""
         return None
 
+    def truth_differences(self) -> dict[str, dict[str, Any]]:
+        """Where a simulated rig's truth differs from its nominal configuration:
+        ``{key: {"nominal": value, "truth": value}}`` (empty: no difference, or hardware)."""
+        return {}
+
     def fill_truth(self, out: np.ndarray) -> None:
         """Write the truth of the last read into ``out``: true gap (m), external force (N),
         film force (N), power loss (W), contact (1/0); NaN (contact 0) on hardware.

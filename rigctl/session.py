@@ -262,6 +262,9 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
                                 "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
                                 "clock": cfg.loop.clock})
+            truth = rig.truth_differences()
+            if truth:
+                run.summary["sim_truth"] = truth
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
             on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),

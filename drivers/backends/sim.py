@@ -47,6 +47,7 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 from drivers.backends import sim_kernel as K
 from drivers.backends.sim_faults import FaultConfig, add_fault, fault_from_keys, fault_keys, fault_table
+from drivers.backends.sim_truth import TruthConfig, resolve
 from drivers.base import (Clock, Command, CompiledPlant, PlantFacts, RawSample, Rig, RigContext, SafeStateConfig,
                           Truth, as_config, entry_point)
 from drivers.channels import ChannelMap
@@ -104,6 +105,10 @@ class SimConfig(SafeStateConfig):
         description="include the central feeding chamber's force pi R_in^2 p_s in the film force "
         "(false: pads only, for studies of what the paper's load capacity R_Y integrates)",
     )
+    truth: TruthConfig = Field(
+        default_factory=TruthConfig,
+        description="what the plant really is where it differs from the nominal configuration ([sim.truth]; "
+                    "drivers.backends.sim_truth): only the simulated plant reads it")
 
     @model_validator(mode="after")
     def _check(self) -> "SimConfig":
@@ -159,18 +164,33 @@ class SimRig(Rig):
         self.channel_map = channel_map or ChannelMap.default()
         op = self.model_config.operating
         self.speed_rad_s = op.speed_rad_s
-        self.table = table or load_or_build(
+        try:
+            truth = resolve(config.truth, config, self.model_config)
+        except ValueError as e:
+            raise DriverError(str(e)) from None
+        #: What the plant really is (drivers.backends.sim_truth); the rig's configuration
+        #: records it in full.
+        self.true = truth
+        self.config = config = config.model_copy(update={"truth": truth.config()})
+        #: The film table of the nominal bearing (what the rig says of itself) and the one
+        #: the plant integrates (the same unless [sim.truth] changes the film).
+        self.nominal_table = table or load_or_build(
             self.model_config, config.table, cache_dir=config.table_cache_dir, progress=progress
         )
+        self.table = self.nominal_table if not truth.film_differs else load_or_build(
+            truth.model, config.table, cache_dir=config.table_cache_dir, progress=progress)
         self.load = LoadProfile(config.load, speed_rad_s=self.speed_rad_s)
         c = config
+        tv = truth.values
         cm = self.channel_map
         # The table's force includes the chamber (pads + pi R_in^2 p_s); without it the
         # same area times p_s comes off everywhere the film force is used.
         self._chamber_off_m2 = 0.0 if config.chamber_force else self.model_config.bearing.chamber_area_m2
         pp = np.zeros(K.N_PP)
-        pp[K.MASS], pp[K.GRAVITY], pp[K.T_SV], pp[K.K_SV] = (c.rotor_mass_kg, c.gravity_m_s2, c.valve_time_constant_s,
-                                                             c.valve_gain_Pa_per_V)
+        pp[K.MASS], pp[K.GRAVITY], pp[K.T_SV], pp[K.K_SV] = (tv["rotor_mass_kg"], c.gravity_m_s2,
+                                                             tv["valve_time_constant_s"], tv["valve_gain_Pa_per_V"])
+        pp[K.DEAD_TIME] = tv["valve_dead_time_s"]
+        pp[K.TRUE_OFFSET:K.TRUE_OFFSET + 4] = tv["probe_offsets_m"]
         pp[K.DT_MAX] = c.integration_step_s
         pp[K.H_C], pp[K.K_C], pp[K.C_C] = c.contact_gap_m, c.contact_stiffness_N_per_m, c.contact_damping_Ns_per_m
         pp[K.A_OFF] = self._chamber_off_m2
@@ -226,7 +246,7 @@ class SimRig(Rig):
         ps[K.PUMP] = 1.0 if c.initial_pump_on else 0.0
         self._faults[:, K.F_HELD] = math.nan
         p0 = self._target_pressure()
-        load0 = c.rotor_mass_kg * c.gravity_m_s2 - self.load(0.0)
+        load0 = self._pp[K.MASS] * c.gravity_m_s2 - self.load(0.0)
         try:
             # The equilibrium of the force the plant integrates: with the chamber off the
             # tabulated force must also carry the chamber's share it no longer gives.
@@ -239,9 +259,9 @@ class SimRig(Rig):
         ps[K.H], ps[K.V], ps[K.PS] = h0, 0.0, p0
 
     def _target_pressure(self) -> float:
-        """The valve's target pressure K_sv u (0 with the pump off), Pa."""
+        """The valve's target pressure K_sv u (0 with the pump off; the true valve's), Pa."""
         ps = self._ps
-        return self.config.valve_gain_Pa_per_V * ps[K.VALVE] if ps[K.PUMP] else 0.0
+        return self._pp[K.K_SV] * ps[K.VALVE] if ps[K.PUMP] else 0.0
 
     @property
     def _t(self) -> float:
@@ -386,7 +406,8 @@ class SimRig(Rig):
         self._clock = None
 
     def plant_facts(self) -> PlantFacts:
-        """The simulated rig's mass, valve, mean load and film table."""
+        """The simulated rig's nominal mass, valve, mean load and film table: what its
+        configuration says, not its truth (``[sim.truth]``), as a hardware rig's drawings would."""
         if self._facts is None:
             c = self.config
             # The long-run mean of the load: 200 periods of the paper load's slowest
@@ -395,8 +416,12 @@ class SimRig(Rig):
             mean_load = c.rotor_mass_kg * c.gravity_m_s2 - float(np.mean(self.load.evaluate(t)))
             self._facts = PlantFacts(rotor_mass_kg=c.rotor_mass_kg, valve_gain_Pa_per_V=c.valve_gain_Pa_per_V,
                                      valve_time_constant_s=c.valve_time_constant_s, mean_load_N=mean_load,
-                                     film=self.table, chamber_off_m2=self._chamber_off_m2)
+                                     film=self.nominal_table, chamber_off_m2=self._chamber_off_m2)
         return self._facts
+
+    def truth_differences(self) -> dict[str, dict[str, Any]]:
+        """Where the plant's truth differs from the nominal configuration (``[sim.truth]``)."""
+        return self.true.differences
 
     def fill_truth(self, out: np.ndarray) -> None:
         """True gap (m), external force (N), film force (N), power loss (W), contact of the last read."""

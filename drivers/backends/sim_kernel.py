@@ -40,15 +40,25 @@ SUBSTEPS = 6               # RK4 substeps of the last advance
 SPARE = 7                  # the second normal deviate of the last Box-Muller pair
 HAS_SPARE = 8
 SI = 9                     # 6 slots: this read's SI readings (scratch: a read allocates nothing)
-N_PS = 15
+# The valve's dead time: commands on their way to the valve, a ring of (plant time it
+# acts from s, voltage V) pairs.
+Q_HEAD = 15                # ring index of the oldest command in flight
+Q_COUNT = 16               # commands in flight
+Q_RING = 17                # 2 * Q_MAX slots
+#: Most commands in flight (a dead time of 10 ms at a 20 kHz loop is 200); a fuller ring
+#: hands its oldest command to the valve early.
+Q_MAX = 256
+N_PS = Q_RING + 2 * Q_MAX
 
 # --- parameters (pp) -----------------------------------------------------------------
 (MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
  RUNOUT_PHASE, GAP_NOISE, P_NOISE, T_SUPPLY, T_NOISE, LEVELS, VMIN, VMAX, SAFE_V, SAFE_PUMP, LOAD_CODE,
  T0,
+ DEAD_TIME,                 # the valve's dead time, s ([sim.truth]; 0: a command acts at once)
+ TRUE_OFFSET, _O2, _O3, _O4,  # static offsets of the four gap probes, m ([sim.truth])
  # where the arena's arrays start (pack): each ends where the next starts
  O_PHI, O_FPAR, O_PPAR, O_LPAR, O_LT, O_LF, O_CAL, O_LIM, O_VCAL, O_FAULTS, O_END,
- N_PP) = range(38)
+ N_PP) = range(43)
 
 # --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
 F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
@@ -246,17 +256,58 @@ def _spike_force(faults: np.ndarray, t: float) -> float:
 
 
 @njit(cache=True)
-def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
-    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N)."""
+def _advance_segment(arrays: tuple, t0: float, t1: float, extra: float) -> float:
+    """Integrate from plant time ``t0`` to ``t1`` (s) under the valve voltage the plant holds;
+    returns the RK4 substeps taken."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
+    pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
+    p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
+    return advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C], pp[K_C],
+                   pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+
+
+@njit(cache=True)
+def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
+    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N);
+    a command in flight (the valve's dead time) reaches the valve at its time on the way."""
+    ps, pp = arrays[0], arrays[1]
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     if t1 > t0:
-        pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
-        p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
-        ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
-                               pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+        n = 0.0
+        while ps[Q_COUNT] > 0.0:
+            i = Q_RING + 2 * int(ps[Q_HEAD])
+            t_act = ps[i]
+            if t_act > t1:
+                break
+            if t_act > t0:
+                n += _advance_segment(arrays, t0, t_act, extra)
+                t0 = t_act
+            ps[VALVE] = ps[i + 1]
+            ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
+            ps[Q_COUNT] -= 1.0
+        if t1 > t0:
+            n += _advance_segment(arrays, t0, t1, extra)
+        ps[SUBSTEPS] = n
         ps[T] = t1
+
+
+@njit(cache=True)
+def _to_valve(ps: np.ndarray, pp: np.ndarray, u: float) -> None:
+    """Send the valve voltage ``u`` (V): at once, or after the dead time (queued)."""
+    dead = pp[DEAD_TIME]
+    if dead <= 0.0:
+        ps[VALVE] = u
+        return
+    if ps[Q_COUNT] >= Q_MAX:
+        # The ring is full: its oldest command reaches the valve now.
+        ps[VALVE] = ps[Q_RING + 2 * int(ps[Q_HEAD]) + 1]
+        ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
+        ps[Q_COUNT] -= 1.0
+    i = Q_RING + 2 * int((ps[Q_HEAD] + ps[Q_COUNT]) % Q_MAX)
+    ps[i] = ps[T] + dead
+    ps[i + 1] = u
+    ps[Q_COUNT] += 1.0
 
 
 @njit(cache=True)
@@ -301,7 +352,7 @@ def plant_read_arrays(arrays: tuple, t_clock: float, volts: np.ndarray, truth: n
         x = pp[RADIUS] * math.cos(phi[k])
         y = pp[RADIUS] * math.sin(phi[k])
         si[k] = (h - pp[TAN_TY] * x + pp[TAN_TX] * y + pp[RUNOUT] * math.cos(wt - phi[k] - pp[RUNOUT_PHASE])
-                 + pp[GAP_NOISE] * normal(ps, rng))
+                 + pp[TRUE_OFFSET + k] + pp[GAP_NOISE] * normal(ps, rng))
     si[4] = p + pp[P_NOISE] * normal(ps, rng)
     si[5] = pp[T_SUPPLY] + pp[T_NOISE] * normal(ps, rng)
     for i in range(faults.shape[0]):
@@ -358,7 +409,7 @@ def plant_command(ps: np.ndarray, pp: np.ndarray, vcal: np.ndarray, faults: np.n
             u = pp[VMIN]
         elif u > pp[VMAX]:
             u = pp[VMAX]
-        ps[VALVE] = u
+        _to_valve(ps, pp, u)
     ps[PUMP] = 1.0 if pump_on else 0.0
 
 
@@ -375,7 +426,7 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
 def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
     """:func:`plant_safe` over the three arrays it uses."""
     if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
-        ps[VALVE] = pp[SAFE_V]
+        _to_valve(ps, pp, pp[SAFE_V])
     ps[PUMP] = pp[SAFE_PUMP]
 
 

@@ -13,6 +13,15 @@ def _safety_text(summary: dict[str, Any]) -> str:
     return f"{state} ({cause})" if state == TRIPPED and cause else str(state)
 
 
+def truth_text(differences: dict[str, dict[str, Any]]) -> str:
+    """Where a simulated rig's truth differs from its nominal configuration, in one line."""
+    def v(x: Any) -> str:
+        if isinstance(x, (list, tuple)):
+            return "[" + ", ".join(v(e) for e in x) + "]"
+        return f"{x:.4g}" if isinstance(x, float) else str(x)
+    return "; ".join(f"sim.truth.{k} = {v(d['truth'])} (nominal {v(d['nominal'])})" for k, d in differences.items())
+
+
 def format_summary(summary: dict[str, Any]) -> str:
     def um(k: str) -> str:
         v = summary.get(k)
@@ -37,6 +46,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("gap", str(summary.get("gap_verdict", "n/a"))),
         ("timing", str(summary.get("timing_verdict", "n/a"))),
     ]
+    truth = summary.get("sim_truth")
+    if truth:
+        rows.append(("simulated truth differs", truth_text(truth)))
     w = max(len(k) for k, _ in rows)
     note = f"(steady-state figures from t = {summary.get('settle_s', 0)} s)"
     return "\n".join(f"  {k:<{w}s}  {v}" for k, v in rows) + f"\n  {note}"
