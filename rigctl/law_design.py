@@ -26,7 +26,7 @@ from drivers.base import Rig
 from drivers.film_cache import load_or_build
 from model.film_table import FilmTableSpec, NoSupplyPressure
 from rigctl.config import ConfigError
-from rigctl.control.observer_design import ObserverDesign, ObserverWeights, PlantModel, design_observer_law
+from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, ObserverWeights, PlantModel, design_observer_law
 
 GRAVITY_M_S2 = 9.81
 #: The observer law a run used, in its run folder: its model and tuning (controller replays
@@ -95,8 +95,10 @@ def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None =
     """
     o = cfg.control.observer
     weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
+                              pressure_change_Pa_per_sqrt_s=o.pressure_change_Pa_per_sqrt_s,
                               gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
-                              output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m)
+                              output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
+                              integral_time_s=o.integral_time_s)
     try:
         return design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
     except ValueError as e:
@@ -114,6 +116,7 @@ def write_law(run_dir: str | Path, design: ObserverDesign) -> Path:
         "output_delay_ticks": design.delay,
         "max_gap_error_m": design.max_gap_error_m,
         "feedback_gains": design.k[:3 + design.delay].tolist(),
+        "integral_gain_V_per_m_s": float(design.k[K_INTEGRAL]),
         "largest_closed_loop_pole": float(max(abs(poles))),
         "largest_observer_pole": float(max(abs(obs))),
     }

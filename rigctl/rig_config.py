@@ -48,6 +48,10 @@ class ObserverSection(_Section):
                                     description="supply pressure that costs as much as 1 um of gap error, Pa (LQR weight)")
     load_change_N_per_sqrt_s: float = Field(OBSERVER.load_change_N_per_sqrt_s, gt=0,
                                             description="random-walk intensity of the load the observer follows, N/sqrt(s)")
+    pressure_change_Pa_per_sqrt_s: float = Field(
+        OBSERVER.pressure_change_Pa_per_sqrt_s, gt=0,
+        description="random-walk intensity of the supply pressure's departure from the valve model, Pa/sqrt(s) "
+                    "(larger: the estimate follows the pressure transducer more than the valve model)")
     gap_noise_m: float = Field(OBSERVER.gap_noise_m, gt=0, description="noise of the gap estimate the filter assumes, m rms")
     pressure_noise_Pa: float = Field(OBSERVER.pressure_noise_Pa, gt=0,
                                      description="noise of the pressure reading the filter assumes, Pa rms")
@@ -55,6 +59,9 @@ class ObserverSection(_Section):
                                     description="ticks between a read and its command reaching the valve (0 or 1)")
     max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
                                    description="gap error beyond which the law's gap feedback saturates, m")
+    integral_time_s: float = Field(OBSERVER.integral_time_s, ge=0, le=1e3,
+                                   description="integral time of the gap error's slow integral, s (0: none); it "
+                                               "removes the steady error a plant unlike the model leaves")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")

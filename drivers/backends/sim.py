@@ -254,8 +254,9 @@ class SimRig(Rig):
         except ValueError as exc:
             raise DriverError(
                 f"sim: no initial equilibrium at initial_valve_voltage_V = {c.initial_valve_voltage_V} V "
-                f"(supply pressure {p0:.6g} Pa, load {load0:.4g} N): {exc}"
-            ) from None
+                f"(supply pressure {p0:.6g} Pa, load {load0:.4g} N"
+                + (", on the valve and rotor of [sim.truth]" if self.truth_differences() else "")
+                + f"): {exc}") from None
         ps[K.H], ps[K.V], ps[K.PS] = h0, 0.0, p0
 
     def _target_pressure(self) -> float:

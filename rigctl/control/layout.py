@@ -116,7 +116,8 @@ S_EV_LOST = 52     # events that did not fit the buffer
 S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
-N_S = 59
+S_OBS_Z = 59       # observer law: integral of its gap error while active, m s
+N_S = 60
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.

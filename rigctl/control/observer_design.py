@@ -14,7 +14,13 @@ pressure: the estimate of ``d`` absorbs it.
   modelled), sampled exactly (zero-order hold) at the loop period, measuring the gap
   and the supply pressure. ``d`` is a random walk of intensity
   ``load_change_N_per_sqrt_s**2`` (N^2/s): the larger, the faster the estimate follows
-  the load and the more probe noise it lets through.
+  the load and the more probe noise it lets through. The supply pressure departs from the
+  valve's model by a random walk of intensity ``pressure_change_Pa_per_sqrt_s**2``
+  (Pa^2/s): the larger, the more the estimate follows the pressure transducer rather than
+  the valve model. Its default (1500 Pa/sqrt(s)) is what makes the law robust to a valve
+  unlike its model (docs/control.md, "Robustness to the plant"): a law that predicts the
+  pressure from a valve 2.5x weaker than the real one and trusts that prediction runs into
+  a limit cycle; one that trusts the transducer does not.
 * **Feedforward**: the pressure that holds the set point against the estimated load,
   ``p_ss = (K x_t - d)/G``, and its voltage ``u_ss = p_ss / K_sv``.
 * **Feedback**: LQR gains on the deviation from that steady state, with the cost
@@ -22,10 +28,15 @@ pressure: the estimate of ``d`` absorbs it.
   supply pressure cost as much as one micrometre of gap error (Bryson's rule). The gap
   error it acts on saturates at ``max_gap_error_m``: far from the set point (a start,
   a late tick) the law pushes back at a bounded rate instead of the linear law's full one.
+* **Integral**: a slow integral of that gap error, ``-k0 / integral_time_s`` times the
+  integral (a PI on the gap beside the state feedback), stopped while the command is at a
+  limit it would push further into.
 
-Because the load is estimated and cancelled, the gap has no steady-state error
-without an integrator, and the command never winds up: the observer is propagated
-with the command actually applied (after the limiter).
+Because the load is estimated and cancelled, a law whose model is the plant has no
+steady-state error without the integral; the integral is there for a plant unlike the
+model (a valve 2.5x weaker than the model puts the gap 6 um below the set point without
+it). The command never winds up: the observer is propagated with the command actually
+applied (after the limiter).
 """
 from __future__ import annotations
 
@@ -36,6 +47,10 @@ import numpy as np
 import scipy.linalg as sla
 
 from rigctl.control.layout import OBS_MAX
+
+#: Where the integral's gain sits among the feedback gains ``ObserverDesign.k`` (after
+#: the gains on x, x', p and the previous command).
+K_INTEGRAL = OBS_MAX - 1
 
 
 @dataclass(frozen=True)
@@ -57,10 +72,12 @@ class ObserverWeights:
 
     effort_Pa_per_um: float = 5e3
     load_change_N_per_sqrt_s: float = 45.0
+    pressure_change_Pa_per_sqrt_s: float = 1500.0
     gap_noise_m: float = 0.05e-6
     pressure_noise_Pa: float = 20.0
     output_delay_ticks: int = 0
     max_gap_error_m: float = 5e-6
+    integral_time_s: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -70,7 +87,8 @@ class ObserverDesign:
     a: np.ndarray       # (OBS_MAX, OBS_MAX) observer transition
     b: np.ndarray       # (OBS_MAX,) command input
     l: np.ndarray       # (OBS_MAX, 2) Kalman gain on (gap error, pressure)
-    k: np.ndarray       # (OBS_MAX,) feedback gains on (x - x_t, x', p - p_ss, u_prev - u_ss)
+    k: np.ndarray       # (OBS_MAX,) feedback gains on (x - x_t, x', p - p_ss, u_prev - u_ss), the
+                        # integral's gain (V per m s) at K_INTEGRAL
     n: int
     delay: int
     plant: PlantModel
@@ -132,11 +150,14 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"observer law: plant {name} = {v!r}; allowed: a finite number > 0")
     w = weights
-    for name in ("effort_Pa_per_um", "load_change_N_per_sqrt_s", "gap_noise_m", "pressure_noise_Pa",
-                 "max_gap_error_m"):
+    for name in ("effort_Pa_per_um", "load_change_N_per_sqrt_s", "pressure_change_Pa_per_sqrt_s", "gap_noise_m",
+                 "pressure_noise_Pa", "max_gap_error_m"):
         v = getattr(w, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"control.observer.{name} = {v!r}; allowed: a finite number > 0")
+    if not (math.isfinite(w.integral_time_s) and w.integral_time_s >= 0.0):
+        raise ValueError(f"control.observer.integral_time_s = {w.integral_time_s!r}; allowed: a finite number >= 0 "
+                         "(0: no integral)")
     if w.output_delay_ticks not in (0, 1):
         raise ValueError(f"control.observer.output_delay_ticks = {w.output_delay_ticks!r}; allowed: 0 or 1")
     dt = float(period_s)
@@ -178,11 +199,12 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
         bo[:3] = bu
     c = _measurement(n)
     wq = np.zeros((n, n))
-    # A little process noise on every physical state keeps the filter honest about
-    # the linearisation; the load's random walk is what sets its speed.
+    # A little process noise on the rotor's states keeps the filter honest about the
+    # linearisation; the load's random walk sets its speed, the pressure's how far it
+    # trusts the valve model over the transducer.
     wq[0, 0] = 2e-15 * dt   # m^2/s
     wq[1, 1] = 2e-9 * dt    # (m/s)^2/s
-    wq[2, 2] = 2e3 * dt     # Pa^2/s
+    wq[2, 2] = w.pressure_change_Pa_per_sqrt_s ** 2 * dt
     wq[3, 3] = w.load_change_N_per_sqrt_s ** 2 * dt
     if delay:
         wq[4, 4] = 1e-12
@@ -201,4 +223,6 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     l_pad[:n] = lk
     k_pad = np.zeros(OBS_MAX)
     k_pad[:kc.size] = kc
+    if w.integral_time_s > 0.0:
+        k_pad[K_INTEGRAL] = kc[0] / w.integral_time_s
     return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m)

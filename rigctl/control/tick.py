@@ -37,10 +37,11 @@ from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
     OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
     P_RAIL_V, P_RAMP, P_SAFE_PUMP, P_SAFE_V, P_SCALE, P_SLEW, P_SP_TARGET, P_VMAX, P_VMIN, S_CAUSE,
-    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_STARTED, S_OFFSET, S_PT, S_SP,
+    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_STARTED, S_OBS_Z, S_OFFSET, S_PT, S_SP,
     S_T_PREV, S_TICK, S_WARN,
 )
-from rigctl.control.observer import observer_command, observer_correct, observer_predict, observer_start
+from rigctl.control.observer import (observer_command, observer_correct, observer_integrate, observer_predict,
+                                     observer_start)
 from rigctl.control.pid_kernel import pid_output, pid_take_over, pid_terms, ramp
 
 N_FIELDS = len(FIELD_NAMES)
@@ -280,7 +281,7 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
                 observer_predict(P, xi, ao, bo, last_v, S[S_LAST_PUMP] != 0.0)
         if read_ok:
             observer_correct(P, xi, lo, gap, si[_I_P])
-        u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)
+        u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms, S[S_OBS_Z])
         rate = xi[1]
         load = xi[3]
         if active:
@@ -339,6 +340,12 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     S[S_LAST_V] = u
     S[S_LAST_PUMP] = pump
     if law == _OBSERVER:
+        # The integral runs while the law drives the valve (held through a failed read),
+        # and starts from zero each time it takes over.
+        if not driving or mode != _ACTIVE:
+            S[S_OBS_Z] = 0.0
+        elif active:
+            S[S_OBS_Z] = observer_integrate(P, xi, kc, sp - P[P_OBS_H], S[S_OBS_Z], dt, u, P[P_VMIN], P[P_VMAX])
         observer_predict(P, xi, ao, bo, u, pump != 0.0)
 
     # 6. valve output calibration

@@ -16,10 +16,12 @@ that steady state)::
     p_ss = (K x_t - d) / G,  u_ss = p_ss / K_sv
     F = [-k0, -k1, -k2, -(1 + k2 K_sv + k3) / (G K_sv) [, -k3]]
 
-So from ``y`` to ``u`` the law is the discrete system
+and, with the integral of the gap error ``z`` (gain ``kz``, ``u`` gets ``- kz z``), from ``y``
+to ``u`` the law is the discrete system
 
-    xh[k+1] = (a + b F)(I - L C) xh[k] + (a + b F) L y[k]
-    u[k]    = F (I - L C) xh[k] + F L y[k]
+    xh[k+1] = (a + b F)(I - L C) xh[k] - b kz z[k] + (a + b F) L y[k]
+    z[k+1]  = z[k] + T e1 ((I - L C) xh[k] + L y[k])
+    u[k]    = F (I - L C) xh[k] - kz z[k] + F L y[k]
 
 (the current-estimator form: the command of tick k uses tick k's reading). The plant is
 :func:`rigctl.studies.sampled.sample` at the loop period, with one tick of output delay
@@ -38,7 +40,7 @@ import math
 
 import numpy as np
 
-from rigctl.control.observer_design import ObserverDesign, PlantModel
+from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, PlantModel
 from rigctl.studies.sampled import load_inputs, loop_margins, sample, simulate
 
 
@@ -84,9 +86,20 @@ class ObserverLoop:
         c[1, 2] = 1.0
         closed = a + np.outer(b, f)
         i_lc = np.eye(n) - lk @ c
-        self.ac = closed @ i_lc
-        self.bc = closed @ lk
-        self.cc = f @ i_lc
+        kz = float(design.k[K_INTEGRAL])
+        if kz == 0.0:
+            self.ac = closed @ i_lc
+            self.bc = closed @ lk
+            self.cc = f @ i_lc
+        else:
+            # One more state: the integral of the corrected estimate's gap error.
+            self.ac = np.zeros((n + 1, n + 1))
+            self.ac[:n, :n] = closed @ i_lc
+            self.ac[:n, n] = -kz * b
+            self.ac[n, :n] = dt * i_lc[0]
+            self.ac[n, n] = 1.0
+            self.bc = np.vstack([closed @ lk, dt * lk[0]])
+            self.cc = np.r_[f @ i_lc, -kz]
         self.dc = f @ lk
 
     # --- the closed loop ----------------------------------------------------------

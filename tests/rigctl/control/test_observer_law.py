@@ -165,3 +165,65 @@ def test_a_controller_replay_of_an_observer_run_gives_the_same_commands(tmp_path
     out = replay_through_controller(res.run_dir, [], out_root=tmp_path / "replays")
     s = open_run(out).summary
     assert s["replay_commands_identical"] is True and s["replay_ticks"] == 1000
+
+
+def _stable_on(valve_gain_factor: float, time_constant_factor: float, weights: ObserverWeights) -> bool:
+    """The law designed for PLANT, closed around a plant whose valve differs by the factors."""
+    from dataclasses import replace
+
+    from rigctl.studies.observer_loop import ObserverLoop
+
+    truth = replace(PLANT, valve_gain_Pa_per_V=PLANT.valve_gain_Pa_per_V * valve_gain_factor,
+                    valve_time_constant_s=PLANT.valve_time_constant_s * time_constant_factor)
+    return ObserverLoop(truth, design_observer_law(PLANT, 5e-4, weights)).stable()
+
+
+def test_the_default_law_is_stable_for_a_valve_2_5x_off_in_gain_and_2x_in_time_constant_at_once():
+    box = [(g, t) for g in np.geomspace(0.4, 2.5, 7) for t in np.geomspace(0.5, 2.0, 5)]
+    assert all(_stable_on(g, t, ObserverWeights()) for g, t in box)
+    # A law that trusts its valve model over the pressure transducer is not: the same law with
+    # the pressure's random walk of the earlier default (2e3 Pa^2/s) loses a 1.8x stronger valve.
+    trusting = ObserverWeights(pressure_change_Pa_per_sqrt_s=math.sqrt(2e3))
+    assert _stable_on(1.75, 1.0, trusting) and not _stable_on(1.85, 1.0, trusting)
+    assert not _stable_on(2.5, 0.5, trusting)
+
+
+def test_a_valve_twice_as_strong_and_fast_as_the_model_is_held_on_the_simulated_rig():
+    # The nominal law on a rig whose valve is 2x stronger and 2x faster than its model: held
+    # (the earlier default ran a limit cycle of about 200 um here, the valve at 0 V most of the time).
+    cols, _ = session(["sim.truth.valve_gain_Pa_per_V=200e3", "sim.truth.valve_time_constant_s=0.0025"], seconds=4.0)
+    t = cols["t_s"]
+    late = t >= t[-1] - 2.0
+    assert pp(cols, 2.0) < 10e-6
+    assert np.mean(cols["valve_voltage_V"][late] <= 0.0) < 0.15
+    assert np.all(cols["safety"][t > 0.5] != 2)
+
+
+def test_the_gap_error_integral_holds_the_mean_on_a_valve_unlike_the_model():
+    # A valve 2.5x weaker than the model: the feedforward through the model's valve gain falls
+    # short, and only the integral brings the mean gap back to the set point.
+    weak = ["sim.truth.valve_gain_Pa_per_V=40e3"]
+    with_integral, _ = session(weak, seconds=4.0)
+    without, _ = session(weak + ["control.observer.integral_time_s=0"], seconds=4.0)
+
+    def mean(c):
+        return float(np.mean(c["true_gap_m"][c["t_s"] >= c["t_s"][-1] - 2.0]))
+
+    assert mean(with_integral) == pytest.approx(99e-6, abs=0.7e-6)
+    assert mean(without) < 99e-6 - 3e-6
+
+
+def test_the_integral_stops_while_the_command_is_at_the_limit_it_pushes_into():
+    from rigctl.control import layout as L
+    from rigctl.control.observer import observer_integrate
+
+    d = design_observer_law(PLANT, 5e-4)
+    P = np.zeros(L.N_P)
+    P[L.P_OBS_XMAX] = 5e-6
+    xi = np.zeros(2 * L.OBS_MAX)
+    xi[0] = -2e-6  # the gap 2 um short: the integral pushes the command up
+    assert observer_integrate(P, xi, d.k, 0.0, 1e-7, 5e-4, 3.0, 0.0, 10.0) == pytest.approx(1e-7 - 2e-6 * 5e-4)
+    assert observer_integrate(P, xi, d.k, 0.0, 1e-7, 5e-4, 10.0, 0.0, 10.0) == 1e-7  # at the top: held
+    assert observer_integrate(P, xi, d.k, 0.0, 1e-7, 5e-4, 0.0, 0.0, 10.0) == pytest.approx(1e-7 - 1e-9)
+    xi[0] = 1e-3  # far off: the error saturates at max_gap_error_m, as the gap feedback does
+    assert observer_integrate(P, xi, d.k, 0.0, 0.0, 5e-4, 3.0, 0.0, 10.0) == pytest.approx(5e-6 * 5e-4)

@@ -13,7 +13,7 @@ from drivers.channels import ChannelMap
 from drivers.loads import LoadProfile, PaperLoad
 from rigctl.control import layout as L
 from rigctl.control.frame import to_columns
-from rigctl.control.observer import observer_command, observer_correct, observer_predict
+from rigctl.control.observer import observer_command, observer_correct, observer_integrate, observer_predict
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig
@@ -34,8 +34,9 @@ def paper_load(rate_hz, seconds):
     return LoadProfile(PaperLoad(amplitude_N=50.0), speed_rad_s=500.0).evaluate(t) + 50.0
 
 
-def loop(rate_hz=2000.0, delay=0, plant=PLANT):
-    return ObserverLoop(plant, design_observer_law(plant, 1.0 / rate_hz, ObserverWeights(output_delay_ticks=delay)))
+def loop(rate_hz=2000.0, delay=0, plant=PLANT, **weights):
+    w = ObserverWeights(output_delay_ticks=delay, **weights)
+    return ObserverLoop(plant, design_observer_law(plant, 1.0 / rate_hz, w))
 
 
 @pytest.mark.parametrize("delay", [0, 1])
@@ -51,9 +52,12 @@ def test_the_linear_law_is_the_ticks_arithmetic(delay):
     rng = np.random.default_rng(5)
     y = np.column_stack([1e-6 * rng.standard_normal(300), 50.0 * rng.standard_normal(300)])
     xc = np.zeros(lp.ac.shape[0])
+    z = 0.0
+    assert lp.ac.shape[0] == d.n + 1  # the integral of the gap error is one more state of the law
     for gap, p in y:
         observer_correct(P, xi, d.l, gap, p)
-        u_tick = observer_command(P, xi, d.k, 0.0, terms)
+        u_tick = observer_command(P, xi, d.k, 0.0, terms, z)
+        z = observer_integrate(P, xi, d.k, 0.0, z, d.period_s, u_tick, -math.inf, math.inf)
         observer_predict(P, xi, d.a, d.b, u_tick, True)
         u_lin = lp.cc @ xc + lp.dc @ (gap, p)
         xc = lp.ac @ xc + lp.bc @ (gap, p)
@@ -83,11 +87,17 @@ def test_margins_agree_with_the_poles_and_the_nyquist_count(rate_hz, delay):
 
 
 def test_the_closed_loop_poles_are_the_designs_when_the_model_is_the_plant():
-    # Separation: the state feedback's poles and the observer's, nothing else.
+    # Separation: the state feedback's poles and the observer's, nothing else (without the
+    # gap error's integral, which couples the two).
     for delay in (0, 1):
-        lp = loop(delay=delay)
+        lp = loop(delay=delay, integral_time_s=0.0)
         want = np.sort(np.abs(np.r_[lp.design.closed_loop_poles, lp.design.observer_poles]))
         assert np.sort(np.abs(lp.poles())) == pytest.approx(want, rel=1e-6)
+        # The integral adds one slow real pole (about its 0.5 s integral time; the load's
+        # estimate takes part) and leaves the rest within a few per cent.
+        poles = np.sort(np.abs(loop(delay=delay).poles()))
+        assert 0.997 < poles[-1] < 0.9995
+        assert poles[:-1] == pytest.approx(want, rel=0.05, abs=1e-3)
 
 
 def direct_simulation(lp, rate_hz, seconds, gap_noise, p_noise, substeps=8):
@@ -108,11 +118,13 @@ def direct_simulation(lp, rate_hz, seconds, gap_noise, p_noise, substeps=8):
         return np.array([v, (-k * x - c * v + g * p + load(t) + 50.0) / m, (ksv * u - p) / t_sv])
 
     out = []
+    z = 0.0
     for i in range(int(round(seconds * rate_hz))):
         t = i * dt
         out.append(s[0])
         observer_correct(P, xi, d.l, s[0] + gap_noise[i], s[2] + p_noise[i])
-        u = observer_command(P, xi, d.k, 0.0, terms)
+        u = observer_command(P, xi, d.k, 0.0, terms, z)
+        z = observer_integrate(P, xi, d.k, 0.0, z, dt, u, -math.inf, math.inf)
         observer_predict(P, xi, d.a, d.b, u, True)
         for j in range(substeps):
             tj = t + j * h
