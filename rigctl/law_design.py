@@ -113,7 +113,7 @@ def write_law(run_dir: str | Path, design: ObserverDesign) -> Path:
         "law": "observer",
         "plant": asdict(design.plant),
         "period_s": design.period_s,
-        "output_delay_ticks": design.delay,
+        "output_delay_ticks": design.output_delay_ticks,
         "max_gap_error_m": design.max_gap_error_m,
         "feedback_gains": design.k[:3 + design.delay].tolist(),
         "integral_gain_V_per_m_s": float(design.k[K_INTEGRAL]),

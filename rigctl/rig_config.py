@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Iterable, Literal
 
@@ -18,6 +19,7 @@ from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConf
 from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
+from rigctl.control.excitation import EXC_LINES, EXC_REALIZATIONS, Multisine, multisine
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.settings import EstimatorSettings, SafetySettings
 
@@ -70,6 +72,37 @@ class ObserverSection(_Section):
     valve_time_constant_s: float | None = Field(None, gt=0, description="servovalve time constant, s (default: the rig's)")
 
 
+class ExcitationSection(_Section):
+    """An excitation added to the valve command: a random-phase multisine
+    (:mod:`rigctl.control.excitation`; docs/commissioning.md). Off unless ``rms_V`` > 0."""
+
+    rms_V: float = Field(0.0, ge=0, le=10, description="rms of the excitation, V (0: none)")
+    f_min_Hz: float = Field(1.0, gt=0, description="lowest excited frequency, Hz")
+    f_max_Hz: float | None = Field(None, gt=0, description="highest excited frequency, Hz (default: a fifth of "
+                                                           "the loop rate, at most 500 Hz)")
+    lines: int = Field(40, ge=1, le=EXC_LINES, description="excited lines, log-spaced")
+    period_s: float | None = Field(None, gt=0, le=100, description="period of the multisine, s (default: 8 periods "
+                                                                  "of the shaft's tenth order, so that the paper's "
+                                                                  "load falls on bins 8 and 24)")
+    skip_every_bin: int = Field(8, ge=0, description="no line on a multiple of this bin (the load's; 0: none)")
+    periods: int = Field(3, ge=2, le=100, description="periods in each realization (the first is the transient)")
+    realizations: int = Field(4, ge=1, le=EXC_REALIZATIONS, description="realizations, each with its own phases")
+    start_s: float = Field(1.0, ge=0, description="when the excitation starts, s of loop time")
+    seed: int = Field(0, ge=0, description="seed of the phases")
+
+    def multisine(self, rate_hz: float, speed_rad_s: float) -> Multisine | None:
+        """The excitation at loop rate ``rate_hz`` on a shaft at ``speed_rad_s`` (None: off)."""
+        if self.rms_V == 0.0:
+            return None
+        period = self.period_s or 8.0 * 20.0 * math.pi / speed_rad_s
+        f_max = self.f_max_Hz or min(0.2 * rate_hz, 500.0)
+        if not f_max < 0.5 * rate_hz:
+            raise ValueError(f"control.excitation.f_max_Hz = {f_max:g}: allowed below half the loop rate "
+                             f"({0.5 * rate_hz:g} Hz)")
+        return multisine(self.rms_V, self.f_min_Hz, f_max, self.lines, period, self.periods, self.realizations,
+                         self.start_s, self.seed, self.skip_every_bin)
+
+
 class ControlSection(_Section):
     """Active mode's control law and the valve's command limits (docs/control.md).
 
@@ -82,6 +115,7 @@ class ControlSection(_Section):
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = the control law (the ATHB); passive = fixed valve voltage (the THB)")
     law: Literal["observer", "pid"] = Field("observer", description="control law of active mode")
     observer: ObserverSection = Field(default_factory=ObserverSection)
+    excitation: ExcitationSection = Field(default_factory=ExcitationSection)
     set_point_m: float = Field(99e-6, gt=0, le=SET_POINT_MAX_M, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
     kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")

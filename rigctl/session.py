@@ -27,6 +27,7 @@ from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.estimate import GapEstimator
+from rigctl.control.excitation import load_excitation
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
 from rigctl.data.metadata import write_session_files
@@ -101,7 +102,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     else:
         clock = RealClock(period, wait=lp.wait, spin_s=lp.spin_s, rt_priority=lp.rt_priority,
                           cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
-    return ControlLoop(
+    loop = ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
         passive_valve_voltage_V=c.passive_valve_voltage_V,
@@ -109,6 +110,12 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
         start=cfg.session.start, batch=batch_for(rig.compiled_plant()),
     )
+    try:
+        excitation = c.excitation.multisine(lp.rate_hz, cfg.operating.speed_rad_s)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    load_excitation(loop.arrays.P, loop.arrays.exc, excitation)
+    return loop
 
 
 class Progress:

@@ -68,8 +68,13 @@ from __future__ import annotations
     P_PUMP_GRACE_S,               # time after the pump is switched on before that check, s
     P_MAX_FAILED_READS,           # failed reads in a row that trip
     P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
+    # an excitation added to the command (rigctl.control.excitation)
+    P_EXC_N,                      # lines of the multisine (0: no excitation)
+    P_EXC_T0,                     # its start, s (loop time)
+    P_EXC_SEG,                    # length of one realization, s
+    P_EXC_REAL,                   # realizations
     N_P,
-) = range(50)
+) = range(54)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)

@@ -64,6 +64,9 @@ class PlantModel:
     valve_gain_Pa_per_V: float
     valve_time_constant_s: float
     gap_m: float
+    #: Time from a command to the valve acting on it, s (an identified plant's; at most one
+    #: loop period less the modelled output delay).
+    valve_dead_time_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -90,23 +93,16 @@ class ObserverDesign:
     k: np.ndarray       # (OBS_MAX,) feedback gains on (x - x_t, x', p - p_ss, u_prev - u_ss), the
                         # integral's gain (V per m s) at K_INTEGRAL
     n: int
-    delay: int
+    delay: int          # 1 when the previous command is a state (a delay between command and valve)
     plant: PlantModel
     period_s: float
     max_gap_error_m: float = 5e-6
+    output_delay_ticks: int = 0
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
         """Poles of the state feedback on the sampled plant (z-plane)."""
-        ad, bd = _sampled(self.plant, self.period_s)
-        if self.delay:
-            a = np.zeros((4, 4))
-            a[:3, :3] = ad
-            a[:3, 3] = bd[:, 0]
-            b = np.zeros((4, 1))
-            b[3, 0] = 1.0
-        else:
-            a, b = ad, bd[:, :1]
+        a, b = _feedback_plant(self.plant, self.period_s, self.output_delay_ticks)
         m = a.shape[0]
         return np.linalg.eigvals(a - b @ self.k[:m][None, :])
 
@@ -119,14 +115,80 @@ class ObserverDesign:
         return np.linalg.eigvals(a - a @ self.l[:n] @ c)
 
 
-def _sampled(pl: PlantModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold sampling of [x, x', p] with inputs (u, d)."""
+def continuous(pl: PlantModel) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous ``(A, B)`` of ``[x, x', p]`` with inputs ``(u, d)`` (SI)."""
     m, k, c, g = pl.mass_kg, pl.stiffness_N_per_m, pl.damping_Ns_per_m, pl.force_per_Pa_m2
     t, ksv = pl.valve_time_constant_s, pl.valve_gain_Pa_per_V
     a = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, g / m], [0.0, 0.0, -1.0 / t]])
     b = np.array([[0.0, 0.0], [0.0, 1.0 / m], [ksv / t, 0.0]])
+    return a, b
+
+
+def _sampled(pl: PlantModel, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold sampling of [x, x', p] with inputs (u, d)."""
+    a, b = continuous(pl)
     e = sla.expm(np.block([[a, b], [np.zeros((2, 5))]]) * dt)
     return e[:3, :3], e[:3, 3:]
+
+
+def held_input(a: np.ndarray, b: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(e^{A tau}, int_0^tau e^{A s} ds B)`` of a continuous system (one input column ``b``)."""
+    n = a.shape[0]
+    m = np.zeros((n + 1, n + 1))
+    m[:n, :n] = a * tau
+    m[:n, n] = b * tau
+    e = sla.expm(m)
+    return e[:n, :n], e[:n, n]
+
+
+def delayed_command(a: np.ndarray, b: np.ndarray, dt: float, delay_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """How a command held over each tick of ``dt`` reaches a continuous system ``(a, b)`` (one
+    input column) through a delay of ``delay_s`` (s): ``(g0, g1, l)`` with
+
+        x[k+1] = e^{A dt} x[k] + g0 u[k-l] + g1 u[k-l-1]
+
+    ``l`` the whole ticks of the delay; over a tick the input is ``u[k-l-1]`` for the delay's
+    fraction ``f`` of a tick and ``u[k-l]`` for the rest (the modified z-transform)."""
+    l = int(math.floor(delay_s / dt + 1e-9))
+    f = max(0.0, delay_s - l * dt)
+    if f <= 1e-12 * dt:
+        return held_input(a, b, dt)[1], np.zeros(a.shape[0]), l
+    _, g0 = held_input(a, b, dt - f)
+    e_rest, _ = held_input(a, b, dt - f)
+    _, s_f = held_input(a, b, f)
+    return g0, e_rest @ s_f, l
+
+
+def _command_paths(pl: PlantModel, dt: float, output_delay_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """The command's effect on [x, x', p] over one tick: ``(direct, via_previous)``, from
+    ``u[k]`` and ``u[k-1]`` (the valve's dead time plus the modelled output delay, at most a tick).
+
+    Raises:
+        ValueError: the delay is longer than one loop period.
+    """
+    delay = pl.valve_dead_time_s + output_delay_ticks * dt
+    if not 0.0 <= delay <= dt * (1.0 + 1e-9):
+        raise ValueError(f"observer law: the valve's dead time {pl.valve_dead_time_s * 1e3:.4g} ms plus "
+                         f"control.observer.output_delay_ticks = {output_delay_ticks} is {delay * 1e3:.4g} ms; "
+                         f"allowed: 0 .. one loop period ({dt * 1e3:.4g} ms)")
+    a, b = continuous(pl)
+    g0, g1, l = delayed_command(a, b[:, 0], dt, min(delay, dt))
+    return (g0, g1) if l == 0 else (np.zeros(3), g0)
+
+
+def _feedback_plant(pl: PlantModel, dt: float, output_delay_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+    """The sampled plant the state feedback is designed on: [x, x', p] (+ u_prev), input u."""
+    ad, _ = _sampled(pl, dt)
+    direct, prev = _command_paths(pl, dt, output_delay_ticks)
+    if not np.any(prev):
+        return ad, direct[:, None]
+    a = np.zeros((4, 4))
+    a[:3, :3] = ad
+    a[:3, 3] = prev
+    b = np.zeros((4, 1))
+    b[:3, 0] = direct
+    b[3, 0] = 1.0
+    return a, b
 
 
 def _measurement(n: int) -> np.ndarray:
@@ -161,20 +223,17 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     if w.output_delay_ticks not in (0, 1):
         raise ValueError(f"control.observer.output_delay_ticks = {w.output_delay_ticks!r}; allowed: 0 or 1")
     dt = float(period_s)
+    if not (math.isfinite(plant.valve_dead_time_s) and plant.valve_dead_time_s >= 0.0):
+        raise ValueError(f"observer law: plant valve_dead_time_s = {plant.valve_dead_time_s!r}; allowed: a finite "
+                         "number >= 0")
     ad, bd = _sampled(plant, dt)
-    bu, bdist = bd[:, 0], bd[:, 1]
-    delay = int(w.output_delay_ticks)
+    bdist = bd[:, 1]
+    direct, prev = _command_paths(plant, dt, int(w.output_delay_ticks))
+    delay = 1 if np.any(prev) else 0
 
     # State feedback on [x, x', p] (+ u_prev): LQR with the gap error in um and the
     # pressure in units of effort_Pa_per_um.
-    if delay:
-        ac = np.zeros((4, 4))
-        ac[:3, :3] = ad
-        ac[:3, 3] = bu
-        bc = np.zeros((4, 1))
-        bc[3, 0] = 1.0
-    else:
-        ac, bc = ad, bu[:, None]
+    ac, bc = _feedback_plant(plant, dt, int(w.output_delay_ticks))
     q = np.zeros((ac.shape[0], ac.shape[0]))
     q[0, 0] = 1e12  # per m^2: (x / 1 um)^2
     r = np.array([[(plant.valve_gain_Pa_per_V / w.effort_Pa_per_um) ** 2]])
@@ -192,11 +251,10 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     ao[:3, 3] = bdist
     ao[3, 3] = 1.0
     bo = np.zeros(n)
+    bo[:3] = direct
     if delay:
-        ao[:3, 4] = bu
+        ao[:3, 4] = prev
         bo[4] = 1.0
-    else:
-        bo[:3] = bu
     c = _measurement(n)
     wq = np.zeros((n, n))
     # A little process noise on the rotor's states keeps the filter honest about the
@@ -225,4 +283,5 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     k_pad[:kc.size] = kc
     if w.integral_time_s > 0.0:
         k_pad[K_INTEGRAL] = kc[0] / w.integral_time_s
-    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m)
+    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m,
+                          int(w.output_delay_ticks))

@@ -17,6 +17,7 @@ Order inside a tick (ARCHITECTURE.md, "One tick"):
 4. set-point ramp, then the control law of active mode (:mod:`rigctl.control.pid_kernel`,
    :mod:`rigctl.control.observer`), both tracking in every mode so that entering active
    mode is bumpless; passive and manual modes drive their fixed voltages;
+   an excitation (:mod:`rigctl.control.excitation`) is added to the command of every mode;
 5. limit: clamp, slew, and the safe state while tripped or while outputs are held;
 6. the valve channel's output calibration (valve voltage -> DAQ volts);
 7. the frame row (schema: :mod:`rigctl.control.frame`).
@@ -33,6 +34,7 @@ from rigctl.control.estimate_kernel import (
     N_OUT, OUT_GAP, OUT_MASK, OUT_N, OUT_RUNOUT, OUT_TILT_X, OUT_TILT_Y, estimate, new_event_buffer,
 )
 from rigctl.control.frame import FIELD_NAMES, INDEX
+from rigctl.control.excitation import EXC_LINES, EXC_REALIZATIONS, excitation_at
 from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
     OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
@@ -116,6 +118,7 @@ _ARENA = (
     ("si", (6,)),
     ("ok", (6,)),
     ("terms", (3,)),
+    ("exc", (EXC_LINES, 2 + EXC_REALIZATIONS)),  # the excitation's lines: frequency, amplitude, phases
 )
 _OFF = {}
 _o = 0
@@ -124,7 +127,8 @@ for _name, _shape in _ARENA:
     _o += int(np.prod(_shape))
 ARENA_SIZE = _o
 (O_P, O_S, O_CAL, O_LIM, O_VCAL, O_VLIM, O_PINV, O_VALID, O_XY, O_XI, O_AO, O_BO, O_LO, O_KC, O_EV, O_EST,
- O_SI, O_OK, O_TERMS) = (_OFF[n] for n, _ in _ARENA)
+ O_SI, O_OK, O_TERMS, O_EXC) = (_OFF[n] for n, _ in _ARENA)
+_EXC_COLS = 2 + EXC_REALIZATIONS
 
 
 class TickArrays:
@@ -225,6 +229,7 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     si = arena[O_SI:O_SI + 6]
     ok = arena[O_OK:O_OK + 6]
     terms = arena[O_TERMS:O_TERMS + 3]
+    exc = arena[O_EXC:O_EXC + EXC_LINES * _EXC_COLS].reshape((EXC_LINES, _EXC_COLS))
     prev = S[S_T_PREV]
     dt = t - prev if prev == prev else P[P_DT]
     if not dt > 0.0:
@@ -318,6 +323,10 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
             u = P[P_PASSIVE_V]
         elif mode == 1.0:
             u = P[P_MANUAL_V]
+
+    # An excitation (identification, a sensitivity measurement) rides on every mode's command.
+    if driving and P[L.P_EXC_N] != 0.0:
+        u += excitation_at(P, exc, t_acq)
 
     # 5. limit
     if u != u:

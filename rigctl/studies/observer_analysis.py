@@ -150,7 +150,7 @@ def observer_figures(cfg: Any, rig: Rig, design_plant: PlantModel, plant: PlantM
     out["passive_here_peak_to_peak_m"] = float(np.ptp(loop.passive(case.load_N)[case.settle_ticks:]))
     out["poles"] = pole_table(loop.poles(), loop.period_s)
     d = loop.design
-    out["design"] = {"plant": dataclasses.asdict(d.plant), "output_delay_ticks": d.delay,
+    out["design"] = {"plant": dataclasses.asdict(d.plant), "output_delay_ticks": d.output_delay_ticks,
                      "feedback_gains": [float(v) for v in d.k[:3 + d.delay]],
                      "kalman_gains": d.l[:d.n].tolist(), "max_gap_error_m": d.max_gap_error_m,
                      "state_feedback_poles": [abs(complex(p)) for p in d.closed_loop_poles],

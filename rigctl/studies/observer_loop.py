@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, PlantModel
-from rigctl.studies.sampled import load_inputs, loop_margins, sample, simulate
+from rigctl.studies.sampled import delayed_plant, load_inputs, loop_margins, sample, simulate
 
 
 class ObserverLoop:
@@ -57,15 +57,9 @@ class ObserverLoop:
         self.period_s = dt = design.period_s
         self.delay = design.delay
         sp = sample(plant, dt)
-        # Plant states [x, x', p] (+ the command on its way to the valve).
-        if self.delay:
-            ap = np.zeros((4, 4))
-            ap[:3, :3] = sp.a
-            ap[:3, 3] = sp.bu
-            bp = np.array([0.0, 0.0, 0.0, 1.0])
-            bd0, bd1 = np.r_[sp.bd0, 0.0], np.r_[sp.bd1, 0.0]
-        else:
-            ap, bp, bd0, bd1 = sp.a, sp.bu, sp.bd0, sp.bd1
+        # Plant states [x, x', p] (+ the commands on their way to the valve: the plant's dead
+        # time and the output delay the law models).
+        ap, bp, bd0, bd1 = delayed_plant(plant, dt, plant.valve_dead_time_s + design.output_delay_ticks * dt)
         self.sampled = sp
         self.ap, self.bp, self.bd0, self.bd1 = ap, bp, bd0, bd1
         self.cp = np.zeros((2, ap.shape[0]))

@@ -1,8 +1,8 @@
 """Sampled linear models of the gap loop, for the analyses of ``rigctl analyse`` (SI throughout).
 
-* :func:`rotor_and_valve`: the plant every control law drives, linearised at an
-  operating point, as continuous matrices on ``[x, x', p]`` (m, m/s, Pa) with inputs
-  (valve voltage u in V, load force d in N)::
+* the plant every control law drives, linearised at an operating point, as continuous
+  matrices on ``[x, x', p]`` (m, m/s, Pa) with inputs (valve voltage u in V, load force d
+  in N; :func:`rigctl.control.observer_design.continuous`)::
 
       m x'' = -K x - B x' + G p + d          rotor on the film, equation (3)
       T p'  = -p + K_sv u                    servovalve, equation (4)
@@ -11,6 +11,7 @@
   command (the DAQ holds the valve voltage until the next write) and a first-order hold
   on the load (the load is a smooth function of time: linear between ticks, the hold is
   exact to O(dt^2), where a zero-order hold would delay the load by half a tick);
+* :func:`delayed_plant`: the same with the command delayed (the valve's dead time);
 * :func:`simulate`: a discrete linear system driven by an input sequence, compiled;
 * :func:`loop_margins`: gain and phase margins of a discrete loop from its frequency
   response on the unit circle;
@@ -26,7 +27,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import brentq
 
-from rigctl.control.observer_design import PlantModel
+from rigctl.control.observer_design import PlantModel, continuous, delayed_command
 
 
 @dataclass(frozen=True)
@@ -62,18 +63,9 @@ def expm(m: np.ndarray) -> np.ndarray:
     return e
 
 
-def rotor_and_valve(plant: PlantModel) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous ``(A, B)`` of ``[x, x', p]`` with inputs ``(u, d)`` (SI)."""
-    m, k, c, g = plant.mass_kg, plant.stiffness_N_per_m, plant.damping_Ns_per_m, plant.force_per_Pa_m2
-    t, ksv = plant.valve_time_constant_s, plant.valve_gain_Pa_per_V
-    a = np.array([[0.0, 1.0, 0.0], [-k / m, -c / m, g / m], [0.0, 0.0, -1.0 / t]])
-    b = np.array([[0.0, 0.0], [0.0, 1.0 / m], [ksv / t, 0.0]])
-    return a, b
-
-
 def sample(plant: PlantModel, period_s: float) -> SampledPlant:
     """Exact sampling at ``period_s`` (s): zero-order hold on u, first-order hold on d."""
-    a, b = rotor_and_valve(plant)
+    a, b = continuous(plant)
     dt = float(period_s)
     # One matrix exponential of the plant augmented with the held command, the load and
     # the load's change over the tick (a ramp): its blocks are the sampled matrices.
@@ -85,6 +77,36 @@ def sample(plant: PlantModel, period_s: float) -> SampledPlant:
     e = expm(m)
     ramp = e[:3, 5]
     return SampledPlant(a=e[:3, :3], bu=e[:3, 3], bd0=e[:3, 4] - ramp, bd1=ramp, period_s=dt)
+
+
+def delayed_plant(plant: PlantModel, period_s: float, delay_s: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`sample` with the command delayed by ``delay_s`` (s: the valve's dead time and any
+    output delay): ``(a, bu, bd0, bd1)`` on ``[x, x', p, u[k-1], ..., u[k-q]]``, the past
+    commands the delay needs (none without one)."""
+    sp = sample(plant, period_s)
+    if delay_s <= 0.0:
+        return sp.a, sp.bu, sp.bd0, sp.bd1
+    a_c, b_c = continuous(plant)
+    g0, g1, l = delayed_command(a_c, b_c[:, 0], period_s, delay_s)
+    q = l + (1 if np.any(g1) else 0)
+    n = 3 + q
+    a = np.zeros((n, n))
+    a[:3, :3] = sp.a
+    bu = np.zeros(n)
+    # u[k-l] through g0 and u[k-l-1] through g1; u[k-j] is state 3 + j - 1.
+    if l == 0:
+        bu[:3] = g0
+    else:
+        a[:3, 2 + l] = g0
+    if np.any(g1):
+        a[:3, 3 + l] = g1
+    bu[3] = 1.0 if q else bu[3]
+    for j in range(1, q):
+        a[3 + j, 2 + j] = 1.0  # the command a tick older
+    bd0 = np.r_[sp.bd0, np.zeros(q)]
+    bd1 = np.r_[sp.bd1, np.zeros(q)]
+    return a, bu, bd0, bd1
 
 
 @njit(cache=True)

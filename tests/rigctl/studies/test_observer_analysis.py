@@ -213,3 +213,35 @@ def test_the_predicted_reduction_is_the_simulated_rigs():
     assert r["margins"]["peak_to_peak_m"] == pytest.approx(active, rel=0.10)
     # The bound's figures are in the same analysis, the one with a delay the worse.
     assert r["reductions"]["bound_one_sample_delay"] < r["reductions"]["bound_no_delay"]
+
+
+@pytest.mark.parametrize("dead_s, delay", [(0.2e-3, 0), (0.5e-3, 0), (0.3e-3, 0), (0.0, 1)])
+def test_a_dead_time_the_law_models_keeps_the_separation(dead_s, delay):
+    # The valve's dead time (a fraction of a tick, or a whole one as the output delay) in the
+    # plant and in the law's model: the loop's poles are again the state feedback's and the
+    # observer's, and the delayed plant's response is the continuous one's sampled.
+    from dataclasses import replace
+
+    plant = replace(PLANT, valve_dead_time_s=dead_s)
+    lp = loop(delay=delay, plant=plant, integral_time_s=0.0)
+    assert lp.design.delay == 1
+    want = np.sort(np.abs(np.r_[lp.design.closed_loop_poles, lp.design.observer_poles]))
+    assert np.sort(np.abs(lp.poles())) == pytest.approx(want, rel=1e-6, abs=1e-9)
+    # The delayed plant's u -> p response is the modified z-transform of the valve's lag:
+    # p[k+1] = a p[k] + K (1 - e^{-(T-f)/tau}) u[k-l] + K (e^{-(T-f)/tau} - a) u[k-l-1].
+    T, tau, ksv = lp.period_s, PLANT.valve_time_constant_s, PLANT.valve_gain_Pa_per_V
+    total = dead_s + delay * T
+    whole = int(math.floor(total / T + 1e-9))
+    frac = total - whole * T
+    a = math.exp(-T / tau)
+    z = np.exp(2j * math.pi * np.array([3.0, 40.0, 400.0, 990.0]) * T)
+    closed_form = (ksv * (1 - math.exp(-(T - frac) / tau)) + ksv * (math.exp(-(T - frac) / tau) - a) / z) / (z - a)
+    np.testing.assert_allclose(lp.plant_response(z)[:, 1], closed_form * z ** -whole, rtol=1e-9)
+
+
+def test_the_law_refuses_a_delay_beyond_one_period():
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match=r"dead time 0\.4 ms plus control\.observer\.output_delay_ticks = 1.*"
+                                         r"allowed: 0 \.\. one loop period \(0\.5 ms\)"):
+        design_observer_law(replace(PLANT, valve_dead_time_s=0.4e-3), 5e-4, ObserverWeights(output_delay_ticks=1))
