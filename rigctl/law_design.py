@@ -1,6 +1,8 @@
 """The observer law of a configuration, designed at its set point.
 
-The law's model (:class:`rigctl.control.observer_design.PlantModel`) comes from:
+The law's model (:class:`rigctl.control.observer_design.PlantModel`) comes from a plant
+identified on the rig (``control.observer.plant_file``, written by ``rigctl identify``:
+:mod:`rigctl.plant_file`), or else from:
 
 * the rotor mass, valve gain and valve time constant: ``[control.observer]``'s
   ``rotor_mass_kg``, ``valve_gain_Pa_per_V``, ``valve_time_constant_s`` when set, else
@@ -27,6 +29,8 @@ from drivers.film_cache import load_or_build
 from model.film_table import FilmTableSpec, NoSupplyPressure
 from rigctl.config import ConfigError
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, ObserverWeights, PlantModel, design_observer_law
+from rigctl.control.observer_loop import MARGIN_THRESHOLDS, ObserverLoop, margin_shortfalls
+from rigctl.plant_file import PlantFile, read_plant_file
 
 GRAVITY_M_S2 = 9.81
 #: The observer law a run used, in its run folder: its model and tuning (controller replays
@@ -54,9 +58,32 @@ def film_slopes(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_
     return p, -dfdh, -dfdv, dfdp
 
 
+#: The model keys a plant file gives in full (it cannot be mixed with them).
+_MODEL_KEYS = ("rotor_mass_kg", "valve_gain_Pa_per_V", "valve_time_constant_s", "design_gap_m", "design_load_N")
+
+
+def plant_file(cfg: Any) -> PlantFile | None:
+    """The plant file ``control.observer.plant_file`` names, read and checked (None: none named).
+
+    Raises:
+        ConfigError: the file does not read, or the configuration also sets a model key.
+    """
+    o = cfg.control.observer
+    if o.plant_file is None:
+        return None
+    also = [k for k in _MODEL_KEYS if getattr(o, k) is not None]
+    if also:
+        raise ConfigError(f"control.observer.plant_file = {o.plant_file!r} gives the whole model; "
+                          f"control.observer.{also[0]} cannot be set beside it")
+    return read_plant_file(o.plant_file)
+
+
 def plant_model(cfg: Any, rig: Rig) -> PlantModel:
     """The observer law's model of ``rig`` under configuration ``cfg`` (a RigConfig)."""
     o = cfg.control.observer
+    identified = plant_file(cfg)
+    if identified is not None:
+        return identified.plant
     facts = rig.plant_facts()
     missing = [k for k in ("rotor_mass_kg", "valve_gain_Pa_per_V", "valve_time_constant_s")
                if getattr(o, k) is None and facts is None]
@@ -87,11 +114,15 @@ def plant_model(cfg: Any, rig: Rig) -> PlantModel:
                       valve_gain_Pa_per_V=ksv, valve_time_constant_s=tsv, gap_m=h)
 
 
-def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None) -> ObserverDesign:
+def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None,
+                 check_margins: bool = False) -> ObserverDesign:
     """The observer law of ``cfg`` for ``rig`` at loop period ``period_s`` (s).
 
     ``plant`` (e.g. a recorded run's, :func:`read_plant`) replaces the model the
-    configuration and the rig would give.
+    configuration and the rig would give. ``check_margins``: refuse a law whose margins
+    around its own model fall short of :data:`~rigctl.control.observer_loop.MARGIN_THRESHOLDS`
+    unless ``control.observer.accept_low_margins`` (a session's law; analyses and studies
+    design laws to look at them).
     """
     o = cfg.control.observer
     weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
@@ -100,13 +131,35 @@ def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None =
                               output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
                               integral_time_s=o.integral_time_s)
     try:
-        return design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
+        design = design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    if check_margins and not o.accept_low_margins:
+        short = margin_shortfalls(ObserverLoop(design.plant, design).margins(), period_s)
+        if short:
+            t = MARGIN_THRESHOLDS
+            raise ConfigError(
+                "control.observer: the law designed for this plant has " + "; ".join(short)
+                + f" (allowed: gain margin >= {t['gain_margin_dB']:g} dB, phase margin >= {t['phase_margin_deg']:g} deg, "
+                f"delay margin >= {t['delay_margin_periods']:g} loop period, sensitivity peak <= "
+                f"{t['sensitivity_peak']:g}; rigctl analyse shows them; control.observer.accept_low_margins = true "
+                "runs it anyway)")
+    return design
 
 
-def write_law(run_dir: str | Path, design: ObserverDesign) -> Path:
-    """Record the law a run uses: its model, its tuning and its poles (``law.json``)."""
+def law_source(cfg: Any) -> dict[str, Any]:
+    """Where a law's model came from, for ``law.json``: the plant file's path and SHA-256, or
+    the configuration and the rig's own account of itself."""
+    identified = plant_file(cfg)
+    if identified is None:
+        return {"model": "nominal"}
+    return {"model": "plant_file", "plant_file": identified.path, "plant_file_sha256": identified.sha256,
+            "identified_from": identified.source}
+
+
+def write_law(run_dir: str | Path, design: ObserverDesign, source: dict[str, Any] | None = None) -> Path:
+    """Record the law a run uses: its model, its tuning, its poles and where its model came
+    from (``source``, :func:`law_source`) in ``law.json``."""
     poles = design.closed_loop_poles
     obs = design.observer_poles
     doc = {
@@ -119,6 +172,7 @@ def write_law(run_dir: str | Path, design: ObserverDesign) -> Path:
         "integral_gain_V_per_m_s": float(design.k[K_INTEGRAL]),
         "largest_closed_loop_pole": float(max(abs(poles))),
         "largest_observer_pole": float(max(abs(obs))),
+        "source": source or {"model": "nominal"},
     }
     path = Path(run_dir) / LAW_NAME
     path.write_text(json.dumps(doc, indent=2) + "\n")

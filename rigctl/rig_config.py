@@ -70,6 +70,10 @@ class ObserverSection(_Section):
     rotor_mass_kg: float | None = Field(None, gt=0, description="rotor mass, kg (default: the rig's)")
     valve_gain_Pa_per_V: float | None = Field(None, gt=0, description="servovalve gain, Pa/V (default: the rig's)")
     valve_time_constant_s: float | None = Field(None, gt=0, description="servovalve time constant, s (default: the rig's)")
+    plant_file: str | None = Field(None, description="a plant identified on the rig (rigctl identify's plant.toml; "
+                                                     "beside the configuration file first): the law's whole model")
+    accept_low_margins: bool = Field(False, description="run a law whose margins around its model fall short of "
+                                                        "the thresholds (docs/commissioning.md)")
 
 
 class ExcitationSection(_Section):
@@ -307,5 +311,21 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     data = read_config(path, "sim.toml")
     data = apply_overrides(data, overrides, SECTIONS)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
+    data = _resolve_plant_file(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)
     return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]
+
+
+def _resolve_plant_file(data: dict[str, Any], base: Path | None) -> dict[str, Any]:
+    """``control.observer.plant_file`` beside the configuration file if it is there (else as
+    given), made absolute: the recorded configuration then says which file."""
+    name = data.get("control", {}).get("observer", {}).get("plant_file")
+    if not isinstance(name, str):
+        return data
+    p = Path(name).expanduser()
+    if not p.is_absolute() and base is not None and (base / p).is_file():
+        p = base / p
+    out = dict(data)
+    out["control"] = dict(out["control"])
+    out["control"]["observer"] = {**out["control"]["observer"], "plant_file": str(p.resolve())}
+    return out

@@ -14,7 +14,8 @@ from typing import NoReturn
 
 from drivers.errors import BackendUnavailableError, CalibrationError, DriverError, UnknownBackendError
 from rigctl import __version__
-from rigctl.cli import analyse, check, ctl, devices, emulate, export, model, replay, run, runs, study, tune
+from rigctl.cli import (analyse, check, ctl, devices, emulate, export, identify_plant, model, replay, run, runs,
+                        study, tune)
 from rigctl.config import ConfigError
 from rigctl.data.export import ExportError
 from rigctl.data.outcome import BAD_INPUT_STATUS, EXIT_STATUS, ERROR, INTERRUPTED
@@ -44,7 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rigctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in (run, ctl, runs, replay, export, devices, check, emulate, model, study, tune, analyse):
+    for command in (run, ctl, runs, replay, export, devices, check, identify_plant, emulate, model, study, tune,
+                    analyse):
         command.register(sub)
     return parser
 

@@ -18,8 +18,8 @@ from rigctl.control.observer_design import ObserverWeights, PlantModel, design_o
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.analysis import analyse
-from rigctl.studies.observer_loop import ObserverLoop
-from rigctl.studies.sampled import expm, sample
+from rigctl.control.observer_loop import ObserverLoop
+from rigctl.control.sampled import expm, sample
 from rigctl.studies.state_feedback_bound import augmented_plant, bound, solve_dare
 from rigctl.studies.sweep import QUICK_SETS
 

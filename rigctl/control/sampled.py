@@ -101,7 +101,8 @@ def delayed_plant(plant: PlantModel, period_s: float, delay_s: float
         a[:3, 2 + l] = g0
     if np.any(g1):
         a[:3, 3 + l] = g1
-    bu[3] = 1.0 if q else bu[3]
+    if q:
+        bu[3] = 1.0
     for j in range(1, q):
         a[3 + j, 2 + j] = 1.0  # the command a tick older
     bd0 = np.r_[sp.bd0, np.zeros(q)]
@@ -152,7 +153,10 @@ def loop_margins(open_loop: Callable[[np.ndarray], np.ndarray], period_s: float,
     that puts L through -1 at one of its gain crossovers (deg; negative when the loop is
     unstable, NaN when |L| never crosses 1): with several crossovers a loop can be stable
     with L above the negative real axis at one of them, where a lead, not a lag,
-    destabilises it. Frequencies in Hz.
+    destabilises it. The delay margin is the least added delay that does (s: at each gain
+    crossover the lag that takes L to -1 over its frequency; NaN without a crossover, 0
+    when unstable). The sensitivity's peak is the largest ``|1 / (1 + L)|`` on the grid, with
+    its frequency. Frequencies in Hz.
     """
     dt = float(period_s)
     # From 1e-6 of the Nyquist angle (a fraction of a hertz at any loop rate) to pi, log-spaced
@@ -163,7 +167,11 @@ def loop_margins(open_loop: Callable[[np.ndarray], np.ndarray], period_s: float,
     lw = open_loop(theta)
     out = {"gain_margin_dB": math.inf, "phase_crossover_Hz": math.nan,
            "lower_gain_margin_dB": math.nan, "lower_phase_crossover_Hz": math.nan,
-           "phase_margin_deg": math.nan, "gain_crossover_Hz": math.nan}
+           "phase_margin_deg": math.nan, "gain_crossover_Hz": math.nan, "delay_margin_s": math.nan}
+    sens = 1.0 / np.abs(1.0 + lw)
+    i_peak = int(np.argmax(sens))
+    out["sensitivity_peak"] = float(sens[i_peak])
+    out["sensitivity_peak_Hz"] = float(theta[i_peak] / (2 * math.pi * dt))
 
     def at(th: float) -> complex:
         return complex(open_loop(np.array([th]))[0])
@@ -188,15 +196,19 @@ def loop_margins(open_loop: Callable[[np.ndarray], np.ndarray], period_s: float,
         out["lower_gain_margin_dB"] = 20.0 * math.log10(k)
         out["lower_phase_crossover_Hz"] = th / (2 * math.pi * dt)
     logmag = np.log(mag)
-    gaps = []
+    gaps, delays = [], []
     for i in np.nonzero(np.sign(logmag[:-1]) * np.sign(logmag[1:]) < 0)[0]:
         th = brentq(lambda t: math.log(abs(at(t))), theta[i], theta[i + 1], xtol=1e-14)
+        angle = math.degrees(np.angle(at(th)))
         # Angle from L to -1 along the unit circle, deg (0 .. 180).
-        gaps.append((180.0 - abs(math.degrees(np.angle(at(th)))), th))
+        gaps.append((180.0 - abs(angle), th))
+        # The lag (clockwise) that takes L to -1, over the crossover's angular frequency.
+        delays.append(math.radians((angle + 180.0) % 360.0) / (th / dt))
     if gaps:
         gap, th = min(gaps)
         out["phase_margin_deg"] = gap if stable else -gap
         out["gain_crossover_Hz"] = th / (2 * math.pi * dt)
+        out["delay_margin_s"] = min(delays) if stable else 0.0
     return out
 
 

@@ -24,7 +24,7 @@ to ``u`` the law is the discrete system
     u[k]    = F (I - L C) xh[k] - kz z[k] + F L y[k]
 
 (the current-estimator form: the command of tick k uses tick k's reading). The plant is
-:func:`rigctl.studies.sampled.sample` at the loop period, with one tick of output delay
+:func:`rigctl.control.sampled.sample` at the loop period, with one tick of output delay
 (the command reaches the valve a tick later) when the law models one. The gap feedback's
 saturation at ``max_gap_error_m`` is left out: the model holds while the gap error stays
 inside it.
@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, PlantModel
-from rigctl.studies.sampled import delayed_plant, load_inputs, loop_margins, sample, simulate
+from rigctl.control.sampled import delayed_plant, load_inputs, loop_margins, sample, simulate
 
 
 class ObserverLoop:
@@ -137,7 +137,7 @@ class ObserverLoop:
         return -np.sum(self.law_response(z) * self.plant_response(z), axis=1)
 
     def margins(self) -> dict[str, float]:
-        """:func:`rigctl.studies.sampled.loop_margins` of this loop, with its stability."""
+        """:func:`rigctl.control.sampled.loop_margins` of this loop, with its stability."""
         largest = float(np.max(np.abs(self.poles())))
         out = loop_margins(self.open_loop, self.period_s, largest < 1.0)
         out["stable"] = largest < 1.0
@@ -176,3 +176,41 @@ def _response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray | None,
     x = np.linalg.solve(m, np.broadcast_to(b.astype(complex), (z.size, *b.shape)))
     r = np.einsum("ij,kjl->kil", c, x)
     return r + d[None] if d is not None else r
+
+
+#: What a law must keep, around the plant it is designed for, to be run (unless
+#: ``control.observer.accept_low_margins``): gain margin (dB, both ways), phase margin (deg),
+#: delay margin (loop periods) and the peak of the sensitivity function (ISO 14839-3's
+#: zone A for magnetic bearings: below 3, 9.5 dB).
+MARGIN_THRESHOLDS = {"gain_margin_dB": 6.0, "phase_margin_deg": 30.0, "delay_margin_periods": 0.5,
+                     "sensitivity_peak": 3.0}
+
+
+def iso_zone(peak: float) -> str:
+    """ISO 14839-3's zone of a sensitivity peak: A below 3 (9.5 dB), B below 4, C below 5, else D."""
+    if not math.isfinite(peak):
+        return "D"
+    return "A" if peak < 3.0 else "B" if peak < 4.0 else "C" if peak < 5.0 else "D"
+
+
+def margin_shortfalls(m: dict[str, float], period_s: float) -> list[str]:
+    """What falls short of :data:`MARGIN_THRESHOLDS` in the margins ``m`` (:meth:`ObserverLoop.margins`)."""
+    t = MARGIN_THRESHOLDS
+    out = []
+    if not m.get("stable", False):
+        return ["the loop is unstable"]
+    if m["gain_margin_dB"] < t["gain_margin_dB"]:
+        out.append(f"gain margin {m['gain_margin_dB']:.1f} dB < {t['gain_margin_dB']:g} dB")
+    lower = m.get("lower_gain_margin_dB", math.nan)
+    if math.isfinite(lower) and lower > -t["gain_margin_dB"]:
+        out.append(f"lower gain margin {lower:.1f} dB > -{t['gain_margin_dB']:g} dB")
+    if math.isfinite(m["phase_margin_deg"]) and m["phase_margin_deg"] < t["phase_margin_deg"]:
+        out.append(f"phase margin {m['phase_margin_deg']:.1f} deg < {t['phase_margin_deg']:g} deg")
+    dm = m.get("delay_margin_s", math.nan)
+    if math.isfinite(dm) and dm < t["delay_margin_periods"] * period_s:
+        out.append(f"delay margin {dm * 1e6:.0f} us < {t['delay_margin_periods']:g} loop period "
+                   f"({t['delay_margin_periods'] * period_s * 1e6:.0f} us)")
+    if m["sensitivity_peak"] > t["sensitivity_peak"]:
+        out.append(f"sensitivity peak {m['sensitivity_peak']:.2f} ({20 * math.log10(m['sensitivity_peak']):.1f} dB) "
+                   f"> {t['sensitivity_peak']:g} (ISO 14839-3 zone {iso_zone(m['sensitivity_peak'])})")
+    return out
