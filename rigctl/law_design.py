@@ -18,6 +18,7 @@ identified on the rig (``control.observer.plant_file``, written by ``rigctl iden
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from dataclasses import asdict
@@ -138,13 +139,32 @@ def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None =
         short = margin_shortfalls(ObserverLoop(design.plant, design).margins(), period_s)
         if short:
             t = MARGIN_THRESHOLDS
+            gentler = _gentler_effort(design.plant, period_s, weights)
+            hint = (f"control.observer.effort_Pa_per_um = {gentler:.3g} meets them" if gentler is not None
+                    else "no effort down to a tenth of this one meets them")
             raise ConfigError(
                 "control.observer: the law designed for this plant has " + "; ".join(short)
                 + f" (allowed: gain margin >= {t['gain_margin_dB']:g} dB, phase margin >= {t['phase_margin_deg']:g} deg, "
                 f"delay margin >= {t['delay_margin_periods']:g} loop period, sensitivity peak <= "
-                f"{t['sensitivity_peak']:g}; rigctl analyse shows them; control.observer.accept_low_margins = true "
-                "runs it anyway)")
+                f"{t['sensitivity_peak']:g}; {hint}; rigctl analyse shows them; "
+                "control.observer.accept_low_margins = true runs it anyway)")
     return design
+
+
+def _gentler_effort(plant: PlantModel, period_s: float, weights: ObserverWeights) -> float | None:
+    """The largest effort below ``weights``' (in steps of 10 %, down to a tenth) whose law meets
+    the margin thresholds around ``plant``, or None."""
+    effort = weights.effort_Pa_per_um
+    for _ in range(22):
+        effort *= 0.9
+        w = dataclasses.replace(weights, effort_Pa_per_um=effort)
+        try:
+            d = design_observer_law(plant, period_s, w)
+        except ValueError:
+            return None
+        if not margin_shortfalls(ObserverLoop(plant, d).margins(), period_s):
+            return effort
+    return None
 
 
 def law_source(cfg: Any) -> dict[str, Any]:

@@ -48,3 +48,22 @@ def quick_identification(tmp_path_factory, film_table_cache):
     out = tmp_path_factory.mktemp("identify")
     assert main(["study", "identify", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
     return out, json.loads((out / "results.json").read_text())
+
+
+#: The rig the suite's quick identification runs on: its valve stronger, faster and late, its rotor heavier.
+IDENTIFY_TRUTH = ("sim.truth.valve_gain_Pa_per_V=150e3", "sim.truth.valve_time_constant_s=0.0035",
+                  "sim.truth.valve_dead_time_s=0.00015", "sim.truth.rotor_mass_kg=6.0")
+
+
+@pytest.fixture(scope="session")
+def quick_plant(tmp_path_factory, film_table_cache):
+    """One quick ``rigctl identify`` for the suite, on :data:`IDENTIFY_TRUTH`: (its folder, its
+    plant file). The identify tests read it; the documented ``rigctl identify --from RUN`` fits
+    its run again."""
+    from rigctl.cli import main  # after the cache folder is set
+    from rigctl.plant_file import read_plant_file
+
+    out = tmp_path_factory.mktemp("plant")
+    sets = [a for s in IDENTIFY_TRUTH for a in ("--set", s)]
+    assert main(["identify", "--quick", "--clock", "virtual", "--quiet", "--seed", "3", "--out", str(out), *sets]) == 0
+    return out, read_plant_file(out / "plant.toml")

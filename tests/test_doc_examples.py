@@ -66,6 +66,7 @@ SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
                              "command gives its own"),
     ("rigctl tune", "--quick --budget 2 --duration 0.5"),
     ("rigctl analyse", "--quick"),
+    ("rigctl identify", "--quick --quiet; --from RUN fits the suite's quick identification's run"),
 )
 
 
@@ -167,6 +168,7 @@ class Places:
     run_dir: Path
     paper_dir: Path
     identify_dir: Path
+    plant_run: Path
 
 
 def shorten(argv: list[str], places: Places) -> list[str]:
@@ -200,6 +202,12 @@ def shorten(argv: list[str], places: Places) -> list[str]:
         argv = _set(_set(_set(argv, "--quick"), "--budget", "2"), "--duration", "0.5")
     elif command == ["analyse"]:
         argv = _set(argv, "--quick")
+    elif command == ["identify"]:
+        if "--from" in argv:
+            argv[argv.index("--from") + 1] = str(places.plant_run)
+        else:
+            argv = _set(argv, "--quick")
+        argv = argv + ["--quiet"]
     return argv
 
 
@@ -213,13 +221,13 @@ def workspace(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def places(workspace, quick_paper_study, quick_identification) -> Places:
+def places(workspace, quick_paper_study, quick_identification, quick_plant) -> Places:
     root = workspace / "example-runs"
     argv = ["run", "--clock", "virtual", "--duration", "1", "--quiet", "--out", str(root), *_quick_sets()]
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(argv) == 0
     (run,) = root.iterdir()
-    return Places(run, quick_paper_study[0], quick_identification[0])
+    return Places(run, quick_paper_study[0], quick_identification[0], Path(quick_plant[1].source["run"]))
 
 
 _DONE: dict[tuple[str, ...], int] = {}
