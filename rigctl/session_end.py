@@ -50,6 +50,8 @@ class SessionWatch:
         #: run that ends untripped does not report it as its trip.
         self.trip: Optional[dict[str, Any]] = None
         self.trips = 0
+        #: An oscillation that handed the rig to the passive bearing (time, reason).
+        self.fallback: Optional[dict[str, Any]] = None
         self.stopped_for_recording: Optional[str] = None
 
     def attach(self, loop: Any) -> None:
@@ -83,6 +85,8 @@ class SessionWatch:
             self.trips += 1
             self.trip = {"t_s": float(t_s), "reason": detail.get("reason"), "cause": detail.get("cause"),
                          "value": detail.get("value"), "limit": detail.get("limit")}
+        elif k == EventKind.OSCILLATION and self.fallback is None:
+            self.fallback = {"t_s": float(t_s), "reason": detail.get("reason")}
 
     def progress(self, tick: int, t_s: float) -> None:
         """Called on the loop thread every progress interval: a stalled writer fails the run."""
@@ -104,6 +108,8 @@ class SessionWatch:
             state = SafetyState.TRIPPED.label
         out: dict[str, Any] = {"safety": state, "trips": self.trips, "trip_cause": None, "trip_reason": None,
                                "trip_t_s": None}
+        if self.fallback is not None:
+            out["fell_back_to_passive"] = dict(self.fallback)
         if state != SafetyState.TRIPPED.label:
             return out
         t, ls = trip or {}, loop_summary or {}

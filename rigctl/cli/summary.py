@@ -46,6 +46,9 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("gap", str(summary.get("gap_verdict", "n/a"))),
         ("timing", str(summary.get("timing_verdict", "n/a"))),
     ]
+    fallback = summary.get("fell_back_to_passive")
+    if fallback:
+        rows.append(("fell back to passive", f"at t = {fallback['t_s']:.4f} s: {fallback['reason']}"))
     truth = summary.get("sim_truth")
     if truth:
         rows.append(("simulated truth differs", truth_text(truth)))

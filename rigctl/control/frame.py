@@ -125,6 +125,7 @@ class TripCause(_Named):
     PUMP_LOST = 11
     OPERATOR = 12
     RECORDING = 13
+    OSCILLATION = 14   # the law limit-cycles or oscillates (rigctl.control.oscillation)
 
 
 class ProbeFault(_Named):
@@ -172,6 +173,7 @@ class EventKind(_Named):
     SESSION = 19        # session metadata: operator, rig, notes, calibration files
     PROBE = 20          # a gap probe's health changed (ProbeFault)
     INJECT = 21         # a fault injected into the rig by command (the simulated rig's faults)
+    OSCILLATION = 22    # an oscillation handed the rig to the passive bearing (safety.oscillation = "passive")
 
 
 #: Events that are operator commands (a controller replay applies them again).

@@ -7,7 +7,9 @@ A trip latches the state and records its cause, the value and the limit
 tripped the limiter drives the safe state. Trip causes, in the order they are checked
 (the first one found is the one recorded):
 
-* ``OPERATOR`` / ``RECORDING``: asked from outside (``S_EXT_CAUSE``), at once;
+* ``OPERATOR`` / ``RECORDING`` / ``OSCILLATION``: asked from outside (``S_EXT_CAUSE``, the
+  last by :mod:`rigctl.control.oscillation` with its value and limit in ``S_EXT_VALUE`` and
+  ``S_EXT_LIMIT``), at once;
 * ``READ_FAILED``: ``P_MAX_FAILED_READS`` failed reads in a row;
 * ``NO_GAP``: no gap estimate (no healthy probe), at once;
 * ``FEW_PROBES``: fewer than ``P_MIN_HEALTHY`` healthy probes, at once;
@@ -37,15 +39,15 @@ from rigctl.control.estimate_kernel import _event
 from rigctl.control.layout import (
     EV_SAFETY, P_LATE_THR, P_LIMIT_TICKS, P_MAX_FAILED_READS, P_MAX_GAP, P_MAX_LATE, P_MAX_P,
     P_MAX_TEMP, P_MIN_GAP, P_MIN_HEALTHY, P_MIN_P_RUN, P_OBS_KSV, P_PUMP_GRACE_S, P_WARN_GAP,
-    P_WARN_P_FRAC, S_CAUSE, S_CAUSE_LIMIT, S_CAUSE_VALUE, S_EXT_CAUSE, S_FAILED_READS, S_GAP_BAD,
-    S_LATE_COUNT, S_P_BAD, S_PUMP_ON_T, S_STATE, S_T_BAD, S_WARN,
+    P_WARN_P_FRAC, S_CAUSE, S_CAUSE_LIMIT, S_CAUSE_VALUE, S_EXT_CAUSE, S_EXT_LIMIT, S_EXT_VALUE, S_FAILED_READS,
+    S_GAP_BAD, S_LATE_COUNT, S_OSC_FALLBACK, S_P_BAD, S_PUMP_ON_T, S_STATE, S_T_BAD, S_WARN,
 )
 
 # SafetyState codes (rigctl.control.frame.SafetyState).
 OK, WARNING, TRIPPED = 0, 1, 2
 # TripCause codes (rigctl.control.frame.TripCause).
 (NONE, GAP_LOW, GAP_HIGH, NO_GAP, FEW_PROBES, PRESSURE_HIGH, PRESSURE_SENSOR, TEMPERATURE_HIGH,
- TEMPERATURE_SENSOR, READ_FAILED, LATE, PUMP_LOST, OPERATOR, RECORDING) = range(14)
+ TEMPERATURE_SENSOR, READ_FAILED, LATE, PUMP_LOST, OPERATOR, RECORDING, OSCILLATION) = range(15)
 # Warning bits (rigctl.control.frame.WarningFlag).
 W_GAP, W_PRESSURE, W_PROBES, W_LATE, W_TEMPERATURE = 1, 2, 4, 8, 16
 
@@ -117,7 +119,10 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
     ext = S[S_EXT_CAUSE]
     if ext != NONE:
         cause = int(ext)
+        value, limit = S[S_EXT_VALUE], S[S_EXT_LIMIT]
         S[S_EXT_CAUSE] = NONE
+        S[S_EXT_VALUE] = np.nan
+        S[S_EXT_LIMIT] = np.nan
     elif n_fail >= P[P_MAX_FAILED_READS]:
         cause, value, limit = READ_FAILED, n_fail, P[P_MAX_FAILED_READS]
     elif not read_ok:
@@ -189,3 +194,6 @@ def clear_trip(S: np.ndarray) -> None:
     S[S_T_BAD] = 0.0
     S[S_FAILED_READS] = 0.0
     S[S_EXT_CAUSE] = NONE
+    S[S_EXT_VALUE] = np.nan
+    S[S_EXT_LIMIT] = np.nan
+    S[S_OSC_FALLBACK] = 0.0

@@ -73,8 +73,17 @@ from __future__ import annotations
     P_EXC_T0,                     # its start, s (loop time)
     P_EXC_SEG,                    # length of one realization, s
     P_EXC_REAL,                   # realizations
+    # the oscillation interlock (rigctl.control.oscillation)
+    P_OSC_ACTION,                 # 0 off, 1 trip, 2 fall back to the passive bearing
+    P_OSC_TAU,                    # averaging time of its figures, s
+    P_OSC_FRACTION,               # limit cycle: fraction of the time the command is at a valve limit
+    P_OSC_ENTRIES,                # ... and how often it enters one, 1/s
+    P_OSC_RMS,                    # gap band oscillation: rms of the gap above P_OSC_BAND, m
+    P_OSC_BAND,                   # corner of that band, Hz
+    P_OSC_HP,                     # 5 slots: the band's high-pass biquad (b0, b1, b2, a1, a2) at P_DT
+    _P_OSC_HP1, _P_OSC_HP2, _P_OSC_HP3, _P_OSC_HP4,
     N_P,
-) = range(54)
+) = range(65)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -122,7 +131,18 @@ S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
 S_OBS_Z = 59       # observer law: integral of its gap error while active, m s
-N_S = 60
+S_EXT_VALUE = 60   # the value and limit of a trip asked for by S_EXT_CAUSE (NaN: none)
+S_EXT_LIMIT = 61
+S_OSC_SAT = 62     # oscillation interlock: averaged fraction of ticks at a valve limit
+S_OSC_RATE = 63    # ... averaged entries into a limit, 1/s
+S_OSC_MS = 64      # ... averaged square of the gap's band above P_OSC_BAND, m^2
+S_OSC_WAS = 65     # ... 1 when the last command was at a limit
+S_OSC_Z = 66       # 2 slots: the band filter's state, m
+S_OSC_ARMED = 68   # 1 while it watches (its figures are live)
+S_OSC_FALLBACK = 69  # 1 from an oscillation until the loop has switched to passive mode
+S_OSC_SIGN = 70    # the gap band's sign, with hysteresis (+1, -1; 0 before it leaves the dead band)
+S_OSC_CROSS = 71   # averaged rate of its sign changes, 1/s
+N_S = 72
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.
@@ -136,4 +156,5 @@ EV_CAPACITY = 64
     EV_SAFETY,         # from state, to state, cause, value, limit
     EV_PROBE,          # probe index, healthy (1/0), ProbeFault code
     EV_FALLBACK,       # active (1/0), mask
-) = range(1, 4)
+    EV_OSCILLATION,    # the passive fallback on an oscillation: criterion (1 limit cycle, 2 gap band), value, limit
+) = range(1, 5)

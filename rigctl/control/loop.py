@@ -280,6 +280,15 @@ class ControlLoop(BatchRuns, CommandQueue):
                                           "fault": ProbeFault(int(v3)).label, "gap_m": v4})
             elif kind == L.EV_FALLBACK:
                 self._event(t, _E.FALLBACK, {"active": bool(v1), "sensor_ok": int(v2)})
+            elif kind == L.EV_OSCILLATION:
+                # The tick has handed the rig to the passive bearing: the loop's mode follows.
+                a.P[L.P_MODE] = Mode.PASSIVE
+                S[L.S_OSC_FALLBACK] = 0.0
+                S[L.S_HANDOVER] = 1.0
+                reason = describe(TripCause.OSCILLATION, v2, v3)
+                self.safety.reason = reason
+                self._event(t, _E.OSCILLATION, {"action": "passive", "from": Mode.ACTIVE.label,
+                                                 "to": Mode.PASSIVE.label, "reason": reason, "value": v2, "limit": v3})
         S[L.S_NEV] = 0.0
 
     # ---------------------------------------------------------------- the tick

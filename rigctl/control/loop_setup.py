@@ -17,6 +17,7 @@ from rigctl.control.estimate import GapEstimator
 from rigctl.control.estimate import init_state as init_estimator
 from rigctl.control.frame import FIELDS, Law, Mode
 from rigctl.control.observer_design import ObserverDesign
+from rigctl.control.oscillation import configure_band
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
 from rigctl.control.safety import init_state as init_safety
@@ -104,6 +105,7 @@ def tick_arrays(channel_map: ChannelMap, estimator: GapEstimator, controller: PI
         load_observer(a, observer)
         P[L.P_OBS_KSV] = observer.plant.valve_gain_Pa_per_V
     P[L.P_DT] = period_s
+    configure_band(P, period_s)
     P[L.P_MODE] = mode
     P[L.P_LAW] = law
     P[L.P_OUTPUTS] = 1.0

@@ -19,6 +19,7 @@ from rigctl.control.checks import number
 from rigctl.control.estimate_kernel import new_event_buffer
 from rigctl.control.frame import SafetyState, TripCause, WarningFlag
 from rigctl.control.interlocks import clear_trip, interlocks
+from rigctl.control.oscillation import ACTIONS as OSC_ACTIONS
 from rigctl.control.settings import SafetySettings
 
 _TRIPPED = SafetyState.TRIPPED
@@ -54,6 +55,12 @@ def describe(cause: TripCause | int, value: float, limit: float, operator_reason
     if c == TripCause.PUMP_LOST:
         return (f"supply pressure {value:.0f} Pa below min_running_pressure_Pa {limit:.0f} Pa with the pump on "
                 "and the valve open (pump stopped?)")
+    if c == TripCause.OSCILLATION:
+        if limit >= 1e-2:  # the limit-cycle criterion: a fraction of the time
+            return (f"oscillation: the valve command at a limit {value * 100:.0f} % of the time, in and out of it "
+                    f"(a limit cycle; oscillation_limit_fraction {limit * 100:.0f} %)")
+        return (f"oscillation: the gap's band above the load's lines at {value * 1e6:.2f} um rms "
+                f"(oscillation_gap_rms_m {limit * 1e6:.2f} um)")
     if c == TripCause.RECORDING:
         return operator_reason or "the recording failed"
     if c == TripCause.OPERATOR:
@@ -82,8 +89,15 @@ def configure(P: np.ndarray, *, min_gap_m: float, max_gap_m: float, max_supply_p
               max_inflow_temperature_C: float, min_healthy_sensors: int, max_consecutive_late: int,
               late_threshold_s: float | None, limit_ticks: int, max_failed_reads: int,
               min_running_pressure_Pa: float, pump_grace_s: float, warn_gap_margin_m: float,
-              warn_pressure_fraction: float, valve_gain_Pa_per_V: float) -> None:
-    """Write the interlocks' limits into a tick parameter array ``P`` (SI)."""
+              warn_pressure_fraction: float, valve_gain_Pa_per_V: float, oscillation: str = DEFAULTS.oscillation,
+              oscillation_window_s: float = DEFAULTS.oscillation_window_s,
+              oscillation_limit_fraction: float = DEFAULTS.oscillation_limit_fraction,
+              oscillation_limit_entries_per_s: float = DEFAULTS.oscillation_limit_entries_per_s,
+              oscillation_gap_rms_m: float = DEFAULTS.oscillation_gap_rms_m,
+              oscillation_band_Hz: float = DEFAULTS.oscillation_band_Hz) -> None:
+    """Write the interlocks' limits into a tick parameter array ``P`` (SI); the oscillation
+    interlock's band filter is set for the loop period by
+    :func:`rigctl.control.oscillation.configure_band`."""
     P[L.P_MIN_GAP] = min_gap_m
     P[L.P_MAX_GAP] = max_gap_m
     P[L.P_MAX_P] = max_supply_pressure_Pa
@@ -98,6 +112,12 @@ def configure(P: np.ndarray, *, min_gap_m: float, max_gap_m: float, max_supply_p
     P[L.P_WARN_GAP] = warn_gap_margin_m
     P[L.P_WARN_P_FRAC] = warn_pressure_fraction
     P[L.P_OBS_KSV] = valve_gain_Pa_per_V
+    P[L.P_OSC_ACTION] = OSC_ACTIONS[oscillation]
+    P[L.P_OSC_TAU] = oscillation_window_s
+    P[L.P_OSC_FRACTION] = oscillation_limit_fraction
+    P[L.P_OSC_ENTRIES] = oscillation_limit_entries_per_s
+    P[L.P_OSC_RMS] = oscillation_gap_rms_m
+    P[L.P_OSC_BAND] = oscillation_band_Hz
 
 
 def init_state(S: np.ndarray) -> None:

@@ -66,6 +66,16 @@ class SafetySettings(_Settings):
     pump_grace_s: float = Field(0.1, ge=0, le=60, description="how long the pressure may stay low before 'pump lost', s")
     warn_gap_margin_m: float = Field(5e-6, ge=0, description="warning band inside the gap limits, m")
     warn_pressure_fraction: float = Field(0.9, gt=0, le=1, description="warning above this fraction of max_supply_pressure_Pa")
+    oscillation: Literal["trip", "passive", "off"] = Field(
+        "trip", description="a law that limit-cycles or oscillates: trip, fall back to the passive bearing, or off "
+                            "(rigctl.control.oscillation)")
+    oscillation_window_s: float = Field(0.1, gt=0, le=10, description="averaging time of the oscillation figures, s")
+    oscillation_limit_fraction: float = Field(
+        0.3, gt=0, le=1, description="limit cycle: the valve command at a limit at least this fraction of the time ...")
+    oscillation_limit_entries_per_s: float = Field(40.0, gt=0, description="... and entering it this often, 1/s")
+    oscillation_gap_rms_m: float = Field(2e-6, gt=0, description="gap band oscillation: rms of the gap above "
+                                                                  "oscillation_band_Hz, m")
+    oscillation_band_Hz: float = Field(100.0, gt=0, description="corner of that band, Hz (above the load's lines)")
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySettings":

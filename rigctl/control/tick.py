@@ -13,7 +13,8 @@ Order inside a tick (ARCHITECTURE.md, "One tick"):
    for pressure and temperature at the top, not within ``P_RAIL_V`` of a rail (a
    saturated sensor says only that the value is beyond it);
 2. estimate (:mod:`rigctl.control.estimate_kernel`);
-3. interlocks (:mod:`rigctl.control.interlocks`);
+3. the oscillation interlock (:mod:`rigctl.control.oscillation`), then the interlocks
+   (:mod:`rigctl.control.interlocks`);
 4. set-point ramp, then the control law of active mode (:mod:`rigctl.control.pid_kernel`,
    :mod:`rigctl.control.observer`), both tracking in every mode so that entering active
    mode is bumpless; passive and manual modes drive their fixed voltages;
@@ -44,6 +45,7 @@ from rigctl.control.layout import (
 )
 from rigctl.control.observer import (observer_command, observer_correct, observer_integrate, observer_predict,
                                      observer_start)
+from rigctl.control.oscillation import oscillation_watch
 from rigctl.control.pid_kernel import pid_output, pid_take_over, pid_terms, ramp
 
 N_FIELDS = len(FIELD_NAMES)
@@ -253,7 +255,11 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         estimate(si[:4], ok[:4], P, S, pinv, valid, xy, est, ev)
     gap = est[OUT_GAP]
 
-    # 3. interlocks (on the outputs being applied, from the previous tick)
+    # 3. interlocks (on the outputs being applied, from the previous tick); the oscillation
+    # watch first, so that a trip it asks for latches on this tick.
+    watching = (P[P_OUTPUTS] != 0.0 and P[P_MODE] == _ACTIVE and S[L.S_STATE] != TRIPPED
+                and S[L.S_OSC_FALLBACK] == 0.0)
+    oscillation_watch(P, S, gap, S[S_LAST_V], watching, dt, ev)
     state = interlocks(P, S, t, gap, est[OUT_N], si[_I_P], ok[_I_P] != 0.0, si[_I_T], ok[_I_T] != 0.0,
                        lateness, missed, read_ok, S[S_LAST_PUMP] != 0.0, S[S_LAST_V], ev, P[P_OUTPUTS] != 0.0)
 
@@ -261,7 +267,9 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     sp = ramp(S[S_SP], P[P_SP_TARGET], P[P_RAMP], dt)
     S[S_SP] = sp
     driving = state != TRIPPED and P[P_OUTPUTS] != 0.0
-    mode = P[P_MODE]
+    # An oscillation with the passive fallback hands the rig to the passive bearing at once
+    # (the loop then switches its mode).
+    mode = P[P_MODE] if S[L.S_OSC_FALLBACK] == 0.0 else 0.0
     # Without a reading the law holds its command (the interlocks count the failed reads).
     active = driving and mode == _ACTIVE and read_ok
     law = P[P_LAW]
