@@ -115,40 +115,54 @@ def plant_model(cfg: Any, rig: Rig) -> PlantModel:
                       valve_gain_Pa_per_V=ksv, valve_time_constant_s=tsv, gap_m=h)
 
 
-def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None,
-                 check_margins: bool = False) -> ObserverDesign:
+def observer_weights(cfg: Any) -> ObserverWeights:
+    """The observer law's tuning in ``cfg``'s ``[control.observer]``."""
+    o = cfg.control.observer
+    return ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
+                           pressure_change_Pa_per_sqrt_s=o.pressure_change_Pa_per_sqrt_s,
+                           gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
+                           output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
+                           integral_time_s=o.integral_time_s)
+
+
+def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None) -> ObserverDesign:
     """The observer law of ``cfg`` for ``rig`` at loop period ``period_s`` (s).
 
     ``plant`` (e.g. a recorded run's, :func:`read_plant`) replaces the model the
-    configuration and the rig would give. ``check_margins``: refuse a law whose margins
-    around its own model fall short of :data:`~rigctl.control.observer_loop.MARGIN_THRESHOLDS`
-    unless ``control.observer.accept_low_margins`` (a session's law; analyses and studies
-    design laws to look at them).
+    configuration and the rig would give.
     """
-    o = cfg.control.observer
-    weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
-                              pressure_change_Pa_per_sqrt_s=o.pressure_change_Pa_per_sqrt_s,
-                              gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
-                              output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
-                              integral_time_s=o.integral_time_s)
     try:
-        design = design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
+        return design_observer_law(plant or plant_model(cfg, rig), period_s, observer_weights(cfg))
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    if check_margins and not o.accept_low_margins:
-        short = margin_shortfalls(ObserverLoop(design.plant, design).margins(), period_s)
-        if short:
-            t = MARGIN_THRESHOLDS
-            gentler = _gentler_effort(design.plant, period_s, weights)
-            hint = (f"control.observer.effort_Pa_per_um = {gentler:.3g} meets them" if gentler is not None
-                    else "no effort down to a tenth of this one meets them")
-            raise ConfigError(
-                "control.observer: the law designed for this plant has " + "; ".join(short)
-                + f" (allowed: gain margin >= {t['gain_margin_dB']:g} dB, phase margin >= {t['phase_margin_deg']:g} deg, "
-                f"delay margin >= {t['delay_margin_periods']:g} loop period, sensitivity peak <= "
-                f"{t['sensitivity_peak']:g}; {hint}; rigctl analyse shows them; "
-                "control.observer.accept_low_margins = true runs it anyway)")
-    return design
+
+
+def checked_margins(cfg: Any, design: ObserverDesign) -> dict[str, Any]:
+    """The law's margins around its own model (``rigctl analyse``'s), and what falls short of
+    :data:`~rigctl.control.observer_loop.MARGIN_THRESHOLDS` (``shortfalls``), for ``law.json``.
+
+    Raises:
+        ConfigError: the session would start the law (active mode) and something falls short,
+            unless ``control.observer.accept_low_margins``: the message names each shortfall,
+            the thresholds and the largest effort that meets them.
+    """
+    period_s = design.period_s
+    margins = ObserverLoop(design.plant, design).margins()
+    short = margin_shortfalls(margins, period_s)
+    if short and cfg.control.mode == "active" and not cfg.control.observer.accept_low_margins:
+        t = MARGIN_THRESHOLDS
+        gentler = _gentler_effort(design.plant, period_s, observer_weights(cfg))
+        hint = (f"control.observer.effort_Pa_per_um = {gentler:.3g} meets them" if gentler is not None
+                else "no effort down to a tenth of this one meets them")
+        raise ConfigError(
+            "control.observer: the law designed for this plant has " + "; ".join(short)
+            + f" (allowed: gain margin >= {t['gain_margin_dB']:g} dB, phase margin >= {t['phase_margin_deg']:g} deg, "
+            f"delay margin >= {t['delay_margin_periods']:g} loop period, sensitivity peak <= "
+            f"{t['sensitivity_peak']:g}; {hint}; rigctl analyse shows them; "
+            "control.observer.accept_low_margins = true runs it anyway)")
+    keys = ("gain_margin_dB", "lower_gain_margin_dB", "phase_margin_deg", "delay_margin_s", "sensitivity_peak",
+            "sensitivity_peak_Hz", "gain_crossover_Hz")
+    return {**{k: margins[k] for k in keys}, "shortfalls": short, "thresholds": dict(MARGIN_THRESHOLDS)}
 
 
 def _gentler_effort(plant: PlantModel, period_s: float, weights: ObserverWeights) -> float | None:
@@ -177,9 +191,10 @@ def law_source(cfg: Any) -> dict[str, Any]:
             "identified_from": identified.source}
 
 
-def write_law(run_dir: str | Path, design: ObserverDesign, source: dict[str, Any] | None = None) -> Path:
-    """Record the law a run uses: its model, its tuning, its poles and where its model came
-    from (``source``, :func:`law_source`) in ``law.json``."""
+def write_law(run_dir: str | Path, design: ObserverDesign, source: dict[str, Any] | None = None,
+              margins: dict[str, Any] | None = None) -> Path:
+    """Record the law a run uses: its model, its tuning, its poles, where its model came from
+    (``source``, :func:`law_source`) and its margins (:func:`checked_margins`) in ``law.json``."""
     poles = design.closed_loop_poles
     obs = design.observer_poles
     doc = {
@@ -194,6 +209,8 @@ def write_law(run_dir: str | Path, design: ObserverDesign, source: dict[str, Any
         "largest_observer_pole": float(max(abs(obs))),
         "source": source or {"model": "nominal"},
     }
+    if margins is not None:
+        doc["margins"] = {k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in margins.items()}
     path = Path(run_dir) / LAW_NAME
     path.write_text(json.dumps(doc, indent=2) + "\n")
     return path

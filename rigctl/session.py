@@ -36,7 +36,7 @@ from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.batch import batch_for
-from rigctl.law_design import law_source, observer_for, write_law
+from rigctl.law_design import checked_margins, law_source, observer_for, write_law
 from rigctl.rig_config import RigConfig
 from rigctl.data.batch_file import consumer_spec
 from rigctl.data.writer import RunFolder, choose_writer, create_run
@@ -249,8 +249,8 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
         # The backend's own section with its defaults filled in: exactly what ran.
         record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
     # The law is designed (and a law short of its margins refused) before a run folder exists.
-    observer = (observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz, check_margins=True)
-                if cfg.control.law == "observer" else None)
+    observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
+    margins = checked_margins(cfg, observer) if observer is not None else None
     # The run statistics are made on the writer's side (a writer process makes its own).
     stats = consumer_spec(RunStats, rate_hz=cfg.loop.rate_hz, settle_s=cfg.loop.settle_s)
     run: RunFolder = create_run(
@@ -280,7 +280,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
                                liveview.event if liveview is not None else None)
             if observer is not None:
-                write_law(run.path, observer, law_source(cfg))
+                write_law(run.path, observer, law_source(cfg), margins)
             # Frames reach the recorder in blocks: a virtual-clock run of the simulated
             # rig then goes in compiled batches (rigctl.control.batch). With no deadline
             # to keep, the virtual clock waits for the writer rather than outrun the disk
