@@ -6,12 +6,19 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
+from pathlib import Path
 from typing import Any, Sequence
 
+from rigctl.cli.analyse_plant import format_measurement, format_plant_margins
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError
+from rigctl.plant_file import read_plant_file
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.analysis import analyse
+from rigctl.studies.plant.margins import plant_margins
+from rigctl.studies.plant.response import ResponseError
+from rigctl.studies.plant.sensitivity import run_measurement, sensitivity_of_run
 from rigctl.studies.sweep import QUICK_SETS
 
 
@@ -48,7 +55,18 @@ def register(sub: argparse._SubParsersAction) -> None:
             "  rigctl analyse --set control.law=pid --gains 28.26 110 0.0666 --set sim.valve_gain_Pa_per_V=1e4"
             "   # the PID gains rigctl tune finds (docs/tune.md)\n"
             "  rigctl analyse --gap-um 80 --rates-hz 1000 2000   # a thinner film\n"
-            "  rigctl analyse --load-N 54                         # the rotor's weight alone"
+            "  rigctl analyse --load-N 54                         # the rotor's weight alone\n"
+            "  rigctl analyse --plant identify/plant.toml         # the law from an identified plant: margins, |S| peak\n"
+            "  rigctl analyse --measure --out sensitivity         # |S| measured on the rig with an excitation\n\n"
+            "--plant FILE: the law the configuration designs from a plant identified on the rig (rigctl identify), "
+            "closed around that plant: gain, phase and delay margins and the sensitivity peak, each against the "
+            "thresholds a session in active mode refuses a law below (gain margin 6 dB, phase margin 30 deg, delay "
+            "margin half a loop period, |S| peak 3: ISO 14839-3's zone A), beside the nominal law around the same "
+            "plant. --measure: a session of the configured law (with --plant, that file's) in active mode with a "
+            "multisine added to its command (64 lines from 5 Hz to a fifth of the loop rate, --rms-V), whose "
+            "response U/R is the sensitivity at the valve input; its peak judged as ISO 14839-3 judges magnetic "
+            "bearings, beside the prediction from the law's model; sensitivity.csv and .png into --out. --from RUN "
+            "measures a recorded run that carried an excitation."
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -65,6 +83,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--valve-tau-ms", type=float, nargs="+", default=[2.0, 5.0, 10.0], metavar="MS",
                    help="valve time constants T_sv of the table, ms (default 2 5 10)")
     a.add_argument("--quick", action="store_true", help="the coarse film grid and small table of the tests")
+    a.add_argument("--plant", metavar="FILE", help="a plant identified on the rig (plant.toml): the margins of the "
+                   "law designed from it")
+    a.add_argument("--measure", action="store_true", help="measure the loop's sensitivity on the rig (an excitation "
+                   "added to the command while the law runs)")
+    a.add_argument("--from", dest="from_run", metavar="RUN", help="with --measure: a recorded run that carried an "
+                   "excitation, instead of a session")
+    a.add_argument("--out", metavar="DIR", default="sensitivity", help="with --measure: where sensitivity.csv/.png "
+                   "and the session's run go (default sensitivity/)")
+    a.add_argument("--rms-V", type=float, default=0.02, metavar="V", help="with --measure: rms of the excitation, V")
+    a.add_argument("--seed", type=int, help="with --measure: seed of the simulated rig's noise")
     a.add_argument("--json", action="store_true", help="print the result as JSON")
     a.set_defaults(func=cmd_analyse)
 
@@ -246,7 +274,37 @@ def format_analysis(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _plant_or_measure(args: argparse.Namespace) -> int:
+    """``--plant`` alone: the margins of the law from the plant; ``--measure``: the sensitivity."""
+    if args.from_run is not None and not args.measure:
+        raise ConfigError("--from RUN: measures a recorded run's sensitivity; give --measure with it")
+    overrides = (list(QUICK_SETS) if args.quick else []) + list(args.overrides)
+    plant_path = str(Path(args.plant).resolve()) if args.plant else None
+    if args.measure:
+        if args.from_run is not None:
+            r = sensitivity_of_run(args.from_run, args.out)
+        else:
+            if not (math.isfinite(args.rms_V) and 0.0 < args.rms_V <= 1.0):
+                raise ConfigError(f"--rms-V {args.rms_V:g}: allowed 0 < rms <= 1 V")
+            sets = list(args.overrides) + ([f"control.observer.plant_file={json.dumps(plant_path)}"]
+                                           if plant_path else [])
+            try:
+                r = run_measurement(args.config, sets, args.out, rms_V=args.rms_V, quick=args.quick, seed=args.seed,
+                                    progress=not args.json)
+            except ResponseError as e:
+                print(f"error: the sensitivity was not measured: {e}", file=sys.stderr)
+                return 1
+        print(json.dumps(_nan_to_none(r), indent=2, allow_nan=False) if args.json else format_measurement(r))
+        return 0
+    cfg, _ = load_rig_config(args.config, overrides)
+    r = plant_margins(cfg, read_plant_file(plant_path))
+    print(json.dumps(_nan_to_none(r), indent=2, allow_nan=False) if args.json else format_plant_margins(r))
+    return 0
+
+
 def cmd_analyse(args: argparse.Namespace) -> int:
+    if args.plant or args.measure or args.from_run:
+        return _plant_or_measure(args)
     rates = _check("--rates-hz", args.rates_hz, 10.0, 20000.0, "Hz")
     taus = [v * 1e-3 for v in _check("--valve-tau-ms", args.valve_tau_ms, 0.01, 10000.0, "ms")]
     gap = None

@@ -18,8 +18,9 @@ Order inside a tick (ARCHITECTURE.md, "One tick"):
 4. set-point ramp, then the control law of active mode (:mod:`rigctl.control.pid_kernel`,
    :mod:`rigctl.control.observer`), both tracking in every mode so that entering active
    mode is bumpless; passive and manual modes drive their fixed voltages;
-   an excitation (:mod:`rigctl.control.excitation`) is added to the command of every mode;
-5. limit: clamp, slew, and the safe state while tripped or while outputs are held;
+5. limit: clamp, slew, and the safe state while tripped or while outputs are held; an
+   excitation (:mod:`rigctl.control.excitation`) is added to the command of every mode
+   here, unknown to the law;
 6. the valve channel's output calibration (valve voltage -> DAQ volts);
 7. the frame row (schema: :mod:`rigctl.control.frame`).
 """
@@ -199,6 +200,25 @@ def valve_output(vcal: np.ndarray, vlim: np.ndarray, u: float) -> float:
 
 
 @njit(cache=True, error_model="numpy")
+def _limit(u: float, last_v: float, P: np.ndarray, dt: float) -> float:
+    """The limiter: a NaN command holds the last, then the clamp and the slew limit."""
+    if u != u:
+        u = last_v
+    if u > P[P_VMAX]:
+        u = P[P_VMAX]
+    elif u < P[P_VMIN]:
+        u = P[P_VMIN]
+    slew = P[P_SLEW]
+    if slew > 0.0 and last_v == last_v:
+        step = slew * dt
+        if u > last_v + step:
+            u = last_v + step
+        elif u < last_v - step:
+            u = last_v - step
+    return u
+
+
+@njit(cache=True, error_model="numpy")
 def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: float, missed: float,
          missed_total: float, truth: np.ndarray, arena: np.ndarray, frame: np.ndarray) -> float:
     """One tick; returns the DAQ volts for the valve (the pump output is ``S[S_LAST_PUMP]``).
@@ -332,27 +352,19 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         elif mode == 1.0:
             u = P[P_MANUAL_V]
 
-    # An excitation (identification, a sensitivity measurement) rides on every mode's command.
+    # 5. limit. An excitation (identification, a sensitivity measurement) rides on every
+    # mode's command between the law and the valve: the law does not know it (its estimate
+    # is predicted with its own command as limited), so that the command's response to it
+    # is the loop's sensitivity at the valve input, as ISO 14839-3 measures it.
+    u_own = _limit(u, last_v, P, dt)
     if driving and P[L.P_EXC_N] != 0.0:
-        u += excitation_at(P, exc, t_acq)
-
-    # 5. limit
-    if u != u:
-        u = last_v
-    if u > P[P_VMAX]:
-        u = P[P_VMAX]
-    elif u < P[P_VMIN]:
-        u = P[P_VMIN]
-    slew = P[P_SLEW]
-    if slew > 0.0 and last_v == last_v:
-        step = slew * dt
-        if u > last_v + step:
-            u = last_v + step
-        elif u < last_v - step:
-            u = last_v - step
+        u = _limit(u + excitation_at(P, exc, t_acq), last_v, P, dt)
+    else:
+        u = u_own
     pump = P[P_PUMP]
     if not driving:
         u = P[P_SAFE_V]
+        u_own = u
         pump = P[P_SAFE_PUMP]
     S[S_LAST_V] = u
     S[S_LAST_PUMP] = pump
@@ -362,8 +374,9 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         if not driving or mode != _ACTIVE:
             S[S_OBS_Z] = 0.0
         elif active:
-            S[S_OBS_Z] = observer_integrate(P, xi, kc, sp - P[P_OBS_H], S[S_OBS_Z], dt, u, P[P_VMIN], P[P_VMAX])
-        observer_predict(P, xi, ao, bo, u, pump != 0.0)
+            S[S_OBS_Z] = observer_integrate(P, xi, kc, sp - P[P_OBS_H], S[S_OBS_Z], dt, u_own, P[P_VMIN],
+                                            P[P_VMAX])
+        observer_predict(P, xi, ao, bo, u_own, pump != 0.0)
 
     # 6. valve output calibration
     u_daq = valve_output(vcal, vlim, u)
