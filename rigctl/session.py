@@ -26,6 +26,7 @@ from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
@@ -69,6 +70,30 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
         raise ConfigError(message) from None
 
 
+def nominal_valve_gain(cfg: RigConfig) -> float | None:
+    """The servovalve gain a configuration states, Pa/V: ``control.observer.valve_gain_Pa_per_V``,
+    else the backend section's ``valve_gain_Pa_per_V`` (the simulated rig's nominal valve,
+    what its ``plant_facts`` say), else None (hardware that does not say)."""
+    if cfg.control.observer.valve_gain_Pa_per_V:
+        return cfg.control.observer.valve_gain_Pa_per_V
+    try:
+        model = getattr(load_backend(cfg.rig.backend), "Config", None)
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            gain = getattr(model.model_validate(cfg.backend_section()), "valve_gain_Pa_per_V", None)
+            return float(gain) if gain else None
+    except (ValidationError, ValueError, ImportError):  # the rig's own build names the problem
+        pass
+    return None
+
+
+def command_limits(cfg: RigConfig, valve_gain_Pa_per_V: float | None) -> CommandLimits:
+    """What the operator's commands may ask for in a session of ``cfg`` (the loop's own check:
+    :class:`~rigctl.control.command_limits.CommandLimits`), with a valve of this gain."""
+    c, s = cfg.control, cfg.safety
+    return CommandLimits(s.min_gap_m, s.max_gap_m, c.valve_min_V, c.valve_max_V, law=c.law).with_valve_gain(
+        valve_gain_Pa_per_V, s.max_supply_pressure_Pa)
+
+
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
                on_event: Callable | None, observer: ObserverDesign | None = None,
                publish_block: Callable | None = None) -> ControlLoop:
@@ -101,7 +126,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     else:
         clock = RealClock(period, wait=lp.wait, spin_s=lp.spin_s, rt_priority=lp.rt_priority,
                           cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
-    return ControlLoop(
+    loop = ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
         passive_valve_voltage_V=c.passive_valve_voltage_V,
@@ -109,6 +134,12 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
         start=cfg.session.start, batch=batch_for(rig.compiled_plant()),
     )
+    # A manual (or passive) voltage no higher than the pressure limit allows, from every source.
+    try:
+        loop.limit_manual_pressure(valve_gain)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return loop
 
 
 class Progress:

@@ -14,7 +14,7 @@ from rigctl.operator.control_socket import serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from rigctl.session import command_limits, nominal_valve_gain, run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 
 
@@ -94,10 +94,10 @@ def _toml_str(s: str) -> str:
 def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, bytes]]:
     """The session plans of --plan, checked before anything is driven, and their copies."""
     plans: list[Plan] = []
+    limits = command_limits(cfg, nominal_valve_gain(cfg))
     for path in args.plans:
         first = sum(len(p.steps) for p in plans) + 1
-        plans.append(load_plan(path, backend=cfg.rig.backend, first_step=first,
-                               valve_limits_V=(cfg.control.valve_min_V, cfg.control.valve_max_V)))
+        plans.append(load_plan(path, backend=cfg.rig.backend, first_step=first, limits=limits))
     files = {f"plan/{i + 1}_{p.name}": p.content for i, p in enumerate(plans)}
     return (join_plans(plans) if plans else None), files
 

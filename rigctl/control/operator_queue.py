@@ -18,6 +18,7 @@ import numpy as np
 
 from rigctl.control import layout as L
 from rigctl.control.checks import number
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.commands import Ticket
 from rigctl.control.estimate_kernel import reset_votes
 from rigctl.control.frame import EventKind, Mode, SafetyState, TripCause
@@ -26,8 +27,11 @@ from rigctl.control.pid_kernel import pid_retune
 from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused, SessionState, after, refusal
 from rigctl.control.tick import TickArrays
 
-#: Largest gap set point, m (the rig configuration's ``control.set_point_m`` allows the same).
+#: Largest gap set point the configuration's schema takes, m; a command's set point must
+#: also lie inside the interlocks' gap limits (:class:`CommandLimits`).
 SET_POINT_MAX_M = 5e-3
+#: Commands a tripped session takes as the choice its reset applies (nothing is driven meanwhile).
+FOR_RESET = ("mode", "manual_voltage", "pump")
 
 MODES = {m.label: m for m in Mode}
 _E = EventKind
@@ -54,6 +58,31 @@ class CommandQueue:
     _resume: SessionState
     _stop: bool
     _trip_reason: str
+    law: Any
+    _limits: CommandLimits | None = None
+    #: What the operator chose while tripped (kinds of :data:`FOR_RESET`): reset applies it.
+    _chosen_for_reset: frozenset = frozenset()
+
+    @property
+    def limits(self) -> CommandLimits:
+        """What a command may ask for (:class:`~rigctl.control.command_limits.CommandLimits`):
+        the interlocks' gap limits and the valve's range, and once
+        :meth:`limit_manual_pressure` knows the valve's gain, the pressure limit's voltage."""
+        if self._limits is None:
+            s = self.safety.settings
+            lo, hi = self.valve_limits_V
+            self._limits = CommandLimits(s.min_gap_m, s.max_gap_m, lo, hi, law=self.law.label)
+        return self._limits
+
+    def limit_manual_pressure(self, valve_gain_Pa_per_V: float | None) -> None:
+        """Cap the manual and passive valve voltage at what ``safety.max_supply_pressure_Pa``
+        allows through a valve of this gain (Pa/V; None: not known, the valve's range only).
+
+        ValueError naming the key when the configured passive or manual voltage is above it."""
+        limits = self.limits.with_valve_gain(valve_gain_Pa_per_V, self.safety.settings.max_supply_pressure_Pa)
+        limits.manual_voltage(self.passive_valve_voltage_V, "control.passive_valve_voltage_V")
+        limits.manual_voltage(float(self.arrays.P[L.P_MANUAL_V]), "control.manual_valve_voltage_V")
+        self._limits = limits
 
     # ---------------------------------------------------------------- checks
     @staticmethod
@@ -63,18 +92,10 @@ class CommandQueue:
         return MODES[mode]
 
     def _check_voltage(self, name: str, v: float) -> float:
-        v = _finite(name, v, "V")
-        lo, hi = self.valve_limits_V
-        if not lo <= v <= hi:
-            raise ValueError(f"{name}={v!r} V; allowed: {lo} .. {hi} V (valve_limits_V)")
-        return v
+        return self.limits.valve_voltage(v, name)
 
-    @staticmethod
-    def _check_set_point(v: float) -> float:
-        v = _finite("set_point_m", v, "m")
-        if not 0.0 < v <= SET_POINT_MAX_M:
-            raise ValueError(f"set_point_m={v!r} m; allowed: 0 < set_point_m <= {SET_POINT_MAX_M} m")
-        return v
+    def _check_set_point(self, v: float) -> float:
+        return self.limits.set_point(v)
 
     @staticmethod
     def _warm_up_commands(P: np.ndarray, S: np.ndarray) -> None:
@@ -100,7 +121,8 @@ class CommandQueue:
 
     def set_set_point(self, set_point_m: float, ramp_rate_m_s: float | None | str = "keep",
                       source: str = "python") -> Ticket:
-        """Request a new gap set point, m; optionally a new ramp rate, m/s (None = step)."""
+        """Request a new gap set point, m (strictly inside the gap limits); optionally a new
+        ramp rate, m/s (None = step)."""
         sp = self._check_set_point(set_point_m)
         if ramp_rate_m_s != "keep" and ramp_rate_m_s is not None:
             ramp_rate_m_s = _finite("ramp_rate_m_s", ramp_rate_m_s, "m/s")
@@ -109,32 +131,39 @@ class CommandQueue:
         return self._queue(_E.SET_POINT, {"set_point_m": sp, "ramp_rate_m_s": ramp_rate_m_s}, source)
 
     def set_mode(self, mode: str, manual_valve_voltage_V: float | None = None, source: str = "python") -> Ticket:
-        """Switch to ``"active"``, ``"passive"`` or ``"manual"`` (bumpless into active and manual)."""
+        """Switch to ``"active"``, ``"passive"`` or ``"manual"`` (bumpless into active and manual;
+        into manual without a voltage, the one applied, capped at the pressure limit's).
+        While tripped: the mode the reset will resume in."""
         self._check_mode(mode)
-        v = None if manual_valve_voltage_V is None else self._check_voltage(
-            "manual_valve_voltage_V", manual_valve_voltage_V)
+        v = None if manual_valve_voltage_V is None else self.limits.manual_voltage(
+            manual_valve_voltage_V, "manual_valve_voltage_V")
         return self._queue(_E.MODE, {"mode": mode, "manual_valve_voltage_V": v}, source)
 
     def set_manual_voltage(self, valve_voltage_V: float, source: str = "python") -> Ticket:
-        """Set the manual-mode valve voltage, V."""
-        v = self._check_voltage("valve_voltage_V", valve_voltage_V)
+        """Set the manual-mode valve voltage, V (at most what the pressure limit allows). While
+        tripped: the voltage the reset will apply in manual mode."""
+        v = self.limits.manual_voltage(valve_voltage_V, "valve_voltage_V")
         return self._queue(_E.MANUAL_VOLTAGE, {"valve_voltage_V": v}, source)
 
     def set_gains(self, kp: float | None = None, ki: float | None = None, kd: float | None = None,
                   source: str = "python") -> Ticket:
-        """Change the PID's gains (V/mm, V/(mm s), V s/mm) without a bump."""
+        """Change the PID's gains (V/mm, V/(mm s), V s/mm) without a bump; refused
+        (:class:`CommandRefused`) under any other law."""
+        self.limits.gains()
         for name, g in (("kp", kp), ("ki", ki), ("kd", kd)):
             if g is not None and not (_finite(name, g, "") >= 0.0):
                 raise ValueError(f"{name}={g!r}; allowed: >= 0")
         return self._queue(_E.GAINS, {"kp": kp, "ki": ki, "kd": kd}, source)
 
     def set_pump(self, on: bool, source: str = "python") -> Ticket:
-        """Pump output on or off (running only)."""
+        """Pump output on or off (running; while tripped, what the reset will apply)."""
         return self._queue(_E.PUMP, {"pump_on": bool(on)}, source)
 
     def reset_safety(self, source: str = "python") -> Ticket:
         """Clear a latched trip and the probes' drift votes: back to the state the trip
-        interrupted (running resumes bumplessly from the safe voltage)."""
+        interrupted, from the safe command, never the one that tripped (active mode takes over
+        bumplessly from the safe voltage, manual mode holds it), unless the operator chose the
+        mode, the manual voltage or the pump while tripped: then those."""
         return self._queue(_E.RESET, {}, source)
 
     def trip(self, reason: str = "operator trip", source: str = "python",
@@ -216,15 +245,23 @@ class CommandQueue:
                 old = Mode(int(P[L.P_MODE]))
                 requested = d["manual_valve_voltage_V"]
                 last = float(S[L.S_LAST_V])
+                extra: dict = {}
                 if new == Mode.MANUAL:
-                    # Bumpless into manual: hold the command being applied.
-                    P[L.P_MANUAL_V] = last if requested is None else requested
+                    # Bumpless into manual: hold the command being applied, but never above
+                    # what the pressure limit allows (a law's transient may be).
+                    held = requested
+                    if held is None:
+                        lim = self.limits
+                        held = min(max(last, lim.valve_min_V), lim.manual_max_V)
+                        if held != last:
+                            extra["limited_to_V"] = held
+                    P[L.P_MANUAL_V] = held
                 P[L.P_MODE] = new
                 S[L.S_HANDOVER] = 1.0  # into active: the law takes over from the applied voltage
                 # The requested manual voltage too (None: hold), so a replay re-applies it
                 # exactly even behind a slew limit.
                 d = {"from": old.label, "to": new.label, "valve_voltage_V": last,
-                     "manual_valve_voltage_V": requested}
+                     "manual_valve_voltage_V": requested, **extra}
             elif kind == _E.MANUAL_VOLTAGE:
                 P[L.P_MANUAL_V] = d["valve_voltage_V"]
             elif kind == _E.GAINS:
@@ -235,12 +272,23 @@ class CommandQueue:
             elif kind == _E.PUMP:
                 P[L.P_PUMP] = 1.0 if d["pump_on"] else 0.0
             elif kind == _E.RESET:
-                d = {"was": self.safety.reason}
+                chosen = self._chosen_for_reset
+                d = {"was": self.safety.reason, "mode": Mode(int(P[L.P_MODE])).label}
                 clear_trip(S)
                 reset_votes(S)
                 self.safety.reason = ""
+                # From the safe command: active mode takes over from the safe voltage, manual
+                # mode holds it, unless the operator chose the manual voltage meanwhile.
                 S[L.S_LAST_V] = self.safe_valve_voltage_V
                 S[L.S_HANDOVER] = 1.0
+                if "manual_voltage" not in chosen:
+                    P[L.P_MANUAL_V] = self.safe_valve_voltage_V
+                if Mode(int(P[L.P_MODE])) == Mode.MANUAL:
+                    d["valve_voltage_V"] = float(P[L.P_MANUAL_V])
+                d["pump_on"] = bool(P[L.P_PUMP])
+                if chosen:
+                    d["chosen_while_tripped"] = sorted(chosen)
+                self._chosen_for_reset = frozenset()
             elif kind == _E.TRIP:
                 if S[L.S_STATE] != _TRIPPED:
                     self._trip_reason = d["reason"]
@@ -251,6 +299,13 @@ class CommandQueue:
                 self._stop = True
             elif kind == _E.DISARM:
                 S[L.S_HANDOVER] = 1.0
+            if state == TRIPPED and kind.label in FOR_RESET:
+                # Nothing is driven while tripped: this is the choice the reset applies.
+                chose = {kind.label}
+                if kind == _E.MODE and d["manual_valve_voltage_V"] is not None:
+                    chose.add("manual_voltage")
+                self._chosen_for_reset = self._chosen_for_reset | chose
+                d = dict(d, applies_at="reset")
             d = dict(d, source=ticket.source)
             self._event(t, kind, d)
             new = after(state, kind.label, self._resume)

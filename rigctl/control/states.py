@@ -13,7 +13,10 @@
   recorded; the outputs are held in the rig's safe state; the interlocks are not
   evaluated (nothing is driven for them to stop), an operator trip still latches.
 * ``running``: the control mode (active, passive or manual) drives the valve and the pump.
-* ``tripped``: the safe state, latched until ``reset``.
+* ``tripped``: the safe state, latched until ``reset``; a ``mode``, ``manual_voltage`` or
+  ``pump`` command meanwhile drives nothing: it is what the reset applies. The reset
+  resumes from the safe command (active mode takes over from the safe voltage, manual mode
+  holds it), never from the command that tripped, unless the operator chose otherwise.
 * ``stopped``: the end; nothing is driven and nothing is accepted.
 
 This module is pure (no clock, no thread, no rig): the loop asks it, at the start of a
@@ -58,10 +61,9 @@ _REFUSALS: dict[SessionState, dict[str, str]] = {
     RUNNING: {
         "reset": "running: nothing is tripped",
     },
+    # A tripped session takes mode, manual_voltage and pump as the choice its reset applies
+    # (nothing is driven until then): so the operator can lower the voltage first.
     TRIPPED: {
-        "mode": "tripped ({reason}): the rig is held safe until reset",
-        "manual_voltage": "tripped ({reason}): the valve is held safe until reset",
-        "pump": "tripped ({reason}): the pump is held safe until reset",
         "disarm": "tripped ({reason}): reset first",
     },
     STOPPED: {c: "stopped: the session has ended" for c in COMMANDS},

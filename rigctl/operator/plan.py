@@ -46,6 +46,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from drivers.backends.sim_faults import fault_from_keys
 from drivers.loads import parse_load
 from rigctl.config import ConfigError, format_validation_error
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.frame import INDEX
 
 #: Largest set point a plan may ask for, m (the loop's own bound).
@@ -161,8 +162,13 @@ class Plan:
         self.steps = steps
 
 
-def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, float], first_step: int = 1) -> Plan:
-    """Read and check a plan; :class:`ConfigError` naming the file, the step and the key."""
+def load_plan(path: str | Path, *, backend: str, limits: CommandLimits, first_step: int = 1) -> Plan:
+    """Read and check a plan; :class:`ConfigError` naming the file, the step and the key.
+
+    ``limits`` are the session's command limits (:func:`rigctl.session.command_limits`): a
+    set point outside the gap limits, a valve voltage above what the pressure limit allows
+    or gains under a law that has none are refused here, before anything is driven, as the
+    loop would refuse them when the step comes."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"--plan {str(p)!r}: no such file")
@@ -179,7 +185,6 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
         raise ConfigError(f"plan {p}: no [[step]] tables")
     steps: list[_Step] = []
     last_at = 0.0
-    lo, hi = valve_limits_V
     for n, item in enumerate(raw, start=first_step):
         where = f"plan {p}: step {n}"
         do = item.get("do") if isinstance(item, dict) else None
@@ -192,9 +197,10 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
             raise ConfigError(f"{where}: " + format_validation_error(e).replace("\n", f"\n{where}: ")) from None
         if do in SIM_ONLY and backend != "sim":
             raise ConfigError(f"{where}: acts on the simulated rig only (rig.backend = {backend!r})")
-        v = getattr(step, "value_V", None)
-        if v is not None and not lo <= v <= hi:
-            raise ConfigError(f"{where}: value_V = {v}: must be within the valve limits {lo}..{hi} V")
+        try:
+            _check_limits(step, limits)
+        except ValueError as e:
+            raise ConfigError(f"{where}: {e}") from None
         if isinstance(step, LoadStep):
             try:
                 parse_load(step.own_keys())
@@ -213,6 +219,18 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
             last_at = step.at_s
         steps.append(step)
     return Plan(p.name, content, steps)
+
+
+def _check_limits(step: _Step, limits: CommandLimits) -> None:
+    """ValueError (or CommandRefused) when the step asks what the loop would refuse."""
+    if isinstance(step, (ModeStep, ValveStep)) and step.value_V is not None:
+        limits.manual_voltage(step.value_V, "value_V")
+    if isinstance(step, SetPointStep):
+        limits.set_point(step.value_m, "value_m")
+    elif isinstance(step, RampStep):
+        limits.set_point(step.to_m, "to_m")
+    elif isinstance(step, GainsStep):
+        limits.gains()
 
 
 class PlanRunner:

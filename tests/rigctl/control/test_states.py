@@ -15,7 +15,9 @@ def test_every_state_allows_or_refuses_every_command_with_a_reason():
             assert why is None or (state.label in why and len(why) > 10)
     assert refusal(RUNNING, "pump") is None
     assert "held safe" in refusal(ARMED, "pump")
-    assert "gap low" in refusal(TRIPPED, "mode", "gap low")
+    assert "gap low" in refusal(TRIPPED, "disarm", "gap low")
+    # Mode, manual voltage and pump while tripped: what the reset will apply (nothing is driven).
+    assert all(refusal(TRIPPED, c) is None for c in ("mode", "manual_voltage", "pump"))
     assert refusal(TRIPPED, "trip") is None  # an E-stop is never refused while anything can be driven
     assert refusal(TRIPPED, "set_point") is None  # takes effect after the reset
     assert all(refusal(STOPPED, c) for c in COMMANDS)
@@ -75,14 +77,14 @@ def test_a_command_refused_at_drain_time_is_an_event_with_its_reason():
     loop, rig, frames, ev = make_loop()
     loop.run(n_ticks=5)
     pump = loop.set_pump(False, source="socket")  # allowed when queued (running) ...
-    loop.trip("e-stop", source="console")        # ... but the trip drained first latches
-    loop._cmds.rotate(1)                          # the trip ahead of the pump in the queue
+    loop.stop(source="console")                  # ... but the stop drained first ends the session
+    loop._cmds.rotate(1)                          # the stop ahead of the pump in the queue
     loop.run(n_ticks=3)
-    assert pump.wait(0) and pump.accepted is False and "tripped (e-stop)" in pump.reason
+    assert pump.wait(0) and pump.accepted is False and "stopped" in pump.reason
     refused = [d for _, k, d in ev if k == "refused"]
-    assert refused == [{"command": "pump", "source": "socket", "state": "tripped",
+    assert refused == [{"command": "pump", "source": "socket", "state": "stopped",
                         "reason": pump.reason}]
-    assert states(ev)[-1] == ("running", "tripped", "console")
+    assert states(ev)[-1] == ("running", "stopped", "console")
 
 
 def test_an_interlock_trip_and_a_reset_are_transitions():
@@ -96,8 +98,8 @@ def test_an_interlock_trip_and_a_reset_are_transitions():
     trip = states(ev)[-1]
     assert trip == ("running", "tripped", "interlock")
     assert "min_gap_m" in [d for _, k, d in ev if k == "state"][-1]["reason"]
-    with pytest.raises(CommandRefused, match="reset first|held safe"):
-        loop.set_mode("passive")
+    with pytest.raises(CommandRefused, match="reset first"):
+        loop.disarm()
     rig.force = 15 * UM
     loop.reset_safety(source="console")
     loop.run(n_ticks=1)

@@ -2,7 +2,8 @@
 
 In a fresh process (numba has loaded nothing yet; this one has run every kernel already) a
 real-clock session of the simulated rig runs with every command that reaches a compiled
-kernel (gains, trip, reset, mode changes); every call numba's dispatcher makes to load or
+kernel under its law (trip, reset, mode changes; gains are refused under the default observer
+law); every call numba's dispatcher makes to load or
 compile a function is noted, and none may come between the clock's start and the loop's end.
 """
 from __future__ import annotations
@@ -42,7 +43,7 @@ SCRIPT = textwrap.dedent("""
     cm = ChannelMap(cfg.channels)
     rig = build_rig(cfg, cm, 1)
     loop = build_loop(cfg, rig, cm, lambda frame: None, None)
-    steps = [(0.02, lambda: loop.set_gains(7.0, 15.0, 0.05)), (0.04, lambda: loop.set_mode("passive")),
+    steps = [(0.02, lambda: loop.set_set_point(98e-6)), (0.04, lambda: loop.set_mode("passive")),
              (0.06, lambda: loop.set_mode("active")), (0.08, lambda: loop.trip("test")),
              (0.10, lambda: loop.reset_safety())]
 

@@ -44,8 +44,8 @@ def test_keys_drive_the_loop_and_escape_trips_it_from_a_dialog():
                 await pilot.press("escape")
                 assert app.replies[-1]["ok"] and loop.state == "tripped"
                 await pilot.press("enter")  # empty answer: the mark dialog is cancelled
-                await pilot.press("a")
-                assert not app.replies[-1]["ok"] and "held safe until reset" in app.replies[-1]["error"]
+                await pilot.press("d")
+                assert not app.replies[-1]["ok"] and "reset first" in app.replies[-1]["error"]
                 await pilot.pause(0.4)
                 assert "TRIPPED" in str(app.query_one("#state").render())
                 await pilot.press("c")

@@ -10,11 +10,14 @@ from rigctl.cli import main
 from rigctl.config import ConfigError
 from rigctl.control.frame import FIELD_NAMES, Mode
 from rigctl.data.runs import open_run
+from rigctl.control.command_limits import CommandLimits
 from rigctl.operator.plan import load_plan
 from rigctl.studies.sweep import QUICK_SETS
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 PLANS = Path(__file__).resolve().parents[3] / "config" / "plans"
+#: config/sim.toml's: gap limits 5..400 um, a 0..10 V valve of 100 kPa/V under a 90 kPa limit, the observer law.
+LIMITS = CommandLimits(5e-6, 400e-6, 0.0, 10.0, law="observer").with_valve_gain(100e3, 90e3)
 
 
 def run(tmp_path, *args):
@@ -58,7 +61,12 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
     ('[[step]]\ndo = "ramp"\nto_m = 99e-6\nrate_m_per_s = -1\n', 'step 1 (do = "ramp"): rate_m_per_s = -1: must be greater than 0'),
     ('[[step]]\ndo = "mark"\nnote = "a"\n[[step]]\ndo = "jump"\n', "step 2: do = 'jump'; allowed: mode, pump"),
     ('[[step]]\ndo = "pump"\non = true\nspeed_rad_s = 3\n', 'step 1 (do = "pump"): unknown key speed_rad_s'),
-    ('[[step]]\ndo = "valve"\nvalue_V = 12.0\n', 'step 1 (do = "valve"): value_V = 12.0: must be within the valve limits'),
+    ('[[step]]\ndo = "valve"\nvalue_V = 12.0\n', 'step 1 (do = "valve"): value_V=12.0 V; allowed: 0.0 .. 10.0 V'),
+    ('[[step]]\ndo = "valve"\nvalue_V = 1.5\n', 'value_V=1.5 V; allowed: 0.0 .. 0.9 V (0.9 V x 100000 Pa/V = '
+                                                   'safety.max_supply_pressure_Pa 90000 Pa)'),
+    ('[[step]]\ndo = "set_point"\nvalue_m = 1e-9\n', 'value_m=1e-09 m; allowed: between safety.min_gap_m = 5e-06 m'),
+    ('[[step]]\ndo = "ramp"\nto_m = 4.9e-3\nrate_m_per_s = 1e-6\n', 'to_m=0.0049 m; allowed: between'),
+    ('[[step]]\ndo = "gains"\nkp_V_per_mm = 1\n', 'gains refused: the control law is observer'),
     ('[[step]]\ndo = "mark"\nnote = "a"\nat_s = 2\n[[step]]\ndo = "mark"\nnote = "b"\nat_s = 1\n',
      'step 2 (do = "mark"): at_s = 1.0 is before an earlier step'),
     ('[[step]]\ndo = "wait"\ngap_above_m = 90e-6\n', 'step 1 (do = "wait"): gap_above_m needs timeout_s'),
@@ -74,7 +82,7 @@ def test_a_bad_plan_is_refused_naming_the_step_and_the_key(tmp_path, text, messa
     p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(ConfigError) as e:
-        load_plan(p, backend="sim", valve_limits_V=(0.0, 10.0))
+        load_plan(p, backend="sim", limits=LIMITS)
     assert message in str(e.value) and str(p) in str(e.value)
 
 
