@@ -33,6 +33,14 @@ mean of the healthy ones when only one or two are left. In ``"sensor"`` mode an
 unhealthy chosen sensor falls back to the ``"mean"`` estimate and
 :attr:`GapEstimate.fallback` is True. No healthy sensor: gap NaN.
 
+**Bumpless change of probes.** When the probes the gap comes from change (a probe voted
+out or back, the fallback from the chosen sensor), the two estimates differ by what the
+probe that left saw differently: a drift, runout, tilt. Stepping from one to the other
+would step the control law's error; instead the estimate carries the difference on the
+tick of the change (what the old probes gave on the tick before, minus what the new ones
+give: the reading of a probe that leaves may be the fault that voted it out) and lets it decay with the time constant ``blend_s``, so the estimate does not jump and
+the rotor is brought to the new estimate gradually (docs/control.md#gap-estimator).
+
 **Health** (bit i of the mask set = sensor i+1 healthy). A sensor is unhealthy
 when: its raw signal is out of range (mask from the channel map); its value has
 been exactly identical for ``stale_ticks`` consecutive ticks (a frozen ADC or a
@@ -121,6 +129,7 @@ class GapEstimator:
         self.disagreement_m = settings.disagreement_m
         self.drift_m = settings.drift_m
         self.drift_tau_s = settings.drift_tau_s
+        self.blend_s = settings.blend_s
         self.xy = probe_xy(angles, r)
         self.pinv, self.valid = plane_fits(self.xy)
         if not self.valid[(1 << N_SENSORS) - 1]:
@@ -147,6 +156,7 @@ class GapEstimator:
         P[L.P_DISAGREE_M] = self.disagreement_m or 0.0
         P[L.P_DRIFT_M] = self.drift_m or 0.0
         P[L.P_DRIFT_TAU_S] = self.drift_tau_s
+        P[L.P_EST_BLEND_S] = self.blend_s
 
     def reset(self) -> None:
         """Forget the stale-detection history and the drift votes."""
@@ -175,4 +185,7 @@ def init_state(S: np.ndarray) -> None:
     S[L.S_REASON:L.S_REASON + N_SENSORS] = 0.0
     S[L.S_MASK] = 0.0
     S[L.S_FALLBACK] = 0.0
+    S[L.S_EST_KEY] = -1.0
+    S[L.S_EST_OFFSET] = 0.0
+    S[L.S_EST_RAW] = math.nan
     reset_votes(S)

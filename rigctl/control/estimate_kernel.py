@@ -21,6 +21,11 @@ Health of probe i (bit i of the mask), in the order it is decided:
 4. disagreeing: farther than ``P_DISAGREE_M`` from the median of the other
    candidates (with four, the other three; with three, the middle of the three; no
    vote with fewer): ``DISAGREE``.
+
+The gap then comes from the healthy probes (the chosen sensor, or the plane fit); when
+they change, the difference between the old probes' gap on the last tick and the new ones'
+is carried as an offset that decays over ``P_EST_BLEND_S`` (slots ``S_EST_*``), so the
+estimate does not step.
 """
 from __future__ import annotations
 
@@ -30,9 +35,9 @@ import numpy as np
 from numba import njit
 
 from rigctl.control.layout import (
-    EV_COLS, EV_FALLBACK, EV_PROBE, P_DISAGREE_M, P_DRIFT_M, P_DRIFT_TAU_S, P_DT, P_EST_MODE,
-    P_SENSOR, P_STALE_TICKS, S_BASE, S_BASE_SET, S_DEV, S_EV_LOST, S_FALLBACK, S_LAST_G, S_MASK,
-    S_NEV, S_REASON, S_SAME, S_SCRATCH, S_VOTED,
+    EV_COLS, EV_FALLBACK, EV_PROBE, P_DISAGREE_M, P_DRIFT_M, P_DRIFT_TAU_S, P_DT, P_EST_BLEND_S, P_EST_MODE,
+    P_SENSOR, P_STALE_TICKS, S_BASE, S_BASE_SET, S_DEV, S_EST_KEY, S_EST_OFFSET, S_EST_RAW, S_EV_LOST,
+    S_FALLBACK, S_LAST_G, S_MASK, S_NEV, S_REASON, S_SAME, S_SCRATCH, S_VOTED,
 )
 
 N_PROBES = 4
@@ -257,6 +262,28 @@ def estimate(g: np.ndarray, ok: np.ndarray, P: np.ndarray, S: np.ndarray, pinv: 
     if fallback != S[S_FALLBACK]:
         S[S_FALLBACK] = fallback
         _event(ev, S, EV_FALLBACK, fallback, float(mask), 0.0, 0.0, 0.0)
+
+    # Bumpless change of probes: when the gap comes from other probes than on the last
+    # tick, carry what the old ones said on the last tick (this tick's reading of a probe
+    # that leaves may be the fault that voted it out: a jump, a rail) and let the
+    # difference decay over P_EST_BLEND_S. The estimate holds for that one tick.
+    key = -1.0
+    if gap == gap:
+        key = float(16 + s) if (P[P_EST_MODE] == 0.0 and chosen_ok) else float(mask)
+    offset = S[S_EST_OFFSET]
+    blend_s = P[P_EST_BLEND_S]
+    if key < 0.0 or blend_s <= 0.0:
+        offset = 0.0
+    else:
+        offset *= math.exp(-P[P_DT] / blend_s)
+        old_key = S[S_EST_KEY]
+        old = S[S_EST_RAW]
+        if old_key >= 0.0 and old_key != key and old == old:
+            offset += old - gap
+    S[S_EST_KEY] = key
+    S[S_EST_RAW] = gap
+    S[S_EST_OFFSET] = offset
+    gap += offset
     out[OUT_GAP] = gap
     out[OUT_MASK] = mask
     out[OUT_N] = n

@@ -68,8 +68,9 @@ from __future__ import annotations
     P_PUMP_GRACE_S,               # time after the pump is switched on before that check, s
     P_MAX_FAILED_READS,           # failed reads in a row that trip
     P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
+    P_EST_BLEND_S,                # estimator: decay time of the offset that keeps a change of probes bumpless, s (<= 0: off)
     N_P,
-) = range(50)
+) = range(51)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -116,7 +117,10 @@ S_EV_LOST = 52     # events that did not fit the buffer
 S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
-N_S = 59
+S_EST_KEY = 59     # which probes the last gap estimate came from (-1: none; mask, or 16 + the chosen sensor)
+S_EST_OFFSET = 60  # offset added to the gap estimate since the probes it comes from changed, m
+S_EST_RAW = 61     # the last gap estimate without that offset, m
+N_S = 62
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.

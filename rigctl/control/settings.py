@@ -39,6 +39,9 @@ class EstimatorSettings(_Settings):
         50e-6, gt=0, description="distance from the others' median that marks a probe unhealthy, m (none = off)")
     drift_m: float | None = Field(10e-6, gt=0, description="drift against the others that votes a probe out, m (none = off)")
     drift_tau_s: float = Field(0.1, gt=0, le=100, description="low-pass time constant of the drift detector, s")
+    blend_s: float = Field(
+        0.2, ge=0, le=100, description="a change of the probes the gap comes from (a vote-out, a fallback, a probe back) "
+        "is blended in over this time constant instead of stepping the estimate, s (0 = step)")
 
     @model_validator(mode="after")
     def _stale(self) -> "EstimatorSettings":

@@ -56,10 +56,10 @@ class Session:
         return trips[0]
 
 
-def session(tmp_path: Path, *faults: str, duration_s: float = 0.6) -> Session:
+def session(tmp_path: Path, *faults: str, duration_s: float = 0.6, sets: tuple[str, ...] = ()) -> Session:
     """A recorded virtual-clock session with ``faults`` (inline TOML tables), checked intact."""
     rc = main(["run", "--out", str(tmp_path), "--quiet", "--clock", "virtual", "--duration", str(duration_s),
-               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]"])
+               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]", *(a for x in sets for a in ("--set", x))])
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     run = open_run(run_dir)
     n = round(duration_s / DT)
@@ -94,8 +94,13 @@ def survived_on_the_others(s: Session, probe: int, fault: str, tick: int) -> Non
     assert np.all(ok[:tick] & bit) and not np.any(ok[tick:] & bit)
     assert np.all(ok[tick:] == 0b1111 & ~bit)
     after = s.f[tick:]
+    # The change of probes is blended in (estimator.blend_s): the estimate holds on the tick
+    # of the vote, then its error against the truth decays from what it was just before.
     # Three probes: the plane fit leaves part of the disk's 1 um runout in the estimate.
-    assert np.max(np.abs(after["gap_m"] - after["true_gap_m"])) < 2 * UM
+    err0 = abs(s.f["gap_m"][tick - 1] - s.f["true_gap_m"][tick - 1])
+    decay = np.exp(-(after["t_s"] - after["t_s"][0]) / EST.blend_s)
+    assert np.all(np.abs(after["gap_m"] - after["true_gap_m"]) < err0 * decay + 2 * UM)
+    assert abs(s.f["gap_m"][tick] - s.f["gap_m"][tick - 1]) < 2 * UM  # no step
     assert not s.f["contact"].any()
 
 
@@ -138,6 +143,25 @@ def test_a_drifting_probe_is_voted_out_when_its_filtered_deviation_reaches_the_d
     before = s.f[K0:k]
     assert np.max(np.abs(before["gap_m"] - before["true_gap_m"])) < r * (k - K0) * DT / 4 + 1 * UM
     survived_on_the_others(s, 4, "drift", k)
+
+
+def test_the_chosen_probe_voted_out_for_drift_moves_the_rotor_back_without_a_step(tmp_path):
+    """estimator.mode = "sensor" on probe 1, drifting at 100 um/s under the paper load: the
+    loop holds the drifting reading, so the rotor follows the drift down until the vote
+    (0.22 s after the drift starts); then the estimate goes over to the other three. It
+    holds on the vote's tick and blends in over estimator.blend_s: the estimate moves less
+    than 2 um there, and the rotor comes back to the set point without overshooting the
+    band the load kept it in before the drift (stepped, it swung to 238 um)."""
+    fault = '{kind = "probe_drift", channel = "gap_1", start_s = 0.3, rate_per_s = 100e-6}'
+    s = session(tmp_path, fault, duration_s=1.5, sets=('estimator.mode="sensor"',))
+    (k, d), = [(k, d) for k, d in s.events("probe") if d["probe"] == 1]
+    assert d["fault"] == "drift" and 0.15 < (k - K0) * DT < 0.3
+    f = s.f
+    assert abs(f["gap_m"][k] - f["gap_m"][k - 1]) < 2 * UM
+    band = f["true_gap_m"][(f["t_s"] > 0.1) & (f["t_s"] < START_S)]
+    assert f["true_gap_m"][k] < band.min() - 5 * UM  # it had followed the drift
+    assert f["true_gap_m"][k:].max() < band.max() + 1 * UM
+    assert abs(f["true_gap_m"][-400:].mean() - CFG.control.set_point_m) < 1 * UM  # back at the set point
 
 
 def test_probe_noise_is_survived_without_a_vote(tmp_path):

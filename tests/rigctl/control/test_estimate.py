@@ -155,3 +155,40 @@ def test_estimator_takes_the_configuration_section():
             GapEstimator(**bad)
     with pytest.raises(TypeError, match="not both"):
         GapEstimator(section, sensor=2)
+
+
+@pytest.mark.parametrize("mode", ["sensor", "mean"])
+def test_a_probe_voted_out_is_blended_in_not_stepped(mode):
+    # Probe 1 reads 20 um high, the others 100 um: with disagreement_m = 15 um it is voted
+    # out. The estimate holds on that tick (what the four gave on the tick before) and then
+    # decays to the others' gap with the time constant blend_s: exp(-t / blend_s).
+    dt, blend = 5e-4, 0.2
+    est = GapEstimator(mode=mode, disagreement_m=15 * UM, stale_ticks=0, drift_m=None, blend_s=blend, period_s=dt)
+    before = est.update([110 * UM, 100 * UM, 100 * UM, 100 * UM], OK4).gap_m  # 110 (sensor) or 102.5 (mean)
+    assert before == pytest.approx(110 * UM if mode == "sensor" else 102.5 * UM)
+    g = [120 * UM, 100 * UM, 100 * UM, 100 * UM]
+    first = est.update(g, OK4)
+    assert first.sensor_ok == 0b1110 and first.gap_m == pytest.approx(before, abs=1e-12)
+    for k in range(1, 2001):
+        e = est.update(g, OK4)
+    assert e.gap_m - 100 * UM == pytest.approx((before - 100 * UM) * math.exp(-2000 * dt / blend), rel=1e-6)
+    # Back in (it agrees again): blended the same way, from where the estimate stands.
+    now = e.gap_m
+    back = est.update([100 * UM] * 4, OK4)
+    assert back.sensor_ok == 0b1111 and back.gap_m == pytest.approx(now * math.exp(-dt / blend)
+                                                                        + 100 * UM * (1 - math.exp(-dt / blend)))
+
+
+def test_without_blending_a_vote_steps_the_estimate():
+    est = GapEstimator(mode="sensor", disagreement_m=15 * UM, stale_ticks=0, drift_m=None, blend_s=0.0)
+    est.update([110 * UM, 100 * UM, 100 * UM, 100 * UM], OK4)
+    e = est.update([120 * UM, 100 * UM, 100 * UM, 100 * UM], OK4)
+    assert e.fallback and e.gap_m == pytest.approx(100 * UM)
+
+
+def test_a_lost_estimate_starts_afresh():
+    # No healthy probe: NaN, and no offset carried into the first estimate after it.
+    est = GapEstimator(mode="mean", disagreement_m=None, stale_ticks=0, drift_m=None, blend_s=0.2)
+    est.update([110 * UM] * 4, OK4)
+    assert math.isnan(est.update([0.0] * 4, [False] * 4).gap_m)
+    assert est.update([90 * UM] * 4, OK4).gap_m == pytest.approx(90 * UM)
