@@ -22,6 +22,7 @@ _WHERE = {
     "Problem": "model.problem",
     "SolveResult": "model.film",
     "EquilibriumError": "model.film",
+    "FilmSolutionError": "model.film",
     "solve": "model.film",
     "stiffness_damping": "model.film",
     "equilibrium": "model.film",
@@ -31,7 +32,7 @@ __all__ = list(_WHERE)
 
 if _TYPE_CHECKING:
     from model.config import BearingConfig, FluidConfig, ModelConfig, OperatingConfig, SolverConfig
-    from model.film import EquilibriumError, SolveResult, equilibrium, solve, stiffness_damping
+    from model.film import EquilibriumError, FilmSolutionError, SolveResult, equilibrium, solve, stiffness_damping
     from model.problem import Problem
 
 

@@ -85,7 +85,8 @@ class BearingConfig(_Section):
 class FluidConfig(_Section):
     """Lubricant. Defaults: water at 23 deg C."""
 
-    viscosity_Pa_s: float = Field(0.933e-3, gt=0, description="viscosity at the supply temperature, Pa s")
+    viscosity_Pa_s: float = Field(0.933e-3, gt=0, le=10.0,
+                                  description="viscosity at the supply temperature, Pa s (water 1e-3, heavy oils ~1)")
     density_kg_m3: float = Field(997.5, gt=0, description="density, kg/m^3")
     heat_capacity_J_per_kgK: float = Field(4181.0, gt=0, description="specific heat, J/(kg K)")
     viscosity_temperature_coeff_per_K: float = Field(

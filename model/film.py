@@ -32,6 +32,11 @@ class EquilibriumError(ValueError):
     """No film thickness carries the requested load at this supply pressure."""
 
 
+class FilmSolutionError(ValueError):
+    """The film has no solution at this operating point with this fluid (the THD iteration
+    heats the film until its viscosity vanishes: a fluid far too thick for the speed)."""
+
+
 @dataclass
 class SolveResult:
     """Fields and integral quantities of one film solve (SI; temperatures in deg C).
@@ -195,6 +200,12 @@ def solve(
         dt_last = float(np.max(np.abs(t_new - temp)))
         temp = temp + sv.thermal_relaxation * (t_new - temp)
         mu = viscosity(temp, fl.viscosity_Pa_s, fl.viscosity_temperature_coeff_per_K, ts)
+        if not (np.all(np.isfinite(temp)) and float(mu.min()) > 0.0):
+            raise FilmSolutionError(
+                f"fluid.viscosity_Pa_s = {fl.viscosity_Pa_s:g}: the film heats without bound at h0 = {h0 * 1e6:.3g} um, "
+                f"{omega:g} rad/s (its temperature past {float(np.nanmax(temp)):.3g} degC, its viscosity to 0): "
+                "no thermal solution; allowed: a fluid the film can carry at this speed (a thinner one, a lower "
+                "operating.speed_rad_s, or solver.thermal = false)")
 
     chamber = problem.chamber_area_m2 * p_s
     nr, nt = p.shape

@@ -8,6 +8,7 @@ naming the key, the value and what is allowed.
 from __future__ import annotations
 
 import copy
+import json
 import math
 import tomllib
 from importlib import resources
@@ -55,6 +56,21 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str], sections: It
                 raise ConfigError(f"--set {item!r}: {p!r} is a value, not a section")
         node[parts[-1]] = parse_value(value.strip())
     return out
+
+
+def check_sections(data: dict[str, Any], sections: Iterable[str], source: str) -> None:
+    """ConfigError naming ``source`` when a section of ``data`` is a value, not a table: a
+    ``--set`` into it would otherwise be blamed for the file's mistake."""
+    for name in sections:
+        if name in data and not isinstance(data[name], dict):
+            raise ConfigError(f"{source}: {name} = {data[name]!r}: [{name}] is a section (a table of keys), "
+                              f"not a value")
+
+
+def toml_string(text: str) -> str:
+    """``text`` as a TOML basic string (quotes, backslashes, newlines and other control
+    characters escaped), so a ``--set`` built from it reads back exactly ``text``."""
+    return json.dumps(text, ensure_ascii=False)
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

@@ -16,10 +16,11 @@ from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.calibration import apply_calibration_files
-from rigctl.config import apply_overrides, read_config, validate
+from rigctl.config import apply_overrides, check_sections, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.settings import EstimatorSettings, SafetySettings
+from rigctl.data.writer import run_name_slug
 
 OBSERVER = ObserverWeights()
 
@@ -146,7 +147,22 @@ class LoopSection(_Section):
 
 class RecordingSection(_Section):
     root: str = Field("runs", description="folder that holds the run folders")
-    name: str | None = Field(None, description="appended to the run folder's name")
+    name: str | None = Field(None, description="appended to the run folder's name (letters, digits, _ . -)")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        if v is not None:
+            run_name_slug(v)  # ValueError naming what is allowed
+        return v
+
+    @field_validator("root")
+    @classmethod
+    def _root(cls, v: str) -> str:
+        if not v.strip() or any(c in v for c in "\x00\n\r"):
+            raise ValueError(f"{v!r}: a folder name without newlines or NUL")
+        return v
+
     batch_interval_s: float = Field(0.05, gt=0, le=0.1, description="a batch reaches the disk at least this often, s")
     fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
     writer: Literal["auto", "thread", "process"] = Field(
@@ -172,6 +188,14 @@ class SessionSection(_Section):
         20e-6, gt=0, description="... and its steady peak-to-peak oscillation is at most this, m")
     missed_ticks_warn_fraction: float = Field(
         1e-3, ge=0, le=1, description="warn when more than this fraction of the deadlines were missed")
+
+    @field_validator("operator", "rig")
+    @classmethod
+    def _one_line(cls, v: str) -> str:
+        bad = next((c for c in v if ord(c) < 32 or ord(c) == 127), None)
+        if bad is not None:
+            raise ValueError(f"{v!r}: one line of text (no {bad!r}); notes may hold several")
+        return v
 
     @field_validator("control_listen")
     @classmethod
@@ -264,6 +288,7 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     folder records as the exact configuration used).
     """
     data = read_config(path, "sim.toml")
+    check_sections(data, SECTIONS, f"configuration file {path}" if path else "the default configuration")
     data = apply_overrides(data, overrides, SECTIONS)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig, load_backend
+from model.film import FilmSolutionError
 from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
 from rigctl.fanout import fan_out
@@ -30,6 +31,7 @@ from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
+from rigctl.data.judgement import Course, figures_over
 from rigctl.data.metadata import write_session_files
 from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
@@ -62,6 +64,8 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
     context = RigContext(channel_map=channel_map, model_config=cfg.model_part(), seed=seed)
     try:
         return create_rig(name, cfg.backend_section(), context=context)
+    except FilmSolutionError as e:  # the simulated rig's film, built from the configuration
+        raise ConfigError(str(e)) from None
     except ValidationError as e:
         message = format_validation_error(e, prefix=f"{name}.")
         model = getattr(load_backend(name), "Config", None)
@@ -284,6 +288,18 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
     )
     watch = SessionWatch(run)
     ss = cfg.session
+    course = Course()
+
+    def judged_part() -> dict[str, Any]:
+        # The run's course, and the gap's figures over the part that is judged (the
+        # stream's statistics cover everything from settle_s: computed again when it is another).
+        out = course.figures()
+        windows, out["gap_judged_over"] = course.windows(cfg.loop.settle_s)
+        if windows is not None:
+            out.update(figures_over(run.path, windows, cfg.loop.rate_hz, cfg.loop.settle_s))
+        return out
+
+    run.summary_sources.append(judged_part)
     run.summary_sources.append(lambda: judge(
         run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
         missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
@@ -295,7 +311,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                                 "clock": cfg.loop.clock})
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
-            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+            on_event = fan_out(watch.on_event, course.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
                                liveview.event if liveview is not None else None)
             observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
             if observer is not None:

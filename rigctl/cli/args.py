@@ -24,11 +24,13 @@ def locate_run(path: str, root: str = "runs") -> Path:
     return p
 
 
-def check_run(path: str, root: str = "runs") -> Path:
+def check_run(path: str, root: str = "runs", need_config: bool = True) -> Path:
     """The run folder named on the command line (a path, or a name or id as ``rigctl runs``
-    prints it, under ``root``); ConfigError naming what is wrong with it."""
+    prints it, under ``root``); ConfigError naming what is wrong with it. ``need_config``:
+    the command needs the run's configuration as well as its recording."""
     p = locate_run(path, root)
-    missing = [n for n in (RECORDING_NAME, CONFIG_NAME) if not (p / n).is_file()]
+    needed = (RECORDING_NAME, CONFIG_NAME) if need_config else (RECORDING_NAME,)
+    missing = [n for n in needed if not (p / n).is_file()]
     if missing:
         raise ConfigError(f"{str(p)!r} is not a run folder: missing {', '.join(missing)}")
     return p

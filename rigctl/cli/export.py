@@ -32,7 +32,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Exit 0 for a whole recording, and for one a crash cut (no summary to say more was
     recorded); 5 when the file holds fewer frames than the run recorded (corrupt, or
     truncated after the run closed); nothing is written when no frame is good."""
-    run = check_run(args.run)
+    run = check_run(args.run, need_config=False)  # the recording is all an export needs
     try:
         res = export_run(run, args.format, args.out, force=args.force)
     except NothingToExportError as exc:

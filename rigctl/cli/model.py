@@ -6,9 +6,9 @@ import json
 import math
 import sys
 import time
-from typing import Any
+from typing import Any, Callable
 
-from model import EquilibriumError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
+from model import EquilibriumError, FilmSolutionError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError, load_model_config
 from rigctl.studies.plots import film_maps
@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_common(s)
     s.add_argument("--plot", metavar="DIR", help="write pressure.png and temperature.png maps (like the paper's Fig. 4)")
-    s.set_defaults(func=cmd_solve)
+    s.set_defaults(func=_film_errors(cmd_solve))
     e = msub.add_parser(
         "equilibrium",
         help="find the film thickness that carries a load",
@@ -76,7 +76,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_common(e)
     e.add_argument("--load-N", type=float, required=True, help="axial load to carry, N (e.g. the rotor weight m g)")
-    e.set_defaults(func=cmd_equilibrium)
+    e.set_defaults(func=_film_errors(cmd_equilibrium))
     mp = msub.add_parser(
         "map",
         help="table of load and power loss over film thickness x supply pressure",
@@ -86,7 +86,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_common(mp)
     mp.add_argument("--h-um", type=float, nargs="+", default=[20, 30, 50, 80, 120, 200], help="film thicknesses, um")
     mp.add_argument("--ps-kPa", type=float, nargs="+", default=[0, 2, 5, 10, 20], help="supply pressures (gauge), kPa")
-    mp.set_defaults(func=cmd_map)
+    mp.set_defaults(func=_film_errors(cmd_map))
+
+
+def _film_errors(command: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """The command, with a film that has no solution for its fluid reported as bad input."""
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return command(args)
+        except FilmSolutionError as e:
+            raise ConfigError(str(e)) from None
+    return run
 
 
 def _config(args: argparse.Namespace) -> ModelConfig:

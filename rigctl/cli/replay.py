@@ -24,11 +24,12 @@ def register(sub: argparse._SubParsersAction) -> None:
             "(t = the rig's acquisition time, tick), its events and the live view's layout, so it can be "
             "scrubbed. As fast as possible by default; --speed paces it like a live run.\n\n"
             "With --control the recorded measurements (raw volts) go through the controller again instead: "
-            "the run's own configuration plus any --set overrides, on a virtual clock at the recorded rate, "
-            "with the recorded operator commands at their ticks. The replayed commands are recorded in a new "
-            "run folder beside the recorded ones (compare.arrow: recorded vs replayed valve voltage per tick). "
-            "With no --set the commands must come out identical; with --set control.<gain>=... it is a what-if "
-            "(the recorded plant does not respond to the new commands)."
+            "the run's own configuration plus any --set overrides, on the run's own tick times (a real-clock "
+            "run's late ticks and missed deadlines included), with the recorded operator commands at their ticks. "
+            "The replayed commands are recorded in a new run folder beside the recorded ones (compare.arrow: "
+            "recorded vs replayed valve voltage per tick). With no --set the commands must come out identical "
+            "(a real-clock run's within 1e-9 V), else it says why they differ and exits 1; with --set it is a "
+            "what-if (the recorded plant does not respond to the new commands) and it names the keys it changed."
         ),
         epilog=(
             "examples:\n"
@@ -36,7 +37,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "  rigctl replay RUN --viewer spawn --speed 1 --from 2 --to 4          # live pace, a 2 s window\n"
             "  rigctl replay RUN --viewer serve 0.0.0.0:9876                       # for a viewer elsewhere\n"
             "  rigctl replay RUN --control                                         # regression: same commands?\n"
-            "  rigctl replay RUN --control --set control.kp_V_per_mm=5             # what-if on the gains"
+            "  rigctl replay RUN --control --set control.observer.effort_Pa_per_um=2e4   # what-if on the law\n"
+            "  rigctl replay RUN --control --set control.law='\"pid\"'                 # the paper's PID instead"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -67,8 +69,9 @@ SPEED_RANGE = (1e-3, 1e4)
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Exit 0 when sent (or, with --control, when the commands match or a what-if ran);
-    5 when the recording is damaged (its good frames are still replayed)."""
-    run = check_run(args.run)
+    5 when the recording or another of the run's files is damaged (what reads is still
+    replayed, and each problem is printed)."""
+    run = check_run(args.run, need_config=False)  # --control says so below if it has none
     lo, hi = SPEED_RANGE
     if args.speed is not None and not (lo <= args.speed <= hi):
         raise ConfigError(f"--speed {args.speed}: allowed {lo:g} .. {hi:g} times real time (1 = as recorded); "
@@ -85,8 +88,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return DAMAGED_STATUS
     if recorded.integrity != COMPLETE or recorded.damaged:
         print(f"replay: recording {recorded.describe_recording()}; replaying its good frames", file=sys.stderr)
+    for problem in recorded.problems:
+        print(f"replay: DAMAGED: {problem}", file=sys.stderr)
+    if args.control and not recorded.config:
+        raise ConfigError(f"{run}: a replay through the controller needs the run's configuration, and it has none "
+                          f"that reads ({'; '.join(recorded.problems)})")
     rc = _replay(args, run)
-    return DAMAGED_STATUS if rc == 0 and recorded.damaged else rc
+    # A damaged run: 5, whether the commands matched or differed (the damage says why).
+    return DAMAGED_STATUS if rc in (0, 1) and (recorded.damaged or recorded.problems) else rc
 
 
 def _replay(args: argparse.Namespace, run: Path) -> int:
@@ -96,19 +105,18 @@ def _replay(args: argparse.Namespace, run: Path) -> int:
                               "do not apply")
         out = replay_through_controller(run, args.overrides, args.out)
         s = open_run(out).summary or {}
-        same = s.get("replay_commands_identical")
         print(f"replayed {s.get('replay_ticks')} ticks through the controller"
-              + (f" with {', '.join(args.overrides)}" if args.overrides else " with the recorded configuration"))
-        if same:
-            print("commands: identical to the recorded ones")
-        else:
-            print(f"commands: differ from the recorded ones (max |difference| "
-                  f"{s.get('replay_max_abs_difference_V', float('nan')):.6g} V, RMS "
-                  f"{s.get('replay_rms_difference_V', float('nan')):.6g} V, first at tick "
-                  f"{s.get('replay_first_difference_tick')})")
+              + (f" with {', '.join(args.overrides)}" if args.overrides else " with the recorded configuration")
+              + f", {s.get('replay_operator_commands', 0)} recorded operator commands")
+        print(f"commands: {s.get('replay_verdict')}")
+        for reason in s.get("replay_reasons") or []:
+            print(f"  - {reason}")
         print(f"run folder: {out}  (compare.arrow: recorded vs replayed valve voltage per tick)")
-        if args.overrides or same:
+        if s.get("replay_within_tolerance") or s.get("replay_changed_keys"):
             return 0
+        if not s.get("replay_reasons"):
+            print("replay: the commands differ with the recorded configuration and nothing to explain it: "
+                  "the controller does not reproduce this run", file=sys.stderr)
         return 1
     if args.overrides or args.out:
         raise ConfigError("--set and --out apply with --control only (replay through the controller)")

@@ -8,7 +8,7 @@ from typing import Any
 
 from rigctl.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
-from rigctl.config import ConfigError
+from rigctl.config import ConfigError, toml_string
 from rigctl.operator.console import ConsoleSession, has_terminal
 from rigctl.operator.control_socket import serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
@@ -77,18 +77,15 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     if args.mode:
         extra.append(f'control.mode="{args.mode}"')
     if args.out:
-        extra.append(f"recording.root={_toml_str(args.out)}")
+        extra.append(f"recording.root={toml_string(args.out)}")
     if args.operator is not None:
-        extra.append(f"session.operator={_toml_str(args.operator)}")
+        extra.append(f"session.operator={toml_string(args.operator)}")
     if args.notes is not None:
-        extra.append(f"session.notes={_toml_str(args.notes)}")
+        extra.append(f"session.notes={toml_string(args.notes)}")
     if args.armed:
         extra.append('session.start="armed"')
     return list(args.overrides) + extra
 
-
-def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
 def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, bytes]]:

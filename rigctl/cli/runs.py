@@ -105,10 +105,7 @@ def format_run_detail(path: Path) -> str:
     problem, its recording verified batch by batch (checksums included), its summary."""
     info = run_info(path)
     lines = [f"run {info.name}  ({info.path})"]
-    try:
-        s = read_summary(path) or {}
-    except (OSError, ValueError):
-        s = {}                       # listed among the problems
+    s = read_summary(path) or {}  # what is wrong with it is among the problems
     try:
         verified = read_recording_stream(path).describe()
     except Exception as exc:  # noqa: BLE001 (a damaged run is described, not an error)
@@ -120,8 +117,8 @@ def format_run_detail(path: Path) -> str:
             who = ", ".join(f"{k} {m[k]!r}" for k in ("operator", "rig", "notes") if m.get(k))
             lines.append(f"  session: {who or '(no operator, rig or notes recorded)'}")
             lines += [f"  file {f['name']}  sha256 {f['sha256'][:16]}..." for f in m.get("files", [])]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            lines.append(f"  session: {SESSION_NAME} unreadable ({exc})")
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            lines.append(f"  session: {SESSION_NAME} unreadable ({type(exc).__name__}: {exc})")
     rows = [
         ("mode / clock", f"{info.mode or '?'} / {info.clock or '?'}"),
         ("ended", f"{info.ended or '?'} (exit status {s.get('exit_status', '?')})"),

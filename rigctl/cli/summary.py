@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from rigctl.data.judgement import describe_course
 from rigctl.data.outcome import TRIPPED
 
 
@@ -22,9 +23,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         v = summary.get(k)
         return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v * scale:{fmt}} {unit}".rstrip()
 
+    modes, set_points = describe_course(summary)
     rows = [
-        ("mode", str(summary.get("mode"))),
-        ("set point", um("set_point_m")),
+        ("mode", modes if modes.count("..") > 1 else str(summary.get("mode"))),
+        ("set point", set_points if set_points.count("..") > 1 else um("set_point_m")),
         ("gap mean", um("gap_mean_m")),
         ("gap RMS error", um("gap_rms_error_m")),
         ("peak-to-peak oscillation", um("gap_peak_to_peak_m")),
@@ -37,6 +39,11 @@ def format_summary(summary: dict[str, Any]) -> str:
         ("gap", str(summary.get("gap_verdict", "n/a"))),
         ("timing", str(summary.get("timing_verdict", "n/a"))),
     ]
+    missing = summary.get("gap_missing_frames")
+    if isinstance(missing, int) and missing:
+        rows.insert(3, ("ticks without a gap estimate", f"{missing} of {summary.get('steady_frames', '?')} judged"))
     w = max(len(k) for k, _ in rows)
-    note = f"(steady-state figures from t = {summary.get('settle_s', 0)} s)"
+    over = summary.get("gap_judged_over")
+    note = (f"(the gap's figures: {over})" if isinstance(over, str)
+            else f"(steady-state figures from t = {summary.get('settle_s', 0)} s)")
     return "\n".join(f"  {k:<{w}s}  {v}" for k, v in rows) + f"\n  {note}"

@@ -47,12 +47,13 @@ from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
 from rigctl.control.heap import freeze_heap, thaw_heap
 from rigctl.control.loop_batches import BATCH_TICKS as _BATCH_TICKS, BatchRuns
+from rigctl.control.loop_end import LoopEnd
 from rigctl.control.loop_setup import ChannelMap, frame_tuple, tick_arrays
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue, EventCallback,
                                            _finite)
 from rigctl.control.pid import PID
-from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
+from rigctl.control.safety import SafetyMonitor, describe, describe_warnings, probes_out_of_range
 from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED
 from rigctl.control.tick import F_COMPUTE, N_FIELDS, N_TRUTH, O_P, O_S, tick as tick_kernel
 
@@ -86,7 +87,7 @@ class WaitClock(Protocol):
     def wait_next(self) -> tuple[float, float, int]: ...
 
 
-class ControlLoop(BatchRuns, CommandQueue):
+class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
     """Fixed-rate loop: read, tick (estimate, interlocks, law, limit, frame), write, publish.
 
     Args:
@@ -264,6 +265,8 @@ class ControlLoop(BatchRuns, CommandQueue):
                 if to == SafetyState.TRIPPED:
                     cause = TripCause(int(v3))
                     reason = describe(cause, v4, v5, self._trip_reason)
+                    if cause in (TripCause.NO_GAP, TripCause.FEW_PROBES):  # a rotor past the probes: said so
+                        reason = probes_out_of_range(self._row, a.lim, a.cal, float(a.P[L.P_RAIL_V])) or reason
                     detail = {"from": SafetyState(int(v1)).label, "to": to.label, "reason": reason,
                               "cause": cause.label, "value": v4, "limit": v5}
                 else:

@@ -60,6 +60,7 @@ class CommandQueue:
     _trip_reason: str
     law: Any
     _limits: CommandLimits | None = None
+    _ended = False
     #: What the operator chose while tripped (kinds of :data:`FOR_RESET`): reset applies it.
     _chosen_for_reset: frozenset = frozenset()
 
@@ -192,9 +193,14 @@ class CommandQueue:
         return self._queue(_E.STOP, {}, source)
 
     def end(self, t_s: float, reason: str) -> None:
-        """The session is over (its duration reached, or an error): the state becomes stopped."""
+        """The session is over (its duration reached, a stop, an error): the state becomes
+        stopped, and one more tick records the safe state the rig is left in (a frame and a
+        ``safe_state`` event: :mod:`rigctl.control.loop_end`). Once only."""
         if self._state != STOPPED:
             self._transition(t_s, STOPPED, "loop", reason)
+        if not self._ended:
+            self._ended = True
+            self._safe_end(reason)
 
     # ---------------------------------------------------------------- internals
     def _event(self, t: float, kind: EventKind, detail: dict) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 from rigctl.control import layout as L
 from rigctl.control.checks import number
 from rigctl.control.estimate_kernel import new_event_buffer
-from rigctl.control.frame import SafetyState, TripCause, WarningFlag
+from rigctl.control.frame import INDEX, SafetyState, TripCause, WarningFlag
 from rigctl.control.interlocks import clear_trip, interlocks
 from rigctl.control.settings import SafetySettings
 
@@ -58,6 +58,34 @@ def describe(cause: TripCause | int, value: float, limit: float, operator_reason
         return operator_reason or "the recording failed"
     if c == TripCause.OPERATOR:
         return operator_reason or "operator trip"
+    return ""
+
+
+def probes_out_of_range(row: np.ndarray, lim: np.ndarray, cal: np.ndarray, rail_V: float) -> str:
+    """When every gap probe that is not healthy reads at a rail of its span: the rotor is
+    past the probes' range, said as such (``""`` otherwise, and for probes that failed in
+    other ways). ``row`` is the tick's frame, ``lim`` the raw range (min_V, max_V) and
+    ``cal`` the calibration polynomial (ascending powers) of each input, ``rail_V`` how
+    close to a rail counts as at it."""
+    far, near = [], []
+    top = bottom = math.nan
+    for i in range(4):
+        v = float(row[INDEX[f"raw_gap_{i + 1}_V"]])
+        lo, hi = float(lim[i, 0]), float(lim[i, 1])
+        at_lo, at_hi = v == v and v <= lo + rail_V, v == v and v >= hi - rail_V
+        if not (at_lo or at_hi):
+            continue
+        g_lo, g_hi = (float(np.polynomial.polynomial.polyval(x, cal[i])) for x in (lo, hi))
+        # The rail whose gap is the larger end of the span: the rotor beyond it, farther away.
+        beyond_far = (at_hi and g_hi >= g_lo) or (at_lo and g_lo > g_hi)
+        (far if beyond_far else near).append(i + 1)
+        top, bottom = max(g_lo, g_hi), min(g_lo, g_hi)
+    if far and not near:
+        return (f"the rotor is past the probes' range: probe{'s' if len(far) > 1 else ''} "
+                f"{', '.join(map(str, far))} at the far end of their span (gap above {top * 1e6:.0f} um)")
+    if near and not far:
+        return (f"the rotor is closer than the probes' range: probe{'s' if len(near) > 1 else ''} "
+                f"{', '.join(map(str, near))} at the near end of their span (gap below {bottom * 1e6:.0f} um)")
     return ""
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
 import os
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -78,18 +80,76 @@ class EventLog:
                 self._fd = None
 
 
-def read_events(path: str | os.PathLike) -> list[dict]:
-    """Events of an ``events.jsonl``; a line cut by a crash (the last one) is skipped."""
-    events = []
-    with open(path, encoding="utf-8") as f:
-        lines = f.read().split("\n")
-    for i, line in enumerate(lines):
-        if not line.strip():
+@dataclass
+class EventsRead:
+    """An ``events.jsonl`` read back line by line and checked.
+
+    ``events``: the good lines, in file order. ``problems``: one sentence per bad line
+    (not UTF-8, not JSON, not an event: an object with a finite ``t_s``, a known ``kind``
+    and an object ``detail``), each skipped, so one damaged byte loses one event, not the
+    log. ``cut``: the last line was cut by a crash (no newline, not JSON; skipped, and not
+    a problem of a run that did not close).
+    """
+
+    events: list[dict] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    cut: bool = False
+
+
+_KINDS = frozenset(k.label for k in EventKind)
+
+
+def _event_problem(e: Any) -> Optional[str]:
+    if not isinstance(e, dict):
+        return f"is not an event object (a JSON {type(e).__name__})"
+    t = e.get("t_s")
+    if not isinstance(t, (int, float)) or isinstance(t, bool) or not math.isfinite(t):
+        return f"t_s = {t!r} is not a finite number of seconds"
+    if e.get("kind") not in _KINDS:
+        return f"kind = {e.get('kind')!r} is not an event kind"
+    if not isinstance(e.get("detail", {}), dict):
+        return "detail is not an object"
+    return None
+
+
+def read_event_log(path: str | os.PathLike) -> EventsRead:
+    """The events of an ``events.jsonl``, line by line (see :class:`EventsRead`)."""
+    out = EventsRead()
+    name = Path(path).name
+    with open(path, "rb") as f:
+        data = f.read()
+    lines = data.split(b"\n")
+    for i, raw in enumerate(lines):
+        if not raw.strip():
+            continue
+        last = i == len(lines) - 1  # no newline after it
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            out.problems.append(f"{name} line {i + 1}: not UTF-8 (byte 0x{raw[exc.start]:02x} at {exc.start + 1}); skipped")
             continue
         try:
-            events.append(json.loads(line))
+            e = json.loads(text)
         except json.JSONDecodeError:
-            if i < len(lines) - 1 and any(s.strip() for s in lines[i + 1:]):
-                raise ValueError(f"{path}: line {i + 1} is not JSON: {line[:80]!r}")
-            log.warning("%s: last line cut (crash during write), skipped", path)
-    return events
+            if last:
+                out.cut = True
+                log.warning("%s: last line cut (crash during write), skipped", path)
+            else:
+                out.problems.append(f"{name} line {i + 1}: not JSON ({text[:60]!r}); skipped")
+            continue
+        why = _event_problem(e)
+        if why is not None:
+            out.problems.append(f"{name} line {i + 1}: {why}; skipped")
+            continue
+        out.events.append(e)
+    return out
+
+
+def read_events(path: str | os.PathLike) -> list[dict]:
+    """Events of an ``events.jsonl``; a line cut by a crash (the last one) is skipped;
+    ValueError naming the first bad line of any other kind (:func:`read_event_log` reads
+    past them and lists them)."""
+    read = read_event_log(path)
+    if read.problems:
+        raise ValueError(f"{path}: {read.problems[0]}")
+    return read.events

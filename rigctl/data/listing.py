@@ -5,17 +5,16 @@ from __future__ import annotations
 import datetime as _dt
 import os
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
 from drivers.recording import CORRUPT, RECORDING_NAME, TRUNCATED, quick_check, read_stream
-from rigctl.data.events import EVENTS_NAME
+from rigctl.data.events import EVENTS_NAME, read_event_log
 from rigctl.data.files import iso_utc
 from rigctl.data.reading import read_recording
-from rigctl.data.runs import (CONFIG_NAME, SUMMARY_KEYS, SUMMARY_NAME, NotARunError, check_run_folder,
-                              read_summary)
+from rigctl.data.runs import (CONFIG_NAME, SUMMARY_KEYS, NotARunError, check_run_folder, read_config_checked)
+from rigctl.data.summary_file import SUMMARY_NAME, read_summary_checked
 
 
 @dataclass(frozen=True)
@@ -69,29 +68,30 @@ def _short(exc: BaseException) -> str:
     return " ".join(str(exc).split())[:160] or type(exc).__name__
 
 
-def _config_of(path: Path, problems: list[str]) -> dict:
-    try:
-        with open(path / CONFIG_NAME, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        problems.append(f"no {CONFIG_NAME}")
-    except (OSError, ValueError) as exc:   # TOMLDecodeError and UnicodeDecodeError are ValueErrors
-        problems.append(f"{CONFIG_NAME} unreadable ({_short(exc)})")
-    return {}
-
-
 def _summary_of(path: Path, problems: list[str]) -> Optional[dict]:
-    try:
-        summary = read_summary(path)
-    except (OSError, ValueError) as exc:   # JSONDecodeError and UnicodeDecodeError are ValueErrors
-        problems.append(f"{SUMMARY_NAME} unreadable ({_short(exc)})")
-        return None
-    if summary is None:
+    summary, bad = read_summary_checked(path)
+    problems += bad
+    if summary is None and not bad:
         problems.append(f"no {SUMMARY_NAME} (the run crashed, or is still recording)")
-    elif not isinstance(summary, dict):
-        problems.append(f"{SUMMARY_NAME} is not an object")
-        return None
     return summary
+
+
+def _events_of(path: Path, closed: bool, problems: list[str]) -> None:
+    """The event log's problems: bad lines (each skipped by the readers), or none at all
+    for a run that closed."""
+    p = path / EVENTS_NAME
+    if not p.is_file():
+        if closed:
+            problems.append(f"no {EVENTS_NAME}")
+        return
+    try:
+        read = read_event_log(p)
+    except OSError as exc:
+        problems.append(f"{EVENTS_NAME} unreadable ({_short(exc)})")
+        return
+    problems += read.problems
+    if read.cut and closed:
+        problems.append(f"{EVENTS_NAME}: its last line is cut although the run closed")
 
 
 def _int(v: Any) -> Optional[int]:
@@ -128,7 +128,8 @@ def run_info(path: str | os.PathLike, verify: bool = True) -> RunInfo:
         raise NotARunError(f"{path} is not a run folder")
     problems: list[str] = []
     summary = _summary_of(path, problems)
-    config = _config_of(path, problems)
+    config = read_config_checked(path, problems)
+    _events_of(path, summary is not None, problems)
     try:
         recording, rec_frames, problem = _check_recording(path, verify)
         if recording == CORRUPT:
@@ -143,7 +144,7 @@ def run_info(path: str | os.PathLike, verify: bool = True) -> RunInfo:
         problems.append(f"{RECORDING_NAME} unreadable ({_short(exc)})")
     s = summary or {}
     frames = _int(s.get("frames"))
-    if summary is not None and rec_frames is not None and frames != rec_frames:
+    if summary is not None and rec_frames is not None and frames is not None and frames != rec_frames:
         problems.append(f"{SUMMARY_NAME} says {frames} frames, the recording holds {rec_frames}")
     section = (lambda name: config.get(name) if isinstance(config.get(name), dict) else {})
     figures = {k: v for k, v in s.items() if k not in SUMMARY_KEYS

@@ -18,7 +18,6 @@ A run is one folder under a root (``runs/`` by default)::
 """
 from __future__ import annotations
 
-import json
 import os
 import tomllib
 from functools import cached_property
@@ -29,11 +28,11 @@ import numpy as np
 import pyarrow as pa
 
 from drivers.recording import CORRUPT, RECORDING_NAME, StreamRead
-from rigctl.data.events import EVENTS_NAME, read_events
+from rigctl.data.events import EVENTS_NAME, read_event_log
 from rigctl.data.reading import read_recording_stream, table_to_frames
+from rigctl.data.summary_file import SUMMARY_NAME, read_summary_checked
 
 CONFIG_NAME = "config.toml"
-SUMMARY_NAME = "summary.json"
 
 #: Keys the run writes into summary.json itself (they win over caller figures).
 SUMMARY_KEYS = ("frames", "batches", "duration_s", "wall_duration_s", "t_first_s",
@@ -57,21 +56,29 @@ class Run:
     def __init__(self, path: Path):
         self.path = path
         self.name = path.name
-        with open(path / CONFIG_NAME, "rb") as f:
-            self.config: dict = tomllib.load(f)
-        #: What could not be read besides the recording (its own state is :attr:`recording`).
+        #: What is wrong with the run's files besides the recording (its own state is
+        #: :attr:`recording`): a missing or unreadable configuration, bad lines of the event
+        #: log (each skipped), a summary that is not an object or holds a wrongly typed figure.
         self.problems: list[str] = []
+        #: The problems of the event log alone (a replay through the controller needs it whole).
+        self.event_problems: list[str] = []
+        self.config: dict = read_config_checked(path, self.problems)
         ev = path / EVENTS_NAME
-        try:
-            self.events: list[dict] = read_events(ev) if ev.is_file() else []
-        except (OSError, ValueError) as exc:
-            self.events = []
-            self.problems.append(f"{EVENTS_NAME} unreadable: {exc}")
-        try:
-            self.summary: Optional[dict] = read_summary(path)
-        except (OSError, ValueError) as exc:
-            self.summary = None
-            self.problems.append(f"{SUMMARY_NAME} unreadable: {exc}")
+        self.events: list[dict] = []
+        if ev.is_file():
+            try:
+                read = read_event_log(ev)
+                self.events = read.events
+                self.event_problems = list(read.problems)
+            except OSError as exc:
+                self.event_problems = [f"{EVENTS_NAME} unreadable ({exc})"]
+        self.problems += self.event_problems
+        summary, problems = read_summary_checked(path)
+        self.summary: Optional[dict] = summary
+        self.problems += problems
+        if ev.is_file() is False and summary is not None:
+            self.problems.append(f"no {EVENTS_NAME}")
+            self.event_problems.append(f"no {EVENTS_NAME}")
 
     @cached_property
     def _read(self) -> StreamRead:
@@ -88,11 +95,37 @@ class Run:
         """The recording as a numpy structured array (one row per frame)."""
         return table_to_frames(self.table)
 
-    def columns(self, names: Sequence[str]) -> np.ndarray:
+    def columns(self, names: Sequence[str], end_frame: bool = True) -> np.ndarray:
         """Some fields of the recording as a numpy structured array (one row per frame):
         what :attr:`frames` holds of them, without converting the other fields (a 20 kHz
-        run of 12 s is 70 MB of frames)."""
-        return table_to_frames(self.table.select(list(names)))
+        run of 12 s is 70 MB of frames). ``end_frame=False``: without the session's
+        safe-state frame at the end (:attr:`end_row`)."""
+        table = self.table if end_frame else self.session_table
+        return table_to_frames(table.select(list(names)))
+
+    @cached_property
+    def end_row(self) -> Optional[int]:
+        """The row of the session's safe-state frame (the frame of the tick that drove the
+        safe state when the session ended: the recording's last row, named by the
+        ``safe_state`` event), or None (a run cut before its end, or recorded before it)."""
+        ticks = [e["detail"].get("tick") for e in self.events
+                 if e.get("kind") == "safe_state" and isinstance(e.get("detail"), dict)]
+        n = self._read.frames_good
+        if not ticks or not isinstance(ticks[-1], int) or not n:
+            return None
+        last = self.table.column("tick")[n - 1].as_py()
+        return n - 1 if last == ticks[-1] else None
+
+    @property
+    def session_table(self) -> pa.Table:
+        """:attr:`table` without the safe-state frame of the session's end: the ticks of
+        the session itself (what a study or a figure over the run's duration wants)."""
+        return self.table if self.end_row is None else self.table.slice(0, self.end_row)
+
+    @cached_property
+    def session_frames(self) -> np.ndarray:
+        """:attr:`session_table` as numpy frames."""
+        return table_to_frames(self.session_table)
 
     @property
     def complete(self) -> bool:
@@ -148,22 +181,34 @@ class Run:
 
 
 def read_summary(path: Path) -> Optional[dict]:
-    """``summary.json`` of the run folder ``path``, or None (the run has not closed)."""
-    p = path / SUMMARY_NAME
-    if not p.is_file():
-        return None
-    with open(p, encoding="utf-8") as f:
-        return json.load(f)
+    """``summary.json`` of the run folder ``path``, or None (the run has not closed, or the
+    file is not a summary); wrongly typed values left out (:func:`read_summary_checked`
+    says what they were)."""
+    return read_summary_checked(path)[0]
+
+
+def read_config_checked(path: Path, problems: list[str]) -> dict:
+    """``config.toml`` of the run folder ``path`` ({} when it is missing or does not read:
+    the reason goes into ``problems``)."""
+    try:
+        with open(path / CONFIG_NAME, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        problems.append(f"no {CONFIG_NAME}")
+    except (OSError, ValueError) as exc:   # TOMLDecodeError and UnicodeDecodeError are ValueErrors
+        problems.append(f"{CONFIG_NAME} unreadable ({' '.join(str(exc).split())[:160]})")
+    return {}
 
 
 def check_run_folder(path: Path) -> None:
-    """FileNotFoundError or :class:`NotARunError` unless ``path`` holds a run."""
+    """FileNotFoundError or :class:`NotARunError` unless ``path`` holds a run (a recording;
+    a run without its configuration is a run with a problem)."""
     if not path.exists():
         raise FileNotFoundError(f"run folder {path} does not exist")
     if not path.is_dir():
         raise NotARunError(f"{path} is not a run folder (it is a file)")
-    missing = [n for n in (RECORDING_NAME, CONFIG_NAME) if not (path / n).is_file()]
-    if missing:
+    if not (path / RECORDING_NAME).is_file():
+        missing = [n for n in (RECORDING_NAME, CONFIG_NAME) if not (path / n).is_file()]
         raise NotARunError(f"{path} is not a run folder: missing {', '.join(missing)}")
 
 

@@ -4,13 +4,14 @@ The summary of a run (``summary.json``, ``rigctl runs``, the end of ``rigctl run
 gap mean and RMS error, peak-to-peak oscillation, mean friction power loss sampled at
 100 Hz (as the paper does), late ticks and lateness percentiles. Oscillation and
 power figures skip the first ``settle_s`` seconds, where the loop is still pulling the
-gap from its initial equilibrium to the set point.
+gap from its initial equilibrium to the set point. The run's last frame, the safe state
+its session ended in, is counted but not judged.
 """
 from __future__ import annotations
 
 import math
 import threading
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -24,16 +25,25 @@ class RunStats:
         power_sample_hz: sampling rate of the friction power loss, Hz.
         late_threshold_s: lateness above which a tick counts as late, s (default a
             tenth of the period).
+        windows: the judged part of the run as (start, end) pairs of rig time, s, instead
+            of everything from ``settle_s`` (:mod:`rigctl.data.judgement`).
     """
 
     def __init__(self, rate_hz: float, settle_s: float = 0.5, power_sample_hz: float = 100.0,
-                 late_threshold_s: float | None = None) -> None:
+                 late_threshold_s: float | None = None,
+                 windows: Sequence[tuple[float, float]] | None = None) -> None:
         self.settle_s = float(settle_s)
+        #: The judged part of the run, (start, end) pairs of rig time, s: frames inside one of
+        #: them are the steady ones (None: every frame from ``settle_s`` on).
+        self.windows = None if windows is None else [(float(a), float(b)) for a, b in windows]
         self.late_threshold_s = 0.1 / rate_hz if late_threshold_s is None else float(late_threshold_s)
         self.decimation = max(1, int(round(rate_hz / power_sample_hz)))
         self._lock = threading.Lock()
         self.frames = 0
         self.steady = 0
+        #: Steady frames without a gap estimate (NaN: no healthy probe).
+        self.gap_missing = 0
+        self._gap_n = 0
         self._sum_gap = 0.0
         self._sum_err2 = 0.0
         self._sum_err = 0.0
@@ -66,8 +76,24 @@ class RunStats:
             if self._pending_rows >= self._chunk_rows:
                 self._consume()
 
-    def _consume(self) -> None:
+    def _consume(self, final: bool = False) -> None:
+        """Bring the figures up to date with the pending frames but the last one: the last
+        frame of a run is its session's safe-state frame (rigctl.control.loop_end), not a
+        tick of its control, so it is held back until another frame follows it, and at the
+        end (``final``) only counted."""
         pending, self._pending, self._pending_rows = self._pending, [], 0
+        if not pending:
+            return
+        last = pending[-1]
+        self.missed_ticks = int(last["missed_ticks"][-1])
+        self.t_last_s = float(last["t_s"][-1])
+        if final:
+            self.frames += 1
+            pending[-1] = last[:-1]
+        else:
+            pending[-1], held = last[:-1], last[-1:]
+            self._pending, self._pending_rows = [held], 1
+        pending = [c for c in pending if len(c)]
         if not pending:
             return
 
@@ -78,9 +104,12 @@ class RunStats:
         self.frames += len(t)
         self._lateness.append(joined("lateness_s").astype(np.float32))
         self._compute.append(joined("compute_s").astype(np.float32))
-        self.missed_ticks = int(pending[-1]["missed_ticks"][-1])
-        self.t_last_s = float(t[-1])
-        steady = t >= self.settle_s
+        if self.windows is None:
+            steady = t >= self.settle_s
+        else:
+            steady = np.zeros(len(t), dtype=bool)
+            for a, b in self.windows:
+                steady |= (t >= a) & (t < b)
         n = int(np.count_nonzero(steady))
         if n == 0:
             return
@@ -93,11 +122,19 @@ class RunStats:
         self.steady += n
         gap = field("gap_m")
         err = field("error_m")
-        self._sum_gap += float(gap.sum())
-        self._sum_err2 += float(np.dot(err, err))
-        self._sum_err += float(err.sum())
-        self._gap_min = min(self._gap_min, float(gap.min()))
-        self._gap_max = max(self._gap_max, float(gap.max()))
+        # A tick without a gap estimate (no healthy probe: NaN) is counted, and the gap's
+        # figures are those of the ticks that had one, all from the same frames.
+        known = np.isfinite(gap)
+        if not known.all():
+            self.gap_missing += int(np.count_nonzero(~known))
+            gap, err = gap[known], err[known]
+        if len(gap):
+            self._gap_n += len(gap)
+            self._sum_gap += float(gap.sum())
+            self._sum_err2 += float(np.dot(err, err))
+            self._sum_err += float(err.sum())
+            self._gap_min = min(self._gap_min, float(gap.min()))
+            self._gap_max = max(self._gap_max, float(gap.max()))
         tg = field("true_gap_m")
         if np.isfinite(tg).any():
             self._true_min = min(self._true_min, float(np.nanmin(tg)))
@@ -110,14 +147,16 @@ class RunStats:
     def result(self) -> dict[str, Any]:
         """The summary figures (SI; NaN where there is nothing to say)."""
         with self._lock:
-            self._consume()
+            self._consume(final=True)
             late = np.concatenate(self._lateness) if self._lateness else np.zeros(0, np.float32)
             comp = np.concatenate(self._compute) if self._compute else np.zeros(0, np.float32)
-            n = self.steady
+            n = self._gap_n
             nan = math.nan
             out: dict[str, Any] = {
                 "frames_seen": self.frames,
                 "settle_s": self.settle_s,
+                "steady_frames": self.steady,
+                "gap_missing_frames": self.gap_missing,
                 "gap_mean_m": self._sum_gap / n if n else nan,
                 "gap_rms_error_m": math.sqrt(self._sum_err2 / n) if n else nan,
                 "gap_mean_error_m": self._sum_err / n if n else nan,

@@ -65,12 +65,17 @@ class RunFolderError(OSError):
     where the root folder should be); the message names the path and the reason."""
 
 
-def _slug(name: str) -> str:
+def run_name_slug(name: str) -> str:
+    """The part of a run folder's name a run name gives: its letters, digits, ``_ . -``
+    (others become ``-``), at most 64; ValueError when nothing is left."""
     s = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-.")
     if not s:
         raise ValueError(f"run name {name!r} has no usable characters "
-                         "(letters, digits, _ . -)")
+                         "(allowed: letters, digits, _ . -)")
     return s[:64]
+
+
+_slug = run_name_slug
 
 
 def _folder_name(now: _dt.datetime, name: Optional[str]) -> str:

@@ -5,7 +5,7 @@ the previous step finished; the default is 0), and its values in SI with the uni
 key's name::
 
     [[step]]
-    do = "pump"          # pump, wait, mode, set_point, ramp, valve, gains, load, fault, mark, stop
+    do = "pump"          # pump, wait, mode, set_point, ramp, valve, gains, load, fault, mark, steady, stop
     on = true
     at_s = 0.5
 
@@ -24,6 +24,8 @@ key's name::
 ``fault``      simulated rig: a fault (``kind`` and its keys, as ``[[sim.faults]]``; without
                ``start_s`` it starts at the step)
 ``mark``       ``note``
+``steady``     ``on`` (true: the steady part the summary judges begins here; false: it ends;
+               rigctl.data.judgement): a plan's lift-off and shut-down are not judged
 ``stop``       (none)
 =============  ===========================================================================
 
@@ -144,10 +146,15 @@ class StopStep(_Step):
     do: Literal["stop"]
 
 
+class SteadyStep(_Step):
+    do: Literal["steady"]
+    on: bool = Field(True, description="true: the steady part the summary judges starts; false: it ends")
+
+
 STEPS: dict[str, type[_Step]] = {
     "mode": ModeStep, "pump": PumpStep, "valve": ValveStep, "set_point": SetPointStep, "ramp": RampStep,
     "gains": GainsStep, "wait": WaitStep, "load": LoadStep, "fault": FaultStep, "mark": MarkStep,
-    "stop": StopStep,
+    "stop": StopStep, "steady": SteadyStep,
 }
 #: Steps that act on the simulated rig itself.
 SIM_ONLY = ("load", "fault")
@@ -286,7 +293,7 @@ class PlanRunner:
                     self._do(step)
                 except ValueError as e:  # refused by the state (CommandRefused), or by the rig
                     return self._abort(t, self.i, str(e))
-            self._event(t, self.i, "done")
+            self._event(t, self.i, "done", **({"on": step.on} if isinstance(step, SteadyStep) else {}))
             self.t_prev_done = t
             self.t_started = None
             self.i += 1

@@ -185,7 +185,7 @@ class _Runner:
                             executor=self.executor, progress=self.progress, desc=desc)
         for r in results:
             tags = r.case.tags
-            f = run_figures(open_run(r.run_dir).frames, tags["set_point_m"], self.cases.plan.window_s,
+            f = run_figures(open_run(r.run_dir).session_frames, tags["set_point_m"], self.cases.plan.window_s,
                             tags["rate_hz"], self.cases.limits)
             f["run_dir"] = str(r.run_dir)
             self.figures[r.case.name] = f

@@ -22,9 +22,10 @@ Each active case starts where the simulated rig's initial valve voltage
 (``sim.initial_valve_voltage_V``, 0.3 V = 3 kPa: the rotor floats at 99 um under its
 weight alone) puts the rotor; the PID then takes it to the set point. The integral is
 slow (Ki/Kp = 2 1/s), so the runs are long (10 s, quick 5 s) and only their end is
-analysed (4 s, quick 2 s). A case whose mean gap misses its set point by more than
-``max(2 um, 5 %)`` over the window is marked not held (the valve cannot carry that
-set point against the load); the best set point is chosen among the held cases.
+analysed (4 s, quick 2 s). A case is held as a session is (:data:`rigctl.data.verdict.HELD_MEANING`:
+the mean gap error within ``session.gap_tolerance_m`` and the estimated gap's peak-to-peak
+at most ``session.gap_peak_to_peak_max_m``, over the window, untripped); the best set point
+is chosen among the held cases.
 """
 from __future__ import annotations
 
@@ -41,6 +42,7 @@ from matplotlib.patches import Rectangle
 
 from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
+from rigctl.data.verdict import held
 from rigctl.rig_config import load_rig_config
 from rigctl.studies.quality import QualityParams, quality_index
 from rigctl.studies.sweep import PAPER_LOOP, QUICK_SETS, cases_grid, run_sweep
@@ -52,13 +54,11 @@ FULL = dict(set_points_um=(50.0, 70.0, 85.0, 99.0, 115.0, 130.0, 150.0),
 QUICK = dict(set_points_um=(60.0, 99.0, 140.0), roughness_um=(0.4, 20.0), amplitudes_N=(25.0, 75.0),
              duration_s=5.0, window_s=2.0)
 
-#: Mean-gap tolerance of a held set point: max(HELD_ABS_M, HELD_REL x set point).
-HELD_ABS_M = 2e-6
-HELD_REL = 0.05
 
 CSV_COLUMNS = ("case", "set_point_um", "roughness_um", "amplitude_N", "index", "power_term", "stability_term",
                "mixed_penalty", "contact_penalty", "power_loss_W", "amplitude_um", "min_gap_um",
-               "film_parameter", "mixed_lubrication", "contact", "tripped", "mean_error_um", "held", "run_dir")
+               "film_parameter", "mixed_lubrication", "contact", "tripped", "mean_error_um", "peak_to_peak_um", "held",
+               "run_dir")
 
 
 @dataclass
@@ -135,16 +135,23 @@ def run_quality_study(
     }
     cases = cases_grid("q", axes, fixed=fixed, seed=seed)
     # A bad base configuration or override fails here, before any worker starts.
-    load_rig_config(config_path, list(cases[0].overrides))
+    base, _ = load_rig_config(config_path, list(cases[0].overrides))
+    ss = base.session  # what "held" means: the sessions' own (rigctl.data.verdict.HELD_MEANING)
     results = run_sweep(cases, out / "runs", config_path=config_path, executor=executor,
                         max_workers=max_workers, progress=progress, desc="quality")
     rows = []
     for r in results:
         tag = r.case.tags
-        frames = open_run(r.run_dir).frames
+        frames = open_run(r.run_dir).session_frames
         q = quality_index(frames, tag["bearing.roughness_m"], params)
         sp = tag["control.set_point_m"]
-        held = (not q.tripped) and abs(q.mean_error_m) <= max(HELD_ABS_M, HELD_REL * sp)
+        win = frames[frames["t_s"] >= frames["t_s"][-1] - params.window_s + 1e-12]
+        known = win["gap_m"][np.isfinite(win["gap_m"])]
+        pp = float(np.ptp(known)) if known.size else math.inf
+        held_gap, _ = held(q.mean_error_m, pp, gap_tolerance_m=ss.gap_tolerance_m,
+                           gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
+                           missing_frames=int(len(win) - known.size))
+        is_held = (not q.tripped) and held_gap
         rows.append({
             # Rounded: 4e-7 m * 1e6 is 0.39999999999999997 um, which would not match "0.4" anywhere.
             "case": r.case.name, "set_point_um": round(sp * 1e6, 9),
@@ -155,7 +162,7 @@ def run_quality_study(
             "amplitude_um": q.amplitude_m * 1e6, "min_gap_um": q.min_gap_m * 1e6,
             "film_parameter": q.film_parameter, "mixed_lubrication": q.mixed_lubrication,
             "contact": q.contact, "tripped": q.tripped, "mean_error_um": q.mean_error_m * 1e6,
-            "held": held, "run_dir": str(r.run_dir),
+            "peak_to_peak_um": pp * 1e6, "held": is_held, "run_dir": str(r.run_dir),
         })
     best = best_set_points(rows)
     out.mkdir(parents=True, exist_ok=True)
@@ -167,7 +174,8 @@ def run_quality_study(
             w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
     plots = heat_maps(rows, best, out)
     report = out / "report.md"
-    report.write_text(format_report(rows, best, params, duration, quick, sps, rus, ads))
+    report.write_text(format_report(rows, best, params, duration, quick, sps, rus, ads,
+                                    ss.gap_tolerance_m, ss.gap_peak_to_peak_max_m))
     (out / "study.json").write_text(json.dumps({
         "params": params.__dict__, "duration_s": duration, "quick": quick, "set_points_um": sps,
         "roughness_um": rus, "amplitudes_N": ads, "overrides": list(overrides), "seed": seed}, indent=2))
@@ -241,7 +249,8 @@ def format_best_table(best: list[dict[str, Any]]) -> str:
 
 
 def format_report(rows: list[dict[str, Any]], best: list[dict[str, Any]], p: QualityParams, duration: float,
-                  quick: bool, sps: list[float], rus: list[float], ads: list[float]) -> str:
+                  quick: bool, sps: list[float], rus: list[float], ads: list[float], ss_tol: float = 5e-6,
+                  ss_pp: float = 20e-6) -> str:
     amp = "peak-to-peak of the gap" if p.amplitude == "p2p" else "RMS of the gap about the set point"
     held = sum(r["held"] for r in rows)
     return f"""# Quality index study{' (quick)' if quick else ''}
@@ -253,7 +262,8 @@ Lambda = h_min / roughness; all over the last {p.window_s:g} s of each {duration
 
 Active bearing (PID, configured gains), the paper's load F(t) with A_D; set points {', '.join(f'{v:g}' for v in sps)} um;
 roughness {', '.join(f'{v:g}' for v in rus)} um; A_D {', '.join(f'{v:g}' for v in ads)} N: {len(rows)} cases,
-{held} with the set point held (mean gap within max(2 um, 5 %) of it).
+{held} with the set point held as a session holds it (mean error within +-{ss_tol * 1e6:g} um,
+p-p at most {ss_pp * 1e6:g} um: session.gap_tolerance_m, session.gap_peak_to_peak_max_m).
 
 ## Least Q per (roughness, A_D)
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -67,17 +68,18 @@ class PlantRig(Rig):
                      supply_pressure_Pa=1e4 * self.v, power_loss_W=2.5 + self.v, contact=False)
 
 
-def config_dict(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0) -> dict:
+def config_dict(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, clock: str = "virtual") -> dict:
     return {"rig": {"backend": PLANT},
-            "loop": {"clock": "virtual", "rate_hz": rate_hz, "duration_s": seconds},
+            "loop": {"clock": clock, "rate_hz": rate_hz, "duration_s": seconds, "wait": "sleep"},
             "control": {"set_point_m": 60e-6, "law": "pid"},
             "recording": {"root": str(root), "batch_interval_s": 0.05}}
 
 
 def record_run(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, operator: bool = True,
-               live=None) -> Path:
-    """A recorded session, as rigctl run makes it, plus operator commands mid-run."""
-    cfg = validate(RigConfig, config_dict(root, seconds, rate_hz))
+               live=None, clock: str = "virtual", stall_s: float = 0.0) -> Path:
+    """A recorded session, as rigctl run makes it, plus operator commands mid-run; on the
+    real clock with ``stall_s``, a stall of that long every 100 ticks (missed deadlines)."""
+    cfg = validate(RigConfig, config_dict(root, seconds, rate_hz, clock))
     raw = cfg.model_dump(mode="json", exclude_none=True)
     cm = ChannelMap(cfg.channels)
     rig = build_rig(cfg, cm)
@@ -88,6 +90,8 @@ def record_run(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, operat
 
         def publish(frame):
             run.publish(frame)
+            if stall_s and frame[1] % 100 == 50:
+                time.sleep(stall_s)
             if operator and frame[1] == n // 3:
                 box["loop"].set_set_point(70e-6)
             if operator and frame[1] == n // 2:
@@ -101,5 +105,6 @@ def record_run(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, operat
         loop = build_loop(cfg, rig, cm, pub, ev)
         box["loop"] = loop
         summary = loop.run(cfg.loop.duration_s)
+        loop.end(loop.clock.now(), "duration reached")  # the session's safe-state frame, as a session ends
         run.summary.update({f"loop_{k}": v for k, v in summary.items()})
     return run.path

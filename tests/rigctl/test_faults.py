@@ -62,13 +62,19 @@ def session(tmp_path: Path, *faults: str, duration_s: float = 0.6, sets: tuple[s
                *FAST, "--set", f"sim.faults=[{', '.join(faults)}]", *(a for x in sets for a in ("--set", x))])
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     run = open_run(run_dir)
-    n = round(duration_s / DT)
+    n = round(duration_s / DT) + 1  # every tick of the duration, and the safe-state frame of the end
     assert run.integrity == "complete" and run.complete and not run.damaged, run.describe_recording()
     assert run.table.num_rows == run.recording.frames_good == run.summary["frames"] == n
     f = run.frames
     assert np.array_equal(f["tick"], np.arange(n))
     assert run.summary["dropped_frames"] == 0 and run.summary["frames_seen"] == n and run.summary["clean_close"]
-    assert [e["kind"] for e in run.events][-1] == "stop"
+    # The end: the loop's stop, the session stopped, the safe state it drove (in its frame),
+    # and the run folder's close.
+    assert [e["kind"] for e in run.events][-4:] == ["stop", "state", "safe_state", "stop"]
+    end = run.events[-2]["detail"]
+    assert end["frame"] and end["tick"] == n - 1 and end["reading"]
+    assert f["valve_voltage_V"][-1] == end["valve_voltage_V"] == SIM.safe_valve_voltage_V
+    assert f["pump_on"][-1] == end["pump_on"] == SIM.safe_pump_on
     s = Session(rc, run, f)
     if run.summary["ended"] == TRIPPED:
         k, d = s.trip()

@@ -3,6 +3,7 @@ controller (the regression: identical commands), export, and the CLI's errors.""
 from __future__ import annotations
 
 import csv
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,9 @@ from drivers.registry import register_backend, unregister_backend
 from rigctl.cli import build_parser
 from rigctl.control.frame import FIELD_NAMES
 from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
-from rigctl.playback import ReplayError, read_compare, replay_through_controller, replay_to_viewer
+from rigctl.playback import (REAL_CLOCK_TOLERANCE_V, ReplayError, read_compare, replay_through_controller,
+                             replay_to_viewer)
+from rigctl.playback.recorded_clock import tick_starts
 from rigctl.data.runs import open_run
 
 rr_chunk = pytest.importorskip("rerun.chunk")
@@ -42,7 +45,7 @@ def test_replay_to_rrd_has_every_entity_with_the_recordings_rows(recorded, tmp_p
     n = run.table.num_rows
     out = tmp_path / "replay.rrd"
     res = replay_to_viewer(recorded, [f"rrd:{out}"], film_images_hz=0.0)
-    assert res["rows"] == n == 1000
+    assert res["rows"] == n == 1001  # 1 s at 1 kHz and the session's safe-state frame
     rows = rrd_rows(out)
     for path in SCALAR_PATHS:
         assert rows.get("/" + path) == n, path
@@ -101,7 +104,7 @@ def test_controller_replay_reproduces_the_recorded_commands(recorded, tmp_path):
     out = replay_through_controller(recorded, [], out_root=tmp_path)
     rec = open_run(recorded).table
     rep = open_run(out).table
-    assert rep.num_rows == rec.num_rows == 1000
+    assert rep.num_rows == rec.num_rows == 1001  # the replay ends on the recorded safe-state frame
     # Not just the commands: every deterministic field of every frame is the same.
     for name in FIELD_NAMES:
         if name == "compute_s":  # wall time of the tick: differs run to run by nature
@@ -113,7 +116,7 @@ def test_controller_replay_reproduces_the_recorded_commands(recorded, tmp_path):
     assert s["replay_max_abs_difference_V"] == 0.0
     assert s["replay_operator_commands"] == 4  # set point, manual, active, mark
     cmp = read_compare(out)
-    assert cmp.num_rows == 1000
+    assert cmp.num_rows == 1001
     assert np.array_equal(cmp.column("recorded_valve_voltage_V").to_numpy(),
                           rec.column("valve_voltage_V").to_numpy())
     # The operator commands really happened again (manual at 6 V in the middle third).
@@ -137,6 +140,48 @@ def test_controller_replay_what_if_changes_the_commands(recorded, tmp_path):
     d = cmp.column("difference_V").to_numpy()
     assert np.allclose(d, cmp.column("replayed_valve_voltage_V").to_numpy()
                        - cmp.column("recorded_valve_voltage_V").to_numpy())
+
+
+def test_a_real_clock_run_replays_on_its_own_tick_times(tmp_path):
+    # Stalls of 7 ms every 100 ticks at 1 kHz: deadlines missed, ticks late. Replayed on
+    # the recorded tick times the law sees the periods it saw: the commands agree within
+    # the stated tolerance (with the nominal period they did not, at the first late tick).
+    run = record_run(tmp_path / "runs", seconds=0.6, clock="real", stall_s=0.007)
+    rec = open_run(run)
+    assert rec.table.column("missed_ticks").to_numpy()[-1] > 0
+    out = replay_through_controller(run, [], out_root=tmp_path)
+    s = open_run(out).summary
+    assert s["replay_within_tolerance"] is True and s["replay_tolerance_V"] == REAL_CLOCK_TOLERANCE_V
+    assert s["replay_max_abs_difference_V"] <= REAL_CLOCK_TOLERANCE_V
+    assert any("a real-clock recording" in r for r in s["replay_reasons"])
+    rep = open_run(out).table
+    assert np.array_equal(rep.column("pump_on").to_numpy(), rec.table.column("pump_on").to_numpy())
+    assert s["replay_operator_commands"] == 4  # each at the tick that drained it, whatever the missed deadlines
+
+
+def test_tick_starts_are_the_real_clocks_grid():
+    # Tick 3 after 2 missed deadlines at 2 kHz: its deadline is slot 5, 2.5 ms; 40 us late.
+    start, deadline = tick_starts(np.array([0, 1, 2, 3]), np.array([0, 0, 2, 2]),
+                                  np.array([0.0, 1e-5, 3e-5, 4e-5]), 5e-4)
+    assert list(deadline) == [0.0, 5e-4, 2e-3, 2.5e-3]
+    assert start == pytest.approx([0.0, 5.1e-4, 2.03e-3, 2.54e-3], abs=1e-15)
+
+
+def test_a_control_replay_with_a_damaged_event_log_says_its_commands_are_missing(recorded, tmp_path, capsys):
+    from rigctl.cli import main
+
+    copy = tmp_path / "damaged"
+    shutil.copytree(recorded, copy)
+    ev = copy / "events.jsonl"
+    lines = ev.read_bytes().split(b"\n")
+    i = next(k for k, ln in enumerate(lines) if b'"kind": "set_point"' in ln)
+    lines[i] = lines[i][:10] + b"\xff" + lines[i][11:]
+    ev.write_bytes(b"\n".join(lines))
+    assert main(["replay", str(copy), "--control", "--out", str(tmp_path / "out")]) == 5
+    io = capsys.readouterr()
+    assert f"DAMAGED: events.jsonl line {i + 1}: not UTF-8" in io.err
+    assert "operator commands it held are missing from the replay" in io.out
+    assert "commands: differ" in io.out and "3 recorded operator commands" in io.out
 
 
 def test_controller_replay_bad_override_names_the_key(recorded, tmp_path):
@@ -195,8 +240,8 @@ def run_cli(argv, capsys):
 def test_cli_replay_to_rrd_and_export(recorded, tmp_path, capsys):
     code, out, err = run_cli(["replay", str(recorded), "--rrd", str(tmp_path / "c.rrd"), "--no-film"], capsys)
     assert code == 0, err
-    assert "sent 1000 frames" in out
-    assert rrd_rows(tmp_path / "c.rrd")["/gap/estimate_um"] == 1000
+    assert "sent 1001 frames" in out
+    assert rrd_rows(tmp_path / "c.rrd")["/gap/estimate_um"] == 1001
     code, out, err = run_cli(["export", str(recorded), "--format", "parquet", "--out", str(tmp_path / "e.parquet")],
                              capsys)
     assert code == 0 and (tmp_path / "e.parquet").is_file()

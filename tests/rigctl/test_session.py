@@ -29,7 +29,7 @@ def test_two_virtual_runs_with_one_seed_record_identical_frames(tmp_path):
     b, _ = session(tmp_path / "b", "loop.duration_s=1.0")
     c, _ = session(tmp_path / "c", "loop.duration_s=1.0", seed=4)
     ta, tb, tc = (open_run(r.run_dir).table for r in (a, b, c))
-    assert ta.num_rows == tb.num_rows == 2000
+    assert ta.num_rows == tb.num_rows == 2001  # 1 s at 2 kHz and the safe-state frame at the end
     # compute_s is the loop's own wall-clock cost of each tick; everything else is determined.
     for name in FIELD_NAMES:
         if name != "compute_s":
@@ -47,7 +47,7 @@ def test_a_virtual_run_faster_than_its_writer_records_every_tick(tmp_path, monke
     res, _ = session(tmp_path, "loop.duration_s=1.0", "loop.rate_hz=20000")
     run = open_run(res.run_dir)
     assert res.summary["dropped_frames"] == 0
-    np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(20000))
+    np.testing.assert_array_equal(run.table.column("tick").to_numpy(), np.arange(20001))
 
 
 def test_active_loop_holds_its_set_point_under_the_paper_load_and_passive_does_not(tmp_path):
@@ -62,8 +62,11 @@ def test_active_loop_holds_its_set_point_under_the_paper_load_and_passive_does_n
     assert la["power_loss_W"].mean() < lp["power_loss_W"].mean()  # a larger gap, less friction
     assert active.summary["loop_safety"] == "ok" and passive.summary["exit"] == "ok"
     assert not la["contact"].any()
-    # The summary's figures are those of the recording.
-    steady = fa[fa["t_s"] >= cfg.loop.settle_s]
+    # The summary's figures are those of the recording (the session's ticks: the safe-state
+    # frame of its end is not judged).
+    fs = open_run(active.run_dir).session_frames
+    steady = fs[fs["t_s"] >= cfg.loop.settle_s]
+    assert len(fs) == len(fa) - 1
     assert active.summary["gap_mean_m"] == pytest.approx(steady["gap_m"].mean(), rel=1e-9)
     assert active.summary["gap_peak_to_peak_m"] == pytest.approx(np.ptp(steady["gap_m"]), rel=1e-9)
 

@@ -180,7 +180,7 @@ def run_paper_study(out: str | Path, quick: bool = False, executor: str | None =
     traj: dict[str, dict[str, np.ndarray]] = {"paper": {}, "rig": {}}
     limits = (c.valve_min_V, c.valve_max_V)
     for s, r in zip(specs, results):
-        fr = open_run(r.run_dir).columns(FIGURE_FIELDS)
+        fr = open_run(r.run_dir).columns(FIGURE_FIELDS, end_frame=False)
         f = run_figures(fr, s.set_point_m, s.window_s, s.rate_hz, limits)
         f.update(profile=s.profile, variant=s.variant, mode=s.mode, amplitude_N=s.amplitude_N,
                  run_dir=str(r.run_dir), resumed=r.resumed, passive_pressure_Pa=s.passive_pressure_Pa)

@@ -2,6 +2,7 @@
 a non-zero status, no traceback, and no run folder left behind."""
 from __future__ import annotations
 
+import json
 import typing
 from pathlib import Path
 
@@ -170,3 +171,40 @@ def test_replay_options_at_their_edges(tmp_path, capsys, argv, names) -> None:
         pass
     rc = _main(["replay", str(run.path), *argv])
     _one_line_error(rc, capsys.readouterr().err, *names)
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["--set", "fluid.viscosity_Pa_s=1e300"], ["fluid.viscosity_Pa_s", "1e+300", "less than or equal to 10"]),
+    (["--set", 'recording.name="..."'], ["recording.name", "'...'", "allowed: letters, digits"]),
+    (["--operator", "A.\nB."], ["session.operator", "one line of text"]),
+    (["--out", "runs\nelsewhere"], ["recording.root", "without newlines"]),
+])
+def test_the_values_that_used_to_break_a_run(tmp_path, capsys, argv, names) -> None:
+    rc, err = _run(tmp_path, capsys, *argv)
+    _one_line_error(rc, err, *names)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_a_fluid_too_thick_for_the_film_is_bad_input(tmp_path, capsys) -> None:
+    # Within the schema's range, but the THD iteration heats the film without bound at
+    # 500 rad/s: the film model says so, instead of dividing by a vanished viscosity.
+    rc, err = _run(tmp_path, capsys, "--set", "fluid.viscosity_Pa_s=10")
+    err = err.rsplit("\r", 1)[-1]  # after the film table's progress bar
+    assert rc == BAD_INPUT_STATUS and "Traceback" not in err and "ZeroDivision" not in err, err
+    assert "fluid.viscosity_Pa_s = 10: the film heats without bound" in err
+
+
+def test_a_section_that_is_a_value_in_the_file_is_blamed_on_the_file(tmp_path, capsys) -> None:
+    cfg = tmp_path / "loop5.toml"
+    cfg.write_text("loop = 5\n")
+    rc, err = _run(tmp_path, capsys, "--config", str(cfg))
+    _one_line_error(rc, err, str(cfg), "loop = 5", "[loop] is a section")
+    assert "--set" not in err
+
+
+def test_notes_keep_their_lines_and_quotes_exactly(tmp_path, capsys) -> None:
+    rc, err = _run(tmp_path, capsys, "--notes", 'bearing "B2"\nwarm', "--operator", 'A. "Al" B.')
+    assert rc == 0, err
+    (run,) = (tmp_path / "runs").iterdir()
+    meta = json.loads((run / "session.json").read_text())
+    assert meta["notes"] == 'bearing "B2"\nwarm' and meta["operator"] == 'A. "Al" B.'

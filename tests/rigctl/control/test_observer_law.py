@@ -164,4 +164,4 @@ def test_a_controller_replay_of_an_observer_run_gives_the_same_commands(tmp_path
     assert (res.run_dir / LAW_NAME).is_file()
     out = replay_through_controller(res.run_dir, [], out_root=tmp_path / "replays")
     s = open_run(out).summary
-    assert s["replay_commands_identical"] is True and s["replay_ticks"] == 1000
+    assert s["replay_commands_identical"] is True and s["replay_ticks"] == 1001  # and the safe-state frame of the end

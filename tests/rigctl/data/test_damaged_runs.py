@@ -14,7 +14,8 @@ import pytest
 
 from drivers.recording import RECORDING_NAME
 from rigctl.cli import main
-from rigctl.data.runs import SUMMARY_NAME, open_run
+from rigctl.data.events import EVENTS_NAME
+from rigctl.data.runs import CONFIG_NAME, SUMMARY_NAME, open_run
 from rigctl.data.writer import create_run
 
 from scratch_fs import tmpfs
@@ -40,7 +41,8 @@ def damaged_root(tmp_path_factory) -> dict[str, Path]:
     """A root with a good run and one of each kind of damage."""
     root = tmp_path_factory.mktemp("template") / "runs"
     out = {k: _make_run(root, k) for k in ("good", "cut", "crashed", "corrupt", "empty", "garbage",
-                                           "badsummary", "nosummary")}
+                                           "badsummary", "nosummary", "listsummary", "typedsummary",
+                                           "badbyte", "badevent", "noconfig")}
     data = (out["good"] / RECORDING_NAME).read_bytes()
     (out["cut"] / RECORDING_NAME).write_bytes(data[: len(data) * 2 // 3])     # cut after it closed
     (out["crashed"] / RECORDING_NAME).write_bytes(data[: len(data) // 2])     # and no summary: a crash
@@ -52,6 +54,15 @@ def damaged_root(tmp_path_factory) -> dict[str, Path]:
     (out["garbage"] / RECORDING_NAME).write_bytes(rng.bytes(3000))
     (out["badsummary"] / SUMMARY_NAME).write_text("{ not json")
     (out["nosummary"] / SUMMARY_NAME).unlink()
+    (out["listsummary"] / SUMMARY_NAME).write_text("[1, 2]")
+    summary = json.loads((out["typedsummary"] / SUMMARY_NAME).read_text())
+    summary.update(frames="many", gap_mean_m="99 um", clean_close="yes")
+    (out["typedsummary"] / SUMMARY_NAME).write_text(json.dumps(summary))
+    for kind, damage in (("badbyte", lambda b: b[:5] + b"\xff" + b[6:]),
+                         ("badevent", lambda b: b + b'[1, 2]\n{"t_s": 1.0, "kind": "mark", "detail": {"text": "after"}}\n')):
+        ev = out[kind] / EVENTS_NAME
+        ev.write_bytes(damage(ev.read_bytes()))
+    (out["noconfig"] / CONFIG_NAME).unlink()
     return out
 
 
@@ -72,12 +83,44 @@ def test_runs_lists_every_run_and_marks_the_damaged_ones(runs, capsys) -> None:
     good = lines[runs["good"].name]
     assert "DAMAGED" not in good and "completed" in good and "active" in good and "virtual" in good
     assert "complete" in good and "gap 99 um" in good
-    for k in ("cut", "crashed", "corrupt", "empty", "garbage", "badsummary", "nosummary"):
+    for k in ("cut", "crashed", "corrupt", "empty", "garbage", "badsummary", "nosummary", *OTHER_FILES):
         assert "DAMAGED" in lines[runs[k].name], k
     assert "corrupt" in lines[runs["corrupt"].name] and "truncated" in lines[runs["cut"].name]
     assert "says 600 frames" in lines[runs["cut"].name]      # a zero-byte or cut file is not "600 frames, clean"
     assert "summary.json unreadable" in lines[runs["badsummary"].name]
-    assert "7 damaged runs" in out
+    for kind, why in OTHER_FILES.items():
+        assert why in lines[runs[kind].name], (kind, lines[runs[kind].name])
+    assert f"{7 + len(OTHER_FILES)} damaged runs" in out
+
+
+#: Damage to the files beside the recording, and how each is named.
+OTHER_FILES = {
+    "listsummary": "summary.json is not an object (it holds a list: [1, 2])",
+    "typedsummary": 'summary.json: frames = "many" is not an integer',
+    "badbyte": "events.jsonl line 1: not UTF-8 (byte 0xff at 6); skipped",
+    "badevent": "events.jsonl line 3: is not an event object (a JSON list); skipped",
+    "noconfig": "no config.toml",
+}
+
+
+@pytest.mark.parametrize("kind", list(OTHER_FILES))
+def test_every_file_of_a_run_is_checked_and_the_rest_still_reads(runs, tmp_path, capsys, kind) -> None:
+    run = open_run(runs[kind])  # no exception: the problem is named, the rest read
+    assert OTHER_FILES[kind] in "; ".join(run.problems)
+    assert run.table.num_rows == N
+    if kind == "badevent":
+        assert [e["kind"] for e in run.events][-1] == "mark"   # the line after the bad one is kept
+    if kind == "typedsummary":
+        assert "frames" not in run.summary and "gap_mean_m" not in run.summary and run.summary["mode"] == "active"
+    assert main(["runs", str(runs[kind])]) == 0
+    assert OTHER_FILES[kind] in capsys.readouterr().out
+    # The export needs the recording only: every frame, exit 0.
+    assert main(["export", str(runs[kind]), "--out", str(tmp_path / "x.csv")]) == 0
+    assert len((tmp_path / "x.csv").read_text().splitlines()) == N + 1
+    capsys.readouterr()
+    # A replay sends what reads, names the damage and exits 5.
+    assert main(["replay", str(runs[kind]), "--rrd", str(tmp_path / "r.rrd")]) == 5
+    assert f"DAMAGED: {OTHER_FILES[kind]}" in capsys.readouterr().err
 
 
 def test_runs_accepts_the_names_it_prints_and_verifies_them(runs, capsys) -> None:

@@ -67,8 +67,8 @@ def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table)
         # The same socket straight from this process.
         assert request(sock, ["trip", "from", "the", "bench"])["ok"]
         assert request(sock, ["status"])["status"]["state"] == "tripped"
-        r = request(sock, ["mode", "active"])
-        assert not r["ok"] and "held safe until reset" in r["error"]
+        r = request(sock, ["disarm"])
+        assert not r["ok"] and "reset first" in r["error"]
         assert request(sock, ["reset"])["ok"]
         assert request(sock, ["mark", "after", "the", "reset"])["ok"]
         r = ctl(root, "stop")

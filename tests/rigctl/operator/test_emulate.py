@@ -62,7 +62,7 @@ def test_a_session_holds_the_gap_of_the_emulated_rig_in_another_process(tmp_path
         emu.communicate(timeout=30)
     run = open_run(next(tmp_path.iterdir()))
     assert run.config["rig"]["backend"] == kind
-    f = run.frames
+    f = run.session_frames  # the session's ticks, without the safe-state frame of its end
     # Missed deadlines on a loaded machine are counted, not failures; the session ran 3 s.
     assert len(f) > 500 and f["t_s"][-1] > 2.5 and not (f["safety"] == 2).any()
     assert np.isnan(f["true_gap_m"]).all()  # a device: no truth crosses the protocol

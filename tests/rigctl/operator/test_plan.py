@@ -37,7 +37,20 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
             np.testing.assert_array_equal(fa[name], fb[name], err_msg=name)
     ev = a.events
     plan = [e["detail"] for e in ev if e["kind"] == "plan"]
-    assert [p["status"] for p in plan] == ["done"] * 17 and plan[-1]["do"] == "stop"
+    assert [p["status"] for p in plan] == ["done"] * 19 and plan[-1]["do"] == "stop"
+    # The summary judges the plans' steady part: from the start-up's mark to the shut-down's.
+    steady = [e for e in ev if e["kind"] == "plan" and e["detail"]["do"] == "steady"]
+    assert [e["detail"]["on"] for e in steady] == [True, False]
+    t_on, t_off = (e["t_s"] for e in steady)
+    assert a.summary["gap_judged_over"] == f"the plan's steady part ({t_on:.2f}..{t_off:.2f} s)"
+    part = a.frames[(a.frames["t_s"] >= t_on) & (a.frames["t_s"] < t_off)]
+    assert a.summary["steady_frames"] == len(part)
+    assert a.summary["gap_peak_to_peak_m"] == pytest.approx(np.ptp(part["gap_m"]), rel=1e-12)
+    assert a.summary["gap_held"] is True
+    # ... and the summary lists the course: armed, then the plan's modes and set points.
+    assert [m[1] for m in a.summary["modes"]] == ["active", "manual", "active", "passive", "manual"]
+    assert [s[1] for s in a.summary["states"]] == ["armed", "running", "stopped"]
+    assert a.summary["mode"] == "manual" and a.summary["set_point_m"] == pytest.approx(99e-6)
     states = [(e["detail"]["from"], e["detail"]["to"], e["detail"]["source"]) for e in ev if e["kind"] == "state"]
     assert states == [("idle", "armed", "loop"), ("armed", "running", "plan"), ("running", "stopped", "plan")]
     assert all(e["detail"]["source"] == "plan" for e in ev if e["kind"] in ("pump", "mode", "set_point"))

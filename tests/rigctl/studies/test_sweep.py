@@ -26,7 +26,7 @@ def check_results(results, cases, out: Path) -> None:
         assert r.summary["clean_close"] and r.summary["exit"] == "ok"
         assert r.summary["mode"] == r.case.tags["control.mode"]
         run = open_run(r.run_dir)
-        assert len(run.frames) == 400  # 0.2 s at 2 kHz
+        assert len(run.frames) == 401 and len(run.session_frames) == 400  # 0.2 s at 2 kHz, and the end
         assert run.config["sim"]["load"]["amplitude_N"] == r.case.tags["sim.load.amplitude_N"]
         assert run.config["loop"]["clock"] == "virtual"
 

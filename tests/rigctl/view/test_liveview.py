@@ -153,7 +153,7 @@ def test_a_stalled_live_view_changes_nothing_in_the_loop_or_the_recording(tmp_pa
     stats = view.close()
     without, s2 = _loop_recording(tmp_path, "without", None)
 
-    assert len(with_view) == len(without) == 2000
+    assert len(with_view) == len(without) == 2001  # and the safe-state frame at the end
     for name in FIELD_NAMES:
         if name == "compute_s":  # wall time of the tick itself: noise by nature
             continue
@@ -163,9 +163,9 @@ def test_a_stalled_live_view_changes_nothing_in_the_loop_or_the_recording(tmp_pa
         assert s1[k] == s2[k], k
     assert s1["dropped_frames"] == 0
     # publish() stayed bounded: the hand-off never grew past its bound, the rest was counted.
-    assert calls["n"] == 2000
+    assert calls["n"] == 2001
     assert calls["max_pending"] <= 300 and pending_at_end == 300
-    assert stats["dropped"] == 2000 - 300
+    assert stats["dropped"] == 2001 - 300
     assert stats["shown"] + stats["thinned_under_load"] == 1 + 300
 
 
