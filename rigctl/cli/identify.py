@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 
 from rigctl.config import ConfigError
@@ -45,7 +47,7 @@ examples:
   rigctl study identify --quick                    # a small grid, 3 s runs: under a minute on 2 cores
   rigctl study identify --executor local:2         # the full grid, 6 s runs (several minutes)
 
-other grids and readings (each a study of its own, in its own --out):
+other grids and readings (each a study of its own, in a folder of its own unless --out names one):
   rigctl study identify --valve-gains-kPa-per-V 100 200 300 500 --rates-kHz 20
   rigctl study identify --claim oscillation_up_to=0.80 --out studies/identify-80
   rigctl study identify --taper-fractions 0.5      # hold the taper fraction (no extra film tables)
@@ -68,7 +70,8 @@ def register(ssub: argparse._SubParsersAction) -> None:
                    help="3 s runs (last 1 s analysed), coarse film grid and small table, a small grid without the "
                    "taper fraction: for tests and a first look")
     p.add_argument("--out", metavar="DIR", default=None,
-                   help="output folder (default studies/identify, or studies/identify-quick with --quick); the same "
+                   help="output folder (default studies/identify, or studies/identify-quick with --quick; with "
+                   "other grids, claims or overrides a folder of their own, studies/identify-<hash>); the same "
                    "command on the same folder resumes")
     p.add_argument("--executor", metavar="SPEC", default=None,
                    help="local (one process per core, the default), local:N or dask://HOST:PORT")
@@ -106,6 +109,20 @@ def _claims(items: list[str]):
         raise ConfigError(f"--claim: {e}") from None
 
 
+def default_out(args: argparse.Namespace) -> str:
+    """Without --out: studies/identify (studies/identify-quick with --quick) for the plan's own
+    grid, claims and configuration, else a folder of those settings' own
+    (studies/identify-<8 hex digits of them>), so that every identification has a folder
+    of its own and the examples run in any order."""
+    base = "studies/identify-quick" if args.quick else "studies/identify"
+    settings = {k: getattr(args, k) for k in ("config", "overrides", "valve_gains_kPa_per_V", "rates_kHz",
+                                              "set_points_um", "passive_pressures_kPa", "taper_fractions", "claims")}
+    if not any(settings.values()):
+        return base
+    digest = hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:8]
+    return f"{base}-{digest}"
+
+
 def cmd_identify(args: argparse.Namespace) -> int:
     """Run the identification and print the estimate and the residuals."""
     plan = QUICK if args.quick else FULL
@@ -118,7 +135,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                              passive_supply_pressure_Pa=scaled(args.passive_pressures_kPa, 1e3),
                              taper_fraction=args.taper_fractions)
     claims = _claims(args.claims)
-    out = args.out or ("studies/identify-quick" if args.quick else "studies/identify")
+    out = args.out or default_out(args)
     try:
         res = run_identify(out, quick=args.quick, executor=args.executor, config_path=args.config,
                            overrides=args.overrides, grid=grid, claims=claims, progress=not args.quiet)

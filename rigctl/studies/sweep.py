@@ -4,7 +4,8 @@ A sweep is a list of :class:`Case` (a name and ``--set`` overrides on a base
 configuration). Each case runs as an ordinary recorded session on the virtual clock
 (the same loop and simulated rig as ``rigctl run``) and leaves a run folder under
 ``OUT/<case name>/``, so a sweep can be resumed (a case whose run folder closed cleanly
-is not run again) and each of its runs replayed.
+with the same base configuration, overrides and seed, recorded in its ``case.json``, is not
+run again: a study folder never mixes sizes or settings) and each of its runs replayed.
 
 Executors: local processes by default (``local`` or ``local:N``); ``dask://HOST:PORT``
 runs the cases on an existing Dask distributed cluster (``pip install -e '.[cluster]'``),
@@ -84,11 +85,33 @@ class CaseResult:
     resumed: bool = False
 
 
-def _clean_run(case_root: Path) -> Path | None:
-    """The case's run folder if one closed cleanly (newest first)."""
+#: In each run folder of a sweep: what it was made with (a run of other settings is not resumed).
+CASE_FILE = "case.json"
+
+
+def case_settings(case: Case, config_path: str | None) -> dict[str, Any]:
+    """What makes a case's run: its base configuration, overrides and seed."""
+    base = case.config or config_path
+    return {"config": None if base is None else str(Path(base).resolve()), "overrides": list(case.overrides),
+            "seed": case.seed}
+
+
+def _clean_run(case_root: Path, settings: dict[str, Any] | None = None) -> Path | None:
+    """The case's run folder if one closed cleanly (newest first), made with ``settings``
+    (the case's :func:`case_settings`): a folder left by a study of another size or other
+    settings is never taken for this one's (its runs are run again, beside it)."""
     if not case_root.is_dir():
         return None
     for run in sorted(case_root.iterdir(), reverse=True):
+        if not run.is_dir():
+            continue
+        if settings is not None:
+            try:
+                made_with = json.loads((run / CASE_FILE).read_text())
+            except (OSError, ValueError):
+                made_with = None
+            if made_with != settings:
+                continue
         s = run / "summary.json"
         if s.is_file():
             try:
@@ -108,6 +131,8 @@ def run_case(config_path: str | None, case: Case, out_root: str) -> tuple[str, d
     res = run_session(cfg, raw, seed=case.seed, progress=False)
     if res.interrupted:
         raise KeyboardInterrupt(case.name)
+    # What the run was made with: only a sweep of the same settings resumes it.
+    (res.run_dir / CASE_FILE).write_text(json.dumps(case_settings(case, config_path), indent=2))
     return str(res.run_dir), res.summary
 
 
@@ -201,7 +226,8 @@ def run_sweep(
     results: dict[str, CaseResult] = {}
     todo = []
     for c in cases:
-        done = _clean_run(out / c.name)
+        settings = case_settings(c, config_path)
+        done = _clean_run(out / c.name, settings)
         if done is not None:
             results[c.name] = CaseResult(c, done, json.loads((done / "summary.json").read_text()), resumed=True)
         else:

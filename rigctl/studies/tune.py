@@ -130,10 +130,12 @@ class TuneResult:
     objective: Objective = field(default_factory=Objective)
 
     def set_lines(self) -> list[str]:
-        """The tuned gains as ``--set`` options."""
+        """The tuned gains as ``--set`` options, with the law they were tuned for: a session
+        of a configuration whose law is the observer would otherwise run that law and
+        ignore them."""
         kp, ki, kd = self.best.gains
-        return [f"--set control.kp_V_per_mm={kp:.4g}", f"--set control.ki_V_per_mm_s={ki:.4g}",
-                f"--set control.kd_V_s_per_mm={kd:.4g}"]
+        return ['--set control.law="pid"', f"--set control.kp_V_per_mm={kp:.4g}",
+                f"--set control.ki_V_per_mm_s={ki:.4g}", f"--set control.kd_V_s_per_mm={kd:.4g}"]
 
 
 def score_frames(cols: np.ndarray, duration_s: float, objective: Objective, failed: str = "",

@@ -18,6 +18,8 @@ from rigctl.studies.claims import AMPLITUDES_N, PAPER_CLAIMS, with_targets
 from rigctl.studies.identify import QUICK, run_identify
 from rigctl.studies.identify_fit import mesh
 from rigctl.studies.identify_space import Grid, Point
+from rigctl.cli import build_parser
+from rigctl.cli.identify import default_out
 
 
 @pytest.fixture(scope="module")
@@ -128,3 +130,16 @@ def test_bad_options_are_one_line_errors(tmp_path, capsys, args, message):
     assert main(["study", "identify", "--quick", "--out", str(tmp_path / "x"), *args]) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_an_identification_of_other_settings_gets_a_folder_of_its_own():
+    # Without --out every grid, claim and override has its own folder: the help's examples
+    # run in any order, none finding the folder of another.
+    parse = build_parser().parse_args
+    assert default_out(parse(["study", "identify"])) == "studies/identify"
+    assert default_out(parse(["study", "identify", "--quick"])) == "studies/identify-quick"
+    a = default_out(parse(["study", "identify", "--valve-gains-kPa-per-V", "100", "200", "--rates-kHz", "20"]))
+    b = default_out(parse(["study", "identify", "--taper-fractions", "0.5"]))
+    c = default_out(parse(["study", "identify", "--claim", "oscillation_up_to=0.80"]))
+    assert len({a, b, c}) == 3 and all(x.startswith("studies/identify-") for x in (a, b, c))
+    assert default_out(parse(["study", "identify", "--taper-fractions", "0.5"])) == b  # the same: resumes

@@ -8,7 +8,7 @@ import pytest
 
 from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
-from rigctl.studies.sweep import QUICK_SETS, Case, CaseError, cases_grid, make_executor, run_sweep
+from rigctl.studies.sweep import CASE_FILE, QUICK_SETS, Case, CaseError, cases_grid, make_executor, run_sweep
 
 # Tiny cases: 0.2 s sessions (400 ticks) on a coarse film grid and a small table.
 FAST = QUICK_SETS + ("loop.duration_s=0.2", "loop.settle_s=0.05")
@@ -48,6 +48,22 @@ def test_local_processes_run_every_case_in_case_order_and_resume(tmp_path):
     third = run_sweep(cases, tmp_path, executor="local:1", progress=False)
     assert [r.resumed for r in third] == [True, False, True, True]
     assert third[1].run_dir != first[1].run_dir and third[1].summary["clean_close"]
+
+
+def test_a_study_folder_never_mixes_settings(tmp_path):
+    # Same case names, other settings (a longer run, another seed): nothing is resumed from
+    # the other study's runs, and each study resumes its own afterwards.
+    short = tiny_cases()[:2]
+    longer = [Case(c.name, c.overrides + ("loop.duration_s=0.3",), c.seed, c.tags) for c in short]
+    reseeded = [Case(c.name, c.overrides, 99, c.tags) for c in short]
+    a = run_sweep(short, tmp_path, executor="local:2", progress=False)
+    b = run_sweep(longer, tmp_path, executor="local:2", progress=False)
+    assert not any(r.resumed for r in b) and all(len(open_run(r.run_dir).session_frames) == 600 for r in b)
+    c = run_sweep(reseeded, tmp_path, executor="local:2", progress=False)
+    assert not any(r.resumed for r in c)
+    again = run_sweep(short, tmp_path, executor="local:2", progress=False)
+    assert all(r.resumed for r in again) and [r.run_dir for r in again] == [r.run_dir for r in a]
+    assert json.loads((a[0].run_dir / CASE_FILE).read_text())["overrides"] == list(short[0].overrides)
 
 
 def test_a_failing_case_raises_an_error_naming_it(tmp_path):

@@ -67,7 +67,7 @@ def test_tune_improves_a_deliberately_bad_start_by_half():
     assert res.best.mean_abs_error_m < 0.5 * res.start.mean_abs_error_m
     assert res.best.gain_margin_dB >= 6.0 - 0.5  # the robustness term keeps it off the stability edge
     assert not res.paper.failed and math.isfinite(res.paper.J)
-    assert len(res.set_lines()) == 3
+    assert res.set_lines()[0] == '--set control.law="pid"' and len(res.set_lines()) == 4
 
 
 def test_cli_writes_set_lines_that_load(tmp_path, capsys):
@@ -78,9 +78,10 @@ def test_cli_writes_set_lines_that_load(tmp_path, capsys):
     assert "tuned" in out and "paper" in out and "failed: safety trip" in out  # the start is unstable
     lines = (tmp_path / "gains.txt").read_text().split()
     sets = [lines[i + 1] for i in range(0, len(lines), 2)]
-    assert lines[0::2] == ["--set"] * 3
+    assert lines[0::2] == ["--set"] * 4
     cfg, _ = load_rig_config(None, sets)
     assert cfg.control.kd_V_s_per_mm < 5.0  # moved away from the unstable start
+    assert cfg.control.law == "pid"  # the law the gains are for, not config/sim.toml's observer
     assert (tmp_path / "tune.json").is_file() and (tmp_path / "history.csv").is_file()
     assert main(["tune", "--quick", "--budget", "0"]) == 2
     assert "--budget 0" in capsys.readouterr().err
