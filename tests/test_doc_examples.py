@@ -54,7 +54,7 @@ NOT_RUN: tuple[tuple[str, str], ...] = (
 #: How a documented command is made short (applied in this order; see the functions below).
 SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
     ("RUN, runs/RUN or a run folder name", "a run recorded for the examples (1 s, virtual clock)"),
-    ("--viewer serve [ADDRESS]", "--viewer serve 127.0.0.1:<a free port>"),
+    ("--viewer serve [ADDRESS]", "--viewer serve 127.0.0.1:<a free port>; a replay: --serve-for 0"),
     ("$(rigctl ...)", "the output of that command, run first"),
     ("rigctl run", "--clock virtual --duration 0.2 --quiet, and the coarse film grid and small table "
                    "(rigctl.studies.sweep.QUICK_SETS)"),
@@ -179,6 +179,8 @@ def shorten(argv: list[str], places: Places) -> list[str]:
         if argv[i + 1] == "serve":
             has_address = i + 2 < len(argv) and not argv[i + 2].startswith("--")
             argv[i + 1:i + 2 + has_address] = ["serve", f"127.0.0.1:{_free_port()}"]
+            if argv[:1] == ["replay"]:
+                argv = _set(argv, "--serve-for", "0")  # a served replay serves until Ctrl-C
     command = argv[:2] if argv[:1] in (["study"], ["model"]) else argv[:1]
     if command == ["run"]:
         argv = _set(_set(argv, "--clock", "virtual"), "--duration", "0.2") + ["--quiet"] + _quick_sets()

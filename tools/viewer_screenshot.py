@@ -2,6 +2,9 @@
 
     python tools/viewer_screenshot.py RUN.rrd shot.png [--window-size 1600x1000] [--at-s T]
 
+``--window-size ""`` leaves the size to the viewer: headless, rerun 0.41 paints 1920 x 1080,
+which works as well (the layout is made for 1600 x 1000 and up).
+
 Starts ``rerun --headless --window-size W`` with a gRPC port, opens the ``.rrd`` through
 the viewer's control API (which waits for the recording to load), puts the time cursor at
 the end of the data on the ``t`` timeline (or at ``--at-s``), waits until the viewer has
@@ -57,7 +60,7 @@ def screenshot(rrd: Path, png: Path, *, window_size: str = "1600x1000", at_s: fl
     port = _free_port()
     # Bound to this machine; no welcome screen (its examples would be fetched from the network).
     proc = subprocess.Popen([exe, "--headless", "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen",
-                             "--expect-data-soon", "--window-size", window_size],
+                             "--expect-data-soon", *(["--window-size", window_size] if window_size else [])],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "RERUN_APP_ONLY": "true"}, start_new_session=True)
     try:
@@ -126,7 +129,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("rrd", type=Path)
     ap.add_argument("png", type=Path)
-    ap.add_argument("--window-size", default="1600x1000")
+    ap.add_argument("--window-size", default="1600x1000",
+                    help='WxH in pixels (default 1600x1000); "" for the viewer\'s own (1920x1080 headless)')
     ap.add_argument("--at-s", type=float, help="rig time of the shot, s (default: the end of the data)")
     a = ap.parse_args()
     try:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 from rigctl.cli.args import check_run
@@ -35,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "examples:\n"
             "  rigctl replay runs/20260509T073525.123Z_3f9a1c --rrd step.rrd     # then: rerun step.rrd\n"
             "  rigctl replay RUN --viewer spawn --speed 1 --from 2 --to 4          # live pace, a 2 s window\n"
-            "  rigctl replay RUN --viewer serve 0.0.0.0:9876                       # for a viewer elsewhere\n"
+            "  rigctl replay RUN --viewer serve 0.0.0.0:9876                       # for a viewer elsewhere, until Ctrl-C\n"
             "  rigctl replay RUN --control                                         # regression: same commands?\n"
             "  rigctl replay RUN --control --set control.observer.effort_Pa_per_um=2e4   # what-if on the law\n"
             "  rigctl replay RUN --control --set control.law='\"pid\"'                 # the paper's PID instead"
@@ -50,6 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="start of the window, s of rig time (the recording's t_s)")
     r.add_argument("--to", dest="t_to", type=float, metavar="S", default=None,
                    help="end of the window, s of rig time")
+    r.add_argument("--serve-for", type=_serve_seconds, metavar="S", default=None,
+                   help="with --viewer serve: serve the replay for S seconds, then exit (default: until Ctrl-C)")
     r.add_argument("--no-film", action="store_true",
                    help="do not draw the film's pressure and temperature fields (simulated-rig runs)")
     r.add_argument("--control", action="store_true",
@@ -60,6 +63,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", metavar="DIR", default=None,
                    help="with --control: folder for the new run folder (default: beside RUN)")
     r.set_defaults(func=cmd_replay)
+
+
+def _serve(described: list[str], serve_for_s: float | None) -> None:
+    """Keep a served replay up: until Ctrl-C, or for ``serve_for_s`` seconds."""
+    where = "; ".join(d for d in described if d.startswith("serving"))
+    until = "until Ctrl-C" if serve_for_s is None else f"for {serve_for_s:g} s"
+    print(f"replay: sent; {where} {until}", file=sys.stderr, flush=True)
+    deadline = math.inf if serve_for_s is None else time.monotonic() + serve_for_s
+    try:
+        while time.monotonic() < deadline:
+            time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
+    except KeyboardInterrupt:
+        print("replay: stopped serving", file=sys.stderr)
+
+
+def _serve_seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"{text}: allowed a finite number of seconds >= 0")
+    return v
 
 
 #: Allowed --speed: slower than a thousandth of real time a replay would never end; past
@@ -123,8 +149,12 @@ def _replay(args: argparse.Namespace, run: Path) -> int:
     sinks = viewer_sinks(args)
     if not sinks:
         raise ConfigError("where to? give --viewer spawn|connect [URL]|serve [[HOST:]PORT] and/or --rrd FILE")
+    serving = any(spec.startswith("serve") for spec in sinks)
+    if args.serve_for is not None and not serving:
+        raise ConfigError("--serve-for applies with --viewer serve only")
     res = replay_to_viewer(run, sinks, speed=args.speed, t_from=args.t_from, t_to=args.t_to,
-                           film_images_hz=0.0 if args.no_film else 1.0)
+                           film_images_hz=0.0 if args.no_film else 1.0,
+                           hold=(lambda described: _serve(described, args.serve_for)) if serving else None)
     for m in res["messages"]:
         print(f"replay: {m}", file=sys.stderr)
     if not res["sinks"]:

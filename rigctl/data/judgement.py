@@ -7,8 +7,9 @@ and verdict (:mod:`rigctl.data.verdict`) are over the judged part of the run:
 
 * a plan's steady part, when the plan marks one (``do = "steady"``, ``on = true`` to
   ``on = false``, or to the end): never its lift-off or its shut-down;
-* else from ``loop.settle_s`` after the last change of session state, mode or set point
-  (with none: from ``settle_s``), to the end.
+* else from ``loop.settle_s`` after the last change of what the loop drives (a mode, a set
+  point, the start of running out of armed or after a reset; with none: from ``settle_s``),
+  to the end: a trip is inside the part judged, not the start of another.
 
 The statistics of the frame stream (:class:`~rigctl.data.stats.RunStats`) take every frame
 from ``settle_s`` on; when the judged part is another one, its figures are computed again
@@ -60,7 +61,9 @@ class Course:
             self.set_points.append([t, float(detail.get("set_point_m", math.nan))])
         elif kind == "plan" and detail.get("do") == "steady" and detail.get("status") == "done":
             self.steady.append((t, bool(detail.get("on", True))))
-        if kind in _CHANGES and not (kind == "state" and detail.get("to") == "stopped") \
+        # A change of what the loop drives: a mode, a set point, the start of running (out of
+        # armed, or a reset). A trip or a stop is not: the part judged goes on through it.
+        if kind in _CHANGES and not (kind == "state" and detail.get("to") != "running") \
                 and not detail.get("applies_at"):
             self.last_change_s = t
 
@@ -86,7 +89,7 @@ class Course:
         if self.last_change_s <= 0.0:
             return None, f"the frames from {settle_s:g} s (loop.settle_s)"
         return [(start, math.inf)], (f"the frames from {start:.2f} s (loop.settle_s after the last change of "
-                                     f"state, mode or set point, at {self.last_change_s:.2f} s)")
+                                     f"mode, set point or running, at {self.last_change_s:.2f} s)")
 
     def figures(self) -> dict[str, Any]:
         """``states``, ``modes``, ``set_points_m`` and the ones the run ended in."""

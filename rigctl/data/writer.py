@@ -222,6 +222,8 @@ class RunFolder:
             # The space held since creation: the stop event and the summary fit on a full disk.
             self._free_reserve()
             stop_utc = utc_now()
+            if t_s is None and stats.frames_written and not math.isnan(stats.t_last_s):
+                t_s = stats.t_last_s  # rig time, as every other event: the last frame's
             try:
                 self.events.log(EventKind.STOP, t_s, exit=exit_str, ended=ended, frames=stats.frames_written,
                                 dropped=stats.dropped)

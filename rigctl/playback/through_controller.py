@@ -55,7 +55,7 @@ COMPARE_NAME = "compare.arrow"
 REAL_CLOCK_TOLERANCE_V = 1e-9
 
 
-def _operator_events(run: Run, starts: np.ndarray, period_s: float) -> list[tuple[int, EventKind, dict]]:
+def _operator_events(run: Run, starts: np.ndarray) -> list[tuple[int, EventKind, dict]]:
     """(row, kind, detail) of the recorded operator commands: each at the first recorded
     tick that started at or after it (an event's time is the start of the tick that
     drained it; a real-clock run's ticks are not one period apart)."""
@@ -64,7 +64,9 @@ def _operator_events(run: Run, starts: np.ndarray, period_s: float) -> list[tupl
     for e in run.events:
         kind = operator.get(e.get("kind"))
         if kind is not None:
-            row = int(np.searchsorted(starts, float(e["t_s"]) - 0.5 * period_s, side="left"))
+            # The tick it was drained at started at its time (both rounded the same way, to
+            # within a nanosecond); a late tick's successor may start a fraction of a period on.
+            row = int(np.searchsorted(starts, float(e["t_s"]) - 1e-9, side="left"))
             out.append((row, kind, e.get("detail") or {}))
     out.sort(key=lambda x: x[0])
     return out
@@ -147,7 +149,7 @@ def replay_through_controller(run_path: str | os.PathLike, overrides: Sequence[s
     clock = RecordedClock(period, cols["tick"], cols["missed_ticks"], cols["lateness_s"]) if real else None
     starts = (tick_starts(cols["tick"], cols["missed_ticks"], cols["lateness_s"], period)[0] if real
               else cols["tick"] * period)
-    events = _operator_events(run, starts, period)
+    events = _operator_events(run, starts)
     refused: list[str] = []
     rep_v = np.full(n, math.nan)
     rep_pump = np.zeros(n, dtype=np.int8)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -51,7 +51,7 @@ def model_config_of(run: Run) -> Any:
 def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: float | None = None,
                      t_from: float | None = None, t_to: float | None = None, *,
                      application_id: str = "rigctl", film_images_hz: float = 1.0,
-                     batch_rows: int = 200_000) -> dict[str, Any]:
+                     batch_rows: int = 200_000, hold: Callable[[list[str]], Any] | None = None) -> dict[str, Any]:
     """Send a recorded run to the viewer / an ``.rrd``; return what was sent.
 
     Args:
@@ -62,6 +62,9 @@ def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: f
         film_images_hz: film field images per second of rig time for runs of the
             simulated rig (0: none).
         batch_rows: rows per ``send_columns`` call when not paced.
+        hold: called with the sinks' descriptions once everything is sent and flushed,
+            before the stream closes: a ``serve`` sink serves as long as it does not return
+            (``rigctl replay --viewer serve`` waits for Ctrl-C there).
 
     Returns:
         ``rows``, ``t_first_s``, ``t_last_s``, ``events``, ``film_images``, ``wall_s``,
@@ -112,7 +115,7 @@ def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: f
                 b = min(n, a + batch_rows)
                 send_frame_columns(rec, lambda i, a=a, b=b: cols[i][a:b], b - a, include_sim=has_truth,
                                    readouts=readouts)
-            send_events(rec, events, rate)
+            send_events(rec, events, rate, readouts)
         else:
             _paced(rec, cols, t, n, speed, events, rate, has_truth, readouts)
         out["rows"] = n
@@ -120,6 +123,8 @@ def replay_to_viewer(run_path: str | os.PathLike, sinks: Sequence[Any], speed: f
         if mc is not None and n:
             out["film_images"] = _film_images(rec, mc.model_dump(mode="json"), cols, t, film_images_hz, geometry)
         rec.flush(timeout_sec=60.0)
+        if hold is not None:
+            hold(described)  # a server goes on serving what was sent (until the caller returns)
     finally:
         try:
             rec.disconnect()
@@ -154,7 +159,7 @@ def _paced(rec: Any, cols: list, t: np.ndarray, n: int, speed: float, events: li
         while j < len(events) and events[j][0] <= t_end:
             j += 1
         if j > ev_i:
-            send_events(rec, events[ev_i:j], rate)
+            send_events(rec, events[ev_i:j], rate, readouts)
             ev_i = j
         a = b
         wake = wall0 + (t_end - t0) / speed
@@ -162,7 +167,7 @@ def _paced(rec: Any, cols: list, t: np.ndarray, n: int, speed: float, events: li
         if delay > 0:
             time.sleep(delay)
     if ev_i < len(events):
-        send_events(rec, events[ev_i:], rate)
+        send_events(rec, events[ev_i:], rate, readouts)
 
 
 def _film_images(rec: Any, model_dict: dict, cols: list, t: np.ndarray, hz: float,

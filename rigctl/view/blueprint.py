@@ -1,10 +1,13 @@
 """The live view's layout in the rerun viewer: the operator's blueprint.
 
-Short titles with the unit, one unit per panel, the legend in a corner of the panels with
-several series (none where there is one), big readouts of gap, set point, supply pressure
-and state on top, the film fields of one pad at their physical size with a colour scale,
-the events as a table (kind, source, detail) and as a log, rig time (``t``) the timeline
-the viewer opens on.
+Short titles with the unit, one unit per panel; no legend over the traces: a panel with
+several series names their colours in its title (the colours are set, not the viewer's
+choice: :data:`rigctl.view.encoding.COLORS`); big readouts of gap, set point, supply
+pressure, state and the trip's cause on top; the film fields of one pad at their physical
+size with a colour scale; the panels few and tall enough for their axes to carry several
+labels, the rarely read ones (timing, the disk) in tabs beside the events; the events as
+a table a line wide (time, kind, source, detail) and as a log; rig time (``t``) the
+timeline the viewer opens on.
 """
 from __future__ import annotations
 
@@ -31,41 +34,38 @@ def default_blueprint(sim: bool = True, film: bool = True, live_window_s: float 
             "t", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-float(live_window_s)),
             end=rrb.TimeRangeBoundary.cursor_relative())
 
-    def ts(name: str, contents: list[str], legend: bool = False) -> Any:
-        # The legend sits in a corner; a single series needs none (the title names it).
+    def ts(name: str, contents: list[str]) -> Any:
+        # No legend: it would sit over the traces; the title names the colours instead.
         return rrb.TimeSeriesView(name=name, origin="/", contents=contents,
-                                  plot_legend=rrb.PlotLegend(corner="LeftTop", visible=legend), **kw)
+                                  plot_legend=rrb.PlotLegend(visible=False), **kw)
 
-    gap = ts("Gap (µm)", ["gap/**"], legend=True)
+    gap = ts("Gap (µm): estimate white · set point yellow · probes blue"
+             + (" · true gap orange" if sim else ""), ["gap/**"])
     side = [
         ts("Gap error (µm)", ["error/**"]),
         ts("Supply pressure (kPa)", ["supply/**"]),
         ts("Valve (V)", ["valve/**"]),
-        ts("PID terms (V)", ["pid/**"], legend=True),
-        ts("Tilt (µrad)", ["disk/tilt_urad"], legend=True),
-        ts("Runout (µm)", ["disk/runout_um"]),
-        ts("Loop timing (µs)", ["timing/tick_us"], legend=True),
-        ts("Missed ticks", ["timing/missed_ticks"]),
+        ts("Friction power loss (W)", ["sim/power_loss_W"]) if sim else ts("Lateness (µs)", ["timing/lateness_us"]),
     ]
-    if sim:
-        side += [ts("Load, film force (N)", ["sim/force_N"], legend=True), ts("Power loss (W)", ["sim/power_loss_W"])]
+    law = ts("Law (V): gap blue · offset orange · rate green", ["pid/**"])
     readout = rrb.TextDocumentView(name="Now", origin=READOUT_PATH)
-    events = rrb.Tabs(
-        rrb.DataframeView(name="Events", origin=EVENTS_TABLE_PATH, query=rrb.archetypes.DataframeQuery(
-            timeline="t", auto_scroll=True,
-            select=["t", *(f"{EVENTS_TABLE_PATH}:{c}" for c in ("kind", "source", "detail"))])),
-        rrb.TextLogView(name="Event log", origin=EVENTS_PATH),
-        rrb.TextLogView(name="Live view", origin=STATUS_PATH),
-    )
+    rest = [rrb.TextDocumentView(name="Events", origin=EVENTS_TABLE_PATH), law,
+            rrb.TextLogView(name="Event log", origin=EVENTS_PATH)]
+    if sim:
+        rest.append(ts("Load red · film green (N)", ["sim/force_N"]))
+    rest += [ts("Lateness (µs)", ["timing/lateness_us"]), ts("Compute (µs)", ["timing/compute_us"]),
+             ts("Missed ticks", ["timing/missed_ticks"]), ts("Tilt (µrad): x blue · y orange", ["disk/tilt_urad"]),
+             ts("Runout (µm)", ["disk/runout_um"]), rrb.TextLogView(name="Live view", origin=STATUS_PATH)]
+    events = rrb.Tabs(*rest)
     left: list[Any] = [readout, gap]
-    shares = [1, 3]
+    shares = [1.3, 3]
     if film and sim:
         bounds = {} if film_bounds_mm is None else {
             "visual_bounds": rrb.VisualBounds2D(x_range=film_bounds_mm[0], y_range=film_bounds_mm[1])}
         left.append(rrb.Horizontal(rrb.Spatial2DView(name="Film pressure (kPa)", origin=PRESSURE_MAP, **bounds),
                                    rrb.Spatial2DView(name="Film temperature (°C)", origin=TEMPERATURE_MAP, **bounds)))
         shares.append(2)
-    right = rrb.Vertical(rrb.Grid(*side, grid_columns=2), events, row_shares=[2, 1])
+    right = rrb.Vertical(rrb.Grid(*side, grid_columns=2), events, row_shares=[5, 3])
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Vertical(*left, row_shares=shares), right, column_shares=[3, 2]),
         rrb.TimePanel(timeline="t", state="collapsed"),

@@ -25,11 +25,13 @@ SERIES: tuple[tuple[str, tuple[tuple[str, float, str], ...], bool], ...] = (
     ("error/gap_error_um", (("error_m", 1e6, "set point − gap (µm)"),), False),
     ("supply/pressure_kPa", (("supply_pressure_Pa", 1e-3, "supply pressure (kPa)"),), False),
     ("valve/voltage_V", (("valve_voltage_V", 1.0, "valve voltage (V)"),), False),
-    ("pid/terms_V", (("p_term_V", 1.0, "P (V)"), ("i_term_V", 1.0, "I (V)"), ("d_term_V", 1.0, "D (V)")), False),
+    ("pid/terms_V", (("p_term_V", 1.0, "gap term, PID's P (V)"), ("i_term_V", 1.0, "offset term, PID's I (V)"),
+                     ("d_term_V", 1.0, "rate term, PID's D (V)")), False),
     ("disk/tilt_urad", (("tilt_x_rad", 1e6, "tilt x (µrad)"), ("tilt_y_rad", 1e6, "tilt y (µrad)")), False),
     ("disk/runout_um", (("runout_m", 1e6, "runout (µm)"),), False),
-    ("timing/tick_us", (("period_s", 1e6, "period (µs)"), ("lateness_s", 1e6, "lateness (µs)"),
-                        ("compute_s", 1e6, "compute (µs)")), False),
+    ("timing/lateness_us", (("lateness_s", 1e6, "lateness (µs)"),), False),
+    ("timing/compute_us", (("compute_s", 1e6, "compute (µs)"),), False),
+    ("timing/period_us", (("period_s", 1e6, "period (µs)"),), False),
     ("timing/missed_ticks", (("missed_ticks", 1.0, "missed ticks"),), False),
     ("state/codes", (("mode", 1.0, "mode (0 passive, 1 manual, 2 active)"),
                      ("safety", 1.0, "safety (0 ok, 1 warning, 2 tripped)")), False),
@@ -38,10 +40,15 @@ SERIES: tuple[tuple[str, tuple[tuple[str, float, str], ...], bool], ...] = (
 )
 #: Colours of the gap panel's series, told apart at a glance: the probes in muted blues
 #: behind, the estimate white, the set point yellow, the simulated rig's true gap orange.
+#: Every panel with several series has its colours set here, and its title names them
+#: (rigctl.view.blueprint): no legend over the traces.
 COLORS: dict[str, list[tuple[int, int, int]]] = {
     "gap/sensors_um": [(70, 110, 170), (90, 140, 200), (110, 165, 220), (140, 190, 235)],
     "gap/estimate_um": [(240, 240, 240), (250, 210, 60)],
     "gap/true_um": [(240, 130, 50)],
+    "pid/terms_V": [(80, 150, 240), (240, 150, 50), (90, 200, 120)],
+    "disk/tilt_urad": [(80, 150, 240), (240, 150, 50)],
+    "sim/force_N": [(230, 80, 70), (90, 200, 120)],
 }
 #: Entity paths of the scalar series, and of the sim-only ones.
 SCALAR_PATHS: tuple[str, ...] = tuple(p for p, _, _ in SERIES)
@@ -131,8 +138,10 @@ def event_text(kind: str, detail: dict) -> tuple[str, str]:
     return text, level
 
 
-def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: float) -> None:
-    """Log ``(t_s, kind, detail)`` events as TextLog rows on both timelines.
+def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: float,
+                readouts: Readouts | None = None) -> None:
+    """Log ``(t_s, kind, detail)`` events as TextLog rows on both timelines, and in the
+    events table (``readouts``: the stream's, whose table keeps the rows so far).
 
     The ``tick`` of an event is ``round(t_s * rate_hz)`` (exact on the virtual clock,
     the nearest tick on the real one).
@@ -145,7 +154,7 @@ def send_events(rec: Any, events: Sequence[tuple[float, str, dict]], rate_hz: fl
     rec.send_columns(EVENTS_PATH,
                      indexes=[rr.TimeColumn("t", duration=t), rr.TimeColumn("tick", sequence=tick)],
                      columns=rr.TextLog.columns(text=list(texts), level=list(levels)))
-    send_event_rows(rec, events, rate_hz)
+    send_event_rows(rec, events, rate_hz, readouts.table if readouts is not None else None)
 
 
 def send_film(rec: Any, t_s: float, tick: int, pressure_Pa: np.ndarray, temperature_C: np.ndarray,

@@ -19,10 +19,12 @@ What is shown (entity paths carry the display unit; the recording stays SI)::
     error/gap_error_um    set point minus estimated gap, um
     supply/pressure_kPa   measured supply pressure (gauge), kPa
     valve/voltage_V       servovalve command, V
-    pid/terms_V           P, I, D terms, V
+    pid/terms_V           the law's gap, offset and rate terms (the PID's P, I, D), V
     disk/tilt_urad        tilt about x and y, urad
     disk/runout_um        runout estimate, um
-    timing/tick_us        period, lateness, compute time, us
+    timing/lateness_us    tick start minus its deadline, us
+    timing/compute_us     tick start to command written, us
+    timing/period_us      time since the previous tick's start, us
     timing/missed_ticks   missed deadlines so far
     state/codes           mode (0 passive, 1 manual, 2 active), safety (0 ok, 1 warning, 2 tripped)
     sim/force_N           simulated rig only: external load and film force, N
@@ -30,6 +32,8 @@ What is shown (entity paths carry the display unit; the recording stays SI)::
     film/pressure_kPa     simulated rig only: film pressure field of one pad, kPa (~1 Hz)
     film/temperature_C    simulated rig only: film temperature field of one pad, deg C (~1 Hz)
     events                text log: start/stop, mode, set point, gains, safety, faults, marks
+    event_table           markdown: the latest events, a line each (time, kind, source, detail)
+    readout               markdown: gap, set point, supply pressure, state, mode, safety, trip cause
     liveview/status       text log of the live view itself (what it dropped or thinned)
     liveview/dropped_frames  frames the live view did not show because it fell behind
 
@@ -224,7 +228,7 @@ class LiveView:
             if batches:
                 self._log_batches(batches)
             if events:
-                send_events(self.rec, events, self.rate_hz)
+                send_events(self.rec, events, self.rate_hz, self._readouts)
             if self._film is not None:
                 self._film.poll(self.rec)
             self._report()

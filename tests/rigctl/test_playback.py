@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import csv
 import shutil
+import signal
+import socket
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +17,7 @@ import pytest
 from drivers.registry import register_backend, unregister_backend
 from rigctl.cli import build_parser
 from rigctl.control.frame import FIELD_NAMES
+from rigctl.view.bind import wait_listening
 from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
 from rigctl.playback import (REAL_CLOCK_TOLERANCE_V, ReplayError, read_compare, replay_through_controller,
                              replay_to_viewer)
@@ -283,3 +288,28 @@ def test_cli_bad_viewer_kind(recorded, capsys):
     with pytest.raises(SystemExit):
         parser.parse_args(["replay", str(recorded), "--viewer", "window"])
     assert "allowed: spawn, connect [URL], serve [[HOST:]PORT]" in capsys.readouterr().err
+
+
+def test_a_served_replay_serves_until_stopped(recorded, tmp_path):
+    # Sent, then still serving: a viewer on another screen connects at its own pace; Ctrl-C
+    # (SIGINT) ends it cleanly.
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "rigctl.cli", "replay", str(recorded), "--viewer", "serve",
+                             f"127.0.0.1:{port}", "--no-film"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        line = ""
+        while "replay: sent;" not in line:
+            line = proc.stderr.readline()
+            assert line or proc.poll() is None, proc.communicate()
+        assert f"serving on rerun+http://127.0.0.1:{port}/proxy" in line and "until Ctrl-C" in line
+        assert proc.poll() is None and wait_listening("127.0.0.1", port)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "stopped serving" in err and "sent 1001 frames" in out

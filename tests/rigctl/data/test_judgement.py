@@ -51,7 +51,9 @@ def test_an_armed_start_is_in_the_course_not_a_mode():
     modes, _ = describe_course(c.figures())
     assert modes == "armed 0.00..0.20 s, manual 0.20..0.60 s, active 0.60..0.70 s, tripped 0.70..the end"
     windows, words = c.windows(0.5)
-    assert windows == [(1.2, np.inf)] and "after the last change of state, mode or set point, at 0.70 s" in words
+    # The trip at 0.7 s is inside the judged part, not the start of another: from the last
+    # change of what the loop drives (active at 0.6 s).
+    assert windows == [(1.1, np.inf)] and "after the last change of mode, set point or running, at 0.60 s" in words
 
 
 def test_a_rotor_past_the_probes_is_said_as_such():
