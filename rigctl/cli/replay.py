@@ -69,9 +69,9 @@ def _serve(described: list[str], serve_for_s: float | None) -> None:
     """Keep a served replay up: until Ctrl-C, or for ``serve_for_s`` seconds."""
     where = "; ".join(d for d in described if d.startswith("serving"))
     until = "until Ctrl-C" if serve_for_s is None else f"for {serve_for_s:g} s"
-    print(f"replay: sent; {where} {until}", file=sys.stderr, flush=True)
     deadline = math.inf if serve_for_s is None else time.monotonic() + serve_for_s
-    try:
+    try:  # from before the line that says so: a Ctrl-C right after it ends the serving, not the command
+        print(f"replay: sent; {where} {until}", file=sys.stderr, flush=True)
         while time.monotonic() < deadline:
             time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
     except KeyboardInterrupt:
