@@ -24,8 +24,9 @@ weight alone) puts the rotor; the PID then takes it to the set point. The integr
 slow (Ki/Kp = 2 1/s), so the runs are long (10 s, quick 5 s) and only their end is
 analysed (4 s, quick 2 s). A case is held as a session is (:data:`rigctl.data.verdict.HELD_MEANING`:
 the mean gap error within ``session.gap_tolerance_m`` and the estimated gap's peak-to-peak
-at most ``session.gap_peak_to_peak_max_m``, over the window, untripped); the best set point
-is chosen among the held cases.
+at most ``session.gap_peak_to_peak_max_m``, over the window, untripped), and *reached* when
+the first half holds (the mean gap at the set point: an operating point, however much the
+load shakes it); the best set point is chosen among the reached cases.
 """
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ QUICK = dict(set_points_um=(60.0, 99.0, 140.0), roughness_um=(0.4, 20.0), amplit
 
 CSV_COLUMNS = ("case", "set_point_um", "roughness_um", "amplitude_N", "index", "power_term", "stability_term",
                "mixed_penalty", "contact_penalty", "power_loss_W", "amplitude_um", "min_gap_um",
-               "film_parameter", "mixed_lubrication", "contact", "tripped", "mean_error_um", "peak_to_peak_um", "held",
+               "film_parameter", "mixed_lubrication", "contact", "tripped", "mean_error_um", "peak_to_peak_um", "reached", "held",
                "run_dir")
 
 
@@ -152,6 +153,9 @@ def run_quality_study(
                            gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
                            missing_frames=int(len(win) - known.size))
         is_held = (not q.tripped) and held_gap
+        # Reached: the mean gap at its set point (held's first half): an operating point the
+        # valve can hold the rotor at, however much the load makes it oscillate.
+        reached = (not q.tripped) and abs(q.mean_error_m) <= ss.gap_tolerance_m
         rows.append({
             # Rounded: 4e-7 m * 1e6 is 0.39999999999999997 um, which would not match "0.4" anywhere.
             "case": r.case.name, "set_point_um": round(sp * 1e6, 9),
@@ -162,7 +166,7 @@ def run_quality_study(
             "amplitude_um": q.amplitude_m * 1e6, "min_gap_um": q.min_gap_m * 1e6,
             "film_parameter": q.film_parameter, "mixed_lubrication": q.mixed_lubrication,
             "contact": q.contact, "tripped": q.tripped, "mean_error_um": q.mean_error_m * 1e6,
-            "peak_to_peak_um": pp * 1e6, "held": is_held, "run_dir": str(r.run_dir),
+            "peak_to_peak_um": pp * 1e6, "reached": reached, "held": is_held, "run_dir": str(r.run_dir),
         })
     best = best_set_points(rows)
     out.mkdir(parents=True, exist_ok=True)
@@ -183,17 +187,18 @@ def run_quality_study(
 
 
 def best_set_points(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per (roughness, A_D): the row of least Q among the held set points (all if none is held)."""
+    """Per (roughness, A_D): the row of least Q among the set points reached (the mean gap at
+    the set point within session.gap_tolerance_m; all if none is)."""
     groups: dict[tuple[float, float], list[dict[str, Any]]] = {}
     for r in rows:
         groups.setdefault((r["roughness_um"], r["amplitude_N"]), []).append(r)
     best = []
     for key in sorted(groups):
         g = groups[key]
-        held = [r for r in g if r["held"]]
-        pool = held or g
+        reached = [r for r in g if r["reached"]]
+        pool = reached or g
         b = min(pool, key=lambda r: (r["index"], r["set_point_um"]))
-        best.append({**b, "any_held": bool(held)})
+        best.append({**b, "any_reached": bool(reached)})
     return best
 
 
@@ -209,7 +214,7 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
             if r["amplitude_N"] == ad:
                 i, j = rus.index(r["roughness_um"]), sps.index(r["set_point_um"])
                 q[i, j] = r["index"] if math.isfinite(r["index"]) else np.nan
-                held[i, j] = r["held"]
+                held[i, j] = r["reached"]
         fig = Figure(figsize=(1.1 * len(sps) + 2.5, 0.7 * len(rus) + 2.0))
         ax = fig.subplots()
         im = ax.imshow(q, origin="lower", aspect="auto", cmap="viridis_r")
@@ -227,7 +232,7 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
         ax.set_xlabel("set point gap, um")
         ax.set_ylabel("composite RMS roughness, um")
         ax.set_title(f"quality index Q (lower is better), A_D = {ad:g} N\n"
-                     "red: least Q per roughness; *: set point not held", fontsize=9)
+                     "red: least Q per roughness; *: set point not reached", fontsize=9)
         fig.colorbar(im, ax=ax, label="Q")
         path = out / f"quality_AD{ad:g}.png"
         fig.savefig(path, dpi=110, bbox_inches="tight")
@@ -237,14 +242,15 @@ def heat_maps(rows: list[dict[str, Any]], best: list[dict[str, Any]], out: Path)
 
 def format_best_table(best: list[dict[str, Any]]) -> str:
     """The best set point per (roughness, A_D) as a markdown table."""
-    lines = ["| roughness um | A_D N | best set point um | Q | N W | oscillation um | Lambda | mean error um | held |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| roughness um | A_D N | best set point um | Q | N W | oscillation um | Lambda | mean error um | reached | held |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for b in best:
         lam = b["film_parameter"]
         lines.append(
             f"| {b['roughness_um']:g} | {b['amplitude_N']:g} | **{b['set_point_um']:g}** | {b['index']:.3f} | "
             f"{b['power_loss_W']:.2f} | {b['amplitude_um']:.2f} | {'inf' if math.isinf(lam) else f'{lam:.1f}'} | "
-            f"{b['mean_error_um']:+.2f} | {'yes' if b['any_held'] else 'no (none held)'} |")
+            f"{b['mean_error_um']:+.2f} | {'yes' if b['any_reached'] else 'no (none reached)'} | "
+            f"{'yes' if b['held'] else 'no'} |")
     return "\n".join(lines)
 
 
@@ -253,6 +259,7 @@ def format_report(rows: list[dict[str, Any]], best: list[dict[str, Any]], p: Qua
                   ss_pp: float = 20e-6) -> str:
     amp = "peak-to-peak of the gap" if p.amplitude == "p2p" else "RMS of the gap about the set point"
     held = sum(r["held"] for r in rows)
+    reached = sum(r["reached"] for r in rows)
     return f"""# Quality index study{' (quick)' if quick else ''}
 
 Q = {p.w_power:g} N/{p.power_ref_W:g} W + {p.w_stability:g} A/{p.amplitude_ref_m * 1e6:g} um
@@ -262,8 +269,9 @@ Lambda = h_min / roughness; all over the last {p.window_s:g} s of each {duration
 
 Active bearing (PID, configured gains), the paper's load F(t) with A_D; set points {', '.join(f'{v:g}' for v in sps)} um;
 roughness {', '.join(f'{v:g}' for v in rus)} um; A_D {', '.join(f'{v:g}' for v in ads)} N: {len(rows)} cases,
-{held} with the set point held as a session holds it (mean error within +-{ss_tol * 1e6:g} um,
-p-p at most {ss_pp * 1e6:g} um: session.gap_tolerance_m, session.gap_peak_to_peak_max_m).
+{reached} with the set point reached (the mean error within +-{ss_tol * 1e6:g} um,
+session.gap_tolerance_m), {held} of them held as a session holds it (and the p-p at most
+{ss_pp * 1e6:g} um, session.gap_peak_to_peak_max_m); the best set point among the reached ones.
 
 ## Least Q per (roughness, A_D)
 

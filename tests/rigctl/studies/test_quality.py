@@ -106,7 +106,7 @@ def test_quick_quality_study_finds_a_minimising_set_point_per_case(tmp_path):
     assert len(st.best) == 4  # one per (roughness, A_D)
     for b in st.best:
         group = [r for r in st.rows if r["roughness_um"] == b["roughness_um"] and r["amplitude_N"] == b["amplitude_N"]]
-        pool = [r for r in group if r["held"]] or group
+        pool = [r for r in group if r["reached"]] or group
         assert b["index"] == min(r["index"] for r in pool)
         assert b["set_point_um"] in (60.0, 99.0, 140.0)
         assert f"**{b['set_point_um']:g}**" in st.report_path.read_text()
