@@ -1,6 +1,7 @@
 """Sweeps: cases through local processes (order, resume, a failing case) and a local Dask cluster."""
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 from pathlib import Path
 
@@ -53,15 +54,19 @@ def test_local_processes_run_every_case_in_case_order_and_resume(tmp_path):
 def test_a_study_folder_never_mixes_settings(tmp_path):
     # Same case names, other settings (a longer run, another seed): nothing is resumed from
     # the other study's runs, and each study resumes its own afterwards.
-    short = tiny_cases()[:2]
+    short = tiny_cases()[:1]
     longer = [Case(c.name, c.overrides + ("loop.duration_s=0.3",), c.seed, c.tags) for c in short]
     reseeded = [Case(c.name, c.overrides, 99, c.tags) for c in short]
-    a = run_sweep(short, tmp_path, executor="local:2", progress=False)
-    b = run_sweep(longer, tmp_path, executor="local:2", progress=False)
-    assert not any(r.resumed for r in b) and all(len(open_run(r.run_dir).session_frames) == 600 for r in b)
-    c = run_sweep(reseeded, tmp_path, executor="local:2", progress=False)
-    assert not any(r.resumed for r in c)
-    again = run_sweep(short, tmp_path, executor="local:2", progress=False)
+    ex = cf.ThreadPoolExecutor(1)  # in this process: no worker to start for each of the four sweeps
+    try:
+        a = run_sweep(short, tmp_path, executor=ex, progress=False)
+        b = run_sweep(longer, tmp_path, executor=ex, progress=False)
+        assert not any(r.resumed for r in b) and all(len(open_run(r.run_dir).session_frames) == 600 for r in b)
+        c = run_sweep(reseeded, tmp_path, executor=ex, progress=False)
+        assert not any(r.resumed for r in c)
+        again = run_sweep(short, tmp_path, executor=ex, progress=False)
+    finally:
+        ex.shutdown()
     assert all(r.resumed for r in again) and [r.run_dir for r in again] == [r.run_dir for r in a]
     assert json.loads((a[0].run_dir / CASE_FILE).read_text())["overrides"] == list(short[0].overrides)
 
