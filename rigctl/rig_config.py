@@ -19,6 +19,7 @@ from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
+from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
 
 OBSERVER = ObserverWeights()
@@ -132,16 +133,29 @@ class LoopSection(_Section):
     rate_hz: float = Field(DEFAULT_RATE_HZ, ge=10, le=20000, description="loop rate, Hz")
     clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
     duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
-    wait: Literal["hybrid", "sleep", "spin"] = Field(
-        "spin", description="real clock: spin only (the loop keeps its CPU and its caches warm: docs/control.md), "
-                            "sleep then spin the last spin_s, sleep only")
+    realtime: Literal["auto", "off", "required"] = Field(
+        "auto", description="real clock: auto runs the loop at SCHED_FIFO (loop.rt_priority) on a CPU of its own where "
+                            "the machine permits it, else says so in one line and runs it as an ordinary thread; off: "
+                            "an ordinary thread; required: no session without it (docs/control.md)")
+    wait: Literal["auto", "hybrid", "sleep", "spin"] = Field(
+        "auto", description="real clock: auto is hybrid at SCHED_FIFO and spin otherwise; hybrid sleeps then spins "
+                            "the last spin_s; spin keeps the CPU (warm caches); sleep only (docs/control.md)")
     # 0.4 ms: the oversleep of a shared VM's timer reaches a few hundred microseconds at
     # p99; spinning through it halves the 2 kHz loop's p99 lateness (docs/benchmarks.md).
     spin_s: float = Field(4e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
-    rt_priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority (needs CAP_SYS_NICE); off by default")
-    cpu_affinity: list[int] | None = Field(None, description="CPUs to pin the loop to; off by default")
+    rt_priority: int = Field(DEFAULT_PRIORITY, ge=1, le=99, description="the loop's SCHED_FIFO priority (loop.realtime)")
+    cpu_affinity: list[int] | None = Field(
+        None, description="CPUs to pin the loop to (default: at SCHED_FIFO, the last CPU when there are two or more; "
+                          "[]: not pinned); the process's other threads and the writer get the others")
     timer_slack_ns: int | None = Field(None, ge=1, description="timer slack for the loop thread, ns; off by default")
     settle_s: float = Field(0.5, ge=0, description="start of the steady-state summary figures, s")
+
+    @field_validator("cpu_affinity")
+    @classmethod
+    def _cpus(cls, v: list[int] | None) -> list[int] | None:
+        if v and min(v) < 0:
+            raise ValueError(f"loop.cpu_affinity = {v}: CPU numbers are >= 0")
+        return v
 
 
 class RecordingSection(_Section):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import warnings
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,8 @@ from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig, load_backend
 from rigctl.control import compile_ahead
-from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
+from rigctl.control.clock import RealClock, VirtualClock
+from rigctl.control.realtime import RealTimePlan, RealTimeWarning, plan_realtime, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.estimate import GapEstimator
@@ -69,13 +71,25 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
         raise ConfigError(message) from None
 
 
+def realtime_plan(cfg: RigConfig) -> RealTimePlan | None:
+    """What the real clock of ``cfg`` will apply on this machine (None on the virtual clock):
+    :func:`rigctl.control.realtime.plan_realtime` of ``[loop]``. Raises
+    :class:`~rigctl.control.realtime.RealTimeError` when it is required and not permitted."""
+    lp = cfg.loop
+    if lp.clock != "real":
+        return None
+    return plan_realtime(lp.realtime, lp.rt_priority, lp.cpu_affinity, lp.wait, lp.spin_s, 1.0 / lp.rate_hz)
+
+
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
                on_event: Callable | None, observer: ObserverDesign | None = None,
-               publish_block: Callable | None = None) -> ControlLoop:
+               publish_block: Callable | None = None, realtime: RealTimePlan | None = None) -> ControlLoop:
     """The control loop of a configuration around an already built rig.
 
     ``observer``: the observer law's design when the caller made it (default: designed
     here from the configuration and the rig, :func:`rigctl.law_design.observer_for`).
+    ``realtime``: the real clock's plan when the caller made it (default:
+    :func:`realtime_plan`).
     """
     c, e, s, lp = cfg.control, cfg.estimator, cfg.safety, cfg.loop
     period = 1.0 / lp.rate_hz
@@ -99,8 +113,9 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     if lp.clock == "virtual":
         clock: Any = VirtualClock(period)
     else:
-        clock = RealClock(period, wait=lp.wait, spin_s=lp.spin_s, rt_priority=lp.rt_priority,
-                          cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
+        rt = realtime or realtime_plan(cfg)
+        clock = RealClock(period, wait=rt.wait, spin_s=rt.spin_s, rt_priority=rt.priority, cpu_affinity=rt.loop_cpus,
+                          other_cpus=rt.other_cpus, timer_slack_ns=lp.timer_slack_ns, rt_strict=rt.required)
     return ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
@@ -211,10 +226,13 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     (name -> content) are written into the run folder and listed with their SHA-256 in
     ``session.json`` beside the operator, rig and notes of ``[session]``.
     """
-    if cfg.loop.clock == "real":
-        problem = rt_throttling_problem(cfg.loop.wait, cfg.loop.spin_s, 1.0 / cfg.loop.rate_hz, cfg.loop.rt_priority)
+    realtime = realtime_plan(cfg)
+    if realtime is not None:
+        problem = rt_throttling_problem(realtime.wait, realtime.spin_s, 1.0 / cfg.loop.rate_hz, realtime.priority)
         if problem is not None:
             raise ConfigError(problem)
+        if realtime.note:
+            warnings.warn(realtime.note, RealTimeWarning, stacklevel=2)
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
     # On a fresh install the tick compiles in another process from here (the film table,
@@ -225,7 +243,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     with interrupts_once():
         try:
             return _record_session(cfg, raw, rig, channel_map, progress, stream, liveview, attachments,
-                                   foreground, files)
+                                   foreground, files, realtime)
         finally:
             try:
                 rig.close()
@@ -236,7 +254,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
 
 def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: ChannelMap, progress: bool,
                     stream: Any, liveview: Any, attachments: Sequence[Attachment], foreground: Foreground | None,
-                    files: Mapping[str, bytes] | None) -> SessionResult:
+                    files: Mapping[str, bytes] | None, realtime: RealTimePlan | None) -> SessionResult:
     record = dict(raw)
     if rig.config is not None:
         # The backend's own section with its defaults filled in: exactly what ran.
@@ -248,7 +266,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
         batch_interval_s=cfg.recording.batch_interval_s,
         fsync_interval_s=cfg.recording.fsync_interval_s,
         on_batch=liveview.publish_batch if liveview is not None else None, consumer=stats,
-        writer=choose_writer(cfg.recording.writer, cfg.loop.clock), writer_cpus=writer_cpus(cfg.loop.cpu_affinity),
+        writer=choose_writer(cfg.recording.writer, cfg.loop.clock), writer_cpus=realtime.other_cpus if realtime else None,
         start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
     )
     watch = SessionWatch(run)
@@ -274,7 +292,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             # to keep, the virtual clock waits for the writer rather than outrun the disk
             # and drop frames; the real clock never waits (its drops are counted).
             sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
-            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink)
+            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink, realtime)
             # The clock starts once the writer is up (a writer process's start-up is half a
             # second of CPU): else it would compete with the first deadlines. A writer that
             # does not start fails the run through its health check, as any other.
@@ -300,6 +318,9 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                 # whether it had tripped, and why.
                 run.summary.update(watch.safety_figures(loop_summary))
             run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
+            if realtime is not None:
+                # What the kernel held for the loop's thread, and why not more where it could not.
+                run.summary["realtime"] = {**loop.clock.realtime, "note": realtime.note}
             run.summary["state"] = loop.state
     except KeyboardInterrupt:
         interrupted = True  # the run folder is closed: summary.json says "interrupted"

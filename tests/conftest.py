@@ -15,6 +15,15 @@ sys.path.insert(0, str(Path(__file__).parent / "rigctl"))
 sys.path.insert(0, str(Path(__file__).parent / "rigctl" / "control"))
 
 
+@pytest.fixture(autouse=True)
+def switch_interval():
+    """A real clock started and not finished leaves the interpreter's switch interval at a
+    quarter of its period (rigctl.control.realtime.switch_interval_for): not into the next test."""
+    old = sys.getswitchinterval()
+    yield
+    sys.setswitchinterval(old)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def film_table_cache(tmp_path_factory):
     """One film-table cache for the whole run, away from the user's: the quick tables are

@@ -10,12 +10,14 @@ import argparse
 import os
 import sys
 import traceback
-from typing import NoReturn
+import warnings
+from typing import Any, NoReturn
 
 from drivers.errors import BackendUnavailableError, CalibrationError, DriverError, UnknownBackendError
 from rigctl import __version__
 from rigctl.cli import analyse, check, ctl, devices, emulate, export, model, replay, run, runs, study, tune
 from rigctl.config import ConfigError
+from rigctl.control.realtime import RealTimeError, RealTimeWarning
 from rigctl.data.export import ExportError
 from rigctl.data.outcome import BAD_INPUT_STATUS, EXIT_STATUS, ERROR, INTERRUPTED
 from rigctl.data.runs import NotARunError
@@ -53,12 +55,25 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
+_show_warning = warnings.showwarning
+
+
+def _one_line_warning(message: Any, category: type, filename: str, lineno: int, file: Any = None,
+                      line: str | None = None) -> None:
+    """The loop's real-time warnings as the one line they are written as; others as Python shows them."""
+    if issubclass(category, RealTimeWarning):
+        print(f"warning: {message}", file=file or sys.stderr)
+    else:
+        _show_warning(message, category, filename, lineno, file, line)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every failure is one line on stderr and an exit status
     (docs/safety.md): 2 bad input, 1 an error, 130 interrupted, and a session's own
     status for how it ended (3 tripped, 4 recording failed)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    warnings.showwarning = _one_line_warning
     try:
         # The first Ctrl-C (or SIGTERM) stops the command; later ones cannot cut its close
         # short, nor the last lines it prints.
@@ -74,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
         return BAD_INPUT_STATUS
     except DriverError as e:
         print(f"error: rig: {_one_line(e)}", file=sys.stderr)
+        return EXIT_STATUS[ERROR]
+    except RealTimeError as e:  # loop.realtime = "required" on a machine that does not permit it
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return EXIT_STATUS[ERROR]
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -30,34 +30,31 @@ burst of catch-up ticks: at most one tick per period slot, always on the
 original grid. ``max_lateness_s=0`` gives the strict rule "a late tick is
 dropped and the loop waits for the next future deadline".
 
-Real-time knobs (all off by default; Linux): SCHED_FIFO priority
-(``os.sched_setscheduler``), CPU affinity (``os.sched_setaffinity``) and timer
-slack (``prctl(PR_SET_TIMERSLACK)``). Each failure (e.g. SCHED_FIFO needs root or
-CAP_SYS_NICE) gives a clear message in :attr:`RealClock.rt_messages` and a
-:class:`RealTimeWarning`, never a crash, unless ``rt_strict=True``.
+Real-time knobs (all off in :class:`RealClock` itself; a session turns them on where the
+machine permits, :mod:`rigctl.control.realtime`; Linux): SCHED_FIFO priority
+(``os.sched_setscheduler``), CPU affinity (``os.sched_setaffinity``), the process's other
+threads kept off the loop's CPUs, and timer slack (``prctl(PR_SET_TIMERSLACK)``), applied
+by ``start()`` to the thread that calls it and taken back by ``finish()``. Each failure
+(e.g. SCHED_FIFO needs root or CAP_SYS_NICE) gives a clear message in
+:attr:`RealClock.rt_messages` and a :class:`RealTimeWarning`, never a crash, unless
+``rt_strict=True``; :attr:`RealClock.realtime` is what was in force.
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import os
+import sys
 import time
 import warnings
 from typing import Callable, Iterable
 
 from rigctl.control import spin
+from rigctl.control.realtime import (HELPER_NICE, RealTimeError, RealTimeWarning, configure_realtime,
+                                     give_threads_back, in_force, keep_threads_off, switch_interval_for)
 from rigctl.control.spin import spin_buffer, spin_until
 
+__all__ = ["Clock", "RealClock", "RealTimeError", "RealTimeWarning", "VirtualClock"]
+
 _WAITS = ("hybrid", "sleep", "spin")
-PR_SET_TIMERSLACK = 29
-
-
-class RealTimeWarning(RuntimeWarning):
-    """A real-time knob could not be applied."""
-
-
-class RealTimeError(RuntimeError):
-    """A real-time knob could not be applied and ``rt_strict`` was asked."""
 
 
 def _check_period(period_s: float) -> float:
@@ -114,97 +111,23 @@ class VirtualClock:
             self._t = (self._k - 1) * self.period_s
 
 
-def configure_realtime(
-    priority: int | None = None,
-    cpus: Iterable[int] | None = None,
-    timer_slack_ns: int | None = None,
-) -> list[str]:
-    """Apply the real-time knobs to the calling thread/process; return one message per knob.
-
-    Args:
-        priority: SCHED_FIFO priority (1..99), None = leave the scheduler alone.
-        cpus: CPU indices to pin to, None = leave the affinity alone.
-        timer_slack_ns: timer slack, ns (>= 1; Linux default 50 000), None = leave.
-
-    Returns:
-        Messages, each starting with ``"ok:"`` or ``"failed:"``. Nothing raises
-        for an OS refusal; a bad value raises ``ValueError``.
-    """
-    msgs: list[str] = []
-    if priority is not None:
-        if not isinstance(priority, int) or not 1 <= priority <= 99:
-            raise ValueError(f"rt_priority={priority!r}; allowed: an integer 1..99 or None")
-        if not hasattr(os, "sched_setscheduler"):
-            msgs.append("failed: SCHED_FIFO: os.sched_setscheduler is not available on this OS")
-        else:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-                msgs.append(f"ok: SCHED_FIFO priority {priority}")
-            except PermissionError:
-                msgs.append(f"failed: SCHED_FIFO priority {priority}: permission denied "
-                            "(needs root, CAP_SYS_NICE or an rtprio limit in /etc/security/limits.conf)")
-            except OSError as exc:
-                msgs.append(f"failed: SCHED_FIFO priority {priority}: {exc}")
-    if cpus is not None:
-        cpu_set = {int(c) for c in cpus}
-        if not cpu_set or min(cpu_set) < 0:
-            raise ValueError(f"cpu_affinity={sorted(cpu_set)!r}; allowed: a non-empty set of CPU indices >= 0")
-        if not hasattr(os, "sched_setaffinity"):
-            msgs.append("failed: CPU affinity: os.sched_setaffinity is not available on this OS")
-        else:
-            try:
-                os.sched_setaffinity(0, cpu_set)
-                msgs.append(f"ok: CPU affinity {sorted(cpu_set)}")
-            except OSError as exc:
-                msgs.append(f"failed: CPU affinity {sorted(cpu_set)}: {exc} "
-                            f"(available: {sorted(os.sched_getaffinity(0))})")
-    if timer_slack_ns is not None:
-        if not isinstance(timer_slack_ns, int) or timer_slack_ns < 1:
-            raise ValueError(f"timer_slack_ns={timer_slack_ns!r}; allowed: an integer >= 1 ns or None")
-        try:
-            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-            rc = libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(timer_slack_ns), 0, 0, 0)
-            if rc != 0:
-                err = ctypes.get_errno()
-                msgs.append(f"failed: timer slack {timer_slack_ns} ns: prctl: {os.strerror(err)}")
-            else:
-                msgs.append(f"ok: timer slack {timer_slack_ns} ns")
-        except (OSError, AttributeError) as exc:
-            msgs.append(f"failed: timer slack {timer_slack_ns} ns: prctl unavailable ({exc})")
-    return msgs
-
-
-RT_RUNTIME_PATH = "/proc/sys/kernel/sched_rt_runtime_us"
-
-
-def rt_throttling_problem(wait: str, spin_s: float, period_s: float, priority: int | None,
-                          runtime_path: str | None = None) -> str | None:
-    """Why SCHED_FIFO with this wait would stall the loop, or None.
-
-    A SCHED_FIFO thread that never sleeps (``spin``, or ``hybrid`` spinning at least a whole
-    period) uses up the kernel's real-time budget: with ``kernel.sched_rt_runtime_us`` at
-    Linux's default (950000 of every 1000000 us) the kernel stops it for 50 ms every second
-    (measured here: 4.9 % of the deadlines of a 2 kHz loop missed, in 50 ms gaps). Where the
-    budget is off (-1), or cannot be read, there is no problem to report.
-    """
-    if priority is None:
-        return None
-    never_sleeps = wait == "spin" or (wait == "hybrid" and spin_s >= period_s)
-    if not never_sleeps:
-        return None
+def _scheduling() -> tuple | None:
+    """The calling thread's policy, parameters and CPUs (None where the OS has no such calls)."""
     try:
-        with open(runtime_path or RT_RUNTIME_PATH, encoding="ascii") as f:
-            runtime_us = int(f.read().strip())
-    except (OSError, ValueError):
+        return os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
+    except (AttributeError, OSError):
         return None
-    if runtime_us < 0:
-        return None
-    how = "loop.wait = \"spin\"" if wait == "spin" else f"loop.spin_s = {spin_s:g} s (at least the period, {period_s:g} s)"
-    return (f"loop.rt_priority = {priority} with {how}: a real-time thread that never sleeps is stopped by "
-            f"the kernel for {(1_000_000 - runtime_us) / 1000:g} ms of every second "
-            f"(kernel.sched_rt_runtime_us = {runtime_us}); allowed: loop.wait = \"hybrid\" with loop.spin_s below "
-            f"the period, or the budget off (sysctl kernel.sched_rt_runtime_us=-1, on a machine whose other cores "
-            f"keep the system running)")
+
+
+def _set_scheduling(saved: tuple | None) -> None:
+    if saved is None:
+        return
+    policy, param, cpus = saved
+    try:
+        os.sched_setscheduler(0, policy, param)
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        pass
 
 
 class RealClock:
@@ -218,7 +141,11 @@ class RealClock:
         max_lateness_s: a tick may start at most this late, s, else it is missed
             (default: one period).
         rt_priority, cpu_affinity, timer_slack_ns: real-time knobs, applied on
-            ``start()`` to the thread that calls it (see :func:`configure_realtime`).
+            ``start()`` to the thread that calls it (see
+            :func:`rigctl.control.realtime.configure_realtime`).
+        other_cpus: CPUs for the process's other threads while the clock runs (None:
+            leave them); with ``rt_priority`` they also get a better share of them
+            (:func:`rigctl.control.realtime.keep_threads_off`).
         rt_strict: raise :class:`RealTimeError` when a knob fails instead of warning.
         time_ns: monotonic time source in ns (tests inject a fake one).
         sleep: sleep function taking seconds (tests inject a fake one).
@@ -236,6 +163,7 @@ class RealClock:
         cpu_affinity: Iterable[int] | None = None,
         timer_slack_ns: int | None = None,
         rt_strict: bool = False,
+        other_cpus: Iterable[int] | None = None,
         time_ns: Callable[[], int] = time.perf_counter_ns,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -258,7 +186,11 @@ class RealClock:
         self.cpu_affinity = None if cpu_affinity is None else tuple(cpu_affinity)
         self.timer_slack_ns = timer_slack_ns
         self.rt_strict = rt_strict
+        self.other_cpus = None if other_cpus is None else tuple(other_cpus)
         self.rt_messages: list[str] = []
+        #: What was in force on the loop's thread once started (policy, priority, CPUs, wait).
+        self.realtime: dict = {}
+        self._restore: tuple | None = None
         self._time_ns = time_ns
         self._sleep = sleep
         # The spin without the GIL reads perf_counter_ns's clock, so only with that clock;
@@ -278,17 +210,43 @@ class RealClock:
         The first ``wait_next`` returns at once as tick 0 and re-anchors time zero
         to that instant (tick k's deadline is then ``k * period_s`` after it).
         """
-        if self.rt_priority is not None or self.cpu_affinity is not None or self.timer_slack_ns is not None:
+        self.finish()  # a clock started twice gives back what the first start took
+        switch_s = sys.getswitchinterval()
+        sys.setswitchinterval(switch_interval_for(self.period_s, switch_s))
+        own = others = None
+        failed: list[str] = []
+        if any(k is not None for k in (self.rt_priority, self.cpu_affinity, self.timer_slack_ns, self.other_cpus)):
+            own = _scheduling()
             self.rt_messages = configure_realtime(self.rt_priority, self.cpu_affinity, self.timer_slack_ns)
             failed = [m for m in self.rt_messages if m.startswith("failed")]
-            if failed:
-                if self.rt_strict:
-                    raise RealTimeError("; ".join(failed))
-                for m in failed:
-                    warnings.warn(m, RealTimeWarning, stacklevel=2)
+            fifo = self.rt_priority is not None and not any("SCHED_FIFO" in m for m in failed)
+            if self.other_cpus is not None or fifo:
+                others = keep_threads_off(self.other_cpus, HELPER_NICE if fifo else None)
+        self._restore = (own, others, switch_s)
+        if failed:
+            if self.rt_strict:
+                self.finish()
+                raise RealTimeError("; ".join(failed))
+            for m in failed:
+                warnings.warn(m, RealTimeWarning, stacklevel=2)
+        self.realtime = {**in_force(), "wait": self.wait, "spin_s": self.spin_s if self.wait == "hybrid" else None,
+                         "other_cpus": list(self.other_cpus) if self.other_cpus else None,
+                         "switch_interval_s": sys.getswitchinterval()}
         self._t0_ns = self._time_ns()
         self._k = 0
         self.missed_total = 0
+
+    def finish(self) -> None:
+        """Give back what ``start`` took: the calling thread's scheduling and CPUs, the other
+        threads' CPUs and niceness (the loop calls it when its run ends, however it ends)."""
+        restore, self._restore = self._restore, None
+        if restore is None:
+            return
+        own, others, switch_s = restore
+        _set_scheduling(own)
+        if others:
+            give_threads_back(others)
+        sys.setswitchinterval(switch_s)
 
     def now(self) -> float:
         """Time since ``start``, s."""

@@ -450,6 +450,9 @@ class ControlLoop(BatchRuns, CommandQueue):
                 pass
             raise
         finally:
+            finish = getattr(clock, "finish", None)
+            if finish is not None:  # the real clock gives back the loop thread's real-time scheduling
+                finish()
             if frozen:
                 thaw_heap()
         self._flush()

@@ -66,6 +66,14 @@ def check_rig(rig: Rig, channel_map: Any, *, rate_hz: float, seconds: float, vir
     clock: Any = VirtualClock(1.0 / rate_hz) if virtual else RealClock(1.0 / rate_hz, wait="hybrid")
     rig.open(clock)
     clock.start()
+    try:
+        return _check(rig, channel_map, clock, rate_hz, seconds, disagreement_m, step_V, pump_on)
+    finally:
+        getattr(clock, "finish", lambda: None)()  # the real clock's switch interval given back
+
+
+def _check(rig: Rig, channel_map: Any, clock: Any, rate_hz: float, seconds: float, disagreement_m: float,
+           step_V: float | None, pump_on: bool) -> dict[str, Any]:
     n = max(10, int(round(seconds * rate_hz)))
     t, volts = _record(rig, clock, n, None)
     si = np.array([channel_map.to_si(row) for row in volts])

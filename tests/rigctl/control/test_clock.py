@@ -8,7 +8,7 @@ import time
 import pytest
 
 from rigctl.control import spin
-from rigctl.control.clock import RealClock, RealTimeError, VirtualClock, configure_realtime
+from rigctl.control.clock import RealClock, VirtualClock
 
 
 def test_virtual_clock_exact():
@@ -165,58 +165,6 @@ def test_bad_virtual_period():
         VirtualClock(-1.0)
 
 
-def test_realtime_knob_values_checked():
-    with pytest.raises(ValueError, match="rt_priority"):
-        configure_realtime(priority=0)
-    with pytest.raises(ValueError, match="timer_slack_ns"):
-        configure_realtime(timer_slack_ns=0)
-
-
-def test_realtime_knobs_report_instead_of_crashing():
-    # Timer slack on the calling thread is harmless and allowed to anyone.
-    msgs = configure_realtime(timer_slack_ns=50_000)
-    assert len(msgs) == 1 and msgs[0].startswith(("ok:", "failed:"))
-
-
-def test_sched_fifo_refusal_is_a_message(monkeypatch):
-    # Never really switch the test process to SCHED_FIFO: simulate the refusal.
-    import os
-
-    def refuse(*a):
-        raise PermissionError(1, "Operation not permitted")
-
-    monkeypatch.setattr(os, "sched_setscheduler", refuse, raising=False)
-    msgs = configure_realtime(priority=10)
-    assert msgs == [msgs[0]] and msgs[0].startswith("failed: SCHED_FIFO priority 10")
-    assert "CAP_SYS_NICE" in msgs[0]
-
-
-def test_affinity_refusal_is_a_message(monkeypatch):
-    import os
-
-    def refuse(*a):
-        raise OSError(22, "Invalid argument")
-
-    monkeypatch.setattr(os, "sched_setaffinity", refuse, raising=False)
-    msgs = configure_realtime(cpus=[999])
-    assert msgs[0].startswith("failed: CPU affinity [999]")
-
-
-def test_strict_realtime_raises_clear_error(monkeypatch):
-    import rigctl.control.clock as clock_mod
-
-    monkeypatch.setattr(clock_mod, "configure_realtime",
-                        lambda *a: ["failed: SCHED_FIFO priority 50: permission denied (needs root)"])
-    c = RealClock(1e-3, rt_priority=50, rt_strict=True)
-    with pytest.raises(RealTimeError, match="needs root"):
-        c.start()
-    c = RealClock(1e-3, rt_priority=50)
-    with pytest.warns(clock_mod.RealTimeWarning, match="permission denied"):
-        c.start()
-    assert c.rt_messages[0].startswith("failed")
-
-
-
 def _first_run_of_another_thread(wait_for_deadline, now) -> tuple[float, float]:
     """``(when another Python thread first ran, the deadline)``, both by ``now()`` (s),
     while ``wait_for_deadline()`` waits for that deadline and returns it. The interpreter's
@@ -272,6 +220,7 @@ def test_the_real_clock_spins_without_holding_the_gil(wait):
         return deadline
 
     ran, deadline = _first_run_of_another_thread(next_tick, clock.now)
+    clock.finish()
     assert ran < deadline
 
 
@@ -286,40 +235,3 @@ def test_a_spin_that_cannot_compile_falls_back_to_python(monkeypatch):
     clock.start()
     ticks = [clock.wait_next() for _ in range(5)]
     assert all(start >= deadline for start, deadline, _ in ticks)  # spun to each deadline
-
-
-@pytest.mark.parametrize("wait, spin_s, runtime, stalls", [
-    ("spin", 4e-4, "950000", True),
-    ("hybrid", 4e-4, "950000", False),     # sleeps before each deadline at 2 kHz: within budget
-    ("hybrid", 6e-4, "950000", True),      # spins the whole 0.5 ms period
-    ("spin", 4e-4, "-1", False),           # the budget is off
-    ("sleep", 4e-4, "950000", False),
-])
-def test_a_fifo_loop_that_never_sleeps_is_refused_while_the_kernel_throttles_it(tmp_path, wait, spin_s, runtime,
-                                                                                stalls):
-    from rigctl.control.clock import rt_throttling_problem
-
-    path = tmp_path / "sched_rt_runtime_us"
-    path.write_text(runtime + "\n")
-    problem = rt_throttling_problem(wait, spin_s, 5e-4, 50, runtime_path=str(path))
-    assert (problem is not None) == stalls
-    if stalls:
-        assert "loop.rt_priority = 50" in problem and "50 ms of every second" in problem
-        assert "950000" in problem and 'loop.wait = "hybrid"' in problem
-    assert rt_throttling_problem(wait, spin_s, 5e-4, None, runtime_path=str(path)) is None
-
-
-def test_a_session_refuses_fifo_with_a_throttled_spin_before_it_makes_a_run_folder(tmp_path, monkeypatch):
-    import rigctl.control.clock as clock_mod
-    from rigctl.config import ConfigError
-    from rigctl.rig_config import load_rig_config
-    from rigctl.session import run_session
-
-    budget = tmp_path / "sched_rt_runtime_us"
-    budget.write_text("950000\n")
-    monkeypatch.setattr(clock_mod, "RT_RUNTIME_PATH", str(budget))
-    cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.rt_priority=10", 'loop.wait="spin"',
-                                      f'recording.root="{tmp_path / "runs"}"'])
-    with pytest.raises(ConfigError, match="rt_priority"):
-        run_session(cfg, raw, progress=False)
-    assert not (tmp_path / "runs").exists()
