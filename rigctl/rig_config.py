@@ -165,7 +165,11 @@ class SessionSection(_Section):
     notes: str = Field("", description="free text recorded in the run folder")
     control_socket: bool = Field(True, description="serve control.sock (mode 0600) in the run folder")
     control_listen: str | None = Field(
-        None, description="HOST:PORT: also listen for control commands on TCP (unauthenticated; off by default)")
+        None, description="HOST:PORT: also listen for control commands on TCP, each request with the token of "
+                          "control_token_file (off by default)")
+    control_token_file: str | None = Field(
+        None, description="the TCP listener's token: a file of its owner's only (mode 0600), made with a new "
+                          "token when it does not exist; required by control_listen")
     gap_tolerance_m: float = Field(
         5e-6, gt=0, description="the gap is held when its mean is within this of the set point, m")
     gap_peak_to_peak_max_m: float = Field(
@@ -182,6 +186,14 @@ class SessionSection(_Section):
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise ValueError(f"control_listen = {v!r}: must be HOST:PORT, e.g. 127.0.0.1:7600")
         return v
+
+    @model_validator(mode="after")
+    def _token(self) -> "SessionSection":
+        # A TCP listener only with a token, or not at all.
+        if self.control_listen and not self.control_token_file:
+            raise ValueError(f"control_listen = {self.control_listen!r} needs control_token_file (a file of mode "
+                             "0600 holding the token every TCP request carries; made when it does not exist)")
+        return self
 
 
 class CalibrationSection(_Section):

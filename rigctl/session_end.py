@@ -11,20 +11,19 @@ the end), ``trips`` and, for a run that ended tripped, ``trip_cause``, ``trip_re
 ``trip_t_s`` into the summary, also for a run that was interrupted or ended by an error
 (the loop then never returns its own summary).
 
-:func:`interrupts_once` turns the first SIGINT or SIGTERM into :class:`KeyboardInterrupt`
+:func:`~rigctl.interrupts.interrupts_once` (kept in a module of its own, which every command
+line can load at no cost) turns the first SIGINT or SIGTERM into :class:`KeyboardInterrupt`
 and only notes the later ones, so a second Ctrl-C a few milliseconds after the first cannot
 abandon the recording without its end-of-stream marker or the rig outside its safe state.
 """
 from __future__ import annotations
 
 import logging
-import signal
-import threading
-from contextlib import contextmanager
-from typing import Any, Iterator, Optional
+from typing import Any, Optional
 
 from rigctl.control.frame import INDEX, EventKind, SafetyState, TripCause
 from rigctl.data.writer import RunFolder
+from rigctl.interrupts import interrupts_once  # noqa: F401 (the session's: rigctl.session imports it here)
 
 log = logging.getLogger(__name__)
 
@@ -114,48 +113,3 @@ class SessionWatch:
             if t.get(k) is not None:
                 out[f"trip_{k}"] = t[k]
         return out
-
-
-# Signals are the process's: one state for every (nested) use.
-_interrupts = {"depth": 0, "first": 0, "later": 0}
-
-
-def _on_signal(signum: int, frame: Any) -> None:
-    if _interrupts["first"]:
-        _interrupts["later"] += 1
-        log.warning("signal %d while stopping: the session is closing the recording and the rig", signum)
-        return
-    _interrupts["first"] = signum
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-@contextmanager
-def interrupts_once(keep_after: bool = False) -> Iterator[dict[str, int]]:
-    """SIGINT and SIGTERM: the first raises :class:`KeyboardInterrupt`, later ones are only
-    counted (the yielded dict's ``"later"``) until the outermost block ends.
-
-    Nested blocks share the outermost one's state. ``keep_after``: once interrupted, keep
-    ignoring those signals after the block too (a command line that is about to exit:
-    a Ctrl-C between the close and the exit must not kill it mid-message). Outside the
-    main thread (signals go to the main thread only) it does nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield dict(_interrupts)
-        return
-    if _interrupts["depth"]:
-        _interrupts["depth"] += 1
-        try:
-            yield _interrupts
-        finally:
-            _interrupts["depth"] -= 1
-        return
-    _interrupts.update(depth=1, first=0, later=0)
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield _interrupts
-    finally:
-        _interrupts["depth"] = 0
-        for s, h in old.items():
-            # Ignored by the kernel itself: a Python handler is gone during the
-            # interpreter's shutdown, where a late signal would kill the process.
-            signal.signal(s, signal.SIG_IGN if keep_after and _interrupts["first"] else h)

@@ -1,8 +1,11 @@
-"""The ``rigctl`` command line: argparse only, one module per command.
+"""The ``rigctl`` command line: argparse only, one module per command, registered by import path.
 
 Each module registers one command's parser and turns its arguments into a call of the
 application (``rigctl.session``, ``rigctl.playback``, ``rigctl.studies``, ``rigctl.data``);
-no module elsewhere imports from here. ``main`` maps the application's errors to exit codes.
+no module elsewhere imports from here. The commands are named in
+:mod:`rigctl.cli.commands` with their one-line help; ``main`` imports only the module
+of the command it runs, so that a light command (``rigctl ctl``) starts in tens of
+milliseconds, and maps the application's errors to exit codes (:mod:`rigctl.cli.errors`).
 """
 from __future__ import annotations
 
@@ -10,19 +13,14 @@ import argparse
 import os
 import sys
 import traceback
-from typing import NoReturn
+from importlib import import_module
+from typing import Iterable, NoReturn, Sequence
 
-from drivers.errors import BackendUnavailableError, CalibrationError, DriverError, UnknownBackendError
 from rigctl import __version__
-from rigctl.cli import analyse, check, ctl, devices, emulate, export, model, replay, run, runs, study, tune
-from rigctl.config import ConfigError
-from rigctl.data.export import ExportError
-from rigctl.data.outcome import BAD_INPUT_STATUS, EXIT_STATUS, ERROR, INTERRUPTED
-from rigctl.data.runs import NotARunError
-from rigctl.data.writer import RunFolderError
-from rigctl.playback import ReplayError
-from rigctl.session_end import interrupts_once
-from rigctl.view.sinks import LiveViewError
+from rigctl.cli.commands import COMMANDS
+from rigctl.cli.errors import CONFIG_ERRORS, PATH_ERRORS, RIG_ERRORS, BadInput, loaded
+from rigctl.data.outcome import BAD_INPUT_STATUS, ERROR, EXIT_STATUS, INTERRUPTED
+from rigctl.interrupts import interrupts_once
 
 #: Set to show the traceback of an unexpected error instead of its one line.
 TRACEBACK_ENV = "RIGCTL_TRACEBACK"
@@ -36,7 +34,10 @@ class OneLineParser(argparse.ArgumentParser):
         self.exit(BAD_INPUT_STATUS, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(commands: Iterable[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of ``rigctl``: every command in full (``commands`` None), or only those
+    named in full and the others as their one line of help (their modules not imported)."""
+    wanted = None if commands is None else set(commands)
     parser = OneLineParser(
         prog="rigctl",
         description="Run the active thrust hybrid bearing test rig, its simulated twin and the film model.",
@@ -44,9 +45,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"rigctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for command in (run, ctl, runs, replay, export, devices, check, emulate, model, study, tune, analyse):
-        command.register(sub)
+    for name, (module, help_line) in COMMANDS.items():
+        if wanted is None or name in wanted:
+            import_module(module).register(sub)
+        else:
+            sub.add_parser(name, help=help_line, add_help=False)  # listed in rigctl --help; never parsed
     return parser
+
+
+def _command_named(argv: Sequence[str]) -> list[str]:
+    """The command an argument list runs (its first word that is not an option), if any."""
+    for a in argv:
+        if not a.startswith("-"):
+            return [a] if a in COMMANDS else []
+    return []
 
 
 def _one_line(e: BaseException) -> str:
@@ -57,33 +69,36 @@ def main(argv: list[str] | None = None) -> int:
     """Run one command; every failure is one line on stderr and an exit status
     (docs/safety.md): 2 bad input, 1 an error, 130 interrupted, and a session's own
     status for how it ended (3 tripped, 4 recording failed)."""
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_named(argv))
     args = parser.parse_args(argv)
     try:
         # The first Ctrl-C (or SIGTERM) stops the command; later ones cannot cut its close
         # short, nor the last lines it prints.
         with interrupts_once(keep_after=True):
             return int(args.func(args) or 0)
-    except (ConfigError, ExportError, LiveViewError, ReplayError, CalibrationError,
-            UnknownBackendError, BackendUnavailableError) as e:
-        # A configuration error may hold one line per problem: each names its key.
-        print("\n".join(f"error: {line}" for line in str(e).splitlines() or [type(e).__name__]), file=sys.stderr)
-        return BAD_INPUT_STATUS
-    except (RunFolderError, NotARunError, FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        print(f"error: {_one_line(e)}", file=sys.stderr)
-        return BAD_INPUT_STATUS
-    except DriverError as e:
-        print(f"error: rig: {_one_line(e)}", file=sys.stderr)
-        return EXIT_STATUS[ERROR]
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return EXIT_STATUS[INTERRUPTED]
     except Exception as e:  # noqa: BLE001 (an operator gets one line, not a traceback)
-        if os.environ.get(TRACEBACK_ENV):
-            traceback.print_exc()
-        else:
-            print(f"error: {type(e).__name__}: {_one_line(e)} (set {TRACEBACK_ENV}=1 for the traceback)",
-                  file=sys.stderr)
+        return _failed(e)
+
+
+def _failed(e: Exception) -> int:
+    """The exit status of an error, with its line(s) on stderr."""
+    if isinstance(e, (BadInput, *loaded(CONFIG_ERRORS))):
+        # A configuration error may hold one line per problem: each names its key.
+        print("\n".join(f"error: {line}" for line in str(e).splitlines() or [type(e).__name__]), file=sys.stderr)
+        return BAD_INPUT_STATUS
+    if isinstance(e, (FileNotFoundError, IsADirectoryError, PermissionError, *loaded(PATH_ERRORS))):
+        print(f"error: {_one_line(e)}", file=sys.stderr)
+        return BAD_INPUT_STATUS
+    if isinstance(e, loaded(RIG_ERRORS)):
+        print(f"error: rig: {_one_line(e)}", file=sys.stderr)
         return EXIT_STATUS[ERROR]
-
-
+    if os.environ.get(TRACEBACK_ENV):
+        traceback.print_exc()
+    else:
+        print(f"error: {type(e).__name__}: {_one_line(e)} (set {TRACEBACK_ENV}=1 for the traceback)",
+              file=sys.stderr)
+    return EXIT_STATUS[ERROR]

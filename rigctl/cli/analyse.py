@@ -8,6 +8,7 @@ import json
 import math
 from typing import Any, Sequence
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError
 from rigctl.rig_config import load_rig_config
@@ -18,7 +19,7 @@ from rigctl.studies.sweep import QUICK_SETS
 def register(sub: argparse._SubParsersAction) -> None:
     a = sub.add_parser(
         "analyse",
-        help="linear analysis of the gap loop: margins, poles, predicted oscillation, the full-state-feedback bound",
+        help=HELP["analyse"],
         description=(
             "Linearise the active bearing's gap loop at an operating point of the simulated rig: the gap "
             "(--gap-um, default the set point) and the supply pressure that carries the rotor's mean load there "

@@ -5,6 +5,7 @@ import argparse
 import json
 import math
 
+from rigctl.cli.commands import HELP
 from drivers.channels import ChannelMap
 from rigctl.config import ConfigError
 from rigctl.operator.check import check_rig, format_check
@@ -15,7 +16,7 @@ from rigctl.session import build_rig
 def register(sub: argparse._SubParsersAction) -> None:
     c = sub.add_parser(
         "check",
-        help="bring-up check: read every channel for a second (volts, SI, range, noise, probe agreement)",
+        help=HELP["check"],
         description=(
             "Open the configured rig with its outputs in the safe state, read every input channel for --seconds "
             "at the loop rate, and print per channel the raw volts, the calibrated value, the noise and the range "

@@ -4,11 +4,12 @@ from __future__ import annotations
 import argparse
 import json
 
+from rigctl.cli.commands import HELP
 from rigctl.operator.devices import devices, format_devices
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    d = sub.add_parser("devices", help="list NI-DAQmx devices, serial ports and CAN interfaces (or why none)",
+    d = sub.add_parser("devices", help=HELP["devices"],
                        description="List what the hardware backends could open on this machine: NI-DAQmx devices "
                                    "(or why none: no library, no driver), serial ports, and the CAN interfaces "
                                    "python-can detects.")

@@ -4,15 +4,16 @@ from __future__ import annotations
 import argparse
 import threading
 
+from rigctl.cli.commands import HELP
 from rigctl.operator.emulate import start_emulator
 from rigctl.rig_config import load_rig_config
-from rigctl.session_end import interrupts_once
+from rigctl.interrupts import interrupts_once
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         "emulate",
-        help="serve the simulated rig as a serial or CAN device (bring-up without hardware)",
+        help=HELP["emulate"],
         description=(
             "Run the configuration's simulated rig (the film model, the load, the probes) on the wall clock and "
             "serve it as a device: 'serial' speaks the serial backend's line protocol on a pseudo-terminal, 'can' "

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.args import check_run
 from rigctl.data.export import NothingToExportError, export_run
 from rigctl.data.outcome import DAMAGED_STATUS
@@ -12,7 +13,7 @@ from rigctl.data.outcome import DAMAGED_STATUS
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         "export",
-        help="export a run's recording as CSV or Parquet",
+        help=HELP["export"],
         description=("Write a run's recording as CSV or Parquet for analysis elsewhere: one row per tick, one "
                      "column per frame field, named with its unit (gap_m, supply_pressure_Pa, valve_voltage_V). "
                      "Parquet keeps exact types and field descriptions; CSV numbers read back exactly."),

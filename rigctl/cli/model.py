@@ -8,6 +8,7 @@ import sys
 import time
 from typing import Any
 
+from rigctl.cli.commands import HELP
 from model import EquilibriumError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError, load_model_config
@@ -51,7 +52,7 @@ def add_common(p: argparse.ArgumentParser) -> None:
 def register(sub: argparse._SubParsersAction) -> None:
     m = sub.add_parser(
         "model",
-        help="solve the thermo-hydrodynamic film model",
+        help=HELP["model"],
         description="Solve the film model of the thrust hybrid bearing (equations (1)-(2) of the paper): "
         "pressure and temperature fields, load, flow, friction, stiffness and damping.",
     )

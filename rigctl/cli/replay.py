@@ -6,6 +6,7 @@ import math
 import sys
 from pathlib import Path
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.args import check_run
 from rigctl.config import ConfigError
 from drivers.recording import COMPLETE
@@ -18,7 +19,7 @@ from rigctl.cli.viewer import add_viewer_arguments, viewer_sinks
 def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser(
         "replay",
-        help="replay a recorded run: to the rerun viewer, or through the controller (--control)",
+        help=HELP["replay"],
         description=(
             "Send a recorded run to the rerun viewer or to an .rrd file with its recorded timelines "
             "(t = the rig's acquisition time, tick), its events and the live view's layout, so it can be "

@@ -6,11 +6,13 @@ import math
 import sys
 from typing import Any
 
+from rigctl.cli.commands import HELP
 from rigctl.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
 from rigctl.config import ConfigError
-from rigctl.operator.console import ConsoleSession, has_terminal
-from rigctl.operator.control_socket import serve_control
+from rigctl.operator.console import has_terminal
+from rigctl.operator.console_process import ConsoleProcess
+from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.rig_config import load_rig_config
@@ -21,14 +23,16 @@ from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser(
         "run",
-        help="run a recorded session of the rig (the simulated rig by default)",
+        help=HELP["run"],
         description=(
             "Run the fixed-rate control loop on the configured rig and record it. With no arguments: the "
             "simulated rig of config/sim.toml, active control of the gap (the configured control law, control.law) at the configured set point, "
             "the paper's axial load with A_D = 50 N, a few seconds on the real clock; then a summary. "
             "The run folder (recording.arrow, config.toml, events.jsonl, summary.json, session.json) goes under "
-            "runs/. In a terminal a live console shows the session and takes commands (Esc: E-STOP); without "
-            "one, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run folder. "
+            "runs/. In a terminal a live console shows the session and takes commands (Esc: E-STOP): 'rigctl console', "
+            "a process of its own on the session's control socket, so the loop's process renders nothing; without "
+            "a terminal, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run "
+            "folder (and 'rigctl console RUN' attaches another console). "
             "On the real clock the loop spins to each deadline on one CPU (loop.wait; 'hybrid' sleeps first to spare "
             "it) and the recording is written by a process of its own (recording.writer), so the loop keeps 5 kHz "
             "(--set loop.rate_hz=5000)."
@@ -132,14 +136,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg, raw = load_rig_config(args.config, _overrides(args))
     plan, files = _plan(args, cfg)
     files.update(calibration_copies(cfg.calibration.files))
+    ss = cfg.session
     attachments: list[Any] = []
-    if cfg.session.control_socket:
-        attachments.append(lambda loop, run: serve_control(loop, run, cfg.session.control_listen))
+    if ss.control_socket:
+        if ss.control_listen:
+            # Checked (or made) before anything is driven: a TCP listener only with its token.
+            _, made = ensure_token(ss.control_token_file)
+            if made:
+                print(f"made the control token file {ss.control_token_file} (mode 0600)", file=sys.stderr)
+        attachments.append(lambda loop, run: serve_control(loop, run, ss.control_listen, ss.control_token_file))
     if plan is not None:
         attachments.append(lambda loop, run: run_plan(plan, loop, run))
-    console = ConsoleSession() if has_terminal() and not (args.no_console or args.quiet) else None
-    if console is not None:
-        attachments.append(console.attach)
+    console = None
+    if has_terminal() and not (args.no_console or args.quiet):
+        if ss.control_socket:
+            console = ConsoleProcess()  # after the socket: it talks to the session through it
+            attachments.append(console.attach)
+        else:
+            print("no console: it talks to the session through its control socket (session.control_socket = "
+                  "false); the progress line instead", file=sys.stderr)
     view = liveview_from_args(args, cfg.loop.rate_hz, cfg.model_part() if cfg.rig.backend == "sim" else None)
     try:
         res = run_session(cfg, raw, seed=args.seed, progress=not args.quiet, liveview=view,

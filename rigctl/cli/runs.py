@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.args import locate_run
 from rigctl.cli.summary import format_summary
 from rigctl.cli.table import format_table
@@ -17,7 +18,7 @@ from rigctl.data.runs import read_summary
 
 def register(sub: argparse._SubParsersAction) -> None:
     rs = sub.add_parser(
-        "runs", help="list recorded runs: how each ended, its trip, its recording, its figures",
+        "runs", help=HELP["runs"],
         description=("List the run folders under a root (newest last): mode, clock, how the run ended "
                      "(completed, tripped, recording failed, interrupted, error), the trip's cause, whether "
                      "the recording is complete, truncated or corrupt, and the headline figures. A run with a "

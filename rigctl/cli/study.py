@@ -5,6 +5,7 @@ import argparse
 import sys
 from typing import Any
 
+from rigctl.cli.commands import HELP
 from rigctl.cli import identify
 from rigctl.config import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
@@ -18,7 +19,7 @@ from rigctl.studies.sweep import CaseError
 def register(sub: argparse._SubParsersAction) -> None:
     st = sub.add_parser(
         "study",
-        help="studies on the simulated rig: the paper's results, its open parameters, the quality index",
+        help=HELP["study"],
         description="Sweeps of recorded sessions on the simulated rig (virtual clock), run in parallel "
         "through local processes or a Dask cluster; each case is a run folder, so a study resumes "
         "where it stopped and its runs can be replayed.",

@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.table import format_table
 from rigctl.config import ConfigError
 from rigctl.rig_config import load_rig_config
@@ -19,7 +20,7 @@ from rigctl.studies.tune import Evaluation, Objective, TuneResult, run_tune
 def register(sub: argparse._SubParsersAction) -> None:
     t = sub.add_parser(
         "tune",
-        help="find PID gains on the simulated rig for the configured load profile",
+        help=HELP["tune"],
         description=(
             "Search PID gains (Kp V/mm, Ki V/(mm s), Kd V s/mm) that minimise\n\n"
             "  J = mean|e| / 1 um + lambda mean|du/dt| [V/s] + w_sat (fraction of time at a valve limit)\n"

@@ -172,6 +172,7 @@ class EventKind(_Named):
     SESSION = 19        # session metadata: operator, rig, notes, calibration files
     PROBE = 20          # a gap probe's health changed (ProbeFault)
     INJECT = 21         # a fault injected into the rig by command (the simulated rig's faults)
+    CONTROL = 22        # the control socket: a bad request, a client dropped, the socket re-created
 
 
 #: Events that are operator commands (a controller replay applies them again).

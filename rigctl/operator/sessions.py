@@ -1,10 +1,14 @@
-"""Finding running sessions: run folders under a root whose control socket answers."""
+"""Finding running sessions: run folders under a root whose control socket answers.
+
+Light (the standard library and :mod:`rigctl.operator.client`): ``rigctl ctl`` and
+``rigctl console`` find their session with it.
+"""
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from rigctl.operator.control_socket import SOCKET_NAME, request
+from rigctl.operator.client import SOCKET_NAME, request
 
 
 class NoSessionError(LookupError):

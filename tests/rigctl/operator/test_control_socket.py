@@ -1,6 +1,7 @@
 """The control socket and `rigctl ctl`, from other processes, against a real-clock session."""
 import json
 import os
+import socket as socketlib
 import stat
 import subprocess
 import sys
@@ -11,7 +12,8 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.data.runs import open_run
-from rigctl.operator.control_socket import ControlServer, request
+from rigctl.operator.client import request
+from rigctl.operator.control_socket import ControlServer
 from rigctl.studies.sweep import QUICK_SETS
 from test_session import session
 
@@ -144,21 +146,34 @@ def test_a_long_run_folder_path_still_gets_its_socket(tmp_path):
         server.close()
 
 
-def test_a_tcp_listener_only_when_configured(tmp_path):
-    import socket as socketlib
-
+def test_a_tcp_listener_only_with_its_token(tmp_path):
     server = ControlServer(StandInLoop(), tmp_path)
     try:
         assert server.tcp_address is None  # the Unix socket only
     finally:
         server.close()
-    server = ControlServer(StandInLoop(), tmp_path, listen="127.0.0.1:0")
+    with pytest.raises(ValueError, match="needs a token"):
+        ControlServer(StandInLoop(), tmp_path, listen="127.0.0.1:0")
+    token = "t" * 43
+    server = ControlServer(StandInLoop(), tmp_path, listen="127.0.0.1:0", token=token)
     try:
         host, port = server.tcp_address
         assert host == "127.0.0.1" and port > 0
-        with socketlib.create_connection((host, port), timeout=5) as s:
-            s.sendall(b'{"argv": ["status"]}\n')
-            reply = json.loads(s.makefile().readline())
+
+        def ask(line: bytes, closed: bool = True):
+            with socketlib.create_connection((host, port), timeout=5) as s:
+                s.sendall(line)
+                f = s.makefile("rb")
+                reply = json.loads(f.readline())
+                return reply, f.readline() if closed else None  # b"": the session closed the connection
+
+        reply, after = ask(b'{"argv": ["status"]}\n')
+        assert reply == {"ok": False, "error": "bad request: a TCP request carries the session's token"} and not after
+        reply, after = ask(b'{"argv": ["status"], "token": "' + b"u" * 43 + b'"}\n')
+        assert reply == {"ok": False, "error": "bad request: token refused"} and not after
+        reply, _ = ask(json.dumps({"argv": ["status"], "token": token}).encode() + b"\n", closed=False)
         assert reply["ok"] and reply["status"]["state"] == "running"
+        # The Unix socket needs none: its mode (0600) is the user's.
+        assert request(server.path, ["status"])["ok"]
     finally:
         server.close()
