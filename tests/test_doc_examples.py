@@ -47,6 +47,8 @@ NOT_RUN: tuple[tuple[str, str], ...] = (
                               "(tests/rigctl/operator/test_emulate.py runs the pair)"),
     (r"^rigctl ctl ", "sends a command to a running session (tests/rigctl/operator/test_control_socket.py "
                       "drives one from another process)"),
+    (r"^rigctl console", "takes a terminal and a running session (tests/rigctl/operator/test_console.py drives "
+                         "the console through textual's pilot)"),
     (r"--config config/(serial|can|nidaqmx)\.toml", "opens the rig's serial, CAN or NI-DAQmx device, which "
                                                    "this machine has not (the backends' tests emulate them)"),
 )

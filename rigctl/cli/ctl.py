@@ -11,7 +11,7 @@ from typing import Any
 
 from rigctl.cli.commands import HELP
 from rigctl.cli.errors import BadInput
-from rigctl.operator.client import Channel, ChannelError, TokenError, parse_address, read_token
+from rigctl.operator.client import BAD_REQUEST, Channel, ChannelError, TokenError, parse_address, read_token
 from rigctl.operator.sessions import NoSessionError, find_session
 from rigctl.operator.words import USAGE, WordError, parse
 
@@ -28,7 +28,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "session's TCP listener (session.control_listen) with the token of --token-file."
         ),
         epilog="commands (SI values):\n" + "\n".join(f"  rigctl ctl {u}" for u in USAGE.values())
-        + "\n\nexit codes: 0 accepted, 1 refused by the session, 2 bad command or no session",
+        + "\n\nA fault's kind and keys are checked by the session (they are its rig's).\n"
+        + "exit codes: 0 accepted, 1 refused by the session, 2 bad command or no session",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_session_arguments(c)
@@ -89,8 +90,11 @@ def cmd_ctl(args: argparse.Namespace) -> int:
         for event in reply["events"]:
             print(format_event(event))
         return 0
+    error = str(reply.get("error") or "")
+    if error.startswith(BAD_REQUEST):  # words the session could check and this side could not
+        raise BadInput(error[len(BAD_REQUEST):])
     if not reply.get("ok"):
-        print(f"refused: {reply.get('error')}")
+        print(f"refused: {error}")
         return 1
     if reply.get("queued"):
         print(f"{reply['command']}: {reply['note']}")

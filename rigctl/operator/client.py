@@ -37,6 +37,8 @@ IDLE_S = 30.0
 MAX_REPLY = 1 << 20
 #: Sources a request may name (the command's event records it); the socket's by default.
 SOURCES = ("socket", "console")
+#: How the answer to a bad request (one that does not make a command) begins.
+BAD_REQUEST = "bad request: "
 #: A token shorter than this is refused (it could be guessed), characters.
 MIN_TOKEN = 16
 # sun_path holds 108 bytes on Linux; longer paths go through the folder's descriptor.

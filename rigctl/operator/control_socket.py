@@ -162,6 +162,8 @@ class ControlServer(LineServer):
             return self._events(command.values[0])
         try:
             ticket = submit(self.loop, command, source)
+        except WordError as e:  # words only the session can check (a fault the rig does not know)
+            return self.bad(c, str(e))
         except ValueError as e:  # refused now (the state, or a value the loop does not allow)
             return refused(command.word, e)
         c.pending = (command.word, ticket, now)

@@ -26,7 +26,7 @@ import threading
 import time
 from typing import Any
 
-from rigctl.operator.client import IDLE_S, MAX_BRACKETS, MAX_REQUEST, MESSAGE_DEADLINE_S
+from rigctl.operator.client import BAD_REQUEST, IDLE_S, MAX_BRACKETS, MAX_REQUEST, MESSAGE_DEADLINE_S
 
 #: Clients served at once; one more makes the one quiet longest make room.
 MAX_CLIENTS = 32
@@ -327,7 +327,7 @@ class LineServer:
         at once when the connection is then closed)."""
         self.stats["bad_requests"] += 1
         self.problem(f"bad request from {c.peer}: {reason}")
-        reply = {"ok": False, "error": f"bad request: {reason}"}
+        reply = {"ok": False, "error": BAD_REQUEST + reason}
         if not close:
             return reply
         c.close_after = True

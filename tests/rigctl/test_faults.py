@@ -26,10 +26,12 @@ from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES, SafetyState, TripCause, to_columns
 from rigctl.data.outcome import COMPLETED, EXIT_STATUS, TRIPPED
 from rigctl.data.runs import Run, open_run
-from rigctl.operator.words import WordError, execute, parse
+from rigctl.operator.dispatch import execute
+from rigctl.operator.words import WordError, parse
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
+from ticking_session import TickingSession
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 CFG = load_rig_config(None, list(QUICK_SETS))[0]
@@ -345,21 +347,28 @@ def test_a_fault_by_command_starts_at_the_tick_that_applies_it(tmp_path):
     (t, _, d), = [e for e in events if e[1] == "inject"]
     assert d["source"] == "socket" and d["fault"]["kind"] == "probe_fail" and d["fault"]["channel"] == "gap_3"
     assert round(t / DT) == k and d["fault"]["start_s"] < t
+    # The form is checked by the words alone (rigctl ctl, before it looks for a session) ...
     for words, message in [
-        (["fault"], "fault needs a kind: fault KIND [KEY=VALUE ...]; kinds: probe_fail,"),
-        (["fault", "probe_melt"], "fault: kind = 'probe_melt'; allowed: probe_fail, probe_stuck,"),
-        (["fault", "pump_stop", "probe=2"], "fault: unknown key probe (value 2.0); allowed keys: kind, channel,"),
-        (["fault", "probe_drift", "channel=gap_1", "rate_per_s=inf"], "fault: rate_per_s = inf: must be less than"),
+        (["fault"], "fault needs a kind: fault KIND [KEY=VALUE ...]"),
         (["fault", "probe_stuck", "channel"], "fault: 'channel' is not KEY=VALUE"),
     ]:
         with pytest.raises(WordError) as e:
             parse(words)
         assert message in str(e.value) and "\n" not in str(e.value)
+    # ... the kind and its keys by the session, whose rig they are.
+    for words, message in [
+        (["fault", "probe_melt"], "fault: kind = 'probe_melt'; allowed: probe_fail, probe_stuck,"),
+        (["fault", "pump_stop", "probe=2"], "fault: unknown key probe (value 2.0); allowed keys: kind, channel,"),
+        (["fault", "probe_drift", "channel=gap_1", "rate_per_s=inf"], "fault: rate_per_s = inf: must be less than"),
+    ]:
+        reply = execute(loop, words, "socket", wait_s=0)
+        assert not reply["ok"] and message in reply["error"] and "\n" not in reply["error"], reply
 
 
-def test_rigctl_ctl_refuses_a_bad_fault_before_looking_for_a_session(tmp_path, capsys):
-    assert main(["ctl", "--root", str(tmp_path), "fault", "valve_stuck", "channel=gap_1"]) == 2
-    assert "fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err
+def test_rigctl_ctl_gives_the_sessions_refusal_of_a_bad_fault_as_bad_input(tmp_path, capsys):
+    with TickingSession(tmp_path / "runs" / "20260101T000000.000Z_abcdef"):
+        assert main(["ctl", "--root", str(tmp_path / "runs"), "fault", "valve_stuck", "channel=gap_1"]) == 2
+    assert "error: fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err
 
 
 def test_a_bad_configured_fault_names_the_key_and_the_allowed_ones(tmp_path, capsys):
