@@ -51,6 +51,20 @@ class Clock(Protocol):
         ...
 
 
+class SampleClock(Protocol):
+    """A device's own sample clock, which paces the loop instead of the host's timer (a DAQ's
+    hardware-timed single point): :meth:`Rig.sample_clock` offers one."""
+
+    #: The clock's period, s.
+    period_s: float
+
+    def wait(self, timeout_s: float) -> bool:
+        """Return at the next edge of the sample clock; True when it came late (an edge
+        passed before the wait began: a sample missed). Raises DeviceTimeoutError when no
+        edge comes within ``timeout_s``."""
+        ...
+
+
 class RawSample(NamedTuple):
     """One acquisition of every input channel (a named tuple: one is made every tick).
 
@@ -251,6 +265,18 @@ class Rig(ABC):
     @abstractmethod
     def close(self) -> None:
         """Release the hardware (after going to the safe state)."""
+
+    def line_budget(self) -> Any:
+        """The bits one tick puts on the rig's line (a :class:`drivers.line_budget.LineBudget`),
+        or None for a rig without a line to fill (a simulated or replayed rig, a DAQ). A session
+        refuses a loop rate the line cannot carry before the rig opens."""
+        return None
+
+    def sample_clock(self, period_s: float) -> SampleClock | None:
+        """The device's own sample clock at ``period_s`` (s) to pace the loop, or None (the
+        host's clock paces it: the default). Called before :meth:`open`, which then sets the
+        device's clock to that period."""
+        return None
 
     @property
     def reads_left(self) -> int | None:

@@ -39,29 +39,33 @@ import struct
 import time
 from typing import Any
 
-import numpy as np
 from pydantic import ConfigDict, Field, field_validator, model_validator
 
 import can  # optional library: a missing python-can surfaces as BackendUnavailableError
 
 from drivers.base import Clock, Command, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
+from drivers.counts import CountScalingConfig
 from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
+from drivers.line_budget import DEFAULT_UTILISATION, LineBudget, can_frame_bits_worst
 
 log = logging.getLogger(__name__)
 
-_BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+BITRATES = (10_000, 20_000, 50_000, 100_000, 125_000, 250_000, 500_000, 800_000, 1_000_000)
+#: Data bytes of one tick's frames, in order on the bus.
+TICK_FRAMES = (("SYNC", 1), ("GAPS", 8), ("AUX", 8), ("CMD", 4))
 _GAPS = struct.Struct("<4H")
 _AUX = struct.Struct("<HHBBH")
 _CMD = struct.Struct("<hBB")
 FLAG_SAFE = 0x01
 
 
-class CanConfig(OutputSafetyConfig):
+class CanConfig(CountScalingConfig, OutputSafetyConfig):
     """Configuration of the ``can`` backend.
 
     Keys: ``interface`` (python-can interface name), ``channel`` (e.g. ``can0``),
-    ``bitrate`` (bit/s), ``timeout_s`` (wait for the sensor frames, s),
+    ``bitrate`` (bit/s), ``line_utilisation`` (the share of the bus a tick may take),
+    ``timeout_s`` (wait for the sensor frames, s),
     ``sync_id`` / ``gaps_id`` / ``aux_id`` / ``command_id`` (arbitration ids),
     ``extended_id`` (29-bit ids), ``input_min_V`` / ``input_max_V`` (volts of input
     count 0 and 65535), ``valve_full_scale_V`` (volts of valve count 32767), plus
@@ -72,22 +76,20 @@ class CanConfig(OutputSafetyConfig):
 
     interface: str = "socketcan"
     channel: str = "can0"
-    bitrate: int = 500_000
+    bitrate: int = 1_000_000
+    line_utilisation: float = Field(default=DEFAULT_UTILISATION, gt=0.0, le=1.0)
     timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     sync_id: int = 0x080
     gaps_id: int = 0x181
     aux_id: int = 0x182
     command_id: int = 0x201
     extended_id: bool = False
-    input_min_V: float = 0.0
-    input_max_V: float = 10.0
-    valve_full_scale_V: float = Field(default=10.0, gt=0.0)
 
     @field_validator("bitrate")
     @classmethod
     def _bitrate(cls, v: int) -> int:
-        if v not in _BITRATES:
-            raise ValueError(f"bitrate={v} is not one of the allowed rates {list(_BITRATES)} bit/s")
+        if v not in BITRATES:
+            raise ValueError(f"bitrate={v} is not one of the allowed rates {list(BITRATES)} bit/s")
         return v
 
     @model_validator(mode="after")
@@ -99,16 +101,17 @@ class CanConfig(OutputSafetyConfig):
                 raise ValueError(f"{k}={v:#x} is outside the allowed range [0, {top:#x}]")
         if len(set(ids.values())) != len(ids):
             raise ValueError(f"arbitration ids must differ, got {ids}")
-        if not self.input_min_V < self.input_max_V:
-            raise ValueError(
-                f"input_min_V must be below input_max_V, got {self.input_min_V} V, {self.input_max_V} V"
-            )
-        if max(abs(self.valve_min_V), abs(self.valve_max_V)) > self.valve_full_scale_V:
-            raise ValueError(
-                f"valve range [{self.valve_min_V}, {self.valve_max_V}] V exceeds "
-                f"valve_full_scale_V={self.valve_full_scale_V} V"
-            )
         return self
+
+
+def can_budget(cfg: CanConfig) -> LineBudget:
+    """One tick's frames on ``cfg``'s bus, with the worst-case bit stuffing."""
+    return LineBudget(
+        line="CAN bus", protocol=f"CAN 2.0{'B' if cfg.extended_id else 'A'} frames, worst-case stuffing",
+        line_rate_bps=float(cfg.bitrate), rate_key="can.bitrate",
+        messages=tuple((n, can_frame_bits_worst(b, cfg.extended_id)) for n, b in TICK_FRAMES),
+        utilisation=cfg.line_utilisation, utilisation_key="can.line_utilisation",
+        remedy="a faster bus (can.bitrate)" if cfg.bitrate < max(BITRATES) else "")
 
 
 class CanRig(Rig):
@@ -123,10 +126,13 @@ class CanRig(Rig):
         self._bus: Any = None
         self._clock: Clock | None = None
         self._seq = 0
-        self._volt_per_count = (config.input_max_V - config.input_min_V) / 65535.0
         #: Status flags and device time (ms mod 65536) of the last AUX frame.
         self.last_status = 0
         self.last_device_time_ms: int | None = None
+
+    def line_budget(self) -> LineBudget:
+        """One tick's frames at the configured bit rate (:func:`can_budget`)."""
+        return can_budget(self.config)
 
     # --- lifecycle --------------------------------------------------------
     def open(self, clock: Clock) -> None:
@@ -197,8 +203,7 @@ class CanRig(Rig):
         self.last_device_time_ms = t_ms
         if status:
             log.warning("CAN device status flags %#04x", status)
-        counts = np.array((*gaps, p, temp), dtype=float)
-        return RawSample(t=t, volts=cfg.input_min_V + counts * self._volt_per_count)
+        return RawSample(t=t, volts=cfg.input_volts((*gaps, p, temp)))
 
     def write(self, command: Command) -> None:
         """Send the command frame: valve voltage (clamped, V) and pump."""
@@ -239,10 +244,7 @@ class CanRig(Rig):
 
     # --- frames -----------------------------------------------------------
     def _cmd_payload(self, valve_V: float, pump_on: bool, flags: int) -> bytes:
-        fs = self.config.valve_full_scale_V
-        n = int(round(valve_V / fs * 32767.0))
-        n = max(-32767, min(32767, n))
-        return _CMD.pack(n, 1 if pump_on else 0, flags)
+        return _CMD.pack(self.config.valve_count(valve_V), 1 if pump_on else 0, flags)
 
     def _send(self, arbitration_id: int, data: bytes, what: str) -> None:
         msg = can.Message(

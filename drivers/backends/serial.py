@@ -3,70 +3,77 @@
 The port is opened with :func:`serial.serial_for_url`, so a device path
 (``/dev/ttyUSB0``, ``COM3``), ``loop://`` or ``socket://host:port`` all work.
 
-Protocol: ASCII, one request line and one reply line, ``\\n``-terminated,
-numbers in plain decimal (``.`` as decimal separator), fields separated by one
-space. The host always waits for the reply before the next request.
+Two protocols (``protocol``), one request and one reply at a time, the host waiting for
+each reply before the next request:
 
-============================  ==========================================  ==============================
-request                       reply                                       meaning
-============================  ==========================================  ==============================
-``ID``                        ``ID <text>``                               identify (sent once at open)
-``READ``                      ``V <t_us> <v1> <v2> <v3> <v4> <v5> <v6>``  sample every input channel
-``OUT <valve_V> <0|1>``       ``OK``                                      drive valve voltage and pump
-``SAFE <valve_V> <0|1>``      ``OK``                                      go to (and remember) safe state
-(anything, on failure)        ``ERR <message>``                           device-side error
-============================  ==========================================  ==============================
+* ``"binary"`` (the default): fixed-size frames with a sequence number and a CRC-16,
+  integer counts (:mod:`drivers.backends.serial_binary`): 40 bytes a tick, so a 2 kHz loop
+  takes 40 % of a 2 Mbaud line;
+* ``"ascii"``: text lines (``READ`` -> ``V <t_us> <6 volts>``, ``OUT <V> <0|1>`` -> ``OK``;
+  :mod:`drivers.backends.serial_ascii`), for bring-up with a terminal: up to 104 bytes a
+  tick, 55 Hz at 115200 baud.
 
-``<t_us>`` is the device's own sample time in microseconds (kept for
-diagnostics as :attr:`SerialRig.last_device_time_us`; the sample's timestamp is
-the loop clock at the request). ``v1..v6`` are the raw volts of the input
-channels in :data:`drivers.base.INPUT_CHANNELS` order. ``SAFE`` carries the safe
-outputs so the device can fall back to them by itself (e.g. on its own
-watchdog); a device without a watchdog treats it like ``OUT``.
+Both have the same four requests: identify (once at open), read every input, drive the
+valve and the pump, and go to the safe outputs, which the device also remembers so that
+it can fall back to them by itself (its watchdog) when the host goes silent. The sample's
+timestamp is the loop clock at the request; the device's own time is kept for diagnostics
+(:attr:`SerialRig.last_device_time_us`).
 
-Errors: no reply within ``timeout_s`` raises :class:`DeviceTimeoutError`; a reply
-that is not the one the protocol allows (wrong keyword, wrong field count,
-unparsable number, non-ASCII, unterminated line) raises :class:`ProtocolError`;
-``ERR`` raises :class:`DeviceError` with the device's message.
+:meth:`SerialRig.line_budget` gives the bytes of one tick at the configured baud rate; a
+session refuses a loop rate above what the line carries at ``line_utilisation``
+(:mod:`drivers.line_budget`).
 
-A device emulator serving this protocol on a pseudo-terminal is in
-``tools/serial_emulator.py``.
+Errors: no reply within ``timeout_s`` raises :class:`DeviceTimeoutError`; a reply that is not
+the one the protocol allows (wrong keyword or type, wrong field count, unparsable number,
+non-ASCII, unterminated line, a CRC mismatch) raises :class:`ProtocolError`; a refusal
+(``ERR``, an ``e`` frame) raises :class:`DeviceError` with the device's message.
+
+A device emulator serving both protocols on a pseudo-terminal, paced at the line's baud
+rate, is :mod:`drivers.emulators.serial_device` (``rigctl emulate serial``).
 """
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import Any, Literal
 
-import numpy as np
 from pydantic import ConfigDict, Field, field_validator
 
 import serial  # optional library: a missing pyserial surfaces as BackendUnavailableError
 
-from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
+from drivers.backends import serial_ascii, serial_binary
+from drivers.backends.serial_ascii import AsciiLink
+from drivers.backends.serial_binary import BinaryLink
+from drivers.base import Clock, Command, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
-from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
+from drivers.counts import CountScalingConfig
+from drivers.errors import DeviceError, DeviceTimeoutError
+from drivers.line_budget import DEFAULT_UTILISATION, LineBudget, serial_bits
 
 log = logging.getLogger(__name__)
 
-_BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600, 1000000, 2000000)
-# Longest reply line the protocol produces, with margin: 6 voltages and a time.
-_MAX_LINE_BYTES = 256
+BAUDRATES = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600, 1000000, 2000000, 3000000)
+#: Bytes of one tick's requests and replies, by protocol (the longest lines for ASCII).
+TICK_BYTES = {"ascii": serial_ascii.TICK_BYTES, "binary": serial_binary.TICK_BYTES}
 
 
-class SerialConfig(OutputSafetyConfig):
+class SerialConfig(CountScalingConfig, OutputSafetyConfig):
     """Configuration of the ``serial`` backend.
 
-    Keys: ``port`` (device path or pyserial URL), ``baudrate`` (bit/s),
-    ``timeout_s`` (reply timeout, s), ``write_timeout_s`` (s), ``check_id``
-    (``ID`` handshake at open), ``expected_id_prefix`` (refuse a device whose
-    ``ID`` text does not start with it; empty accepts any), plus the output
-    safety keys of :class:`~drivers.channels.OutputSafetyConfig`.
+    Keys: ``port`` (device path or pyserial URL), ``protocol`` (``binary`` | ``ascii``),
+    ``baudrate`` (bit/s), ``line_utilisation`` (the share of the line a tick may take),
+    ``timeout_s`` (reply timeout, s), ``write_timeout_s`` (s), ``check_id`` (identify at
+    open), ``expected_id_prefix`` (refuse a device whose identity does not start with it;
+    empty accepts any), the binary frames' count scaling (``input_min_V``,
+    ``input_max_V``, ``valve_full_scale_V``: :class:`~drivers.counts.CountScalingConfig`),
+    plus the output safety keys of :class:`~drivers.channels.OutputSafetyConfig`.
     """
 
     model_config = ConfigDict(extra="forbid")
 
     port: str = "/dev/ttyUSB0"
-    baudrate: int = 115200
+    protocol: Literal["binary", "ascii"] = "binary"
+    baudrate: int = 2_000_000
+    line_utilisation: float = Field(default=DEFAULT_UTILISATION, gt=0.0, le=1.0)
     timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     write_timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     check_id: bool = True
@@ -75,8 +82,8 @@ class SerialConfig(OutputSafetyConfig):
     @field_validator("baudrate")
     @classmethod
     def _baud(cls, v: int) -> int:
-        if v not in _BAUDRATES:
-            raise ValueError(f"baudrate={v} is not one of the allowed rates {list(_BAUDRATES)} bit/s")
+        if v not in BAUDRATES:
+            raise ValueError(f"baudrate={v} is not one of the allowed rates {list(BAUDRATES)} bit/s")
         return v
 
     @field_validator("port")
@@ -87,8 +94,19 @@ class SerialConfig(OutputSafetyConfig):
         return v
 
 
+def serial_budget(cfg: SerialConfig) -> LineBudget:
+    """One tick of ``cfg``'s protocol on its line."""
+    remedy = ('serial.protocol = "binary"' if cfg.protocol == "ascii" else "")
+    if cfg.baudrate < max(BAUDRATES):
+        remedy = ", or ".join(r for r in (remedy, "a faster line (serial.baudrate)") if r)
+    return LineBudget(
+        line="serial line", protocol=f"{cfg.protocol} protocol", line_rate_bps=float(cfg.baudrate),
+        rate_key="serial.baudrate", messages=tuple((n, serial_bits(b)) for n, b in TICK_BYTES[cfg.protocol]),
+        utilisation=cfg.line_utilisation, utilisation_key="serial.line_utilisation", unit="bytes", remedy=remedy)
+
+
 class SerialRig(Rig):
-    """The rig behind a serial line speaking the protocol of this module."""
+    """The rig behind a serial line speaking one of the protocols of this module."""
 
     name = "serial"
     Config = SerialConfig
@@ -97,10 +115,17 @@ class SerialRig(Rig):
         config = as_config(SerialConfig, config)
         self.config = config
         self._ser: Any = None
+        self._link: Any = None
         self._clock: Clock | None = None
         self.device_id: str | None = None
-        #: Device sample time of the last ``READ`` reply, microseconds.
+        #: Device sample time of the last read, microseconds.
         self.last_device_time_us: int | None = None
+        #: Status flags of the last read (binary frames; 0 = healthy).
+        self.last_status = 0
+
+    def line_budget(self) -> LineBudget:
+        """One tick's bytes at the configured baud rate (:func:`serial_budget`)."""
+        return serial_budget(self.config)
 
     # --- lifecycle --------------------------------------------------------
     def open(self, clock: Clock) -> None:
@@ -113,13 +138,14 @@ class SerialRig(Rig):
             )
         except (serial.SerialException, ValueError, OSError) as exc:
             raise DeviceError(f"cannot open serial port {cfg.port!r}: {exc}") from exc
+        if cfg.protocol == "binary":
+            self._link = BinaryLink(self._ser, cfg.port, cfg.timeout_s, cfg)
+        else:
+            self._link = AsciiLink(self._ser, cfg.port, cfg.timeout_s)
         self._clock = clock
         try:
             if cfg.check_id:
-                reply = self._transact("ID")
-                if not reply.startswith("ID"):
-                    raise ProtocolError(self._garbled("ID", reply, "'ID <text>'"))
-                self.device_id = reply[2:].strip()
+                self.device_id = self._exchange(self._link.identify, "ID")
                 if not self.device_id.startswith(cfg.expected_id_prefix):
                     raise DeviceError(
                         f"device on {cfg.port!r} identifies as {self.device_id!r}, expected "
@@ -128,30 +154,23 @@ class SerialRig(Rig):
             self.safe_state()
         except Exception:
             self._ser.close()
-            self._ser = None
+            self._ser = self._link = None
             raise
 
     def read(self) -> RawSample:
-        """Sample every input channel (``READ``); timestamp = loop clock at the request, s."""
+        """Sample every input channel; timestamp = loop clock at the request, s."""
         assert self._clock is not None, "open() the rig first"
         t = self._clock.now()
-        reply = self._transact("READ")
-        fields = reply.split(" ")
-        if len(fields) != 2 + len(INPUT_CHANNELS) or fields[0] != "V":
-            raise ProtocolError(self._garbled("READ", reply, "'V <t_us> <6 volts>'"))
-        try:
-            self.last_device_time_us = int(fields[1])
-            volts = np.array([float(x) for x in fields[2:]], dtype=float)
-        except ValueError as exc:
-            raise ProtocolError(self._garbled("READ", reply, "'V <t_us> <6 volts>'")) from exc
-        if not np.all(np.isfinite(volts)):
-            raise ProtocolError(self._garbled("READ", reply, "finite volts"))
+        self.last_device_time_us, status, volts = self._exchange(self._link.read, "READ")
+        if status != self.last_status:
+            log.warning("serial device on %r: status flags %#04x", self.config.port, status)
+            self.last_status = status
         return RawSample(t=t, volts=volts)
 
     def write(self, command: Command) -> None:
         """Drive the valve voltage (clamped to the configured range, V) and the pump."""
         v = self.config.clip_valve(float(command.valve_voltage_V))
-        self._expect_ok(f"OUT {v:.6f} {int(bool(command.pump_on))}")
+        self._exchange(lambda: self._link.output(v, bool(command.pump_on)), "OUT")
 
     @property
     def safe_command(self) -> Command:
@@ -168,13 +187,16 @@ class SerialRig(Rig):
         if self._ser is None:
             return
         cfg = self.config
-        line = f"SAFE {cfg.safe_valve_voltage_V:.6f} {int(cfg.safe_pump_on)}"
+
+        def safe() -> None:
+            self._link.output(cfg.safe_valve_voltage_V, cfg.safe_pump_on, safe=True)
+
         try:
-            self._expect_ok(line)
+            self._exchange(safe, "SAFE")
         except DeviceError as first:
             log.warning("serial safe state: first attempt failed (%s); retrying", first)
             try:
-                self._expect_ok(line)
+                self._exchange(safe, "SAFE")
             except DeviceError as exc:
                 # Same error class (timeout, protocol, device) with the context added.
                 raise type(exc)(f"could not drive {cfg.port!r} to the safe state: {exc}") from exc
@@ -189,58 +211,21 @@ class SerialRig(Rig):
             try:
                 self._ser.close()
             finally:
-                self._ser = None
+                self._ser = self._link = None
 
-    # --- protocol ---------------------------------------------------------
-    def _expect_ok(self, request: str) -> None:
-        reply = self._transact(request)
-        if reply != "OK":
-            raise ProtocolError(self._garbled(request.split(" ")[0], reply, "'OK'"))
-
-    def _transact(self, request: str) -> str:
-        """Send one request line, return the reply line without its terminator."""
-        ser = self._ser
-        if ser is None:
+    # --- the port ---------------------------------------------------------
+    def _exchange(self, fn: Any, what: str) -> Any:
+        """``fn()`` on the open link, the port's own failures named as the driver layer's errors."""
+        if self._ser is None:
             raise DeviceError(f"serial rig on {self.config.port!r} is not open")
         try:
-            # Drop anything stale (a late reply to a request that timed out) so
-            # replies never shift by one.
-            ser.reset_input_buffer()
-            ser.write(request.encode("ascii") + b"\n")
-            raw = ser.read_until(b"\n", _MAX_LINE_BYTES)
+            return fn()
+        except DeviceError:  # the link's own (a DeviceTimeoutError is also an OSError)
+            raise
         except serial.SerialTimeoutException as exc:
             raise DeviceTimeoutError(
-                f"writing {request.split(' ')[0]!r} to {self.config.port!r} timed out after "
+                f"writing {what!r} to {self.config.port!r} timed out after "
                 f"write_timeout_s={self.config.write_timeout_s} s"
             ) from exc
         except (serial.SerialException, OSError) as exc:
             raise DeviceError(f"serial port {self.config.port!r} failed: {exc}") from exc
-        keyword = request.split(" ")[0]
-        if not raw:
-            raise DeviceTimeoutError(
-                f"no reply to {keyword!r} from {self.config.port!r} within timeout_s="
-                f"{self.config.timeout_s} s (device silent or disconnected?)"
-            )
-        if not raw.endswith(b"\n"):
-            if len(raw) >= _MAX_LINE_BYTES:
-                raise ProtocolError(
-                    f"reply to {keyword!r} from {self.config.port!r} exceeds {_MAX_LINE_BYTES} "
-                    f"bytes without a line end: {raw[:40]!r}..."
-                )
-            raise DeviceTimeoutError(
-                f"incomplete reply to {keyword!r} from {self.config.port!r} within timeout_s="
-                f"{self.config.timeout_s} s: {raw!r}"
-            )
-        try:
-            reply = raw.decode("ascii").strip()
-        except UnicodeDecodeError as exc:
-            raise ProtocolError(self._garbled(keyword, repr(raw), "ASCII")) from exc
-        if reply.startswith("ERR"):
-            raise DeviceError(
-                f"device on {self.config.port!r} rejected {keyword!r}: {reply[3:].strip() or '(no message)'}"
-            )
-        return reply
-
-    def _garbled(self, keyword: str, reply: str, expected: str) -> str:
-        shown = reply if len(reply) <= 80 else reply[:80] + "..."
-        return f"garbled reply to {keyword!r} from {self.config.port!r}: {shown!r} (expected {expected})"

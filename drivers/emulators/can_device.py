@@ -1,9 +1,13 @@
 """The CAN backend's frame layout answered by an emulated device, on a python-can bus or as an
-slcan adapter on a pseudo-terminal.
+slcan adapter on a pseudo-terminal, at the bus's pace.
 
 The device (:class:`CanDevice`) answers each SYNC with GAPS and AUX frames of that sequence
 number and drives its signals from each CMD frame, with the layout and scaling of
-:mod:`drivers.backends.can` (its configuration: ids, input and valve ranges). Transports:
+:mod:`drivers.backends.can` (its configuration: ids, input and valve ranges). With a
+``bitrate`` the bus keeps its time (:mod:`drivers.emulators.pacing`): every frame takes its
+own bits (:func:`drivers.line_budget.can_frame_bits`, its real stuffing) on the one bus both
+sides share, the device acts on a frame once it is off the bus and each answer arrives when
+its last bit would. Transports:
 
 * :meth:`CanDevice.serve_bus`: any python-can bus (``virtual`` in one process; ``socketcan``
   on a ``vcan`` interface across processes, where the kernel has one);
@@ -23,10 +27,11 @@ import tty
 from typing import Any
 
 import can
-import numpy as np
 
 from drivers.backends.can import FLAG_SAFE, CanConfig
+from drivers.emulators.pacing import Wire, wait_until
 from drivers.emulators.signals import Signals
+from drivers.line_budget import can_frame_bits
 
 _GAPS = struct.Struct("<4H")
 _AUX = struct.Struct("<HHBBH")
@@ -41,12 +46,17 @@ class CanDevice:
         config: the CAN backend's configuration the host uses (ids, scaling).
         watchdog_s: with no SYNC for this long, drive the safe outputs of the last safe-state
             request, s; None: no watchdog.
+        bitrate: the emulated bus's rate, bit/s; None: frames at memory speed.
     """
 
-    def __init__(self, signals: Signals, config: CanConfig | None = None, watchdog_s: float | None = None) -> None:
+    def __init__(self, signals: Signals, config: CanConfig | None = None, watchdog_s: float | None = None,
+                 bitrate: float | None = None) -> None:
         self.signals = signals
         self.config = config or CanConfig(interface="virtual", channel="emulated")
         self.watchdog_s = watchdog_s
+        self.bitrate = bitrate
+        #: The bus, shared by the host's frames and the device's.
+        self.bus_wire = Wire(bitrate)
         self.safe: tuple[float, bool] | None = None
         self.syncs = 0
         self.commands = 0
@@ -54,10 +64,16 @@ class CanDevice:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def _counts(self, volts: np.ndarray) -> list[int]:
-        c = self.config
-        n = np.rint((volts - c.input_min_V) / (c.input_max_V - c.input_min_V) * 65535.0)
-        return [int(x) for x in np.clip(n, 0, 65535)]
+    def _bits(self, msg: Any) -> int:
+        return can_frame_bits(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+
+    def serve(self, msg: Any, seen_s: float, send: Any) -> None:
+        """Take ``msg`` off the bus (seen at ``seen_s`` on the perf counter) and ``send`` each
+        answer at the time its last bit arrives."""
+        wait_until(self.bus_wire.arrival(self._bits(msg), seen_s))
+        for reply in self.handle(msg):
+            wait_until(self.bus_wire.arrival(self._bits(reply)))
+            send(reply)
 
     def handle(self, msg: Any) -> list[can.Message]:
         """The frames the device sends in answer to ``msg`` (none for a command)."""
@@ -66,14 +82,14 @@ class CanDevice:
             seq = msg.data[0]
             self.syncs += 1
             self._last_sync = time.monotonic()
-            n = self._counts(self.signals.volts())
+            n = c.input_counts(self.signals.volts())
             t_ms = int(time.monotonic() * 1000) & 0xFFFF
             return [can.Message(arbitration_id=c.gaps_id, data=_GAPS.pack(*n[:4]), is_extended_id=c.extended_id),
                     can.Message(arbitration_id=c.aux_id, data=_AUX.pack(n[4], n[5], seq, 0, t_ms),
                                 is_extended_id=c.extended_id)]
         if msg.arbitration_id == c.command_id and len(msg.data) == 4:
             counts, pump, flags = _CMD.unpack(bytes(msg.data))
-            valve = counts * c.valve_full_scale_V / 32767.0
+            valve = c.valve_volts(counts)
             self.signals.drive(valve, bool(pump))
             self.commands += 1
             if flags & FLAG_SAFE:
@@ -96,8 +112,7 @@ class CanDevice:
                 if msg is None:
                     self.watchdog()
                     continue
-                for reply in self.handle(msg):
-                    bus.send(reply)
+                self.serve(msg, time.perf_counter(), bus.send)
 
         self._thread = threading.Thread(target=serve, name="can-device", daemon=True)
         self._thread.start()
@@ -157,25 +172,23 @@ class SlcanPty:
                 buf += os.read(self._master, 4096)
             except OSError:
                 return
+            seen = time.perf_counter()
             while b"\r" in buf:
                 raw, buf = buf.split(b"\r", 1)
-                out = self._line(raw.decode("ascii", "replace"))
-                if out:
-                    os.write(self._master, out)
+                self._line(raw.decode("ascii", "replace"), seen)
 
-    def _line(self, line: str) -> bytes:
+    def _line(self, line: str, seen_s: float) -> None:
         msg = _slcan_message(line)
         if msg is None:  # a configuration command
             if line[:1] == "O":
                 self.open = True
             elif line[:1] == "C":
                 self.open = False
-            if line[:1] == "V":
-                return b"V1013\r"
-            return b"\r"
-        if not self.open:
-            return b"\a"
-        return b"".join(_slcan_frame(r) for r in self.device.handle(msg))
+            os.write(self._master, b"V1013\r" if line[:1] == "V" else b"\r")
+        elif not self.open:
+            os.write(self._master, b"\a")
+        else:
+            self.device.serve(msg, seen_s, lambda reply: os.write(self._master, _slcan_frame(reply)))
 
     def stop(self) -> None:
         self._stop.set()
