@@ -17,7 +17,9 @@ import pytest
 from pydantic import ValidationError
 
 from drivers.base import Command
-from drivers.backends.can import CanConfig, CanRig
+from drivers.backends.can import CanConfig, CanRig, can_budget
+from drivers.emulators.can_device import CanDevice as EmulatedDevice
+from drivers.emulators.signals import FixedSignals
 from drivers.errors import DeviceTimeoutError, ProtocolError
 
 _channels = itertools.count()
@@ -203,3 +205,36 @@ def test_stale_frames_are_skipped(device, rig):
 def test_bad_config_names_the_key(cfg, key):
     with pytest.raises(ValidationError, match=key):
         CanConfig.model_validate(cfg)
+
+
+def test_a_tick_on_the_paced_emulated_bus_stays_inside_its_budget(channel):
+    # The emulated device keeps the bus's time: every frame takes its own bits at 1 Mbit/s,
+    # one after another. A tick (SYNC, GAPS, AUX, CMD) is at most the budget's worst-case
+    # 430 bits, and a read cannot come back before SYNC, GAPS and AUX have crossed the bus.
+    cfg = CanConfig(interface="virtual", channel=channel)
+    device = EmulatedDevice(FixedSignals(), cfg, bitrate=cfg.bitrate)
+    device.serve_bus(can.Bus(interface="virtual", channel=channel))
+    r = CanRig({"interface": "virtual", "channel": channel, "timeout_s": 0.5})
+    r.open(Clock())
+    try:
+        for _ in range(5):  # past the first frames' start-up
+            r.read()
+            r.write(Command(1.0, True))
+        bits0 = device.bus_wire.bits
+        n = 20
+        t0 = time.perf_counter()
+        for _ in range(n):
+            r.read()
+            r.write(Command(1.0, True))
+        elapsed = time.perf_counter() - t0
+        for _ in range(200):  # the last CMD crosses the bus in the device's thread
+            if device.bus_wire.bits - bits0 >= n * 300:
+                break
+            time.sleep(0.002)
+        used = device.bus_wire.bits - bits0
+    finally:
+        r.close()
+        device.stop()
+    budget = can_budget(cfg)
+    assert n * 300 <= used <= n * budget.bits_per_tick  # each tick's frames, their own stuffing
+    assert elapsed >= n * sum(b for _, b in budget.messages[:3]) * 0.7 / cfg.bitrate
