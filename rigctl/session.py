@@ -21,9 +21,11 @@ from tqdm import tqdm
 
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
+from drivers.errors import DeviceTimeoutError
 from drivers.registry import create_rig, load_backend
 from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
+from rigctl.control.device_clock import DeviceClock
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.estimate import GapEstimator
@@ -69,6 +71,34 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
         raise ConfigError(message) from None
 
 
+def check_line(cfg: RigConfig, rig: Rig) -> Any:
+    """The rig's line budget (None for a rig without a line); ConfigError, before anything
+    opens, when the line cannot carry the configured loop rate (drivers.line_budget)."""
+    budget = rig.line_budget()
+    if budget is not None:
+        problem = budget.refusal(cfg.loop.rate_hz)
+        if problem is not None:
+            raise ConfigError(problem)
+    return budget
+
+
+def loop_clock(cfg: RigConfig, rig: Rig) -> Any:
+    """The loop's clock: virtual, the device's sample clock when the rig offers one (a DAQ in
+    hardware-timed single point), else the host's real clock."""
+    lp = cfg.loop
+    period = 1.0 / lp.rate_hz
+    source = rig.sample_clock(period)
+    if lp.clock == "virtual":
+        if source is not None:
+            raise ConfigError(f'loop.clock = "virtual": the {cfg.rig.backend} rig paces the loop by its own sample '
+                              f'clock ({cfg.rig.backend}.timing); allowed: loop.clock = "real"')
+        return VirtualClock(period)
+    rt = {"rt_priority": lp.rt_priority, "cpu_affinity": lp.cpu_affinity, "timer_slack_ns": lp.timer_slack_ns}
+    if source is not None:
+        return DeviceClock(source, **rt)
+    return RealClock(period, wait=lp.wait, spin_s=lp.spin_s, **rt)
+
+
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
                on_event: Callable | None, observer: ObserverDesign | None = None,
                publish_block: Callable | None = None) -> ControlLoop:
@@ -96,11 +126,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     safety = SafetyMonitor(s, valve_gain_Pa_per_V=valve_gain or 1.0)
     if c.law == "observer" and observer is None:
         observer = observer_for(cfg, rig, period)
-    if lp.clock == "virtual":
-        clock: Any = VirtualClock(period)
-    else:
-        clock = RealClock(period, wait=lp.wait, spin_s=lp.spin_s, rt_priority=lp.rt_priority,
-                          cpu_affinity=lp.cpu_affinity, timer_slack_ns=lp.timer_slack_ns)
+    clock = loop_clock(cfg, rig)
     return ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
@@ -217,6 +243,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
             raise ConfigError(problem)
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
+    check_line(cfg, rig)
     # On a fresh install the tick compiles in another process from here (the film table,
     # which keeps both CPUs busy, is built), beside the run folder, the law's design and
     # the rig's own kernels; the loop's warm-up loads it (rigctl.control.compile_ahead).
@@ -232,6 +259,18 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
             except KeyboardInterrupt:
                 rig.close()  # the first interrupt landed in the close: finish it (later ones are only noted)
                 raise
+
+
+def _close_rig(rig: Rig, run: RunFolder) -> DeviceTimeoutError | None:
+    """Close the rig before the run folder: a device that no longer answers (its reads failed,
+    the session tripped) cannot confirm its safe state; the summary says so
+    (``rig_close_error``) and its own watchdog holds the outputs."""
+    try:
+        rig.close()
+    except DeviceTimeoutError as exc:
+        run.summary["rig_close_error"] = str(exc)
+        return exc
+    return None
 
 
 def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: ChannelMap, progress: bool,
@@ -299,8 +338,11 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                 # Also when the loop did not return: an interrupted run's summary says
                 # whether it had tripped, and why.
                 run.summary.update(watch.safety_figures(loop_summary))
+                closed = _close_rig(rig, run)
             run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
             run.summary["state"] = loop.state
+            if closed is not None and run.summary.get("safety") != "tripped":
+                raise closed  # the rig stopped answering with nothing to say why: an error
     except KeyboardInterrupt:
         interrupted = True  # the run folder is closed: summary.json says "interrupted"
     return SessionResult(run.path, dict(run.summary), interrupted)

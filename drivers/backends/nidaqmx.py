@@ -12,12 +12,33 @@ servovalve, a discrete output module for the pump):
 * **DO task**: the pump on ``pump_line`` (default ``<device>/port0/line0``), one
   channel per line; ``pump_active_high = false`` inverts it.
 
-Timing: ``timing = "on_demand"`` (default) samples when :meth:`NidaqmxRig.read` is
-called, for the software-timed control loop. ``timing = "hardware"`` runs the AI
-task continuously on the device's sample clock at ``sample_rate_Hz`` and each
-read returns the most recent sample (``ReadRelativeTo.MOST_RECENT_SAMPLE``,
-offset -1), so the loop never reads stale buffered data. All tasks are started
-at open, so reads and writes skip DAQmx's implicit start/stop.
+Timing (``timing``):
+
+* ``"on_demand"`` (default): each :meth:`NidaqmxRig.read` samples when it is called; the
+  host's clock paces the loop.
+* ``"hardware"``: the AI task runs continuously on the device's sample clock at
+  ``sample_rate_Hz`` and each read returns the most recent sample
+  (``ReadRelativeTo.MOST_RECENT_SAMPLE``, offset -1), so the loop never reads stale
+  buffered data; the host's clock still paces the loop.
+* ``"hw_single_point"``: hardware-timed single point. The AI task's sample clock runs at
+  the loop rate and paces the loop: :meth:`NidaqmxRig.sample_clock` gives the session a
+  clock whose every tick waits for the next edge (``DAQmxWaitForNextSampleClock``,
+  :mod:`drivers.backends.nidaqmx_rt`); an edge that passed before the wait is a late
+  sample, a missed deadline in the loop's statistics (late samples are warnings, not
+  read errors: ``ConvLateErrorsToWarnings``). The AO task is timed by the same clock
+  (``/<device>/ai/SampleClock``), so the valve voltage written in a tick goes out at the
+  next edge: one period after its sample, always the same. The pump line stays
+  software-timed (written when it changes).
+
+All tasks are started at open (the AI task last, as its sample clock drives the AO's), so
+reads and writes skip DAQmx's implicit start/stop.
+
+Watchdog (``watchdog_timeout_s``, 0.1 s by default; 0: none): a DAQmx watchdog timer task
+(``nidaqmx.system.WatchdogTask``) with the safe valve voltage as the AO channel's expiration
+state and the pump line's safe level as the DO line's; every write (each tick, armed and
+tripped included) resets its timer, so a host that stops (killed, hung) leaves the device
+to drive the valve and the pump to their safe states within the timeout. A device whose
+watchdog timer expired stays locked until a new session clears the expiration at open.
 
 Reads and writes use the stream readers/writers
 (``AnalogMultiChannelReader.read_one_sample`` into a preallocated array,
@@ -32,7 +53,9 @@ Testing without hardware: ``nidaqmx.Task`` obtains its driver layer from
 NI-DAQmx C library). The tests substitute that class with an emulated
 interpreter, so the real ``Task``, channel collections, timing, in-stream and
 stream reader/writer code of nidaqmx 1.x run and only the C library is
-replaced. This backend has not run on a real NI device.
+replaced (the real-time calls nidaqmx does not wrap go through the substituted
+interpreter too, :mod:`drivers.backends.nidaqmx_rt`). This backend has not run on a real
+NI device.
 """
 from __future__ import annotations
 
@@ -47,7 +70,10 @@ import nidaqmx.constants as ni_const
 import nidaqmx.errors as ni_errors
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter, DigitalSingleChannelWriter
+from nidaqmx.system import WatchdogTask
+from nidaqmx.types import AOExpirationState, DOExpirationState
 
+from drivers.backends import nidaqmx_rt
 from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
 from drivers.channels import OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
@@ -73,8 +99,10 @@ class NidaqmxConfig(OutputSafetyConfig):
     ``valve_channel`` (AO physical channel), ``pump_line`` (DO line),
     ``pump_active_high``, ``terminal_config`` (default | rse | nrse | diff |
     pseudo_diff), ``ai_min_V`` / ``ai_max_V`` (AI range, V), ``timing``
-    (on_demand | hardware), ``sample_rate_Hz`` and ``buffer_samples`` (hardware
-    timing only), ``timeout_s`` (per read/write, s), plus the output safety keys
+    (on_demand | hardware | hw_single_point), ``sample_rate_Hz`` and ``buffer_samples``
+    (hardware timing only; hw_single_point runs at the loop rate), ``timeout_s`` (per
+    read, write and sample clock wait, s), ``watchdog_timeout_s`` (the device's watchdog
+    timer, s; 0 = none), plus the output safety keys
     of :class:`~drivers.channels.OutputSafetyConfig` (``valve_min_V`` /
     ``valve_max_V`` are also the AO channel's range).
     """
@@ -89,10 +117,11 @@ class NidaqmxConfig(OutputSafetyConfig):
     terminal_config: Literal["default", "rse", "nrse", "diff", "pseudo_diff"] = "default"
     ai_min_V: float = -10.0
     ai_max_V: float = 10.0
-    timing: Literal["on_demand", "hardware"] = "on_demand"
+    timing: Literal["on_demand", "hardware", "hw_single_point"] = "on_demand"
     sample_rate_Hz: float = Field(default=10_000.0, gt=0.0, le=10e6)
     buffer_samples: int = Field(default=10_000, ge=2, le=100_000_000)
     timeout_s: float = Field(default=0.1, gt=0.0, le=10.0)
+    watchdog_timeout_s: float = Field(default=0.1, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
     def _fill(self) -> "NidaqmxConfig":
@@ -122,7 +151,8 @@ class NidaqmxConfig(OutputSafetyConfig):
 
 
 class NidaqmxRig(Rig):
-    """The rig on an NI-DAQmx device: AI task (6 inputs), AO task (valve), DO task (pump)."""
+    """The rig on an NI-DAQmx device: AI task (6 inputs), AO task (valve), DO task (pump),
+    and the device's watchdog timer."""
 
     name = "nidaqmx"
     Config = NidaqmxConfig
@@ -132,17 +162,33 @@ class NidaqmxRig(Rig):
         self.config = config
         self._clock: Clock | None = None
         self._tasks: list[Any] = []
+        self._ai: Any = None
         self._reader: Any = None
         self._valve_writer: Any = None
         self._pump_writer: Any = None
+        self._watchdog: Any = None
         self._pump_state: bool | None = None
         self._buf = np.zeros(len(INPUT_CHANNELS))
+        self._loop_rate_hz: float | None = None
+
+    def sample_clock(self, period_s: float) -> "DaqSampleClock | None":
+        """With ``timing = "hw_single_point"``: the AI task's sample clock at ``period_s`` (s),
+        which then paces the loop; else None (the host's clock paces it)."""
+        if self.config.timing != "hw_single_point":
+            return None
+        self._loop_rate_hz = 1.0 / period_s
+        return DaqSampleClock(self, period_s)
 
     # --- lifecycle --------------------------------------------------------
     def open(self, clock: Clock) -> None:
-        """Create, configure and start the three tasks, then go to the safe state."""
+        """Create, configure and start the tasks and the watchdog, then go to the safe state."""
         cfg = self.config
         assert cfg.ai_channels is not None
+        single_point = cfg.timing == "hw_single_point"
+        if single_point and self._loop_rate_hz is None:
+            raise DeviceError(
+                "nidaqmx.timing = 'hw_single_point': the DAQ's sample clock paces the loop, so the loop must "
+                "take its clock from the rig (a real-clock session does: loop.clock = \"real\")")
         self._clock = clock
         try:
             ai = self._new_task()
@@ -164,13 +210,17 @@ class NidaqmxRig(Rig):
                 # Each read returns the newest sample, not the oldest unread one.
                 ai.in_stream.relative_to = ni_const.ReadRelativeTo.MOST_RECENT_SAMPLE
                 ai.in_stream.offset = -1
+            elif single_point:
+                ai.timing.cfg_samp_clk_timing(self._loop_rate_hz,
+                                              sample_mode=ni_const.AcquisitionType.HW_TIMED_SINGLE_POINT)
+                # A missed sample is the wait's "late", counted by the loop, not a read error.
+                nidaqmx_rt.report_late_samples_as_warnings(ai)
             n = ai.number_of_channels
             if n != len(INPUT_CHANNELS):
                 raise DeviceError(f"AI task has {n} channels, expected {len(INPUT_CHANNELS)}")
             self._reader = AnalogMultiChannelReader(ai.in_stream)
             # Shape checked above once; skip the per-read attribute query.
             self._reader.verify_array_shape = False
-            ai.start()
 
             ao = self._new_task()
             ao.ao_channels.add_ao_voltage_chan(
@@ -178,6 +228,10 @@ class NidaqmxRig(Rig):
                 min_val=cfg.valve_min_V, max_val=cfg.valve_max_V,
                 units=ni_const.VoltageUnits.VOLTS,
             )
+            if single_point:
+                # The valve goes out on the inputs' sample clock: one period after its sample.
+                ao.timing.cfg_samp_clk_timing(self._loop_rate_hz, source=f"/{cfg.device}/ai/SampleClock",
+                                              sample_mode=ni_const.AcquisitionType.HW_TIMED_SINGLE_POINT)
             self._valve_writer = AnalogSingleChannelWriter(ao.out_stream, auto_start=False)
             ao.start()
 
@@ -188,6 +242,10 @@ class NidaqmxRig(Rig):
             )
             self._pump_writer = DigitalSingleChannelWriter(do.out_stream, auto_start=False)
             do.start()
+            if cfg.watchdog_timeout_s > 0:
+                self._watchdog = self._start_watchdog()
+            ai.start()  # last: in hardware-timed single point its sample clock times the AO
+            self._ai = ai
             self.safe_state()
         except ni_errors.DaqNotFoundError as exc:
             self._release()
@@ -198,6 +256,21 @@ class NidaqmxRig(Rig):
         except Exception:
             self._release()
             raise
+
+    def _start_watchdog(self) -> Any:
+        """The device's watchdog timer: the safe outputs as its expiration states."""
+        cfg = self.config
+        wdt = WatchdogTask(cfg.device, timeout=cfg.watchdog_timeout_s)
+        self._tasks.append(wdt)
+        wdt.cfg_watchdog_ao_expir_states([AOExpirationState(
+            cfg.valve_channel, cfg.safe_valve_voltage_V, ni_const.WatchdogAOExpirState.VOLTAGE)])
+        high = cfg.safe_pump_on if cfg.pump_active_high else not cfg.safe_pump_on
+        wdt.cfg_watchdog_do_expir_states([DOExpirationState(
+            cfg.pump_line, ni_const.Level.HIGH if high else ni_const.Level.LOW)])
+        wdt.start()
+        # A watchdog that expired under an earlier session leaves the outputs locked: unlock them.
+        wdt.clear_expiration()
+        return wdt
 
     def read(self) -> RawSample:
         """Read one sample of every input channel; timestamp = loop clock at the call, s."""
@@ -253,18 +326,40 @@ class NidaqmxRig(Rig):
                 line = pump_on if self.config.pump_active_high else not pump_on
                 self._pump_writer.write_one_sample_one_line(line, timeout=self.config.timeout_s)
                 self._pump_state = pump_on
+            if self._watchdog is not None:
+                self._watchdog.reset_timer()  # the host is alive: every tick writes
         except ni_errors.DaqError as exc:
             self._pump_state = None  # unknown now: write it next time
             raise _wrap(exc, "write outputs") from exc
 
     def _release(self) -> None:
         tasks, self._tasks = self._tasks, []
-        self._reader = self._valve_writer = self._pump_writer = None
+        self._reader = self._valve_writer = self._pump_writer = self._ai = self._watchdog = None
         for task in reversed(tasks):
             try:
                 task.close()
             except Exception as exc:  # releasing must go on for the other tasks
                 log.warning("NI-DAQmx: closing a task failed: %s", exc)
+
+
+class DaqSampleClock:
+    """The AI task's sample clock as the loop's pace (:class:`drivers.base.SampleClock`)."""
+
+    def __init__(self, rig: NidaqmxRig, period_s: float) -> None:
+        self.period_s = period_s
+        self._rig = rig
+
+    def wait(self) -> bool:
+        """Return at the next sample clock edge; True when it passed before the call (late).
+        Raises DeviceTimeoutError when none comes within ``timeout_s``, DeviceError when the
+        device fails."""
+        ai = self._rig._ai
+        if ai is None:
+            raise DeviceError("NI-DAQmx sample clock: the rig is not open")
+        try:
+            return nidaqmx_rt.wait_for_next_sample_clock(ai, self._rig.config.timeout_s)
+        except ni_errors.DaqError as exc:
+            raise _wrap(exc, "wait for the sample clock") from exc
 
 
 def _daq_msg(exc: Exception) -> str:

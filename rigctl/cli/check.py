@@ -9,7 +9,7 @@ from drivers.channels import ChannelMap
 from rigctl.config import ConfigError
 from rigctl.operator.check import check_rig, format_check
 from rigctl.rig_config import load_rig_config
-from rigctl.session import build_rig
+from rigctl.session import build_rig, check_line, loop_clock
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -19,7 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Open the configured rig with its outputs in the safe state, read every input channel for --seconds "
             "at the loop rate, and print per channel the raw volts, the calibrated value, the noise and the range "
-            "check, and the gap probes' agreement. With --valve-step V the valve is then stepped from its safe "
+            "check, and the gap probes' agreement; for a serial or CAN rig, its line budget: the bytes or bits a tick "
+            "puts on the line, the share of it the loop rate takes and the highest rate it carries (a rate it cannot "
+            "carry is refused, exit 2). With --valve-step V the valve is then stepped from its safe "
             "voltage to V (the pump off unless --pump on) and the supply pressure's response is fitted: gain and "
             "time constant. Exit 0 when every channel is in range and the probes agree, 1 otherwise."
         ),
@@ -45,10 +47,12 @@ def cmd_check(args: argparse.Namespace) -> int:
         raise ConfigError(f"--valve-step {args.valve_step}: must be within the valve limits {lo}..{hi} V")
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map)
+    check_line(cfg, rig)  # a loop rate the line cannot carry is refused before the rig opens
+    clock = loop_clock(cfg, rig) if rig.sample_clock(1.0 / cfg.loop.rate_hz) is not None else None
     try:
         report = check_rig(rig, channel_map, rate_hz=cfg.loop.rate_hz, seconds=args.seconds,
                            virtual=cfg.loop.clock == "virtual", disagreement_m=cfg.estimator.disagreement_m,
-                           step_V=args.valve_step, pump_on=args.pump == "on")
+                           step_V=args.valve_step, pump_on=args.pump == "on", clock=clock)
     finally:
         rig.close()
     print(json.dumps(report, indent=2) if args.json else format_check(report))

@@ -108,8 +108,10 @@ def ending_message(summary: dict[str, Any]) -> str | None:
     if ended == TRIPPED:
         t = summary.get("trip_t_s")
         at = f" at t = {t:.4f} s" if isinstance(t, (int, float)) else ""
-        return (f"tripped{at}: {summary.get('trip_reason') or summary.get('trip_cause') or 'no reason given'}; "
-                "the rig was held in its safe state to the end")
+        unconfirmed = summary.get("rig_close_error") or summary.get("loop_safe_state_error")
+        held = (f"the rig did not confirm its safe state ({unconfirmed}): its own watchdog holds the outputs"
+                if unconfirmed else "the rig was held in its safe state to the end")
+        return f"tripped{at}: {summary.get('trip_reason') or summary.get('trip_cause') or 'no reason given'}; {held}"
     if ended == RECORDING_FAILED:
         t = summary.get("t_last_s")
         last = f" (the recording holds {summary.get('frames', 0)} frames, to t = {t:.4f} s)" if t is not None else ""

@@ -8,7 +8,8 @@ tripped the limiter drives the safe state. Trip causes, in the order they are ch
 (the first one found is the one recorded):
 
 * ``OPERATOR`` / ``RECORDING``: asked from outside (``S_EXT_CAUSE``), at once;
-* ``READ_FAILED``: ``P_MAX_FAILED_READS`` failed reads in a row;
+* ``READ_FAILED``: ``P_MAX_FAILED_READS`` failed reads in a row, in every state (armed too:
+  a device that does not answer is a fault whether or not anything is driven);
 * ``NO_GAP``: no gap estimate (no healthy probe), at once;
 * ``FEW_PROBES``: fewer than ``P_MIN_HEALTHY`` healthy probes, at once;
 * ``GAP_LOW`` / ``GAP_HIGH``: the gap beyond ``P_MIN_GAP`` / ``P_MAX_GAP``;
@@ -73,7 +74,7 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
         read_ok: this tick's read succeeded. pump_on: the pump output being applied.
         valve_V: the valve voltage being applied, V (for the pump check's target pressure).
         watch: False while nothing is driven (an armed session): only a trip asked from
-            outside latches; the limits are not evaluated.
+            outside and the failed reads latch; the limits are not evaluated.
     """
     thr = P[P_LATE_THR]
     late = missed > 0.0 or (thr > 0.0 and lateness > thr)
@@ -109,6 +110,14 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
             S[S_CAUSE_VALUE] = np.nan
             S[S_CAUSE_LIMIT] = np.nan
             _event(ev, S, EV_SAFETY, old, TRIPPED, ext, np.nan, np.nan)
+            return TRIPPED
+        if n_fail >= P[P_MAX_FAILED_READS]:
+            S[S_STATE] = TRIPPED
+            S[S_CAUSE] = READ_FAILED
+            S[S_CAUSE_VALUE] = n_fail
+            S[S_CAUSE_LIMIT] = P[P_MAX_FAILED_READS]
+            S[S_WARN] = 0.0
+            _event(ev, S, EV_SAFETY, old, TRIPPED, READ_FAILED, n_fail, P[P_MAX_FAILED_READS])
             return TRIPPED
         return int(old)
     cause = NONE

@@ -217,6 +217,7 @@ class ControlLoop(BatchRuns, CommandQueue):
         self._cmds: deque = deque()
         self._stop = False
         self.tick = 0
+        self.write_timeouts = 0  # outputs the rig did not confirm in time
         # --- session state (rigctl.control.states): idle until run() opens the rig, then
         # armed, then running straight away unless start="armed".
         if start not in ("armed", "running"):
@@ -322,10 +323,13 @@ class ControlLoop(BatchRuns, CommandQueue):
                        float(self._clock.missed_total), truth, arena, row)
         mv = self._arena_mv  # its floats as Python floats, cheaper than numpy scalars
         # S_STATE: the state the interlocks just set, the frame's safety
-        if mv[_O_STATE] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
-            self._safe_state()
-        else:
-            self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
+        try:
+            if mv[_O_STATE] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
+                self._safe_state()
+            else:
+                self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
+        except DeviceTimeoutError:  # a device that does not answer: the interlocks count its
+            self.write_timeouts += 1  # failed reads (max_failed_reads); its watchdog holds its outputs
         row[F_COMPUTE] = (_ns() - c0) * 1e-9
         if self._idle_until is not None:
             self._idle_until(deadline + self._period)
@@ -453,8 +457,14 @@ class ControlLoop(BatchRuns, CommandQueue):
             if frozen:
                 thaw_heap()
         self._flush()
-        self.rig.safe_state()
-        summary = self.summary(done)
+        try:
+            self.rig.safe_state()
+            extra = {}
+        except DeviceTimeoutError as exc:  # after a trip on failed reads: its watchdog holds it
+            if int(self.arrays.S[L.S_STATE]) != SafetyState.TRIPPED:
+                raise
+            extra = {"safe_state_error": str(exc)}
+        summary = {**self.summary(done), **extra}
         self._event(clock.now(), _E.STOP, summary)
         return summary
 
@@ -472,5 +482,6 @@ class ControlLoop(BatchRuns, CommandQueue):
             "mode": self.mode,
             "law": self.law.label,
             "state": self.state,
+            "write_timeouts": self.write_timeouts,
         }
 

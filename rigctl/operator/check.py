@@ -59,11 +59,16 @@ def first_order(t: np.ndarray, p: np.ndarray, t_step: float, du_V: float, noise_
 
 
 def check_rig(rig: Rig, channel_map: Any, *, rate_hz: float, seconds: float, virtual: bool,
-              disagreement_m: float, step_V: float | None = None, pump_on: bool = False) -> dict[str, Any]:
+              disagreement_m: float, step_V: float | None = None, pump_on: bool = False,
+              clock: Any = None) -> dict[str, Any]:
     """Read every channel for ``seconds`` with the outputs safe, then the optional valve step.
 
-    The rig is opened here and left in its safe state (closing it is the caller's)."""
-    clock: Any = VirtualClock(1.0 / rate_hz) if virtual else RealClock(1.0 / rate_hz, wait="hybrid")
+    ``clock``: the loop's clock when the session's choice is to be used (a rig that paces the
+    loop by its own sample clock); default a virtual or a real clock at ``rate_hz``. The
+    report carries the rig's line budget at ``rate_hz`` when it has one (``line``). The rig
+    is opened here and left in its safe state (closing it is the caller's)."""
+    if clock is None:
+        clock = VirtualClock(1.0 / rate_hz) if virtual else RealClock(1.0 / rate_hz, wait="hybrid")
     rig.open(clock)
     clock.start()
     n = max(10, int(round(seconds * rate_hz)))
@@ -87,7 +92,13 @@ def check_rig(rig: Rig, channel_map: Any, *, rate_hz: float, seconds: float, vir
     probes = {f"gap_{i + 1}": {"mean_m": float(g), "from_median_m": float(g - median),
                                "agrees": bool(abs(g - median) <= disagreement_m)} for i, g in enumerate(gaps)}
     report: dict[str, Any] = {"backend": rig.name, "samples": n, "rate_hz": rate_hz, "channels": channels,
-                              "probes": probes, "disagreement_m": disagreement_m}
+                              "probes": probes, "disagreement_m": disagreement_m,
+                              "missed_deadlines": int(clock.missed_total)}
+    budget = rig.line_budget()
+    if budget is not None:
+        report["line"] = {"text": budget.describe(rate_hz), "bits_per_tick": budget.bits_per_tick,
+                          "line_rate_bps": budget.line_rate_bps, "fraction": budget.fraction(rate_hz),
+                          "utilisation": budget.utilisation, "highest_rate_hz": budget.highest_rate_hz}
     if step_V is not None:
         safe = rig.safe_command
         pre = max(5, n // 4)
@@ -105,9 +116,12 @@ def check_rig(rig: Rig, channel_map: Any, *, rate_hz: float, seconds: float, vir
 
 def format_check(report: dict[str, Any]) -> str:
     """The check as a table."""
-    rows = [f"{report['backend']}: {report['samples']} samples at {report['rate_hz']:g} Hz, outputs safe",
-            f"  {'channel':<19s} {'volts mean':>10s} {'min':>7s} {'max':>7s}   {'SI mean':>12s} {'noise':>10s} "
-            f"{'drift':>10s}  range"]
+    rows = [f"{report['backend']}: {report['samples']} samples at {report['rate_hz']:g} Hz, outputs safe"
+            + (f", {report['missed_deadlines']} deadlines missed" if report.get("missed_deadlines") else "")]
+    if report.get("line"):
+        rows.append(f"  line: {report['line']['text']}")
+    rows.append(f"  {'channel':<19s} {'volts mean':>10s} {'min':>7s} {'max':>7s}   {'SI mean':>12s} {'noise':>10s} "
+                f"{'drift':>10s}  range")
     for name, c in report["channels"].items():
         u, k = c["display_unit"], c["display_scale"]
         rng = "ok" if c["in_range_fraction"] == 1.0 else f"OUT {1 - c['in_range_fraction']:.1%}"

@@ -1,143 +1,32 @@
-"""The nidaqmx backend through nidaqmx's own Task API, with the C driver layer emulated.
-
-``nidaqmx.Task()`` gets its interpreter from ``nidaqmx.utils._select_interpreter``,
-which instantiates ``nidaqmx._library_interpreter.LibraryInterpreter`` (the ctypes
-binding of the NI-DAQmx C library). We replace that class with
-:class:`EmulatedDaqmx`, so the real Task, channel collections, timing, in-stream
-and stream reader/writer code run and only the C calls are emulated.
-"""
+"""The nidaqmx backend through nidaqmx's own Task API, with the C driver layer emulated
+(tests/helpers/daqmx.py: the real Task, channel collections, timing, in-stream, stream
+reader/writer and watchdog code run; only the C calls are emulated)."""
 from __future__ import annotations
 
-import re
+import ctypes
+import threading
+import time
 
 import nidaqmx
-import nidaqmx._library_interpreter
+import nidaqmx._lib
 import numpy as np
 import pytest
+from nidaqmx.constants import AcquisitionType
 from nidaqmx.errors import DaqError
 from pydantic import ValidationError
 
+import daqmx
+from daqmx import ATTR_CONV_LATE_ERRORS_TO_WARNINGS, ATTR_READ_OFFSET, ATTR_READ_RELATIVE_TO, device_outputs
+from drivers.backends import nidaqmx_rt
+from drivers.backends.nidaqmx import NidaqmxConfig, NidaqmxRig
 from drivers.base import INPUT_CHANNELS, Command
 from drivers.errors import DeviceError, DeviceTimeoutError
-from drivers.backends.nidaqmx import NidaqmxConfig, NidaqmxRig
-
-# DAQmx attribute ids used by the code under test.
-ATTR_TASK_NAME = 0x1276
-ATTR_TASK_NUM_CHANS = 0x2181
-ATTR_READ_NUM_CHANS = 0x217B
-ATTR_READ_RELATIVE_TO = 0x190A
-ATTR_READ_OFFSET = 0x190B
-
-
-class EmulatedDaqmx:
-    """Stands in for the NI-DAQmx C library: a device ``Dev1`` with ai0..7, ao0..1, port0."""
-
-    def __init__(self) -> None:
-        state = _STATE
-        self.state = state
-
-    def __getattr__(self, name: str):  # anything the backend should not need
-        raise NotImplementedError(f"emulated DAQmx: {name} is not emulated")
-
-    # tasks
-    def create_task(self, name):
-        s = self.state
-        s["next"] += 1
-        h = s["next"]
-        s["tasks"][h] = {"name": name or f"_unnamedTask<{h}>", "chans": [], "kind": None,
-                         "started": False, "attrs": {}, "timing": None}
-        s["calls"].append(("create_task", h))
-        return h, True
-
-    def get_task_attribute_string(self, handle, attr):
-        assert attr == ATTR_TASK_NAME
-        return self.state["tasks"][handle]["name"]
-
-    def get_task_attribute_uint32(self, handle, attr):
-        assert attr == ATTR_TASK_NUM_CHANS
-        return len(self.state["tasks"][handle]["chans"])
-
-    def get_read_attribute_uint32(self, handle, attr):
-        assert attr == ATTR_READ_NUM_CHANS
-        return len(self.state["tasks"][handle]["chans"])
-
-    def set_read_attribute_int32(self, handle, attr, value):
-        self.state["tasks"][handle]["attrs"][attr] = value
-
-    def clear_task(self, handle):
-        self.state["calls"].append(("clear_task", handle))
-        self.state["tasks"].pop(handle)
-
-    def start_task(self, handle):
-        self.state["tasks"][handle]["started"] = True
-
-    def stop_task(self, handle):
-        self.state["tasks"][handle]["started"] = False
-
-    def internal_get_last_created_chan(self):
-        raise NotImplementedError  # nidaqmx falls back to its own naming
-
-    # channels
-    def _add(self, handle, kind, phys, name, **kw):
-        if not re.fullmatch(_PHYS[kind], phys):
-            raise DaqError(f"Physical channel specified does not exist on this device: {phys}", -200170)
-        task = self.state["tasks"][handle]
-        task["kind"] = kind
-        task["chans"].append({"phys": phys, "name": name, **kw})
-
-    def create_ai_voltage_chan(self, handle, phys, name, terminal, min_val, max_val, units, scale):
-        self._add(handle, "ai", phys, name, terminal=terminal, min=min_val, max=max_val, units=units)
-
-    def create_ao_voltage_chan(self, handle, phys, name, min_val, max_val, units, scale):
-        self._add(handle, "ao", phys, name, min=min_val, max=max_val, units=units)
-
-    def create_do_chan(self, handle, lines, name, grouping):
-        self._add(handle, "do", lines, name, grouping=grouping)
-
-    def cfg_samp_clk_timing(self, handle, rate, source, edge, mode, samps):
-        self.state["tasks"][handle]["timing"] = (rate, mode, samps)
-
-    # I/O
-    def read_analog_f64(self, handle, n, timeout, fill, data):
-        s = self.state
-        if s["fail_read"]:
-            raise DaqError("Wait Until Done did not indicate all samples were acquired", s["fail_read"])
-        task = s["tasks"][handle]
-        assert task["started"], "reads must run on a started task"
-        for i, ch in enumerate(task["chans"]):
-            data[i] = s["ai_volts"][ch["phys"]]
-        s["reads"] += 1
-        return data, 1
-
-    def write_analog_scalar_f64(self, handle, auto_start, timeout, value):
-        s = self.state
-        if s["fail_writes"] > 0:
-            s["fail_writes"] -= 1
-            raise DaqError("Device not reachable", -50405)
-        ch = s["tasks"][handle]["chans"][0]
-        if not ch["min"] <= value <= ch["max"]:
-            raise DaqError(f"Requested value is not a supported value: {value}", -200561)
-        s["ao"].append(value)
-
-    def write_digital_lines(self, handle, n, auto_start, timeout, layout, data):
-        self.state["do"].append(bool(data[0]))
-        return 1
-
-
-_PHYS = {"ai": r"Dev1/ai[0-7]", "ao": r"Dev1/ao[01]", "do": r"Dev1/port0/line[0-7]"}
-_STATE: dict = {}
 
 
 @pytest.fixture()
 def daq(monkeypatch):
     """Emulated driver layer; returns its state dict (volts per physical AI channel, writes)."""
-    _STATE.clear()
-    _STATE.update(
-        next=0, tasks={}, calls=[], reads=0, ao=[], do=[], fail_read=0, fail_writes=0,
-        ai_volts={f"Dev1/ai{i}": 0.5 + i for i in range(8)},
-    )
-    monkeypatch.setattr(nidaqmx._library_interpreter, "LibraryInterpreter", EmulatedDaqmx)
-    return _STATE
+    return daqmx.emulate(monkeypatch)
 
 
 class Clock:
@@ -197,7 +86,7 @@ def test_hardware_timing_reads_most_recent_sample(daq):
     rig = NidaqmxRig({"timing": "hardware", "sample_rate_Hz": 5000, "buffer_samples": 2000})
     rig.open(Clock())
     ai = next(t for t in daq["tasks"].values() if t["kind"] == "ai")
-    assert ai["timing"] == (5000.0, nidaqmx.constants.AcquisitionType.CONTINUOUS.value, 2000)
+    assert ai["timing"][:3] == (5000.0, nidaqmx.constants.AcquisitionType.CONTINUOUS.value, 2000)
     assert ai["attrs"][ATTR_READ_RELATIVE_TO] == nidaqmx.constants.ReadRelativeTo.MOST_RECENT_SAMPLE.value
     assert ai["attrs"][ATTR_READ_OFFSET] == -1
     assert ai["started"]
@@ -235,15 +124,130 @@ def test_read_timeout_and_failing_safe_state(daq):
 
 
 def test_missing_driver_is_a_clear_device_error(monkeypatch):
-    from nidaqmx.errors import DaqNotFoundError
-
     class NoDriver:
         def __init__(self) -> None:
-            raise DaqNotFoundError("Could not find an installation of NI-DAQmx.")
+            raise nidaqmx.errors.DaqNotFoundError("Could not find an installation of NI-DAQmx.")
 
     monkeypatch.setattr(nidaqmx._library_interpreter, "LibraryInterpreter", NoDriver)
     with pytest.raises(DeviceError, match="NI-DAQmx driver not found"):
         NidaqmxRig().open(Clock())
+
+
+def test_the_watchdog_drives_the_safe_outputs_when_the_host_stops(daq):
+    # Expiration states: the safe valve voltage and the pump line's safe level; every write
+    # resets the timer; a host that stops writing (killed, hung: no close) leaves the device
+    # on them within the timeout, and its writes are refused until a new open clears it.
+    rig = NidaqmxRig({"safe_valve_voltage_V": 0.5, "safe_pump_on": False, "pump_active_high": False,
+                      "watchdog_timeout_s": 0.05})
+    rig.open(Clock())
+    wd = daq["watchdog"]
+    assert wd["started"] and wd["timeout"] == 0.05
+    assert (wd["ao_channel"], wd["ao_state"]) == ("Dev1/ao0", 0.5)
+    assert (wd["do_channel"], wd["do_state"]) == ("Dev1/port0/line0", True)  # pump off = high, active low
+    for _ in range(5):  # a loop writing every few ms keeps it from expiring
+        rig.write(Command(4.0, True))
+        time.sleep(0.01)
+        assert device_outputs() == (4.0, False)
+    deadline = time.monotonic() + 5.0
+    while device_outputs() != (0.5, True) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert device_outputs() == (0.5, True) and wd["expired"]
+    with pytest.raises(DeviceError, match="Watchdog timer expired"):
+        rig.write(Command(4.0, True))
+    rig._release()  # the dead host's tasks go with its process
+    again = NidaqmxRig({"watchdog_timeout_s": 0.05})
+    again.open(Clock())  # clears the expiration: the outputs answer again
+    again.write(Command(2.0, True))
+    assert device_outputs() == (2.0, True)
+    again.close()
+    assert daq["tasks"] == {}
+
+
+def test_no_watchdog_task_when_its_timeout_is_zero(daq):
+    rig = NidaqmxRig({"watchdog_timeout_s": 0})
+    rig.open(Clock())
+    assert daq["watchdog"] is None and len(daq["tasks"]) == 3
+    rig.close()
+
+
+def test_hardware_timed_single_point_paces_reads_and_outputs_on_one_clock(daq):
+    rig = NidaqmxRig({"timing": "hw_single_point"})
+    with pytest.raises(DeviceError, match="must take its clock from the rig"):
+        rig.open(Clock())  # without the loop's rate there is no clock to run
+    assert rig.sample_clock(1e-3).period_s == 1e-3
+    rig.open(Clock())
+    ai = next(t for t in daq["tasks"].values() if t["kind"] == "ai")
+    ao = next(t for t in daq["tasks"].values() if t["kind"] == "ao")
+    assert ai["timing"][:2] == (1000.0, AcquisitionType.HW_TIMED_SINGLE_POINT.value)
+    assert ao["timing"][0] == 1000.0 and ao["timing"][1] == AcquisitionType.HW_TIMED_SINGLE_POINT.value
+    assert ao["timing"][3] == "/Dev1/ai/SampleClock"  # the valve goes out on the inputs' clock
+    assert ai["rt"][ATTR_CONV_LATE_ERRORS_TO_WARNINGS] is True
+    starts = [k for c, k in daq["calls"] if c == "start_task"]
+    assert starts.index("ao") < starts.index("ai")  # the AO waits for the AI's clock
+    clock = rig.sample_clock(1e-3)
+    clock.wait()
+    on_time = [clock.wait() for _ in range(5)]
+    edge = daq["edge"]
+    rig.read()
+    rig.write(Command(1.0, True))
+    assert daq["ao_writes_at_edge"][-1] == edge
+    time.sleep(3.5e-3)  # a tick that overran three periods
+    assert clock.wait() is True and daq["edge"] >= edge + 3
+    assert on_time.count(True) <= 1  # at most the machine's own hiccup
+    rig.close()
+
+
+def test_no_sample_clock_without_hardware_timed_single_point(daq):
+    assert NidaqmxRig().sample_clock(1e-3) is None
+    assert NidaqmxRig({"timing": "hardware"}).sample_clock(1e-3) is None
+
+
+def test_the_real_time_calls_reach_the_c_library_when_nidaqmx_does_not_wrap_them(monkeypatch):
+    # nidaqmx 1.7's interpreter has neither call: they go to DAQmxWaitForNextSampleClock and
+    # DAQmxSetRealTimeConvLateErrorsToWarnings through nidaqmx's library importer, with the
+    # interpreter's own error check. Here a stand-in C library answers.
+    calls = []
+
+    class CFunction:
+        def __init__(self, name, result):
+            self.name, self.result, self.argtypes = name, result, None
+            self.arg_lock = threading.Lock()
+
+        def __call__(self, *args):
+            calls.append((self.name, args))
+            if self.name == "DAQmxWaitForNextSampleClock":
+                args[2]._obj.value = True  # isLate, through the pointer the caller passed
+            return self.result
+
+    class Library:
+        DAQmxWaitForNextSampleClock = CFunction("DAQmxWaitForNextSampleClock", 0)
+        DAQmxSetRealTimeConvLateErrorsToWarnings = CFunction("DAQmxSetRealTimeConvLateErrorsToWarnings", 0)
+
+    class Interpreter:
+        def __init__(self):
+            self.checked = []
+
+        def check_for_error(self, code):
+            self.checked.append(code)
+            if code < 0:
+                raise DaqError("timed out", code)
+
+    class Task:
+        _interpreter = Interpreter()
+        _handle = 7
+
+    monkeypatch.setattr(nidaqmx._lib.lib_importer, "_windll", Library())
+    monkeypatch.setattr(nidaqmx._lib.lib_importer, "_task_handle", ctypes.c_void_p)
+    assert nidaqmx_rt.wait_for_next_sample_clock(Task, 0.25) is True
+    name, args = calls[-1]
+    assert name == "DAQmxWaitForNextSampleClock" and args[:2] == (7, 0.25)
+    nidaqmx_rt.report_late_samples_as_warnings(Task)
+    assert calls[-1][0] == "DAQmxSetRealTimeConvLateErrorsToWarnings" and bool(calls[-1][1][1].value)
+    Library.DAQmxWaitForNextSampleClock.result = -200284
+    with pytest.raises(DaqError, match="timed out"):
+        nidaqmx_rt.wait_for_next_sample_clock(Task, 0.25)
+    Library.DAQmxWaitForNextSampleClock.result = 209802  # the warning of a late sample: no error
+    assert nidaqmx_rt.wait_for_next_sample_clock(Task, 0.25) is True
 
 
 @pytest.mark.parametrize(
@@ -256,6 +260,8 @@ def test_missing_driver_is_a_clear_device_error(monkeypatch):
         ({"timeout_s": 0}, "timeout_s"),
         ({"safe_valve_voltage_V": 12}, "safe_valve_voltage_V=12"),
         ({"sample_rate": 1000}, "sample_rate"),
+        ({"timing": "single_point"}, "timing"),
+        ({"watchdog_timeout_s": -1}, "watchdog_timeout_s"),
     ],
 )
 def test_bad_config_names_the_key(cfg, key):
