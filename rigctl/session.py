@@ -24,15 +24,18 @@ from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.errors import DeviceTimeoutError
 from drivers.registry import create_rig, load_backend
+from model.film import FilmSolutionError
 from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.control.device_clock import DeviceClock
 from rigctl.control.realtime import RealTimePlan, RealTimeWarning, plan_realtime, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
+from rigctl.data.judgement import Course, figures_over
 from rigctl.data.metadata import write_session_files
 from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
@@ -65,6 +68,8 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
     context = RigContext(channel_map=channel_map, model_config=cfg.model_part(), seed=seed)
     try:
         return create_rig(name, cfg.backend_section(), context=context)
+    except FilmSolutionError as e:  # the simulated rig's film, built from the configuration
+        raise ConfigError(str(e)) from None
     except ValidationError as e:
         message = format_validation_error(e, prefix=f"{name}.")
         model = getattr(load_backend(name), "Config", None)
@@ -114,6 +119,30 @@ def loop_clock(cfg: RigConfig, rig: Rig, realtime: RealTimePlan | None = None) -
     return RealClock(period, wait=plan.wait, spin_s=plan.spin_s, **rt)
 
 
+def nominal_valve_gain(cfg: RigConfig) -> float | None:
+    """The servovalve gain a configuration states, Pa/V: ``control.observer.valve_gain_Pa_per_V``,
+    else the backend section's ``valve_gain_Pa_per_V`` (the simulated rig's nominal valve,
+    what its ``plant_facts`` say), else None (hardware that does not say)."""
+    if cfg.control.observer.valve_gain_Pa_per_V:
+        return cfg.control.observer.valve_gain_Pa_per_V
+    try:
+        model = getattr(load_backend(cfg.rig.backend), "Config", None)
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            gain = getattr(model.model_validate(cfg.backend_section()), "valve_gain_Pa_per_V", None)
+            return float(gain) if gain else None
+    except (ValidationError, ValueError, ImportError):  # the rig's own build names the problem
+        pass
+    return None
+
+
+def command_limits(cfg: RigConfig, valve_gain_Pa_per_V: float | None) -> CommandLimits:
+    """What the operator's commands may ask for in a session of ``cfg`` (the loop's own check:
+    :class:`~rigctl.control.command_limits.CommandLimits`), with a valve of this gain."""
+    c, s = cfg.control, cfg.safety
+    return CommandLimits(s.min_gap_m, s.max_gap_m, c.valve_min_V, c.valve_max_V, law=c.law).with_valve_gain(
+        valve_gain_Pa_per_V, s.max_supply_pressure_Pa)
+
+
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
                on_event: Callable | None, observer: ObserverDesign | None = None,
                publish_block: Callable | None = None, realtime: RealTimePlan | None = None) -> ControlLoop:
@@ -144,7 +173,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     if c.law == "observer" and observer is None:
         observer = observer_for(cfg, rig, period)
     clock = loop_clock(cfg, rig, realtime)
-    return ControlLoop(
+    loop = ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
         passive_valve_voltage_V=c.passive_valve_voltage_V,
@@ -152,6 +181,12 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
         start=cfg.session.start, batch=batch_for(rig.compiled_plant()),
     )
+    # A manual (or passive) voltage no higher than the pressure limit allows, from every source.
+    try:
+        loop.limit_manual_pressure(valve_gain)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return loop
 
 
 class Progress:
@@ -312,6 +347,18 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
     )
     watch = SessionWatch(run)
     ss = cfg.session
+    course = Course()
+
+    def judged_part() -> dict[str, Any]:
+        # The run's course, and the gap's figures over the part that is judged (the
+        # stream's statistics cover everything from settle_s: computed again when it is another).
+        out = course.figures()
+        windows, out["gap_judged_over"] = course.windows(cfg.loop.settle_s)
+        if windows is not None:
+            out.update(figures_over(run.path, windows, cfg.loop.rate_hz, cfg.loop.settle_s))
+        return out
+
+    run.summary_sources.append(judged_part)
     run.summary_sources.append(lambda: judge(
         run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
         missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
@@ -326,7 +373,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                 run.summary["sim_truth"] = truth
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
-            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+            on_event = fan_out(watch.on_event, course.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
                                liveview.event if liveview is not None else None)
             observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
             if observer is not None:

@@ -9,14 +9,14 @@ from typing import Any
 from rigctl.cli.commands import HELP
 from rigctl.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
-from rigctl.config import ConfigError
+from rigctl.config import ConfigError, toml_string
 from rigctl.operator.console import has_terminal
 from rigctl.operator.console_process import ConsoleProcess
 from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from rigctl.session import command_limits, nominal_valve_gain, run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 
 
@@ -81,27 +81,24 @@ def _overrides(args: argparse.Namespace) -> list[str]:
     if args.mode:
         extra.append(f'control.mode="{args.mode}"')
     if args.out:
-        extra.append(f"recording.root={_toml_str(args.out)}")
+        extra.append(f"recording.root={toml_string(args.out)}")
     if args.operator is not None:
-        extra.append(f"session.operator={_toml_str(args.operator)}")
+        extra.append(f"session.operator={toml_string(args.operator)}")
     if args.notes is not None:
-        extra.append(f"session.notes={_toml_str(args.notes)}")
+        extra.append(f"session.notes={toml_string(args.notes)}")
     if args.armed:
         extra.append('session.start="armed"')
     return list(args.overrides) + extra
 
 
-def _toml_str(s: str) -> str:
-    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
-
 
 def _plan(args: argparse.Namespace, cfg: Any) -> tuple[Plan | None, dict[str, bytes]]:
     """The session plans of --plan, checked before anything is driven, and their copies."""
     plans: list[Plan] = []
+    limits = command_limits(cfg, nominal_valve_gain(cfg))
     for path in args.plans:
         first = sum(len(p.steps) for p in plans) + 1
-        plans.append(load_plan(path, backend=cfg.rig.backend, first_step=first,
-                               valve_limits_V=(cfg.control.valve_min_V, cfg.control.valve_max_V)))
+        plans.append(load_plan(path, backend=cfg.rig.backend, first_step=first, limits=limits))
     files = {f"plan/{i + 1}_{p.name}": p.content for i, p in enumerate(plans)}
     return (join_plans(plans) if plans else None), files
 

@@ -50,8 +50,8 @@ def test_keys_drive_the_loop_and_escape_trips_it_from_a_dialog(tmp_path):
                 reply = await press_and_wait(pilot, app, "escape")
                 assert reply["ok"] and loop.state == "tripped"
                 assert not isinstance(app.screen, Prompt)  # ... and closes the dialog
-                reply = await press_and_wait(pilot, app, "a")  # so this key reaches the console, not the dialog
-                assert not reply["ok"] and "held safe until reset" in reply["error"]
+                reply = await press_and_wait(pilot, app, "d")  # so this key reaches the console, not the dialog
+                assert not reply["ok"] and "reset first" in reply["error"]
                 await until(pilot, lambda: "TRIPPED" in str(app.query_one("#state").render()))
                 reply = await press_and_wait(pilot, app, "c")
                 assert reply["ok"] and loop.state == "running"
