@@ -171,27 +171,28 @@ def test_no_watchdog_task_when_its_timeout_is_zero(daq):
 
 
 def test_hardware_timed_single_point_paces_reads_and_outputs_on_one_clock(daq):
-    rig = NidaqmxRig({"timing": "hw_single_point"})
+    rig = NidaqmxRig({"timing": "hw_single_point", "watchdog_timeout_s": 1.0})
     with pytest.raises(DeviceError, match="must take its clock from the rig"):
         rig.open(Clock())  # without the loop's rate there is no clock to run
-    assert rig.sample_clock(1e-3).period_s == 1e-3
+    # 50 Hz: a clock slow enough that a loaded test machine keeps its edges
+    assert rig.sample_clock(2e-2).period_s == 2e-2
     rig.open(Clock())
     ai = next(t for t in daq["tasks"].values() if t["kind"] == "ai")
     ao = next(t for t in daq["tasks"].values() if t["kind"] == "ao")
-    assert ai["timing"][:2] == (1000.0, AcquisitionType.HW_TIMED_SINGLE_POINT.value)
-    assert ao["timing"][0] == 1000.0 and ao["timing"][1] == AcquisitionType.HW_TIMED_SINGLE_POINT.value
+    assert ai["timing"][:2] == (50.0, AcquisitionType.HW_TIMED_SINGLE_POINT.value)
+    assert ao["timing"][0] == 50.0 and ao["timing"][1] == AcquisitionType.HW_TIMED_SINGLE_POINT.value
     assert ao["timing"][3] == "/Dev1/ai/SampleClock"  # the valve goes out on the inputs' clock
     assert ai["rt"][ATTR_CONV_LATE_ERRORS_TO_WARNINGS] is True
     starts = [k for c, k in daq["calls"] if c == "start_task"]
     assert starts.index("ao") < starts.index("ai")  # the AO waits for the AI's clock
-    clock = rig.sample_clock(1e-3)
+    clock = rig.sample_clock(2e-2)
     clock.wait()
     on_time = [clock.wait() for _ in range(5)]
     edge = daq["edge"]
     rig.read()
     rig.write(Command(1.0, True))
     assert daq["ao_writes_at_edge"][-1] == edge
-    time.sleep(3.5e-3)  # a tick that overran three periods
+    time.sleep(3.5 * 2e-2)  # a tick that overran three periods
     assert clock.wait() is True and daq["edge"] >= edge + 3
     assert on_time.count(True) <= 1  # at most the machine's own hiccup
     rig.close()

@@ -9,7 +9,7 @@ from rigctl.control.command_limits import CommandLimits
 from rigctl.control.frame import INDEX
 from rigctl.control.safety import SafetyMonitor
 from rigctl.control.states import CommandRefused
-from rigctl.operator.words import execute
+from rigctl.operator.dispatch import execute
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig, command_limits, nominal_valve_gain
 from rigctl.studies.sweep import QUICK_SETS
