@@ -19,6 +19,7 @@ from rigctl.calibration import apply_calibration_files
 from rigctl.config import apply_overrides, check_sections, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
+from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
 from rigctl.data.writer import run_name_slug
 
@@ -49,6 +50,10 @@ class ObserverSection(_Section):
                                     description="supply pressure that costs as much as 1 um of gap error, Pa (LQR weight)")
     load_change_N_per_sqrt_s: float = Field(OBSERVER.load_change_N_per_sqrt_s, gt=0,
                                             description="random-walk intensity of the load the observer follows, N/sqrt(s)")
+    pressure_change_Pa_per_sqrt_s: float = Field(
+        OBSERVER.pressure_change_Pa_per_sqrt_s, gt=0,
+        description="random-walk intensity of the supply pressure's departure from the valve model, Pa/sqrt(s) "
+                    "(larger: the estimate follows the pressure transducer more than the valve model)")
     gap_noise_m: float = Field(OBSERVER.gap_noise_m, gt=0, description="noise of the gap estimate the filter assumes, m rms")
     pressure_noise_Pa: float = Field(OBSERVER.pressure_noise_Pa, gt=0,
                                      description="noise of the pressure reading the filter assumes, Pa rms")
@@ -56,6 +61,9 @@ class ObserverSection(_Section):
                                     description="ticks between a read and its command reaching the valve (0 or 1)")
     max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
                                    description="gap error beyond which the law's gap feedback saturates, m")
+    integral_time_s: float = Field(OBSERVER.integral_time_s, ge=0, le=1e3,
+                                   description="integral time of the gap error's slow integral, s (0: none); it "
+                                               "removes the steady error a plant unlike the model leaves")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")
@@ -133,16 +141,29 @@ class LoopSection(_Section):
     rate_hz: float = Field(DEFAULT_RATE_HZ, ge=10, le=20000, description="loop rate, Hz")
     clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
     duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
-    wait: Literal["hybrid", "sleep", "spin"] = Field(
-        "spin", description="real clock: spin only (the loop keeps its CPU and its caches warm: docs/control.md), "
-                            "sleep then spin the last spin_s, sleep only")
+    realtime: Literal["auto", "off", "required"] = Field(
+        "auto", description="real clock: auto runs the loop at SCHED_FIFO (loop.rt_priority) on a CPU of its own where "
+                            "the machine permits it, else says so in one line and runs it as an ordinary thread; off: "
+                            "an ordinary thread; required: no session without it (docs/control.md)")
+    wait: Literal["auto", "hybrid", "sleep", "spin"] = Field(
+        "auto", description="real clock: auto is hybrid at SCHED_FIFO and spin otherwise; hybrid sleeps then spins "
+                            "the last spin_s; spin keeps the CPU (warm caches); sleep only (docs/control.md)")
     # 0.4 ms: the oversleep of a shared VM's timer reaches a few hundred microseconds at
     # p99; spinning through it halves the 2 kHz loop's p99 lateness (docs/benchmarks.md).
     spin_s: float = Field(4e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
-    rt_priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority (needs CAP_SYS_NICE); off by default")
-    cpu_affinity: list[int] | None = Field(None, description="CPUs to pin the loop to; off by default")
+    rt_priority: int = Field(DEFAULT_PRIORITY, ge=1, le=99, description="the loop's SCHED_FIFO priority (loop.realtime)")
+    cpu_affinity: list[int] | None = Field(
+        None, description="CPUs to pin the loop to (default: at SCHED_FIFO, the last CPU when there are two or more; "
+                          "[]: not pinned); the process's other threads and the writer get the others")
     timer_slack_ns: int | None = Field(None, ge=1, description="timer slack for the loop thread, ns; off by default")
     settle_s: float = Field(0.5, ge=0, description="start of the steady-state summary figures, s")
+
+    @field_validator("cpu_affinity")
+    @classmethod
+    def _cpus(cls, v: list[int] | None) -> list[int] | None:
+        if v and min(v) < 0:
+            raise ValueError(f"loop.cpu_affinity = {v}: CPU numbers are >= 0")
+        return v
 
 
 class RecordingSection(_Section):
@@ -181,7 +202,11 @@ class SessionSection(_Section):
     notes: str = Field("", description="free text recorded in the run folder")
     control_socket: bool = Field(True, description="serve control.sock (mode 0600) in the run folder")
     control_listen: str | None = Field(
-        None, description="HOST:PORT: also listen for control commands on TCP (unauthenticated; off by default)")
+        None, description="HOST:PORT: also listen for control commands on TCP, each request with the token of "
+                          "control_token_file (off by default)")
+    control_token_file: str | None = Field(
+        None, description="the TCP listener's token: a file of its owner's only (mode 0600), made with a new "
+                          "token when it does not exist; required by control_listen")
     gap_tolerance_m: float = Field(
         5e-6, gt=0, description="the gap is held when its mean is within this of the set point, m")
     gap_peak_to_peak_max_m: float = Field(
@@ -206,6 +231,14 @@ class SessionSection(_Section):
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise ValueError(f"control_listen = {v!r}: must be HOST:PORT, e.g. 127.0.0.1:7600")
         return v
+
+    @model_validator(mode="after")
+    def _token(self) -> "SessionSection":
+        # A TCP listener only with a token, or not at all.
+        if self.control_listen and not self.control_token_file:
+            raise ValueError(f"control_listen = {self.control_listen!r} needs control_token_file (a file of mode "
+                             "0600 holding the token every TCP request carries; made when it does not exist)")
+        return self
 
 
 class CalibrationSection(_Section):

@@ -117,10 +117,11 @@ S_EV_LOST = 52     # events that did not fit the buffer
 S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
-S_EST_KEY = 59     # which probes the last gap estimate came from (-1: none; mask, or 16 + the chosen sensor)
-S_EST_OFFSET = 60  # offset added to the gap estimate since the probes it comes from changed, m
-S_EST_RAW = 61     # the last gap estimate without that offset, m
-N_S = 62
+S_OBS_Z = 59       # observer law: integral of its gap error while active, m s
+S_EST_KEY = 60     # which probes the last gap estimate came from (-1: none; mask, or 16 + the chosen sensor)
+S_EST_OFFSET = 61  # offset added to the gap estimate since the probes it comes from changed, m
+S_EST_RAW = 62     # the last gap estimate without that offset, m
+N_S = 63
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.
