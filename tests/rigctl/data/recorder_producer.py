@@ -16,11 +16,18 @@ WRITER is create_run's ``writer`` (``thread``, the default, or ``process``).
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import time
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
 from rigctl.data.writer import create_run
+
+
+# Ctrl-C as a terminal's foreground process gets it, whoever started this: a shell without job
+# control starts its background commands with SIGINT ignored, and Python then installs no
+# KeyboardInterrupt handler of its own.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def make_frame(i: int, rate_hz: float) -> tuple:

@@ -160,7 +160,11 @@ def test_sigint_closes_cleanly(tmp_path: Path, writer: str) -> None:
     proc, run_dir, count_file = _start(tmp_path, "forever", writer=writer)
     _wait_for_batches(run_dir, 3)
     os.killpg(proc.pid, signal.SIGINT)
-    proc.communicate(timeout=20)
+    try:
+        proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        _kill(proc)  # never left running past the test
+        raise
     run = open_run(run_dir)
     assert run.summary is not None and run.summary["clean_close"] is True
     assert run.summary["exit"] == "interrupted"
