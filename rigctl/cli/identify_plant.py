@@ -6,6 +6,7 @@ import json
 import math
 import sys
 
+from rigctl.cli.commands import HELP
 from rigctl.config import ConfigError
 from rigctl.studies.plant.identify import LAWS, fit_recording, report_lines, run_identification
 from rigctl.studies.plant.response import ResponseError
@@ -46,7 +47,7 @@ examples:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("identify", help="identify the plant on the rig (valve, film): plant.toml for the observer law",
+    p = sub.add_parser("identify", help=HELP["identify"],
                        description=_DESCRIPTION, epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="rig configuration TOML (default: config/sim.toml)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",

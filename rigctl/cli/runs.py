@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any, Iterable
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.args import locate_run
 from rigctl.cli.summary import format_summary
 from rigctl.cli.table import format_table
@@ -17,7 +18,7 @@ from rigctl.data.runs import read_summary
 
 def register(sub: argparse._SubParsersAction) -> None:
     rs = sub.add_parser(
-        "runs", help="list recorded runs: how each ended, its trip, its recording, its figures",
+        "runs", help=HELP["runs"],
         description=("List the run folders under a root (newest last): mode, clock, how the run ended "
                      "(completed, tripped, recording failed, interrupted, error), the trip's cause, whether "
                      "the recording is complete, truncated or corrupt, and the headline figures. A run with a "
@@ -105,10 +106,7 @@ def format_run_detail(path: Path) -> str:
     problem, its recording verified batch by batch (checksums included), its summary."""
     info = run_info(path)
     lines = [f"run {info.name}  ({info.path})"]
-    try:
-        s = read_summary(path) or {}
-    except (OSError, ValueError):
-        s = {}                       # listed among the problems
+    s = read_summary(path) or {}  # what is wrong with it is among the problems
     try:
         verified = read_recording_stream(path).describe()
     except Exception as exc:  # noqa: BLE001 (a damaged run is described, not an error)
@@ -120,8 +118,8 @@ def format_run_detail(path: Path) -> str:
             who = ", ".join(f"{k} {m[k]!r}" for k in ("operator", "rig", "notes") if m.get(k))
             lines.append(f"  session: {who or '(no operator, rig or notes recorded)'}")
             lines += [f"  file {f['name']}  sha256 {f['sha256'][:16]}..." for f in m.get("files", [])]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            lines.append(f"  session: {SESSION_NAME} unreadable ({exc})")
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            lines.append(f"  session: {SESSION_NAME} unreadable ({type(exc).__name__}: {exc})")
     rows = [
         ("mode / clock", f"{info.mode or '?'} / {info.clock or '?'}"),
         ("ended", f"{info.ended or '?'} (exit status {s.get('exit_status', '?')})"),

@@ -173,7 +173,9 @@ class EventKind(_Named):
     SESSION = 19        # session metadata: operator, rig, notes, calibration files
     PROBE = 20          # a gap probe's health changed (ProbeFault)
     INJECT = 21         # a fault injected into the rig by command (the simulated rig's faults)
-    OSCILLATION = 22    # an oscillation handed the rig to the passive bearing (safety.oscillation = "passive")
+    CONTROL = 22        # the control socket: a bad request, a client dropped, the socket re-created
+    SAFE_STATE = 23     # the session's end: the safe state driven, and the frame that records it
+    OSCILLATION = 24    # an oscillation handed the rig to the passive bearing (safety.oscillation = "passive")
 
 
 #: Events that are operator commands (a controller replay applies them again).

@@ -68,6 +68,7 @@ from __future__ import annotations
     P_PUMP_GRACE_S,               # time after the pump is switched on before that check, s
     P_MAX_FAILED_READS,           # failed reads in a row that trip
     P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
+    P_EST_BLEND_S,                # estimator: decay time of the offset that keeps a change of probes bumpless, s (<= 0: off)
     # an excitation added to the command (rigctl.control.excitation)
     P_EXC_N,                      # lines of the multisine (0: no excitation)
     P_EXC_T0,                     # its start, s (loop time)
@@ -83,7 +84,7 @@ from __future__ import annotations
     P_OSC_HP,                     # 5 slots: the band's high-pass biquad (b0, b1, b2, a1, a2) at P_DT
     _P_OSC_HP1, _P_OSC_HP2, _P_OSC_HP3, _P_OSC_HP4,
     N_P,
-) = range(65)
+) = range(66)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -131,18 +132,21 @@ S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
 S_OBS_Z = 59       # observer law: integral of its gap error while active, m s
-S_EXT_VALUE = 60   # the value and limit of a trip asked for by S_EXT_CAUSE (NaN: none)
-S_EXT_LIMIT = 61
-S_OSC_SAT = 62     # oscillation interlock: averaged fraction of ticks at a valve limit
-S_OSC_RATE = 63    # ... averaged entries into a limit, 1/s
-S_OSC_MS = 64      # ... averaged square of the gap's band above P_OSC_BAND, m^2
-S_OSC_WAS = 65     # ... 1 when the last command was at a limit
-S_OSC_Z = 66       # 2 slots: the band filter's state, m
-S_OSC_ARMED = 68   # 1 while it watches (its figures are live)
-S_OSC_FALLBACK = 69  # 1 from an oscillation until the loop has switched to passive mode
-S_OSC_SIGN = 70    # the gap band's sign, with hysteresis (+1, -1; 0 before it leaves the dead band)
-S_OSC_CROSS = 71   # averaged rate of its sign changes, 1/s
-N_S = 72
+S_EST_KEY = 60     # which probes the last gap estimate came from (-1: none; mask, or 16 + the chosen sensor)
+S_EST_OFFSET = 61  # offset added to the gap estimate since the probes it comes from changed, m
+S_EST_RAW = 62     # the last gap estimate without that offset, m
+S_EXT_VALUE = 63   # the value and limit of a trip asked for by S_EXT_CAUSE (NaN: none)
+S_EXT_LIMIT = 64
+S_OSC_SAT = 65     # oscillation interlock: averaged fraction of ticks at a valve limit
+S_OSC_RATE = 66    # ... averaged entries into a limit, 1/s
+S_OSC_MS = 67      # ... averaged square of the gap's band above P_OSC_BAND, m^2
+S_OSC_WAS = 68     # ... 1 when the last command was at a limit
+S_OSC_Z = 69       # 2 slots: the band filter's state, m
+S_OSC_ARMED = 71   # 1 while it watches (its figures are live)
+S_OSC_FALLBACK = 72  # 1 from an oscillation until the loop has switched to passive mode
+S_OSC_SIGN = 73    # the gap band's sign, with hysteresis (+1, -1; 0 before it leaves the dead band)
+S_OSC_CROSS = 74   # averaged rate of its sign changes, 1/s
+N_S = 75
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.

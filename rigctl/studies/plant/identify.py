@@ -180,7 +180,7 @@ def fit_recording(run_dir: str | Path, out_dir: str | Path | None = None, *, mas
     if ms is None:
         raise ConfigError(f"run {run.path}: it carried no excitation (control.excitation.rms_V = 0); "
                           "record one with rigctl identify")
-    frames = run.frames
+    frames = run.session_frames
     resp = measured_response(frames, ms, cfg.operating.speed_rad_s)
     period = 1.0 / cfg.loop.rate_hz
     fit = fit_plant(resp, period, initial_guess(resp))

@@ -89,7 +89,7 @@ def sensitivity_of_run(run_dir: str | Path, out_dir: str | Path | None = None) -
     except OSError:
         raise ConfigError(f"run {run.path}: it ran no observer law ({LAW_NAME} is missing)") from None
     plant = PlantModel(**law["plant"])
-    resp = measured_response(run.frames, ms, cfg.operating.speed_rad_s)
+    resp = measured_response(run.session_frames, ms, cfg.operating.speed_rad_s)
     f = resp.frequencies_Hz
     s_meas = np.abs(resp.command)
     s_sd = np.sqrt(np.where(np.isfinite(resp.command_var), resp.command_var, 0.0))

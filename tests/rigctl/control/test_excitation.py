@@ -59,7 +59,7 @@ def test_a_session_adds_the_excitation_to_the_passive_voltage(tmp_path):
                                       "control.excitation.rms_V=0.01", "control.excitation.start_s=0.5",
                                       "control.excitation.realizations=1"])
     res = run_session(cfg, raw, seed=1, progress=False)
-    f = open_run(res.run_dir).frames
+    f = open_run(res.run_dir).session_frames
     ms = cfg.control.excitation.multisine(cfg.loop.rate_hz, cfg.operating.speed_rad_s)
     np.testing.assert_allclose(f["valve_voltage_V"] - 0.06, ms.at(f["t_s"]), atol=1e-12)
     assert np.ptp(f["valve_voltage_V"][f["t_s"] < 0.5]) == 0.0

@@ -81,7 +81,7 @@ def session(tmp_path, *sets, seconds=1.5):
     cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="virtual"', f'recording.root="{tmp_path}"',
                                       f"loop.duration_s={seconds}", *sets])
     res = run_session(cfg, raw, seed=2, progress=False)
-    return res, open_run(res.run_dir).frames, cfg
+    return res, open_run(res.run_dir).session_frames, cfg
 
 
 def test_a_limit_cycle_on_the_simulated_rig_trips_with_cause_oscillation_within_half_a_second(tmp_path):
