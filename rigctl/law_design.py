@@ -165,6 +165,19 @@ def checked_margins(cfg: Any, design: ObserverDesign) -> dict[str, Any]:
     return {**{k: margins[k] for k in keys}, "shortfalls": short, "thresholds": dict(MARGIN_THRESHOLDS)}
 
 
+def effort_meeting_margins(cfg: Any, plant: PlantModel, period_s: float) -> float | None:
+    """The configured effort if the law it gives around ``plant`` meets the margin thresholds,
+    else the largest below it that does (what a refused session proposes), else None."""
+    weights = observer_weights(cfg)
+    try:
+        design = design_observer_law(plant, period_s, weights)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    if not margin_shortfalls(ObserverLoop(plant, design).margins(), period_s):
+        return weights.effort_Pa_per_um
+    return _gentler_effort(plant, period_s, weights)
+
+
 def _gentler_effort(plant: PlantModel, period_s: float, weights: ObserverWeights) -> float | None:
     """The largest effort below ``weights``' (in steps of 10 %, down to a tenth) whose law meets
     the margin thresholds around ``plant``, or None."""

@@ -1,4 +1,4 @@
-"""``rigctl study paper`` and ``rigctl study quality``: studies on the simulated rig."""
+"""``rigctl study paper``, ``quality``, ``identify`` and ``robustness``: studies on the simulated rig."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +6,7 @@ import sys
 from typing import Any
 
 from rigctl.cli.commands import HELP
-from rigctl.cli import identify
+from rigctl.cli import identify, study_robustness
 from rigctl.config import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _register_paper(ssub)
     _register_quality(ssub)
     identify.register(ssub)
+    study_robustness.register(ssub)
 
 
 _DESCRIPTION = """\
