@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -85,7 +86,9 @@ TARGETS = Targets()
 
 
 def slug(name: str) -> str:
-    return "".join(c if c.isalnum() else "-" for c in name.lower()).strip("-").replace("--", "-")
+    """A rig's folder name: ``viscosity +20 %`` -> ``viscosity-plus20``, ``valve x2.5`` -> ``valve-x2-5``."""
+    text = name.lower().replace("+", " plus").replace(" -", " minus")
+    return re.sub(r"-+", "-", "".join(c if c.isalnum() else "-" for c in text)).strip("-")
 
 
 def truth_sets(cfg: RigConfig, truth: dict[str, Any]) -> list[str]:
