@@ -76,3 +76,14 @@ def quick_plant(tmp_path_factory, film_table_cache):
     sets = [a for s in IDENTIFY_TRUTH for a in ("--set", s)]
     assert main(["identify", "--quick", "--clock", "virtual", "--quiet", "--seed", "3", "--out", str(out), *sets]) == 0
     return out, read_plant_file(out / "plant.toml")
+
+
+@pytest.fixture(scope="session")
+def quick_robustness(tmp_path_factory, film_table_cache):
+    """One quick ``rigctl study robustness`` for the suite: (its folder, its results.json). The
+    study's tests read it; the documented commands resume it."""
+    from rigctl.cli import main  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("robustness")
+    assert main(["study", "robustness", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
+    return out, json.loads((out / "results.json").read_text())

@@ -69,6 +69,7 @@ SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
     ("rigctl tune", "--quick --budget 2 --duration 0.5"),
     ("rigctl analyse", "--quick"),
     ("rigctl identify", "--quick --quiet; --from RUN fits the suite's quick identification's run"),
+    ("rigctl study robustness", "--quick --quiet, the suite's quick study (it resumes): its one rig for any --rig"),
 )
 
 
@@ -171,6 +172,7 @@ class Places:
     paper_dir: Path
     identify_dir: Path
     plant_run: Path
+    robustness_dir: Path
 
 
 def shorten(argv: list[str], places: Places) -> list[str]:
@@ -195,6 +197,11 @@ def shorten(argv: list[str], places: Places) -> list[str]:
                     else str(places.paper_dir))
     elif command == ["study", "identify"]:
         argv = _set(_set(argv, "--quick"), "--out", str(places.identify_dir)) + ["--quiet"]
+    elif command == ["study", "robustness"]:
+        from rigctl.studies.robustness import QUICK_RIGS
+
+        argv = _set(_set(_set(argv, "--quick"), "--out", str(places.robustness_dir)), "--rig", QUICK_RIGS[0])
+        argv = argv + ["--quiet"]
     elif command == ["study", "quality"]:
         argv = _set(_set(_set(argv, "--quick"), "--duration", "1"), "--window", "0.5") + ["--quiet"]
         argv = _set(argv, "--out", "quality")  # one folder: the cases an earlier example ran resume
@@ -225,13 +232,14 @@ def workspace(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def places(workspace, quick_paper_study, quick_identification, quick_plant) -> Places:
+def places(workspace, quick_paper_study, quick_identification, quick_plant, quick_robustness) -> Places:
     root = workspace / "example-runs"
     argv = ["run", "--clock", "virtual", "--duration", "1", "--quiet", "--out", str(root), *_quick_sets()]
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(argv) == 0
     (run,) = root.iterdir()
-    return Places(run, quick_paper_study[0], quick_identification[0], Path(quick_plant[1].source["run"]))
+    return Places(run, quick_paper_study[0], quick_identification[0], Path(quick_plant[1].source["run"]),
+                  quick_robustness[0])
 
 
 _DONE: dict[tuple[str, ...], int] = {}

@@ -57,7 +57,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "   # the PID gains rigctl tune finds (docs/tune.md)\n"
             "  rigctl analyse --gap-um 80 --rates-hz 1000 2000   # a thinner film\n"
             "  rigctl analyse --load-N 54                         # the rotor's weight alone\n"
-            "  rigctl analyse --plant identify/plant.toml         # the law from an identified plant: margins, |S| peak\n"
+            "  rigctl analyse --plant commissioning/plant.toml    # the law from an identified plant: margins, |S| peak\n"
             "  rigctl analyse --measure --out sensitivity         # |S| measured on the rig with an excitation\n\n"
             "--plant FILE: the law the configuration designs from a plant identified on the rig (rigctl identify), "
             "closed around that plant: gain, phase and delay margins and the sensitivity peak, each against the "

@@ -316,7 +316,7 @@ def _um(v: float) -> str:
 def table_rows(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
     """The study's table: header and one row per rig."""
     head = ["rig", "passive um", "nominal um", "identified um (less)", "oracle um (less)", "id/oracle",
-            "id mean err um", "ident. err %", "targets"]
+            "id mean err um", "ident. err %", "passive gap um", "power W pas/id", "targets"]
     rows = []
     for r in result["rigs"]:
         L, tg = r["laws"], r["targets"]
@@ -329,7 +329,10 @@ def table_rows(result: dict[str, Any]) -> tuple[list[str], list[list[str]]]:
                      f"{_um(L['identified']['peak_to_peak_m'])} ({tg['identified_reduction'] * 100:.0f} %)",
                      f"{_um(L['oracle']['peak_to_peak_m'])} ({tg['oracle_reduction'] * 100:.0f} %)",
                      f"{tg['ratio_to_oracle']:.2f}", f"{tg['mean_error_m'] * 1e6:+.2f}",
-                     f"{r['identification_errors']['largest'] * 100:.1f}", "met" if tg["all"] else "MISSED"])
+                     f"{r['identification_errors']['largest'] * 100:.1f}",
+                     f"{L['passive']['mean_gap_m'] * 1e6:.1f}",
+                     f"{L['passive']['power_loss_W']:.0f}/{L['identified']['power_loss_W']:.0f}",
+                     "met" if tg["all"] else "MISSED"])
     return head, rows
 
 
@@ -351,7 +354,10 @@ def report_text(result: dict[str, Any]) -> str:
                   f"{t['oracle_reduction'] * 100:g} %; the mean within {t['mean_error_m'] * 1e6:g} um of the set point; "
                   f"the identified values within {t['identification_error'] * 100:g} % of the truth's linearisation "
                   "(valve gain and time constant, the film per unit mass; the dead time within "
-                  f"{t['dead_time_error_s'] * 1e6:g} us); the nominal law held or stopped by the interlock."]
+                  f"{t['dead_time_error_s'] * 1e6:g} us); the nominal law held or stopped by the interlock. "
+                  "passive gap: the passive bearing's mean gap (where the film holds the rotor lower, its p-p "
+                  "is small and the law's gain is the held gap and the friction power: power W, the mean "
+                  "friction power loss of the passive bearing and of the identified law)."]
     efforts = [f"{r['rig']}: identified {r['efforts']['identified']:.3g}, oracle {r['efforts']['oracle']:.3g} Pa/um"
                for r in result["rigs"]]
     lines += ["", "efforts (the configured one, or the largest that meets the margin thresholds): "

@@ -55,14 +55,6 @@ def test_the_targets_of_a_row():
     assert not judge(_row(nominal_ended="tripped", cause="gap_low"))["nominal_detected"]
 
 
-@pytest.fixture(scope="session")
-def quick_robustness(tmp_path_factory, film_table_cache):
-    """The suite's quick study: (its folder, its results.json); the documented commands resume it."""
-    out = tmp_path_factory.mktemp("robustness")
-    assert main(["study", "robustness", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
-    return out, json.loads((out / "results.json").read_text())
-
-
 def test_the_quick_study_meets_the_targets_on_the_strong_fast_valve(quick_robustness):
     out, result = quick_robustness
     (row,) = result["rigs"]
