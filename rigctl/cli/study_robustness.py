@@ -5,6 +5,7 @@ import argparse
 import sys
 
 from rigctl.cli.table import format_table
+from rigctl.studies.robustness import run_robustness, table_rows
 
 _DESCRIPTION = """\
 The observer law on simulated rigs whose truth ([sim.truth]) differs from the nominal
@@ -63,8 +64,6 @@ def register(ssub: argparse._SubParsersAction) -> None:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from rigctl.studies.robustness import run_robustness, table_rows
-
     result = run_robustness(args.out, quick=args.quick, config=args.config, overrides=args.overrides,
                             rigs=args.rigs, executor=args.executor, seed=args.seed, progress=not args.quiet)
     head, rows = table_rows(result)

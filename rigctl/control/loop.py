@@ -286,9 +286,7 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
                 self._event(t, _E.FALLBACK, {"active": bool(v1), "sensor_ok": int(v2)})
             elif kind == L.EV_OSCILLATION:
                 # The tick has handed the rig to the passive bearing: the loop's mode follows.
-                a.P[L.P_MODE] = Mode.PASSIVE
-                S[L.S_OSC_FALLBACK] = 0.0
-                S[L.S_HANDOVER] = 1.0
+                a.P[L.P_MODE], S[L.S_OSC_FALLBACK], S[L.S_HANDOVER] = Mode.PASSIVE, 0.0, 1.0
                 reason = describe(TripCause.OSCILLATION, v2, v3)
                 self.safety.reason = reason
                 self._event(t, _E.OSCILLATION, {"action": "passive", "from": Mode.ACTIVE.label,

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from drivers.backends.sim import SimConfig
 from drivers.channels import ChannelMap
@@ -269,8 +270,6 @@ def run_robustness(out_dir: str | Path, *, quick: bool = False, config: str | No
 def write_figure(result: dict[str, Any], out: Path) -> tuple[Path, Path]:
     """``robustness.png``: the p-p of each law per rig (bars, log scale; a trip drawn as a
     cross at the axis' foot), and ``robustness.csv``: what it draws."""
-    from matplotlib.figure import Figure
-
     rigs = result["rigs"]
     csv_path = out / "robustness.csv"
     with csv_path.open("w") as fh:
