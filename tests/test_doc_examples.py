@@ -69,7 +69,8 @@ SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
     ("rigctl tune", "--quick --budget 2 --duration 0.5"),
     ("rigctl analyse", "--quick"),
     ("rigctl identify", "--quick --quiet; --from RUN fits the suite's quick identification's run"),
-    ("rigctl study robustness", "--quick --quiet, the suite's quick study (it resumes): its one rig for any --rig"),
+    ("rigctl study robustness", "--quick --quiet, the suite's quick study (it resumes): its one rig for any --rig, "
+                                "without the --set of QUICK_SETS (--quick sets them)"),
 )
 
 
@@ -160,6 +161,18 @@ def _quick_sets() -> list[str]:
     return [a for s in QUICK_SETS for a in ("--set", s)]
 
 
+def _without_sets(argv: list[str], sets: tuple[str, ...]) -> list[str]:
+    """``argv`` without the ``--set KEY=VALUE`` pairs whose value is one of ``sets``."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--set" and i + 1 < len(argv) and argv[i + 1] in sets:
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def _sets(argv: list[str]) -> tuple[str, ...]:
     return tuple(argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--set")
 
@@ -201,7 +214,7 @@ def shorten(argv: list[str], places: Places) -> list[str]:
         from rigctl.studies.robustness import QUICK_RIGS
 
         argv = _set(_set(_set(argv, "--quick"), "--out", str(places.robustness_dir)), "--rig", QUICK_RIGS[0])
-        argv = argv + ["--quiet"]
+        argv = _without_sets(argv, QUICK_SETS) + ["--quiet"]  # --quick sets them: the same study, resumed
     elif command == ["study", "quality"]:
         argv = _set(_set(_set(argv, "--quick"), "--duration", "1"), "--window", "0.5") + ["--quiet"]
         argv = _set(argv, "--out", "quality")  # one folder: the cases an earlier example ran resume
