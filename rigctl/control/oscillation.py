@@ -18,8 +18,8 @@ the time). While the law drives the valve in active mode, two figures are averag
    ``P_OSC_BAND`` times a second: an oscillation that never reaches a valve limit. A shock
    (a load spike, a step) rings the band once or twice and does not trip it.
 
-Measured (docs/safety.md): the default session at A_D = 25..75 N stays below a tenth of
-both (the command at a limit at most 3 % of any 0.2 s, the band at 0.16 um rms at 75 N),
+Measured (docs/safety.md): the default session at A_D = 25..75 N stays at most 0.14 of
+either threshold (the command at a limit at most 4 % of a window at 75 N),
 and a valve 0.4-2.5x as strong and 0.5-2x as slow as the law's model below a half; each
 limit cycle measured trips within a tenth of a second of its start.
 
