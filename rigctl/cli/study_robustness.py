@@ -39,7 +39,7 @@ OUT/runs/<rig>/<law>/, so running the same command again resumes. See docs/commi
 _EPILOG = """\
 examples:
   rigctl study robustness --quick --out out/robustness-quick   # one rig, 3 s sessions, the coarse grid
-  rigctl study robustness --out out/robustness                 # 16 rigs: about 70 sessions
+  rigctl study robustness --out out/robustness                 # 16 rigs: 64 sessions, 16 identifications
   rigctl study robustness --rig "mass x0.8" --rig "JFO cavitation"
   rigctl study robustness --executor local:2
 """
