@@ -48,9 +48,12 @@ class CountScalingConfig(BaseModel):
         return self.input_min_V + np.asarray(counts, dtype=float) * self.volts_per_count
 
     def input_counts(self, volts: np.ndarray) -> list[int]:
-        """Volts to the nearest input counts (clamped to 0..65535)."""
-        n = np.rint((np.asarray(volts, dtype=float) - self.input_min_V) / self.volts_per_count)
-        return [int(x) for x in np.clip(n, 0, INPUT_FULL_COUNT)]
+        """Volts to the nearest input counts (clamped to 0..65535; halves to even, as numpy's rint).
+
+        Plain Python on purpose: an emulated device calls it for every read, and for six values
+        it is several times quicker than the array expression."""
+        lo, per = self.input_min_V, self.volts_per_count
+        return [min(INPUT_FULL_COUNT, max(0, round((float(v) - lo) / per))) for v in volts]
 
     def valve_count(self, valve_V: float) -> int:
         """A valve voltage to the nearest valve count (clamped to +-32767)."""

@@ -2,13 +2,14 @@
 
 Every tick of a serial or CAN rig is a fixed exchange of messages (a read and its reply, a
 command and its acknowledgement): so many bits on the line, one after another, each tick.
-At ``rate_hz`` ticks a second they take ``bits_per_tick * rate_hz`` of the line's
-``line_rate_bps``. A request waits for its reply, so the line's time is latency inside the
-tick, not only throughput: the rest of the period holds the tick's own computation, the
-operating system's wake-up and the device's turnaround. A backend therefore allows a tick
-at most ``utilisation`` of the line (its ``line_utilisation`` key, 0.5 by default) and a
-session refuses a loop rate above ``utilisation * line_rate_bps / bits_per_tick`` before the
-rig opens.
+A request waits for its reply, so the line's time is latency inside the tick, not only
+throughput: a tick takes ``bits_per_tick / line_rate_bps`` on the wire, plus, for each reply,
+the time the device and the adapter take to start answering (``reply_latency_s``: the
+backend's key of that name, 0 by default; a USB adapter's is its polling interval, docs/
+drivers.md). The rest of the period holds the tick's own computation and the operating
+system's wake-up, so a backend allows a tick at most ``utilisation`` of the period (its
+``line_utilisation`` key, 0.5 by default) and a session refuses a loop rate above
+``utilisation / tick_time_s`` before the rig opens.
 
 Serial: 10 bits a byte (start bit, 8 data bits, stop bit: 8N1). CAN 2.0 (classic) data
 frames with the worst-case bit stuffing and the 3-bit inter-frame space, as Davis, Burns,
@@ -40,6 +41,8 @@ class LineBudget:
         utilisation: the share of the line a tick may take (0..1]; ``utilisation_key`` names it.
         unit: how ``size`` counts a message ("bytes" on a serial line, "bits" on CAN).
         remedy: what else makes a faster loop fit (besides a lower loop rate).
+        replies: how many of a tick's messages a request waits for (each costs ``reply_latency_s``).
+        reply_latency_s: the device's and adapter's time to start a reply, s; ``latency_key`` names it.
     """
 
     line: str
@@ -51,6 +54,9 @@ class LineBudget:
     utilisation_key: str
     unit: str = "bits"
     remedy: str = ""
+    replies: int = 0
+    reply_latency_s: float = 0.0
+    latency_key: str = ""
 
     @property
     def bits_per_tick(self) -> int:
@@ -66,25 +72,36 @@ class LineBudget:
         return f"{bits} bits"
 
     @property
-    def tick_time_s(self) -> float:
-        """How long one tick's messages take on the line, s."""
+    def wire_time_s(self) -> float:
+        """How long one tick's messages take on the wire, s."""
         return self.bits_per_tick / self.line_rate_bps
+
+    @property
+    def tick_time_s(self) -> float:
+        """How long one tick's exchange takes: the wire, and the replies' latency, s."""
+        return self.wire_time_s + self.replies * self.reply_latency_s
 
     @property
     def highest_rate_hz(self) -> float:
         """The highest loop rate the line carries at :attr:`utilisation`, Hz."""
-        return self.utilisation * self.line_rate_bps / self.bits_per_tick
+        return self.utilisation / self.tick_time_s
 
     def fraction(self, rate_hz: float) -> float:
-        """The share of the line a loop at ``rate_hz`` takes (may exceed 1)."""
-        return self.bits_per_tick * rate_hz / self.line_rate_bps
+        """The share of the period a loop at ``rate_hz`` spends on the line (may exceed 1)."""
+        return self.tick_time_s * rate_hz
+
+    @property
+    def _latency(self) -> str:
+        if not self.reply_latency_s:
+            return ""
+        return f" + {self.replies} replies x {self.latency_key} = {self.reply_latency_s * 1e6:g} us"
 
     def describe(self, rate_hz: float) -> str:
         """One line for ``rigctl check``: the tick's size, its share of the line, the highest rate."""
         return (f"{self.line}, {self.protocol}: {self.size} a tick at {self.rate_key} = {self.line_rate_bps:.0f} "
-                f"bit/s ({self.tick_time_s * 1e6:.0f} us); {rate_hz:g} Hz takes {self.fraction(rate_hz):.0%} "
-                f"of the {self.line}, at most {self.utilisation:.0%} ({self.utilisation_key}): up to "
-                f"{_hz(self.highest_rate_hz)}")
+                f"bit/s ({self.wire_time_s * 1e6:.0f} us{self._latency}); {rate_hz:g} Hz spends "
+                f"{self.fraction(rate_hz):.0%} of its period on the {self.line}, at most {self.utilisation:.0%} "
+                f"({self.utilisation_key}): up to {_hz(self.highest_rate_hz)}")
 
     def refusal(self, rate_hz: float, rate_key: str = "loop.rate_hz") -> str | None:
         """Why the line cannot carry a loop at ``rate_hz`` (one line naming the keys), or None."""
@@ -92,8 +109,8 @@ class LineBudget:
         if rate_hz <= top * (1.0 + 1e-12):
             return None
         return (f"{rate_key} = {rate_hz:g} Hz is more than the {self.line} carries: {self.size} a tick "
-                f"({self.protocol}) at {self.rate_key} = {self.line_rate_bps:.0f} bit/s take "
-                f"{self.fraction(rate_hz):.0%} of it, above {self.utilisation_key} = {self.utilisation:g}; "
+                f"({self.protocol}) at {self.rate_key} = {self.line_rate_bps:.0f} bit/s{self._latency} take "
+                f"{self.fraction(rate_hz):.0%} of the period, above {self.utilisation_key} = {self.utilisation:g}; "
                 f"allowed: {rate_key} <= {_hz(top)}" + (f", or {self.remedy}" if self.remedy else ""))
 
 

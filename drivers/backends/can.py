@@ -64,7 +64,8 @@ class CanConfig(CountScalingConfig, OutputSafetyConfig):
     """Configuration of the ``can`` backend.
 
     Keys: ``interface`` (python-can interface name), ``channel`` (e.g. ``can0``),
-    ``bitrate`` (bit/s), ``line_utilisation`` (the share of the bus a tick may take),
+    ``bitrate`` (bit/s), ``line_utilisation`` (the share of the period a tick's frames may
+    take), ``reply_latency_s`` (the device's and adapter's time to start answering SYNC, s),
     ``timeout_s`` (wait for the sensor frames, s),
     ``sync_id`` / ``gaps_id`` / ``aux_id`` / ``command_id`` (arbitration ids),
     ``extended_id`` (29-bit ids), ``input_min_V`` / ``input_max_V`` (volts of input
@@ -78,6 +79,7 @@ class CanConfig(CountScalingConfig, OutputSafetyConfig):
     channel: str = "can0"
     bitrate: int = 1_000_000
     line_utilisation: float = Field(default=DEFAULT_UTILISATION, gt=0.0, le=1.0)
+    reply_latency_s: float = Field(default=0.0, ge=0.0, le=0.1)
     timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     sync_id: int = 0x080
     gaps_id: int = 0x181
@@ -111,7 +113,10 @@ def can_budget(cfg: CanConfig) -> LineBudget:
         line_rate_bps=float(cfg.bitrate), rate_key="can.bitrate",
         messages=tuple((n, can_frame_bits_worst(b, cfg.extended_id)) for n, b in TICK_FRAMES),
         utilisation=cfg.line_utilisation, utilisation_key="can.line_utilisation",
-        remedy="a faster bus (can.bitrate)" if cfg.bitrate < max(BITRATES) else "")
+        remedy=", or ".join(r for r, wanted in (("a faster bus (can.bitrate)", cfg.bitrate < max(BITRATES)),
+                                                ("a quicker adapter (can.reply_latency_s)", cfg.reply_latency_s > 0))
+                            if wanted),
+        replies=1, reply_latency_s=cfg.reply_latency_s, latency_key="can.reply_latency_s")
 
 
 class CanRig(Rig):

@@ -60,7 +60,9 @@ class SerialConfig(CountScalingConfig, OutputSafetyConfig):
     """Configuration of the ``serial`` backend.
 
     Keys: ``port`` (device path or pyserial URL), ``protocol`` (``binary`` | ``ascii``),
-    ``baudrate`` (bit/s), ``line_utilisation`` (the share of the line a tick may take),
+    ``baudrate`` (bit/s), ``line_utilisation`` (the share of the period a tick's exchange may
+    take), ``reply_latency_s`` (the device's and adapter's time to start a reply, s, counted
+    twice a tick; a USB adapter's polling interval),
     ``timeout_s`` (reply timeout, s), ``write_timeout_s`` (s), ``check_id`` (identify at
     open), ``expected_id_prefix`` (refuse a device whose identity does not start with it;
     empty accepts any), the binary frames' count scaling (``input_min_V``,
@@ -74,6 +76,7 @@ class SerialConfig(CountScalingConfig, OutputSafetyConfig):
     protocol: Literal["binary", "ascii"] = "binary"
     baudrate: int = 2_000_000
     line_utilisation: float = Field(default=DEFAULT_UTILISATION, gt=0.0, le=1.0)
+    reply_latency_s: float = Field(default=0.0, ge=0.0, le=0.1)
     timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     write_timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     check_id: bool = True
@@ -96,13 +99,17 @@ class SerialConfig(CountScalingConfig, OutputSafetyConfig):
 
 def serial_budget(cfg: SerialConfig) -> LineBudget:
     """One tick of ``cfg``'s protocol on its line."""
-    remedy = ('serial.protocol = "binary"' if cfg.protocol == "ascii" else "")
+    remedies = ['serial.protocol = "binary"'] if cfg.protocol == "ascii" else []
     if cfg.baudrate < max(BAUDRATES):
-        remedy = ", or ".join(r for r in (remedy, "a faster line (serial.baudrate)") if r)
+        remedies.append("a faster line (serial.baudrate)")
+    if cfg.reply_latency_s:
+        remedies.append("a quicker adapter (serial.reply_latency_s)")
     return LineBudget(
         line="serial line", protocol=f"{cfg.protocol} protocol", line_rate_bps=float(cfg.baudrate),
         rate_key="serial.baudrate", messages=tuple((n, serial_bits(b)) for n, b in TICK_BYTES[cfg.protocol]),
-        utilisation=cfg.line_utilisation, utilisation_key="serial.line_utilisation", unit="bytes", remedy=remedy)
+        utilisation=cfg.line_utilisation, utilisation_key="serial.line_utilisation", unit="bytes",
+        remedy=", or ".join(remedies), replies=2, reply_latency_s=cfg.reply_latency_s,
+        latency_key="serial.reply_latency_s")
 
 
 class SerialRig(Rig):
@@ -139,7 +146,7 @@ class SerialRig(Rig):
         except (serial.SerialException, ValueError, OSError) as exc:
             raise DeviceError(f"cannot open serial port {cfg.port!r}: {exc}") from exc
         if cfg.protocol == "binary":
-            self._link = BinaryLink(self._ser, cfg.port, cfg.timeout_s, cfg)
+            self._link = BinaryLink(self._ser, cfg.port, cfg.timeout_s, cfg, cfg.write_timeout_s)
         else:
             self._link = AsciiLink(self._ser, cfg.port, cfg.timeout_s)
         self._clock = clock

@@ -40,7 +40,10 @@ has a whole tick byte by byte.
 from __future__ import annotations
 
 import binascii
+import os
+import select
 import struct
+import time
 from typing import Any
 
 import numpy as np
@@ -91,19 +94,64 @@ def crc_ok(frame: bytes) -> bool:
     return len(frame) >= HEADER_BYTES + CRC_BYTES and crc16(frame[:-2]) == int.from_bytes(frame[-2:], "little")
 
 
+class _Port:
+    """The frames' bytes on an open pyserial port: straight on the file descriptor of a POSIX
+    port (a select and a read per chunk: a few microseconds a frame, where pyserial's read and
+    write cost tens), else through pyserial. A reply's ``timeout_s`` is for the whole frame."""
+
+    def __init__(self, ser: Any, timeout_s: float, write_timeout_s: float) -> None:
+        self._ser = ser
+        fd = getattr(ser, "fd", None)
+        self._fd = fd if isinstance(fd, int) and type(ser).__module__ == "serial.serialposix" else None
+        self._timeout_s = timeout_s
+        self._write_timeout_s = write_timeout_s
+
+    def send(self, data: bytes, what: str, port: str) -> None:
+        self._ser.reset_input_buffer()  # a late frame of a request that timed out must not pass for its reply
+        fd = self._fd
+        if fd is None:
+            self._ser.write(data)
+            return
+        deadline = time.perf_counter() + self._write_timeout_s
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(fd, view):]
+            except BlockingIOError:
+                pass
+            if view and not select.select([], [fd], [], max(0.0, deadline - time.perf_counter()))[1]:
+                raise DeviceTimeoutError(f"writing {what} to {port!r} timed out after write_timeout_s="
+                                         f"{self._write_timeout_s} s")
+
+    def receive(self, n: int, deadline: float) -> bytes:
+        """Up to ``n`` bytes, fewer when ``deadline`` (perf counter, s) passes first."""
+        fd = self._fd
+        if fd is None:
+            return self._ser.read(n)
+        got = b""
+        while len(got) < n:
+            left = deadline - time.perf_counter()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                break
+            chunk = os.read(fd, n - len(got))  # no further: the next frame's bytes stay queued
+            if not chunk:
+                raise OSError("the port was closed")
+            got += chunk
+        return got
+
+
 class BinaryLink:
     """The host's side of the binary framing on an open pyserial port (its errors: timeouts,
     garbled or refused replies; the port's own failures are the caller's to name)."""
 
     protocol = "binary"
 
-    def __init__(self, ser: Any, port: str, timeout_s: float, counts: Any) -> None:
-        self._ser = ser
+    def __init__(self, ser: Any, port: str, timeout_s: float, counts: Any, write_timeout_s: float = 0.05) -> None:
+        self._io = _Port(ser, timeout_s, write_timeout_s)
         self._port = port
         self._timeout_s = timeout_s
         self._counts = counts
         self._seq = 0
-        self._out = bytearray(frame_bytes(OUT))
 
     def identify(self) -> str:
         payload = self._transact(IDENTIFY, b"")
@@ -118,14 +166,13 @@ class BinaryLink:
         self._transact(SAFE if safe else OUT, OUTPUT_FIELDS.pack(self._counts.valve_count(valve_V), 1 if pump_on else 0))
 
     def _transact(self, kind: bytes, payload: bytes) -> bytes:
-        ser = self._ser
         self._seq = seq = (self._seq + 1) & 0xFF
         what = _NAMES[kind]
-        ser.reset_input_buffer()  # a late frame of a request that timed out must not pass for this reply
-        ser.write(encode(kind, seq, payload))
+        self._io.send(encode(kind, seq, payload), what, self._port)
+        deadline = time.perf_counter() + self._timeout_s
         # A reply of an earlier sequence number (late) is skipped; a few at most can be queued.
         for _ in range(4):
-            reply, body = self._reply(ser, what)
+            reply, body = self._reply(what, deadline)
             if body[2] == seq:
                 break
         else:
@@ -139,16 +186,15 @@ class BinaryLink:
                                 f"(expected {REPLY[kind]!r})")
         return body[HEADER_BYTES:-CRC_BYTES]
 
-    def _reply(self, ser: Any, what: str) -> tuple[bytes, bytes]:
-        head = ser.read(HEADER_BYTES)
+    def _reply(self, what: str, deadline: float) -> tuple[bytes, bytes]:
+        head = self._io.receive(HEADER_BYTES, deadline)
         if len(head) < HEADER_BYTES:
             raise self._timeout(what, head)
         kind = head[1:2]
         if head[0] != START or kind not in PAYLOAD or kind.isupper():
             raise ProtocolError(f"garbled reply to {what} from {self._port!r}: {head.hex(' ')} "
                                 f"(expected a frame starting A5 and a reply type)")
-        rest = ser.read(PAYLOAD[kind] + CRC_BYTES)
-        body = head + rest
+        body = head + self._io.receive(PAYLOAD[kind] + CRC_BYTES, deadline)
         if len(body) < frame_bytes(kind):
             raise self._timeout(what, body)
         if not crc_ok(body):
@@ -161,4 +207,3 @@ class BinaryLink:
                                       f"{self._timeout_s} s (device silent or disconnected?)")
         return DeviceTimeoutError(f"incomplete reply to {what} from {self._port!r} within timeout_s="
                                   f"{self._timeout_s} s: {got.hex(' ')}")
-

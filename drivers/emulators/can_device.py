@@ -29,7 +29,7 @@ from typing import Any
 import can
 
 from drivers.backends.can import FLAG_SAFE, CanConfig
-from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pacing import Wire, device_priority, wait_until
 from drivers.emulators.signals import Signals
 from drivers.line_budget import can_frame_bits
 
@@ -47,14 +47,16 @@ class CanDevice:
         watchdog_s: with no SYNC for this long, drive the safe outputs of the last safe-state
             request, s; None: no watchdog.
         bitrate: the emulated bus's rate, bit/s; None: frames at memory speed.
+        reply_latency_s: the answer to a SYNC starts no sooner than this after it arrived, s.
     """
 
     def __init__(self, signals: Signals, config: CanConfig | None = None, watchdog_s: float | None = None,
-                 bitrate: float | None = None) -> None:
+                 bitrate: float | None = None, reply_latency_s: float = 0.0) -> None:
         self.signals = signals
         self.config = config or CanConfig(interface="virtual", channel="emulated")
         self.watchdog_s = watchdog_s
         self.bitrate = bitrate
+        self.reply_latency_s = float(reply_latency_s)
         #: The bus, shared by the host's frames and the device's.
         self.bus_wire = Wire(bitrate)
         self.safe: tuple[float, bool] | None = None
@@ -70,9 +72,12 @@ class CanDevice:
     def serve(self, msg: Any, seen_s: float, send: Any) -> None:
         """Take ``msg`` off the bus (seen at ``seen_s`` on the perf counter) and ``send`` each
         answer at the time its last bit arrives."""
-        wait_until(self.bus_wire.arrival(self._bits(msg), seen_s))
+        arrived = self.bus_wire.arrival(self._bits(msg), seen_s)
+        wait_until(arrived)
+        start = arrived + self.reply_latency_s
         for reply in self.handle(msg):
-            wait_until(self.bus_wire.arrival(self._bits(reply)))
+            wait_until(self.bus_wire.arrival(self._bits(reply), start))
+            start = 0.0  # the next answer follows on the bus
             send(reply)
 
     def handle(self, msg: Any) -> list[can.Message]:
@@ -147,11 +152,15 @@ class SlcanPty:
 
     ``port`` is the terminal the host opens (``can.Bus(interface="slcan", channel=port)``).
     Configuration commands (``S``, ``O``, ``C``, ``V``, ...) are acknowledged with ``\\r``;
-    data frames go to the device, its answers come back as slcan frames.
+    data frames go to the device, its answers come back as slcan frames. ``priority``: the
+    serving thread's SCHED_FIFO priority where the system allows it (None: the default).
     """
 
-    def __init__(self, device: CanDevice) -> None:
+    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
         self.device = device
+        self.priority = priority
+        #: Why the serving thread did not get its real-time priority, or None.
+        self.priority_problem: str | None = None
         self._master, self._slave = os.openpty()
         tty.setraw(self._master)
         tty.setraw(self._slave)
@@ -162,6 +171,7 @@ class SlcanPty:
         self._thread.start()
 
     def _serve(self) -> None:
+        self.priority_problem = device_priority(self.priority)
         buf = b""
         while not self._stop.is_set():
             ready, _, _ = select.select([self._master], [], [], 0.05)

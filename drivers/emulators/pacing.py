@@ -10,12 +10,29 @@ one each way; a CAN bus is one wire both sides share.
 
 The emulator's own latency (its thread waking, Python) comes on top, so an emulated line is
 never faster than the real one: :func:`wait_until` sleeps to within ``spin_s`` of the time,
-then spins.
+then spins. A device's firmware owns its processor; on a shared host the emulator's threads
+can ask for real-time priority (:func:`device_priority`) so that other work does not stretch
+the line's time.
 """
 from __future__ import annotations
 
+import os
 import time
 from typing import Callable
+
+
+def device_priority(priority: int | None) -> str | None:
+    """Put the calling thread at SCHED_FIFO ``priority`` (1..99; None or 0: leave it); the
+    reason when the system refuses (it needs root or CAP_SYS_NICE), else None."""
+    if not priority:
+        return None
+    if not hasattr(os, "sched_setscheduler"):
+        return "real-time priority: not available on this system"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError) as exc:
+        return f"real-time priority {priority} refused ({exc}); the device keeps the time the system gives it"
+    return None
 
 
 class Wire:

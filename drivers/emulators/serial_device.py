@@ -6,7 +6,8 @@ lines of :mod:`drivers.backends.serial_ascii`) on the master side of a pty, so t
 talks to it through a real terminal device exactly as it would to a USB-serial box. With a
 ``baudrate`` every request is acted on once its last byte would have arrived and every reply
 is released when its last byte would have (:mod:`drivers.emulators.pacing`, 10 bits a byte),
-so a session meets the line's timing. What it reads and drives is its
+not before ``reply_latency_s`` after its request (the device's and adapter's turnaround), so
+a session meets the line's timing. What it reads and drives is its
 :class:`~drivers.emulators.signals.Signals`: fixed voltages (tests) or the simulated rig
 (``rigctl emulate serial``)::
 
@@ -26,12 +27,13 @@ import select
 import threading
 import time
 import tty
+from collections import deque
 
 import numpy as np
 
 from drivers.backends import serial_binary as sb
 from drivers.counts import CountScalingConfig
-from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pacing import Wire, device_priority, wait_until
 from drivers.emulators.signals import FixedSignals, Signals
 from drivers.line_budget import serial_bits
 
@@ -48,19 +50,23 @@ class SerialEmulator:
             request (a device-side watchdog, as the protocols intend), s; None: none.
         baudrate: the emulated line's rate, bit/s (8N1); None: bytes at memory speed.
         scaling: the binary frames' count scaling (default: 0..10 V inputs, 10 V valve).
+        reply_latency_s: a reply starts no sooner than this after its request arrived, s.
+        priority: SCHED_FIFO priority of the serving thread where the system allows it
+            (:func:`~drivers.emulators.pacing.device_priority`); None: the system's default.
 
     Attributes:
         volts: the six input voltages a read reports, V (fixed signals only; set them freely).
         valve_V, pump_on: the last outputs written (out or safe).
         safe: ``(valve_V, pump_on)`` remembered from the last safe-state request.
-        log: every request received, in order (ASCII: the line; binary: its type letter, and
-            the valve count and pump of ``O`` and ``S``).
+        log: the last 10 000 requests received, in order (ASCII: the line; binary: its type
+            letter, and the valve count and pump of ``O`` and ``S``).
         mode: fault injection, see the module docstring.
     """
 
     def __init__(self, master_fd: int, slave_fd: int, device_id: str = "rigctl-emulator 1.0",
                  signals: Signals | None = None, watchdog_s: float | None = None,
-                 baudrate: float | None = None, scaling: CountScalingConfig | None = None) -> None:
+                 baudrate: float | None = None, scaling: CountScalingConfig | None = None,
+                 reply_latency_s: float = 0.0, priority: int | None = None) -> None:
         self._master = master_fd
         self._slave = slave_fd
         self.port = os.ttyname(slave_fd)
@@ -70,13 +76,17 @@ class SerialEmulator:
         self.watchdog_trips = 0
         self.baudrate = baudrate
         self.scaling = scaling or CountScalingConfig()
+        self.reply_latency_s = float(reply_latency_s)
+        self.priority = priority
+        #: Why the serving thread did not get its real-time priority, or None.
+        self.priority_problem: str | None = None
         self.to_device = Wire(baudrate)
         self.to_host = Wire(baudrate)
         self._last_request = time.monotonic()
         self.valve_V = float("nan")
         self.pump_on = False
         self.safe: tuple[float, bool] | None = None
-        self.log: list[str] = []
+        self.log: deque[str] = deque(maxlen=10_000)
         self.mode = "normal"
         self._t0 = time.monotonic_ns()
         self._stop = threading.Event()
@@ -95,13 +105,14 @@ class SerialEmulator:
     @classmethod
     def start(cls, device_id: str = "rigctl-emulator 1.0", signals: Signals | None = None,
               watchdog_s: float | None = None, baudrate: float | None = None,
-              scaling: CountScalingConfig | None = None) -> "SerialEmulator":
+              scaling: CountScalingConfig | None = None, reply_latency_s: float = 0.0,
+              priority: int | None = None) -> "SerialEmulator":
         """Open a pty pair (raw mode) and serve its master side in a daemon thread."""
         master, slave = os.openpty()
         # Raw on both sides: no echo, no line editing, no CR/LF translation.
         tty.setraw(slave)
         tty.setraw(master)
-        emu = cls(master, slave, device_id, signals, watchdog_s, baudrate, scaling)
+        emu = cls(master, slave, device_id, signals, watchdog_s, baudrate, scaling, reply_latency_s, priority)
         emu._thread.start()
         return emu
 
@@ -123,6 +134,7 @@ class SerialEmulator:
 
     # --- serving ----------------------------------------------------------
     def _serve(self) -> None:
+        self.priority_problem = device_priority(self.priority)
         buf = b""
         while not self._stop.is_set():
             ready, _, _ = select.select([self._master], [], [], 0.05)
@@ -143,11 +155,12 @@ class SerialEmulator:
                     continue  # an empty line
                 # The device acts once the request's last byte is in, and its reply is on the
                 # host's side once the reply's last byte would be.
-                wait_until(self.to_device.arrival(serial_bits(len(request)), seen))
+                arrived = self.to_device.arrival(serial_bits(len(request)), seen)
+                wait_until(arrived)
                 reply = self.handle_frame(request) if request[0] == sb.START else \
                     self.handle(request.decode("ascii", "replace").strip())
                 if reply is not None:
-                    wait_until(self.to_host.arrival(serial_bits(len(reply))))
+                    wait_until(self.to_host.arrival(serial_bits(len(reply)), arrived + self.reply_latency_s))
                     os.write(self._master, reply)
 
     def _watchdog(self) -> None:

@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from drivers.base import Command
+from drivers.emulators.pacing import device_priority
 
 
 class Signals(Protocol):
@@ -51,10 +52,12 @@ class SimSignals:
     """The simulated rig (:class:`drivers.backends.sim.SimRig`) behind a device: the plant
     advances on the wall clock to each read, the outputs are held between writes.
 
-    Thread-safe (the serial and CAN servers call it from their threads).
+    Thread-safe (the serial and CAN servers call it from their threads). ``priority``: the
+    advancing thread's SCHED_FIFO priority where the system allows it (as the serving
+    thread's: the two share the interpreter's lock, so a normal one would hold up the other).
     """
 
-    def __init__(self, rig: object, advance_every_s: float = 1e-3) -> None:
+    def __init__(self, rig: object, advance_every_s: float = 1e-3, priority: int | None = None) -> None:
         self.rig = rig
         self._lock = threading.Lock()
         rig.open(WallClock())  # type: ignore[attr-defined]
@@ -64,11 +67,13 @@ class SimSignals:
         # millisecond of the wall clock, so that no read has a long stretch to integrate
         # (a read after a pause of seconds would outlast the host's reply timeout).
         self._every = advance_every_s
+        self._priority = priority
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._advance, name="sim-device", daemon=True)
         self._thread.start()
 
     def _advance(self) -> None:
+        device_priority(self._priority)
         while not self._stop.wait(self._every):
             with self._lock:
                 self.rig.read()  # type: ignore[attr-defined]

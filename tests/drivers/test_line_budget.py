@@ -21,9 +21,16 @@ def test_a_budget_carries_what_fits_and_refuses_the_rest_naming_the_keys():
     assert b.refusal(1000.0) is None and b.refusal(999.0) is None
     msg = b.refusal(1500.0)
     assert msg.startswith("loop.rate_hz = 1500 Hz is more than the serial line carries: 50 bytes (500 bits) a tick")
-    assert "serial.baudrate = 1000000 bit/s take 75% of it, above serial.line_utilisation = 0.5" in msg
+    assert "serial.baudrate = 1000000 bit/s take 75% of the period, above serial.line_utilisation = 0.5" in msg
     assert msg.endswith("allowed: loop.rate_hz <= 1000 Hz, or a faster line (serial.baudrate)")
-    assert "up to 1000 Hz" in b.describe(800.0) and "800 Hz takes 40% of the serial line" in b.describe(800.0)
+    assert "up to 1000 Hz" in b.describe(800.0) and "800 Hz spends 40% of its period on the serial line" in \
+        b.describe(800.0)
+    # Each reply the device takes 125 us to start (a USB adapter's polling): two a tick.
+    slow = LineBudget(line="serial line", protocol="binary protocol", line_rate_bps=1e6, rate_key="serial.baudrate",
+                      messages=(("a", 300), ("b", 200)), utilisation=0.5, utilisation_key="serial.line_utilisation",
+                      replies=2, reply_latency_s=125e-6, latency_key="serial.reply_latency_s")
+    assert slow.tick_time_s == pytest.approx(750e-6) and slow.highest_rate_hz == pytest.approx(0.5 / 750e-6)
+    assert "(500 us + 2 replies x serial.reply_latency_s = 125 us)" in slow.describe(500.0)
 
 
 def test_the_serial_ticks_by_protocol():
@@ -36,6 +43,10 @@ def test_the_serial_ticks_by_protocol():
     assert ascii_.bits_per_tick == serial_bits(104)
     assert ascii_.highest_rate_hz == pytest.approx(0.5 * 115200 / 1040)
     assert 'serial.protocol = "binary"' in ascii_.refusal(2000.0)
+    # A high-speed USB adapter's 125 us a reply: the 2 Mbaud line's 200 us a tick become 450 us.
+    usb = serial_budget(SerialConfig(reply_latency_s=125e-6))
+    assert usb.highest_rate_hz == pytest.approx(0.5 / 450e-6) and usb.refusal(1000.0) is None
+    assert usb.refusal(2000.0).endswith("or a quicker adapter (serial.reply_latency_s)")
 
 
 def test_the_can_tick_with_worst_case_stuffing():

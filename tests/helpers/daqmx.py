@@ -42,7 +42,7 @@ def fresh_state() -> dict:
         next=0, tasks={}, calls=[], reads=0, ao=[], do=[], fail_read=0, fail_writes=0,
         ai_volts={f"Dev1/ai{i}": 0.5 + i for i in range(8)},
         # the sample clock: its start (perf counter) and rate; the last edge a wait returned at
-        clock_t0=None, clock_rate=None, edge=0, edges_late=0, slow_write_s=0.0,
+        clock_t0=None, clock_rate=None, edge=0, edges_late=0, slow_write=(-1, 0.0),
         # the valve (AO) and pump (DO) as the device drives them, and its watchdog
         ao_out=math.nan, do_out=None, watchdog=None, ao_writes_at_edge=[],
     )
@@ -223,9 +223,8 @@ class EmulatedDaqmx:
         if s["fail_writes"] > 0:
             s["fail_writes"] -= 1
             raise DaqError("Device not reachable", -50405)
-        if s["slow_write_s"]:
-            time.sleep(s["slow_write_s"])
-            s["slow_write_s"] = 0.0
+        if len(s["ao"]) == s["slow_write"][0]:  # (the n-th write, seconds): a write that stalls
+            time.sleep(s["slow_write"][1])
         self._refuse_when_expired()
         task = s["tasks"][handle]
         ch = task["chans"][0]

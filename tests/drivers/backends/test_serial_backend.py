@@ -68,7 +68,7 @@ def rig(emu, protocol):
 
 def test_open_identifies_and_goes_safe(emu, rig, protocol):
     assert rig.device_id == "rigctl-emulator 1.0"
-    assert emu.log[:2] == [{"ascii": "ID", "binary": "I"}[protocol], SAFE_LOGGED[protocol]]
+    assert list(emu.log)[:2] == [{"ascii": "ID", "binary": "I"}[protocol], SAFE_LOGGED[protocol]]
     assert emu.safe[1] is False and emu.valve_V == pytest.approx(0.5, abs=2e-4)
 
 
