@@ -25,9 +25,10 @@ input_min_V) / 65535`` volts (default 0..10 V, so one count is 153 uV). The valv
 count ``n`` (-32767..32767) is ``n * valve_full_scale_V / 32767`` volts (default
 +-10 V, 305 uV per count).
 
-One read: the host drops whatever is queued, sends SYNC with a new sequence
-number, and waits up to ``timeout_s`` for GAPS then AUX with that sequence
-number. Frames of an older sequence (late replies) are skipped. The timestamp is
+One read: the host sends SYNC with a new sequence number and waits up to
+``timeout_s`` for GAPS then AUX with that sequence number; AUX frames of an older
+sequence (late replies) are skipped, and after a read that failed the next one first
+drops whatever is queued (a late GAPS carries no sequence number). The timestamp is
 the loop clock when SYNC is sent. The command frame is not acknowledged by the
 device (the CAN controller's own acknowledgement and the next read's timeout
 detect a dead device).
@@ -131,6 +132,7 @@ class CanRig(Rig):
         self._bus: Any = None
         self._clock: Clock | None = None
         self._seq = 0
+        self._unfinished = True  # the first read drops whatever the bus holds
         #: Status flags and device time (ms mod 65536) of the last AUX frame.
         self.last_status = 0
         self.last_device_time_ms: int | None = None
@@ -170,9 +172,13 @@ class CanRig(Rig):
         bus = self._bus
         if bus is None:
             raise DeviceError("CAN rig is not open")
-        # Late frames of an earlier, timed-out read must not pass for this one.
-        while bus.recv(timeout=0.0) is not None:
-            pass
+        if self._unfinished:
+            # Late frames of an earlier, failed read must not pass for this one. (Only then: an
+            # empty poll is not free on every interface; python-can's slcan waits its port's
+            # timeout, a millisecond, for a byte.)
+            while bus.recv(timeout=0.0) is not None:
+                pass
+        self._unfinished = True
         self._seq = (self._seq + 1) & 0xFF
         t = self._clock.now()
         self._send(cfg.sync_id, bytes((self._seq,)), "SYNC")
@@ -204,6 +210,7 @@ class CanRig(Rig):
                         f"{cfg.gaps_id:#x} on CAN channel {cfg.channel!r}"
                     )
                 break
+        self._unfinished = False
         self.last_status = status
         self.last_device_time_ms = t_ms
         if status:

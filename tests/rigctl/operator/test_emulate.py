@@ -1,10 +1,10 @@
-"""`rigctl emulate`: the simulated rig behind the serial and CAN backends, across processes."""
-import json
-import os
+"""`rigctl emulate`: the simulated rig behind the serial and CAN backends, across processes, at the line's pace."""
+import shlex
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import can
 import numpy as np
@@ -14,21 +14,16 @@ from drivers.backends.can import CanConfig, CanRig
 from drivers.base import Command
 from drivers.emulators.can_device import CanDevice, SlcanPty
 from drivers.emulators.signals import FixedSignals
+from rigctl.cli import main
+from rigctl.config import ConfigError
 from rigctl.data.runs import open_run
+from rigctl.operator.emulate import start_emulator
+from rigctl.rig_config import load_rig_config
 from rigctl.studies.sweep import QUICK_SETS
 from test_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
-# No load but the weight: the set point is then held to within the probes' noise and runout.
-# The emulated valve is the paper loop's 10 kPa/V one (0.299 V floats the rotor at 99 um).
-STEADY = ["--set", "sim.load.amplitude_N=0.0", "--set", "sim.valve_gain_Pa_per_V=1e4",
-          "--set", "sim.initial_valve_voltage_V=0.299"]
-# The host on a shared, loaded machine: a generous reply timeout, 1 kHz, no watchdog trip,
-# and the paper's PID, whose gentle gains ride out the stalls of a loaded machine (the
-# observer law needs a loop that keeps time: docs/control.md). This test is about the
-# transport across processes, not the law.
-HOST = ["--set", "loop.rate_hz=1000", "--set", "safety.max_consecutive_late=100000",
-        "--set", 'control.law="pid"', "--set", "control.passive_valve_voltage_V=0.299"]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
@@ -36,40 +31,89 @@ def warm_table(tmp_path_factory):
     session(tmp_path_factory.mktemp("warm"), "loop.duration_s=0.01")
 
 
-def _emulator(kind):
-    proc = subprocess.Popen([sys.executable, "-m", "rigctl.cli", "emulate", kind, *FAST, *STEADY],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def _emulator(kind, *args):
+    """``rigctl emulate KIND ARGS`` in a process of its own: (process, port, the printed line's words)."""
+    proc = subprocess.Popen([sys.executable, "-m", "rigctl.cli", "emulate", kind, *args, *FAST],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     first = proc.stdout.readline()
     second = proc.stdout.readline()
     if "simulated rig" not in first:
         proc.wait(timeout=30)
         raise AssertionError(f"rigctl emulate {kind} exited {proc.returncode}: {proc.stderr.read()}")
-    return proc, first.split()[-1], second.split("rigctl run ")[1].split()
+    return proc, first.split(" on ")[1].split(",")[0], shlex.split(second.split("connect a session: ", 1)[1])
 
 
-@pytest.mark.parametrize("kind,extra", [("serial", ["--set", "serial.timeout_s=0.5", "--set", "serial.write_timeout_s=0.5"]),
-                                        ("can", ["--set", "can.timeout_s=0.5"])])
-def test_a_session_holds_the_gap_of_the_emulated_rig_in_another_process(tmp_path, warm_table, kind, extra):
-    emu, port, sets = _emulator(kind)
+@pytest.mark.parametrize("kind", ["serial", "can"])
+def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
+    # The shipped configuration's device, its line paced at the configuration's rate, and the
+    # session it prints, as printed, started armed (the configurations say so) with the
+    # start-up plan, on the real clock.
+    emu, port, words = _emulator(kind, "--config", f"config/{kind}.toml")
     try:
-        assert port.startswith("/dev/pts/")
-        r = subprocess.run([sys.executable, "-m", "rigctl.cli", "run", "--clock", "real", "--duration", "3",
-                            "--out", str(tmp_path), "--quiet", *sets, *FAST, *HOST, *extra],
-                           capture_output=True, text=True, timeout=120)
-        assert r.returncode == 0, r.stdout + r.stderr
+        assert port.startswith("/dev/pts/") and words[:4] == ["rigctl", "run", "--config", f"config/{kind}.toml"]
+        r = subprocess.run([sys.executable, "-m", "rigctl.cli", *words[1:], "--plan", "config/plans/startup.toml",
+                            "--duration", "4.5", "--quiet", "--out", str(tmp_path), *FAST],
+                           capture_output=True, text=True, timeout=180, cwd=ROOT)
     finally:
         emu.send_signal(signal.SIGINT)
         emu.communicate(timeout=30)
+    assert r.returncode == 0, r.stdout + r.stderr
     run = open_run(next(tmp_path.iterdir()))
-    assert run.config["rig"]["backend"] == kind
+    assert run.config["rig"]["backend"] == kind and run.config["session"]["start"] == "armed"
+    assert any(e["kind"] == "mark" and "start-up done" in e["detail"]["text"] for e in run.events)
     f = run.frames
-    # Missed deadlines on a loaded machine are counted, not failures; the session ran 3 s.
-    assert len(f) > 500 and f["t_s"][-1] > 2.5 and not (f["safety"] == 2).any()
     assert np.isnan(f["true_gap_m"]).all()  # a device: no truth crosses the protocol
-    steady = f[f["t_s"] > 1.0]
-    assert abs(steady["gap_m"].mean() - 99e-6) < 2e-6
-    assert np.ptp(steady["gap_m"]) < 10e-6
-    assert 2500 < steady["supply_pressure_Pa"].mean() < 3500  # the film model's 3 kPa, through the volts
+    # The line keeps its time: no tick's read and write took less than the line's wire time.
+    line = run.config[kind]
+    rate = line["baudrate"] if kind == "serial" else line["bitrate"]
+    assert np.percentile(f["compute_s"], 1) > {"serial": 400, "can": 330}[kind] / rate
+    steady = f[f["t_s"] > 3.5]  # the ramp to 99 um ends near 3 s
+    assert abs(steady["gap_m"].mean() - 99e-6) < 5e-6
+    assert np.ptp(steady["gap_m"]) <= 20e-6
+
+
+def test_the_printed_line_says_what_the_host_needs(warm_table):
+    # Over the default configuration: the backend, the terminal, the overrides but the
+    # simulated rig's own, and what the observer law needs that only the simulated rig knows.
+    sets = ["sim.load.amplitude_N=20.0", *QUICK_SETS]
+    cfg, _ = load_rig_config(None, sets)
+    emu = start_emulator(cfg, "serial", overrides=sets, priority=None)
+    try:
+        words = shlex.split(emu.connect)
+        given = [words[i + 1] for i, w in enumerate(words) if w == "--set"]
+        assert words[:2] == ["rigctl", "run"] and "--config" not in words
+        assert not any(g.startswith("sim.") for g in given)
+        assert "solver.n_r=21" in given and "rig.backend=serial" in given and f"serial.port={emu.port}" in given
+        facts = emu.signals.rig.plant_facts()
+        assert f"control.observer.rotor_mass_kg={facts.rotor_mass_kg:.6g}" in given
+        assert f"control.observer.valve_gain_Pa_per_V={facts.valve_gain_Pa_per_V:.6g}" in given
+        assert f"control.observer.design_load_N={facts.mean_load_N:.6g}" in given
+        assert emu.rate_bps == 2e6 and emu.server.baudrate == 2e6
+    finally:
+        emu.stop()
+    # A configuration that gives them is repeated, with the terminal only.
+    cfg, _ = load_rig_config(ROOT / "config/can.toml", list(QUICK_SETS))
+    emu = start_emulator(cfg, "can", config_path="config/can.toml", overrides=list(QUICK_SETS), priority=None)
+    try:
+        assert emu.connect == ("rigctl run --config config/can.toml " + " ".join(f"--set {q}" for q in QUICK_SETS
+                                                                              if not q.startswith("sim."))
+                               + f" --set can.interface=slcan --set can.channel={emu.port}"
+                               + f" --set control.observer.design_load_N={emu.signals.rig.plant_facts().mean_load_N:.6g}")
+        assert emu.server.device.bitrate == 1e6
+    finally:
+        emu.stop()
+
+
+def test_the_emulator_refuses_a_loop_rate_its_line_cannot_carry(warm_table, capsys, monkeypatch):
+    cfg, _ = load_rig_config(None, list(QUICK_SETS))
+    with pytest.raises(ConfigError, match=r"loop.rate_hz = 2000 Hz is more than the CAN bus carries.*"
+                                          r"allowed: loop.rate_hz <= 1162.7 Hz"):
+        start_emulator(cfg, "can", priority=None)
+    monkeypatch.chdir(ROOT)
+    assert main(["emulate", "can", "--config", "config/can.toml", "--bitrate", "500000"]) == 2
+    assert "can.bitrate = 500000 bit/s take 86% of the period" in capsys.readouterr().err
+    assert main(["emulate", "serial", "--bitrate", "1000000"]) == 2
+    assert "--bitrate 1000000: the can line's rate; allowed only with 'rigctl emulate can'" in capsys.readouterr().err
 
 
 def test_the_can_device_answers_the_backend_on_a_virtual_bus_and_through_slcan():
