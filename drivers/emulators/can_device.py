@@ -11,10 +11,13 @@ its last bit would. Transports:
 
 * :meth:`CanDevice.serve_bus`: any python-can bus (``virtual`` in one process; ``socketcan``
   on a ``vcan`` interface across processes, where the kernel has one);
-* :class:`SlcanPty`: a pseudo-terminal speaking the slcan (Lawicel) ASCII protocol, which
-  python-can's ``slcan`` interface opens as a CAN adapter: across processes with no kernel
-  module (``rigctl emulate can``; the host: ``can.interface = "slcan"``,
-  ``can.channel = "/dev/pts/N"``).
+* :class:`SerialCanPty`: a pseudo-terminal speaking python-can's CAN-over-serial frames, which
+  its ``serial`` interface opens as a CAN adapter: across processes with no kernel module
+  (``rigctl emulate can``; the host: ``can.interface = "serial"``, ``can.channel =
+  "/dev/pts/N"``);
+* :class:`SlcanPty`: the same with the slcan (Lawicel) ASCII protocol, which python-can's
+  ``slcan`` interface opens (``rigctl emulate can --adapter slcan``); python-can reads it a
+  byte at a time, about half a millisecond of the host's time a tick more.
 """
 from __future__ import annotations
 
@@ -199,6 +202,71 @@ class SlcanPty:
             os.write(self._master, b"\a")
         else:
             self.device.serve(msg, seen_s, lambda reply: os.write(self._master, _slcan_frame(reply)))
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+_SERIAL_CAN_HEAD = struct.Struct("<BIBI")  # 0xAA, timestamp ms, DLC, arbitration id
+
+
+def _serial_can_frame(msg: can.Message) -> bytes:
+    ident = msg.arbitration_id | (0x80000000 if msg.is_extended_id else 0)
+    t_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+    return _SERIAL_CAN_HEAD.pack(0xAA, t_ms, len(msg.data), ident) + bytes(msg.data) + b"\xbb"
+
+
+class SerialCanPty:
+    """A CAN-over-serial adapter on a pseudo-terminal with the device behind it: the binary
+    frames of python-can's ``serial`` interface (``0xAA``, timestamp ms uint32, DLC, id
+    uint32 (bit 31: extended), data, ``0xBB``), which ``can.Bus(interface="serial",
+    channel=port)`` opens. python-can reads them a field at a time (six reads a frame), where
+    its ``slcan`` interface reads a byte at a time (22 for an 8-byte frame). ``priority``: as
+    :class:`SlcanPty`'s."""
+
+    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
+        self.device = device
+        self.priority = priority
+        self.priority_problem: str | None = None
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="serial-can-pty", daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        self.priority_problem = device_priority(self.priority)
+        buf = b""
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 0.05)
+            if not ready:
+                self.device.watchdog()
+                continue
+            try:
+                buf += os.read(self._master, 4096)
+            except OSError:
+                return
+            seen = time.perf_counter()
+            while len(buf) >= _SERIAL_CAN_HEAD.size + 1:
+                if buf[0] != 0xAA:
+                    buf = buf[1:]  # out of step: find the next start
+                    continue
+                _, _, dlc, ident = _SERIAL_CAN_HEAD.unpack_from(buf)
+                end = _SERIAL_CAN_HEAD.size + min(dlc, 8)
+                if len(buf) < end + 1:
+                    break
+                data, buf = buf[_SERIAL_CAN_HEAD.size:end], buf[end + 1:]
+                msg = can.Message(arbitration_id=ident & 0x1FFFFFFF, is_extended_id=bool(ident & 0x80000000),
+                                  data=data)
+                self.device.serve(msg, seen, lambda reply: os.write(self._master, _serial_can_frame(reply)))
 
     def stop(self) -> None:
         self._stop.set()

@@ -7,7 +7,7 @@ import threading
 import time
 
 from rigctl.config import ConfigError
-from rigctl.operator.emulate import DEVICE_PRIORITY, start_emulator
+from rigctl.operator.emulate import CAN_ADAPTERS, DEVICE_PRIORITY, start_emulator
 from rigctl.rig_config import load_rig_config
 from rigctl.session_end import interrupts_once
 
@@ -19,10 +19,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=(
             "Run the configuration's simulated rig (the film model, the load, the probes) on the wall clock and "
             "serve it as a device: 'serial' speaks the serial backend's protocols (the binary frames and the ASCII "
-            "lines) on a pseudo-terminal, 'can' speaks the CAN backend's frames through an slcan adapter on a "
-            "pseudo-terminal (python-can's slcan interface). The line keeps its time: every byte takes 10 bits at "
-            "--baudrate (default serial.baudrate), every CAN frame its own bits at --bitrate (default can.bitrate), "
-            "so a session against it meets a real line's timing; a loop rate the line cannot carry is refused "
+            "lines) on a pseudo-terminal, 'can' speaks the CAN backend's frames through a CAN adapter on a "
+            "pseudo-terminal (--adapter: python-can's CAN-over-serial 'serial' interface, or 'slcan'). The line "
+            "keeps its time: every byte takes 10 bits at --baudrate (default serial.baudrate), every CAN frame its "
+            "own bits at --bitrate (default can.bitrate), so a session against it meets a real line's timing (the "
+            "emulator's own latency, about 0.1 ms a reply here, stands in for an adapter's; --reply-latency adds "
+            "more); a loop rate the line cannot carry is refused "
             "(exit 2), as the session would refuse it. It prints where, and the rigctl run line that connects a "
             "session to it (the same configuration and overrides, the terminal, and the rotor and valve values "
             "the observer law needs when the configuration does not give them); Ctrl-C stops it. Without requests "
@@ -45,6 +47,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="serial: the emulated line's rate, bit/s (serial.baudrate; the printed line says it)")
     e.add_argument("--bitrate", type=int, metavar="BIT_S",
                    help="can: the emulated bus's rate, bit/s (can.bitrate; the printed line says it)")
+    e.add_argument("--adapter", choices=CAN_ADAPTERS, default="serial",
+                   help="can: the adapter emulated, as python-can opens it (default serial: python-can reads its "
+                        "frames a field at a time; slcan, a byte at a time, costs the host about 0.5 ms a tick more)")
+    e.add_argument("--reply-latency", type=float, default=0.0, metavar="S",
+                   help="no reply sooner than this after its request, s (a USB adapter's polling; default 0: the "
+                        "emulator's own latency only)")
     e.add_argument("--seed", type=int, help="seed of the simulated rig's noise")
     e.add_argument("--rt-priority", type=int, default=DEVICE_PRIORITY, metavar="P",
                    help=f"SCHED_FIFO priority of the device's threads where the system allows it (root or "
@@ -63,9 +71,11 @@ def cmd_emulate(args: argparse.Namespace) -> int:
             overrides.append(f"{key}={value}")
     if not 0 <= args.rt_priority <= 99:
         raise ConfigError(f"--rt-priority {args.rt_priority}: allowed 0 (none) or 1..99")
+    if not 0 <= args.reply_latency <= 0.1:
+        raise ConfigError(f"--reply-latency {args.reply_latency}: allowed 0..0.1 s")
     cfg, _ = load_rig_config(args.config, overrides)
     emu = start_emulator(cfg, args.kind, args.seed, config_path=args.config, overrides=overrides,
-                         priority=args.rt_priority or None)
+                         priority=args.rt_priority or None, adapter=args.adapter, reply_latency_s=args.reply_latency)
     print(f"{args.kind} device (simulated rig) on {emu.port}, the line at {emu.rate_bps:.0f} bit/s", flush=True)
     print(f"connect a session: {emu.connect}", flush=True)
     time.sleep(0.1)  # the serving thread has asked for its priority by now

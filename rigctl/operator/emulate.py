@@ -5,8 +5,10 @@ noise) on the wall clock; a host session on another process talks to it through 
 ``serial`` or ``can`` backend, so the whole chain (protocol, channel map, estimator,
 interlocks, control) runs as it would against the rig. The line keeps its time: the serial
 device at the configuration's ``serial.baudrate``, the CAN bus at ``can.bitrate``
-(:mod:`drivers.emulators.pacing`), so a rehearsal meets a real line's timing; a host loop
-rate the line cannot carry is refused before anything is served, as the host would refuse it.
+(:mod:`drivers.emulators.pacing`), so a rehearsal meets a real line's timing; the emulated
+device's own latency (a pseudo-terminal and Python: about 0.1 ms a reply here) stands in for
+an adapter's (``reply_latency_s`` adds more). A host loop rate the line cannot carry is
+refused before anything is served, as the host would refuse it.
 
 The line the emulator prints connects a session to it as printed: the same configuration
 file and overrides (but the simulated rig's own ``sim.*``), the device's terminal and, when
@@ -58,14 +60,20 @@ class Emulator:
         self.signals.close()
 
 
-def _can_device() -> tuple[Any, Any, Any]:
+def _can_device() -> tuple[Any, Any, dict[str, Any]]:
     # python-can (the hardware extra) is needed by the CAN device only
     try:
         from drivers.backends.can import CanConfig  # optional dependency: python-can
-        from drivers.emulators.can_device import CanDevice, SlcanPty  # optional dependency: python-can
+        from drivers.emulators.can_device import CanDevice, SerialCanPty, SlcanPty  # optional dependency: python-can
     except ModuleNotFoundError as e:
         raise BackendUnavailableError("can", e.name, HARDWARE_HINT) from None
-    return CanConfig, CanDevice, SlcanPty
+    return CanConfig, CanDevice, {"serial": SerialCanPty, "slcan": SlcanPty}
+
+
+#: The CAN adapters the emulator can be, by python-can interface name: a CAN-over-serial box
+#: (python-can reads its frames a field at a time) or an slcan one (a byte at a time: about
+#: half a millisecond more of the host's time a tick here, docs/benchmarks.md "Links").
+CAN_ADAPTERS = ("serial", "slcan")
 
 
 def host_config(cfg: RigConfig, kind: str) -> RigConfig:
@@ -88,19 +96,24 @@ DEVICE_PRIORITY = 20
 
 
 def start_emulator(cfg: RigConfig, kind: str, seed: int | None = None, *, config_path: str | None = None,
-                   overrides: Sequence[str] = (), priority: int | None = DEVICE_PRIORITY) -> Emulator:
+                   overrides: Sequence[str] = (), priority: int | None = DEVICE_PRIORITY,
+                   adapter: str = "serial", reply_latency_s: float = 0.0) -> Emulator:
     """Build the configuration's simulated rig and serve it as a ``serial`` or ``can`` device at
     the line rate of the configuration's ``[serial]`` or ``[can]`` section.
 
     ``config_path`` and ``overrides`` are what the configuration was loaded from; the printed
     connect line repeats them. ``priority``: the device threads' SCHED_FIFO priority where the
-    system allows it (None: the system's default). Raises ConfigError when the host's loop
-    rate does not fit the line.
+    system allows it (None: the system's default). ``adapter``: the CAN adapter emulated
+    (:data:`CAN_ADAPTERS`). ``reply_latency_s``: no reply sooner than this after its request,
+    s (the emulator's own, about 0.1 ms here, comes anyway). Raises ConfigError when the
+    host's loop rate does not fit the line.
     """
     if kind not in ("serial", "can"):
         raise ValueError(f"emulate {kind!r}; allowed: serial, can")
+    if adapter not in CAN_ADAPTERS:
+        raise ValueError(f"adapter {adapter!r}; allowed: {', '.join(CAN_ADAPTERS)}")
     if kind == "can":  # before the rig is built: a missing library is said at once
-        CanConfig, CanDevice, SlcanPty = _can_device()
+        CanConfig, CanDevice, adapters = _can_device()
     host = host_config(cfg, kind)
     channel_map = ChannelMap(cfg.channels)
     host_rig = build_rig(host, channel_map)  # the host's section, validated, and its line
@@ -113,15 +126,15 @@ def start_emulator(cfg: RigConfig, kind: str, seed: int | None = None, *, config
     sets = [] if cfg.rig.backend == kind else [f"rig.backend={kind}"]
     if kind == "serial":
         server: Any = SerialEmulator.start("rigctl-emulator sim 1.0", signals=signals, watchdog_s=WATCHDOG_S,
-                                           baudrate=line.baudrate, scaling=line, reply_latency_s=line.reply_latency_s,
+                                           baudrate=line.baudrate, scaling=line, reply_latency_s=reply_latency_s,
                                            priority=priority)
         sets.append(f"serial.port={server.port}")
         rate = float(line.baudrate)
     else:
-        can_cfg = CanConfig.model_validate({**line.model_dump(), "interface": "slcan", "channel": "emulated"})
-        server = SlcanPty(CanDevice(signals, can_cfg, watchdog_s=WATCHDOG_S, bitrate=line.bitrate,
-                                    reply_latency_s=line.reply_latency_s), priority=priority)
-        sets += ["can.interface=slcan", f"can.channel={server.port}"]
+        can_cfg = CanConfig.model_validate({**line.model_dump(), "interface": adapter, "channel": "emulated"})
+        server = adapters[adapter](CanDevice(signals, can_cfg, watchdog_s=WATCHDOG_S, bitrate=line.bitrate,
+                                             reply_latency_s=reply_latency_s), priority=priority)
+        sets += [f"can.interface={adapter}", f"can.channel={server.port}"]
         rate = float(line.bitrate)
     if cfg.control.law == "observer":
         facts = rig.plant_facts()

@@ -42,6 +42,7 @@ LINES = (
     ("serial binary, 2 Mbaud", "serial", {"protocol": "binary", "baudrate": 2_000_000}, 2000.0),
     ("CAN, 500 kbit/s", "can", {"bitrate": 500_000}, 500.0),
     ("CAN, 1 Mbit/s", "can", {"bitrate": 1_000_000}, 1000.0),
+    ("CAN, 1 Mbit/s, serial adapter", "can", {"bitrate": 1_000_000, "interface": "serial"}, 1000.0),
 )
 _DEVICE = """
 import sys, time
@@ -50,9 +51,12 @@ kind, rate = sys.argv[1], float(sys.argv[2])
 if kind == "serial":
     from drivers.emulators.serial_device import SerialEmulator
     server = SerialEmulator.start(baudrate=rate, priority=20)
-else:
+elif kind == "can":
     from drivers.emulators.can_device import CanDevice, SlcanPty
     server = SlcanPty(CanDevice(FixedSignals(), bitrate=rate), priority=20)
+else:
+    from drivers.emulators.can_device import CanDevice, SerialCanPty
+    server = SerialCanPty(CanDevice(FixedSignals(), bitrate=rate), priority=20)
 print(server.port, flush=True)
 sys.stdin.read()
 """
@@ -66,14 +70,17 @@ class _Clock:
 def exchange(backend: str, section: dict, rate_hz: float, ticks: int) -> dict:
     """A read and a write every period against a paced device in another process."""
     line_rate = section.get("baudrate") or section.get("bitrate")
-    dev = subprocess.Popen([sys.executable, "-c", _DEVICE, backend, str(line_rate)], stdin=subprocess.PIPE,
+    section = dict(section)
+    interface = section.pop("interface", "slcan")
+    device = backend if interface == "slcan" else "serial-can"
+    dev = subprocess.Popen([sys.executable, "-c", _DEVICE, device, str(line_rate)], stdin=subprocess.PIPE,
                            stdout=subprocess.PIPE, text=True, cwd=ROOT)
     port = dev.stdout.readline().strip()
     if backend == "serial":
         cfg = SerialConfig(port=port, timeout_s=0.5, **section)
         rig, budget = SerialRig(cfg), serial_budget(cfg)
     else:
-        cfg = CanConfig(interface="slcan", channel=port, timeout_s=0.5, **section)
+        cfg = CanConfig(interface=interface, channel=port, timeout_s=0.5, **section)
         rig, budget = CanRig(cfg), can_budget(cfg)
     took = np.empty(ticks)
     try:

@@ -1,6 +1,7 @@
 """`rigctl emulate`: the simulated rig behind the serial and CAN backends, across processes, at the line's pace."""
 import shlex
 import signal
+import struct
 import subprocess
 import sys
 import time
@@ -12,7 +13,7 @@ import pytest
 
 from drivers.backends.can import CanConfig, CanRig
 from drivers.base import Command
-from drivers.emulators.can_device import CanDevice, SlcanPty
+from drivers.emulators.can_device import CanDevice, SerialCanPty, SlcanPty
 from drivers.emulators.signals import FixedSignals
 from rigctl.cli import main
 from rigctl.config import ConfigError
@@ -66,7 +67,8 @@ def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
     # The line keeps its time: no tick's read and write took less than the line's wire time.
     line = run.config[kind]
     rate = line["baudrate"] if kind == "serial" else line["bitrate"]
-    assert np.percentile(f["compute_s"], 1) > {"serial": 400, "can": 330}[kind] / rate
+    # (serial: the 40 bytes' 400 bits; CAN: SYNC, GAPS and AUX without a stuff bit, 277 bits)
+    assert np.percentile(f["compute_s"], 1) > {"serial": 400, "can": 277}[kind] / rate
     steady = f[f["t_s"] > 3.5]  # the ramp to 99 um ends near 3 s
     assert abs(steady["gap_m"].mean() - 99e-6) < 5e-6
     assert np.ptp(steady["gap_m"]) <= 20e-6
@@ -97,7 +99,7 @@ def test_the_printed_line_says_what_the_host_needs(warm_table):
     try:
         assert emu.connect == ("rigctl run --config config/can.toml " + " ".join(f"--set {q}" for q in QUICK_SETS
                                                                               if not q.startswith("sim."))
-                               + f" --set can.interface=slcan --set can.channel={emu.port}"
+                               + f" --set can.interface=serial --set can.channel={emu.port}"
                                + f" --set control.observer.design_load_N={emu.signals.rig.plant_facts().mean_load_N:.6g}")
         assert emu.server.device.bitrate == 1e6
     finally:
@@ -116,7 +118,7 @@ def test_the_emulator_refuses_a_loop_rate_its_line_cannot_carry(warm_table, caps
     assert "--bitrate 1000000: the can line's rate; allowed only with 'rigctl emulate can'" in capsys.readouterr().err
 
 
-def test_the_can_device_answers_the_backend_on_a_virtual_bus_and_through_slcan():
+def test_the_can_device_answers_the_backend_on_a_virtual_bus_and_through_the_adapters():
     signals = FixedSignals((1.0, 2.0, 3.0, 4.0, 2.5, 2.3))
     device = CanDevice(signals, CanConfig(interface="virtual", channel="emu-test"), watchdog_s=0.2)
     device.serve_bus(can.Bus(interface="virtual", channel="emu-test"))
@@ -141,14 +143,17 @@ def test_the_can_device_answers_the_backend_on_a_virtual_bus_and_through_slcan()
     finally:
         rig.close()
         device.stop()
-    # The same device behind an slcan adapter on a pty, opened by python-can's slcan interface.
-    pty = SlcanPty(CanDevice(signals))
-    bus = can.Bus(interface="slcan", channel=pty.port, bitrate=500000, sleep_after_open=0)
-    try:
-        bus.send(can.Message(arbitration_id=0x080, data=[7], is_extended_id=False))
-        got = [bus.recv(timeout=2.0) for _ in range(2)]
-        assert [m.arbitration_id for m in got] == [0x181, 0x182]
-        assert got[1].data[4] == 7  # the sequence number echoed
-    finally:
-        bus.shutdown()
-        pty.stop()
+    # The same device behind an slcan adapter and behind a CAN-over-serial one on a pty, opened
+    # by python-can's slcan and serial interfaces.
+    for adapter, interface, kw in ((SlcanPty, "slcan", {"sleep_after_open": 0}), (SerialCanPty, "serial", {})):
+        pty = adapter(CanDevice(signals))
+        bus = can.Bus(interface=interface, channel=pty.port, bitrate=500000, **kw)
+        try:
+            bus.send(can.Message(arbitration_id=0x080, data=[7], is_extended_id=False))
+            got = [bus.recv(timeout=2.0) for _ in range(2)]
+            assert [m.arbitration_id for m in got] == [0x181, 0x182], interface
+            assert got[1].data[4] == 7  # the sequence number echoed
+            assert list(got[0].data) == list(struct.pack("<4H", *CanConfig().input_counts(signals.values[:4])))
+        finally:
+            bus.shutdown()
+            pty.stop()
