@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import warnings
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,14 +24,18 @@ from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
 from drivers.errors import DeviceTimeoutError
 from drivers.registry import create_rig, load_backend
+from model.film import FilmSolutionError
 from rigctl.control import compile_ahead
-from rigctl.control.clock import RealClock, VirtualClock, rt_throttling_problem
+from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.control.device_clock import DeviceClock
+from rigctl.control.realtime import RealTimePlan, RealTimeWarning, plan_realtime, rt_throttling_problem
 from rigctl.fanout import fan_out
 from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
+from rigctl.data.judgement import Course, figures_over
 from rigctl.data.metadata import write_session_files
 from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
@@ -63,12 +68,24 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
     context = RigContext(channel_map=channel_map, model_config=cfg.model_part(), seed=seed)
     try:
         return create_rig(name, cfg.backend_section(), context=context)
+    except FilmSolutionError as e:  # the simulated rig's film, built from the configuration
+        raise ConfigError(str(e)) from None
     except ValidationError as e:
         message = format_validation_error(e, prefix=f"{name}.")
         model = getattr(load_backend(name), "Config", None)
         if isinstance(model, type) and issubclass(model, BaseModel):
             message = add_allowed_keys(message, model, f"{name}.")
         raise ConfigError(message) from None
+
+
+def realtime_plan(cfg: RigConfig) -> RealTimePlan | None:
+    """What the real clock of ``cfg`` will apply on this machine (None on the virtual clock):
+    :func:`rigctl.control.realtime.plan_realtime` of ``[loop]``. Raises
+    :class:`~rigctl.control.realtime.RealTimeError` when it is required and not permitted."""
+    lp = cfg.loop
+    if lp.clock != "real":
+        return None
+    return plan_realtime(lp.realtime, lp.rt_priority, lp.cpu_affinity, lp.wait, lp.spin_s, 1.0 / lp.rate_hz)
 
 
 def check_line(cfg: RigConfig, rig: Rig) -> Any:
@@ -82,9 +99,10 @@ def check_line(cfg: RigConfig, rig: Rig) -> Any:
     return budget
 
 
-def loop_clock(cfg: RigConfig, rig: Rig) -> Any:
+def loop_clock(cfg: RigConfig, rig: Rig, realtime: RealTimePlan | None = None) -> Any:
     """The loop's clock: virtual, the device's sample clock when the rig offers one (a DAQ in
-    hardware-timed single point), else the host's real clock."""
+    hardware-timed single point), else the host's real clock; a real one under ``realtime``
+    (default: :func:`realtime_plan` of ``cfg``)."""
     lp = cfg.loop
     period = 1.0 / lp.rate_hz
     source = rig.sample_clock(period)
@@ -93,19 +111,47 @@ def loop_clock(cfg: RigConfig, rig: Rig) -> Any:
             raise ConfigError(f'loop.clock = "virtual": the {cfg.rig.backend} rig paces the loop by its own sample '
                               f'clock ({cfg.rig.backend}.timing); allowed: loop.clock = "real"')
         return VirtualClock(period)
-    rt = {"rt_priority": lp.rt_priority, "cpu_affinity": lp.cpu_affinity, "timer_slack_ns": lp.timer_slack_ns}
+    plan = realtime or realtime_plan(cfg)
+    rt = {"rt_priority": plan.priority, "cpu_affinity": plan.loop_cpus, "other_cpus": plan.other_cpus,
+          "timer_slack_ns": lp.timer_slack_ns, "rt_strict": plan.required}
     if source is not None:
         return DeviceClock(source, **rt)
-    return RealClock(period, wait=lp.wait, spin_s=lp.spin_s, **rt)
+    return RealClock(period, wait=plan.wait, spin_s=plan.spin_s, **rt)
+
+
+def nominal_valve_gain(cfg: RigConfig) -> float | None:
+    """The servovalve gain a configuration states, Pa/V: ``control.observer.valve_gain_Pa_per_V``,
+    else the backend section's ``valve_gain_Pa_per_V`` (the simulated rig's nominal valve,
+    what its ``plant_facts`` say), else None (hardware that does not say)."""
+    if cfg.control.observer.valve_gain_Pa_per_V:
+        return cfg.control.observer.valve_gain_Pa_per_V
+    try:
+        model = getattr(load_backend(cfg.rig.backend), "Config", None)
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            gain = getattr(model.model_validate(cfg.backend_section()), "valve_gain_Pa_per_V", None)
+            return float(gain) if gain else None
+    except (ValidationError, ValueError, ImportError):  # the rig's own build names the problem
+        pass
+    return None
+
+
+def command_limits(cfg: RigConfig, valve_gain_Pa_per_V: float | None) -> CommandLimits:
+    """What the operator's commands may ask for in a session of ``cfg`` (the loop's own check:
+    :class:`~rigctl.control.command_limits.CommandLimits`), with a valve of this gain."""
+    c, s = cfg.control, cfg.safety
+    return CommandLimits(s.min_gap_m, s.max_gap_m, c.valve_min_V, c.valve_max_V, law=c.law).with_valve_gain(
+        valve_gain_Pa_per_V, s.max_supply_pressure_Pa)
 
 
 def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Callable | None,
                on_event: Callable | None, observer: ObserverDesign | None = None,
-               publish_block: Callable | None = None) -> ControlLoop:
+               publish_block: Callable | None = None, realtime: RealTimePlan | None = None) -> ControlLoop:
     """The control loop of a configuration around an already built rig.
 
     ``observer``: the observer law's design when the caller made it (default: designed
     here from the configuration and the rig, :func:`rigctl.law_design.observer_for`).
+    ``realtime``: the real clock's plan when the caller made it (default:
+    :func:`realtime_plan`).
     """
     c, e, s, lp = cfg.control, cfg.estimator, cfg.safety, cfg.loop
     period = 1.0 / lp.rate_hz
@@ -126,8 +172,8 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     safety = SafetyMonitor(s, valve_gain_Pa_per_V=valve_gain or 1.0)
     if c.law == "observer" and observer is None:
         observer = observer_for(cfg, rig, period)
-    clock = loop_clock(cfg, rig)
-    return ControlLoop(
+    clock = loop_clock(cfg, rig, realtime)
+    loop = ControlLoop(
         rig, channel_map, estimator, pid, safety, clock,
         publish=publish, publish_block=publish_block, mode=c.mode, law=c.law, observer=observer, handover_s=c.observer.handover_s,
         passive_valve_voltage_V=c.passive_valve_voltage_V,
@@ -135,6 +181,12 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         slew_V_per_s=c.slew_V_per_s, set_point_m=c.set_point_m, pump_on=c.pump_on, on_event=on_event,
         start=cfg.session.start, batch=batch_for(rig.compiled_plant()),
     )
+    # A manual (or passive) voltage no higher than the pressure limit allows, from every source.
+    try:
+        loop.limit_manual_pressure(valve_gain)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    return loop
 
 
 class Progress:
@@ -237,10 +289,13 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     (name -> content) are written into the run folder and listed with their SHA-256 in
     ``session.json`` beside the operator, rig and notes of ``[session]``.
     """
-    if cfg.loop.clock == "real":
-        problem = rt_throttling_problem(cfg.loop.wait, cfg.loop.spin_s, 1.0 / cfg.loop.rate_hz, cfg.loop.rt_priority)
+    realtime = realtime_plan(cfg)
+    if realtime is not None:
+        problem = rt_throttling_problem(realtime.wait, realtime.spin_s, 1.0 / cfg.loop.rate_hz, realtime.priority)
         if problem is not None:
             raise ConfigError(problem)
+        if realtime.note:
+            warnings.warn(realtime.note, RealTimeWarning, stacklevel=2)
     channel_map = ChannelMap(cfg.channels)
     rig = build_rig(cfg, channel_map, seed)
     check_line(cfg, rig)
@@ -252,7 +307,7 @@ def run_session(cfg: RigConfig, raw: dict[str, Any], *, seed: int | None = None,
     with interrupts_once():
         try:
             return _record_session(cfg, raw, rig, channel_map, progress, stream, liveview, attachments,
-                                   foreground, files)
+                                   foreground, files, realtime)
         finally:
             try:
                 rig.close()
@@ -275,7 +330,7 @@ def _close_rig(rig: Rig, run: RunFolder) -> DeviceTimeoutError | None:
 
 def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: ChannelMap, progress: bool,
                     stream: Any, liveview: Any, attachments: Sequence[Attachment], foreground: Foreground | None,
-                    files: Mapping[str, bytes] | None) -> SessionResult:
+                    files: Mapping[str, bytes] | None, realtime: RealTimePlan | None) -> SessionResult:
     record = dict(raw)
     if rig.config is not None:
         # The backend's own section with its defaults filled in: exactly what ran.
@@ -287,11 +342,23 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
         batch_interval_s=cfg.recording.batch_interval_s,
         fsync_interval_s=cfg.recording.fsync_interval_s,
         on_batch=liveview.publish_batch if liveview is not None else None, consumer=stats,
-        writer=choose_writer(cfg.recording.writer, cfg.loop.clock), writer_cpus=writer_cpus(cfg.loop.cpu_affinity),
+        writer=choose_writer(cfg.recording.writer, cfg.loop.clock), writer_cpus=realtime.other_cpus if realtime else None,
         start_detail={"backend": cfg.rig.backend, "mode": cfg.control.mode, "clock": cfg.loop.clock},
     )
     watch = SessionWatch(run)
     ss = cfg.session
+    course = Course()
+
+    def judged_part() -> dict[str, Any]:
+        # The run's course, and the gap's figures over the part that is judged (the
+        # stream's statistics cover everything from settle_s: computed again when it is another).
+        out = course.figures()
+        windows, out["gap_judged_over"] = course.windows(cfg.loop.settle_s)
+        if windows is not None:
+            out.update(figures_over(run.path, windows, cfg.loop.rate_hz, cfg.loop.settle_s))
+        return out
+
+    run.summary_sources.append(judged_part)
     run.summary_sources.append(lambda: judge(
         run.summary, gap_tolerance_m=ss.gap_tolerance_m, gap_peak_to_peak_max_m=ss.gap_peak_to_peak_max_m,
         missed_ticks_warn_fraction=ss.missed_ticks_warn_fraction))
@@ -301,9 +368,12 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             run.summary.update({"backend": cfg.rig.backend, "mode": cfg.control.mode,
                                 "set_point_m": cfg.control.set_point_m, "rate_hz": cfg.loop.rate_hz,
                                 "clock": cfg.loop.clock})
+            truth = rig.truth_differences()
+            if truth:
+                run.summary["sim_truth"] = truth
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
-            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+            on_event = fan_out(watch.on_event, course.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
                                liveview.event if liveview is not None else None)
             observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
             if observer is not None:
@@ -313,7 +383,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             # to keep, the virtual clock waits for the writer rather than outrun the disk
             # and drop frames; the real clock never waits (its drops are counted).
             sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
-            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink)
+            loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink, realtime)
             # The clock starts once the writer is up (a writer process's start-up is half a
             # second of CPU): else it would compete with the first deadlines. A writer that
             # does not start fails the run through its health check, as any other.
@@ -340,6 +410,9 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                 run.summary.update(watch.safety_figures(loop_summary))
                 closed = _close_rig(rig, run)
             run.summary.update({f"loop_{k}": v for k, v in loop_summary.items()})
+            if realtime is not None:
+                # What the kernel held for the loop's thread, and why not more where it could not.
+                run.summary["realtime"] = {**loop.clock.realtime, "note": realtime.note}
             run.summary["state"] = loop.state
             if closed is not None and run.summary.get("safety") != "tripped":
                 raise closed  # the rig stopped answering with nothing to say why: an error

@@ -6,16 +6,17 @@ import sys
 import threading
 import time
 
+from rigctl.cli.commands import HELP
 from rigctl.config import ConfigError
 from rigctl.operator.emulate import CAN_ADAPTERS, DEVICE_PRIORITY, start_emulator
 from rigctl.rig_config import load_rig_config
-from rigctl.session_end import interrupts_once
+from rigctl.interrupts import interrupts_once
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         "emulate",
-        help="serve the simulated rig as a serial or CAN device at the line's pace (bring-up without hardware)",
+        help=HELP["emulate"],
         description=(
             "Run the configuration's simulated rig (the film model, the load, the probes) on the wall clock and "
             "serve it as a device: 'serial' speaks the serial backend's protocols (the binary frames and the ASCII "

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rigctl.cli.commands import HELP
 from rigctl.cli.args import check_run
 from rigctl.data.export import NothingToExportError, export_run
 from rigctl.data.outcome import DAMAGED_STATUS
@@ -12,7 +13,7 @@ from rigctl.data.outcome import DAMAGED_STATUS
 def register(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser(
         "export",
-        help="export a run's recording as CSV or Parquet",
+        help=HELP["export"],
         description=("Write a run's recording as CSV or Parquet for analysis elsewhere: one row per tick, one "
                      "column per frame field, named with its unit (gap_m, supply_pressure_Pa, valve_voltage_V). "
                      "Parquet keeps exact types and field descriptions; CSV numbers read back exactly."),
@@ -32,7 +33,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Exit 0 for a whole recording, and for one a crash cut (no summary to say more was
     recorded); 5 when the file holds fewer frames than the run recorded (corrupt, or
     truncated after the run closed); nothing is written when no frame is good."""
-    run = check_run(args.run)
+    run = check_run(args.run, need_config=False)  # the recording is all an export needs
     try:
         res = export_run(run, args.format, args.out, force=args.force)
     except NothingToExportError as exc:

@@ -26,10 +26,12 @@ from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES, SafetyState, TripCause, to_columns
 from rigctl.data.outcome import COMPLETED, EXIT_STATUS, TRIPPED
 from rigctl.data.runs import Run, open_run
-from rigctl.operator.words import WordError, execute, parse
+from rigctl.operator.dispatch import execute
+from rigctl.operator.words import WordError, parse
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
+from ticking_session import TickingSession
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 CFG = load_rig_config(None, list(QUICK_SETS))[0]
@@ -56,19 +58,25 @@ class Session:
         return trips[0]
 
 
-def session(tmp_path: Path, *faults: str, duration_s: float = 0.6) -> Session:
+def session(tmp_path: Path, *faults: str, duration_s: float = 0.6, sets: tuple[str, ...] = ()) -> Session:
     """A recorded virtual-clock session with ``faults`` (inline TOML tables), checked intact."""
     rc = main(["run", "--out", str(tmp_path), "--quiet", "--clock", "virtual", "--duration", str(duration_s),
-               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]"])
+               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]", *(a for x in sets for a in ("--set", x))])
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     run = open_run(run_dir)
-    n = round(duration_s / DT)
+    n = round(duration_s / DT) + 1  # every tick of the duration, and the safe-state frame of the end
     assert run.integrity == "complete" and run.complete and not run.damaged, run.describe_recording()
     assert run.table.num_rows == run.recording.frames_good == run.summary["frames"] == n
     f = run.frames
     assert np.array_equal(f["tick"], np.arange(n))
     assert run.summary["dropped_frames"] == 0 and run.summary["frames_seen"] == n and run.summary["clean_close"]
-    assert [e["kind"] for e in run.events][-1] == "stop"
+    # The end: the loop's stop, the session stopped, the safe state it drove (in its frame),
+    # and the run folder's close.
+    assert [e["kind"] for e in run.events][-4:] == ["stop", "state", "safe_state", "stop"]
+    end = run.events[-2]["detail"]
+    assert end["frame"] and end["tick"] == n - 1 and end["reading"]
+    assert f["valve_voltage_V"][-1] == end["valve_voltage_V"] == SIM.safe_valve_voltage_V
+    assert f["pump_on"][-1] == end["pump_on"] == SIM.safe_pump_on
     s = Session(rc, run, f)
     if run.summary["ended"] == TRIPPED:
         k, d = s.trip()
@@ -94,8 +102,13 @@ def survived_on_the_others(s: Session, probe: int, fault: str, tick: int) -> Non
     assert np.all(ok[:tick] & bit) and not np.any(ok[tick:] & bit)
     assert np.all(ok[tick:] == 0b1111 & ~bit)
     after = s.f[tick:]
+    # The change of probes is blended in (estimator.blend_s): the estimate holds on the tick
+    # of the vote, then its error against the truth decays from what it was just before.
     # Three probes: the plane fit leaves part of the disk's 1 um runout in the estimate.
-    assert np.max(np.abs(after["gap_m"] - after["true_gap_m"])) < 2 * UM
+    err0 = abs(s.f["gap_m"][tick - 1] - s.f["true_gap_m"][tick - 1])
+    decay = np.exp(-(after["t_s"] - after["t_s"][0]) / EST.blend_s)
+    assert np.all(np.abs(after["gap_m"] - after["true_gap_m"]) < err0 * decay + 2 * UM)
+    assert abs(s.f["gap_m"][tick] - s.f["gap_m"][tick - 1]) < 2 * UM  # no step
     assert not s.f["contact"].any()
 
 
@@ -138,6 +151,25 @@ def test_a_drifting_probe_is_voted_out_when_its_filtered_deviation_reaches_the_d
     before = s.f[K0:k]
     assert np.max(np.abs(before["gap_m"] - before["true_gap_m"])) < r * (k - K0) * DT / 4 + 1 * UM
     survived_on_the_others(s, 4, "drift", k)
+
+
+def test_the_chosen_probe_voted_out_for_drift_moves_the_rotor_back_without_a_step(tmp_path):
+    """estimator.mode = "sensor" on probe 1, drifting at 100 um/s under the paper load: the
+    loop holds the drifting reading, so the rotor follows the drift down until the vote
+    (0.22 s after the drift starts); then the estimate goes over to the other three. It
+    holds on the vote's tick and blends in over estimator.blend_s: the estimate moves less
+    than 2 um there, and the rotor comes back to the set point without overshooting the
+    band the load kept it in before the drift (stepped, it swung to 238 um)."""
+    fault = '{kind = "probe_drift", channel = "gap_1", start_s = 0.3, rate_per_s = 100e-6}'
+    s = session(tmp_path, fault, duration_s=1.5, sets=('estimator.mode="sensor"',))
+    (k, d), = [(k, d) for k, d in s.events("probe") if d["probe"] == 1]
+    assert d["fault"] == "drift" and 0.15 < (k - K0) * DT < 0.3
+    f = s.f
+    assert abs(f["gap_m"][k] - f["gap_m"][k - 1]) < 2 * UM
+    band = f["true_gap_m"][(f["t_s"] > 0.1) & (f["t_s"] < START_S)]
+    assert f["true_gap_m"][k] < band.min() - 5 * UM  # it had followed the drift
+    assert f["true_gap_m"][k:].max() < band.max() + 1 * UM
+    assert abs(f["true_gap_m"][-400:].mean() - CFG.control.set_point_m) < 1 * UM  # back at the set point
 
 
 def test_probe_noise_is_survived_without_a_vote(tmp_path):
@@ -345,21 +377,28 @@ def test_a_fault_by_command_starts_at_the_tick_that_applies_it(tmp_path):
     (t, _, d), = [e for e in events if e[1] == "inject"]
     assert d["source"] == "socket" and d["fault"]["kind"] == "probe_fail" and d["fault"]["channel"] == "gap_3"
     assert round(t / DT) == k and d["fault"]["start_s"] < t
+    # The form is checked by the words alone (rigctl ctl, before it looks for a session) ...
     for words, message in [
-        (["fault"], "fault needs a kind: fault KIND [KEY=VALUE ...]; kinds: probe_fail,"),
-        (["fault", "probe_melt"], "fault: kind = 'probe_melt'; allowed: probe_fail, probe_stuck,"),
-        (["fault", "pump_stop", "probe=2"], "fault: unknown key probe (value 2.0); allowed keys: kind, channel,"),
-        (["fault", "probe_drift", "channel=gap_1", "rate_per_s=inf"], "fault: rate_per_s = inf: must be less than"),
+        (["fault"], "fault needs a kind: fault KIND [KEY=VALUE ...]"),
         (["fault", "probe_stuck", "channel"], "fault: 'channel' is not KEY=VALUE"),
     ]:
         with pytest.raises(WordError) as e:
             parse(words)
         assert message in str(e.value) and "\n" not in str(e.value)
+    # ... the kind and its keys by the session, whose rig they are.
+    for words, message in [
+        (["fault", "probe_melt"], "fault: kind = 'probe_melt'; allowed: probe_fail, probe_stuck,"),
+        (["fault", "pump_stop", "probe=2"], "fault: unknown key probe (value 2.0); allowed keys: kind, channel,"),
+        (["fault", "probe_drift", "channel=gap_1", "rate_per_s=inf"], "fault: rate_per_s = inf: must be less than"),
+    ]:
+        reply = execute(loop, words, "socket", wait_s=0)
+        assert not reply["ok"] and message in reply["error"] and "\n" not in reply["error"], reply
 
 
-def test_rigctl_ctl_refuses_a_bad_fault_before_looking_for_a_session(tmp_path, capsys):
-    assert main(["ctl", "--root", str(tmp_path), "fault", "valve_stuck", "channel=gap_1"]) == 2
-    assert "fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err
+def test_rigctl_ctl_gives_the_sessions_refusal_of_a_bad_fault_as_bad_input(tmp_path, capsys):
+    with TickingSession(tmp_path / "runs" / "20260101T000000.000Z_abcdef"):
+        assert main(["ctl", "--root", str(tmp_path / "runs"), "fault", "valve_stuck", "channel=gap_1"]) == 2
+    assert "error: fault: kind = 'valve_stuck' takes no channel (got 'gap_1')" in capsys.readouterr().err
 
 
 def test_a_bad_configured_fault_names_the_key_and_the_allowed_ones(tmp_path, capsys):

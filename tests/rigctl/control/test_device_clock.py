@@ -73,30 +73,32 @@ def test_a_device_clock_that_stops_still_gives_ticks_late_by_the_time_waited():
 
 
 def _nidaqmx(tmp_path, *sets):
+    # 100 Hz: a DAQ clock slow enough that a loaded test machine keeps its edges
     return load_rig_config("config/nidaqmx.toml", [f'recording.root="{tmp_path}"', 'control.law="pid"',
-                                                   "loop.rate_hz=1000", "loop.duration_s=0.3",
+                                                   "loop.rate_hz=100", "loop.duration_s=0.5",
                                                    "control.passive_valve_voltage_V=0.3", *sets])
 
 
 def test_a_session_on_hardware_timed_single_point_is_paced_by_the_daq(tmp_path, monkeypatch):
-    # The emulated DAQ's sample clock at the loop's 1 kHz paces a real-clock session; one
-    # write that stalls 3.5 ms makes the next samples late: missed deadlines in the loop's
-    # statistics and in the frames, and the valve still goes out on the DAQ's clock.
+    # The emulated DAQ's sample clock at the loop's 100 Hz paces a real-clock session; one
+    # write that stalls 35 ms (3.5 periods) makes the next samples late: missed deadlines in
+    # the loop's statistics and in the frames, and the valve still goes out on the DAQ's clock.
     state = daqmx.emulate(monkeypatch)
-    state["slow_write"] = (100, 3.5e-3)
+    state["slow_write"] = (20, 3.5e-2)
     cfg, raw = _nidaqmx(tmp_path)
     res = run_session(cfg, raw, progress=False)
     s = res.summary
     assert s["ended"] == "completed", s
-    assert 3 <= s["loop_missed_ticks"] <= 6
+    assert 3 <= s["loop_missed_ticks"] <= 5
     assert state["edges_late"] >= 1
-    f = open_run(res.run_dir).frames
+    f = open_run(res.run_dir).session_frames
     assert f["missed_ticks"][-1] == s["loop_missed_ticks"]
     steps = np.diff(f["missed_ticks"])
     assert steps.max() >= 3  # the stall: one tick skipped three or four edges
-    # Every write after the clock started was on an edge of the DAQ's clock, once per tick.
-    edges = np.array(state["ao_writes_at_edge"])
-    assert len(edges) >= len(f) and (np.diff(edges[-len(f) + 1:]) >= 1).all()
+    # The valve written once a tick, each on a later edge of the DAQ's clock (after the safe
+    # state of the open, before those of the end and the close).
+    edges = np.array(state["ao_writes_at_edge"])[1:1 + len(f)]
+    assert len(edges) == len(f) and (np.diff(edges) >= 1).all()
 
 
 def test_hardware_timed_single_point_needs_the_real_clock(tmp_path, monkeypatch):

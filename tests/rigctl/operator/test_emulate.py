@@ -62,7 +62,7 @@ def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
     run = open_run(next(tmp_path.iterdir()))
     assert run.config["rig"]["backend"] == kind and run.config["session"]["start"] == "armed"
     assert any(e["kind"] == "mark" and "start-up done" in e["detail"]["text"] for e in run.events)
-    f = run.frames
+    f = run.session_frames  # the session's ticks, without the safe-state frame of its end
     assert np.isnan(f["true_gap_m"]).all()  # a device: no truth crosses the protocol
     # The line keeps its time: no tick's read and write took less than the line's wire time.
     line = run.config[kind]

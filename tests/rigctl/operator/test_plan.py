@@ -10,11 +10,14 @@ from rigctl.cli import main
 from rigctl.config import ConfigError
 from rigctl.control.frame import FIELD_NAMES, Mode
 from rigctl.data.runs import open_run
+from rigctl.control.command_limits import CommandLimits
 from rigctl.operator.plan import load_plan
 from rigctl.studies.sweep import QUICK_SETS
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 PLANS = Path(__file__).resolve().parents[3] / "config" / "plans"
+#: config/sim.toml's: gap limits 5..400 um, a 0..10 V valve of 100 kPa/V under a 90 kPa limit, the observer law.
+LIMITS = CommandLimits(5e-6, 400e-6, 0.0, 10.0, law="observer").with_valve_gain(100e3, 90e3)
 
 
 def run(tmp_path, *args):
@@ -34,7 +37,20 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
             np.testing.assert_array_equal(fa[name], fb[name], err_msg=name)
     ev = a.events
     plan = [e["detail"] for e in ev if e["kind"] == "plan"]
-    assert [p["status"] for p in plan] == ["done"] * 17 and plan[-1]["do"] == "stop"
+    assert [p["status"] for p in plan] == ["done"] * 19 and plan[-1]["do"] == "stop"
+    # The summary judges the plans' steady part: from the start-up's mark to the shut-down's.
+    steady = [e for e in ev if e["kind"] == "plan" and e["detail"]["do"] == "steady"]
+    assert [e["detail"]["on"] for e in steady] == [True, False]
+    t_on, t_off = (e["t_s"] for e in steady)
+    assert a.summary["gap_judged_over"] == f"the plan's steady part ({t_on:.2f}..{t_off:.2f} s)"
+    part = a.frames[(a.frames["t_s"] >= t_on) & (a.frames["t_s"] < t_off)]
+    assert a.summary["steady_frames"] == len(part)
+    assert a.summary["gap_peak_to_peak_m"] == pytest.approx(np.ptp(part["gap_m"]), rel=1e-12)
+    assert a.summary["gap_held"] is True
+    # ... and the summary lists the course: armed, then the plan's modes and set points.
+    assert [m[1] for m in a.summary["modes"]] == ["active", "manual", "active", "passive", "manual"]
+    assert [s[1] for s in a.summary["states"]] == ["armed", "running", "stopped"]
+    assert a.summary["mode"] == "manual" and a.summary["set_point_m"] == pytest.approx(99e-6)
     states = [(e["detail"]["from"], e["detail"]["to"], e["detail"]["source"]) for e in ev if e["kind"] == "state"]
     assert states == [("idle", "armed", "loop"), ("armed", "running", "plan"), ("running", "stopped", "plan")]
     assert all(e["detail"]["source"] == "plan" for e in ev if e["kind"] in ("pump", "mode", "set_point"))
@@ -58,7 +74,12 @@ def test_startup_then_shutdown_plans_drive_the_simulated_rig_and_replay_identica
     ('[[step]]\ndo = "ramp"\nto_m = 99e-6\nrate_m_per_s = -1\n', 'step 1 (do = "ramp"): rate_m_per_s = -1: must be greater than 0'),
     ('[[step]]\ndo = "mark"\nnote = "a"\n[[step]]\ndo = "jump"\n', "step 2: do = 'jump'; allowed: mode, pump"),
     ('[[step]]\ndo = "pump"\non = true\nspeed_rad_s = 3\n', 'step 1 (do = "pump"): unknown key speed_rad_s'),
-    ('[[step]]\ndo = "valve"\nvalue_V = 12.0\n', 'step 1 (do = "valve"): value_V = 12.0: must be within the valve limits'),
+    ('[[step]]\ndo = "valve"\nvalue_V = 12.0\n', 'step 1 (do = "valve"): value_V=12.0 V; allowed: 0.0 .. 10.0 V'),
+    ('[[step]]\ndo = "valve"\nvalue_V = 1.5\n', 'value_V=1.5 V; allowed: 0.0 .. 0.9 V (0.9 V x 100000 Pa/V = '
+                                                   'safety.max_supply_pressure_Pa 90000 Pa)'),
+    ('[[step]]\ndo = "set_point"\nvalue_m = 1e-9\n', 'value_m=1e-09 m; allowed: between safety.min_gap_m = 5e-06 m'),
+    ('[[step]]\ndo = "ramp"\nto_m = 4.9e-3\nrate_m_per_s = 1e-6\n', 'to_m=0.0049 m; allowed: between'),
+    ('[[step]]\ndo = "gains"\nkp_V_per_mm = 1\n', 'gains refused: the control law is observer'),
     ('[[step]]\ndo = "mark"\nnote = "a"\nat_s = 2\n[[step]]\ndo = "mark"\nnote = "b"\nat_s = 1\n',
      'step 2 (do = "mark"): at_s = 1.0 is before an earlier step'),
     ('[[step]]\ndo = "wait"\ngap_above_m = 90e-6\n', 'step 1 (do = "wait"): gap_above_m needs timeout_s'),
@@ -74,7 +95,7 @@ def test_a_bad_plan_is_refused_naming_the_step_and_the_key(tmp_path, text, messa
     p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(ConfigError) as e:
-        load_plan(p, backend="sim", valve_limits_V=(0.0, 10.0))
+        load_plan(p, backend="sim", limits=LIMITS)
     assert message in str(e.value) and str(p) in str(e.value)
 
 
