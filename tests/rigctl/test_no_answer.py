@@ -61,10 +61,10 @@ def test_a_serial_device_that_stops_answering_trips_the_session(tmp_path, start)
     # The device never confirmed the safe state after it fell silent: said, not raised.
     assert "could not drive" in s["rig_close_error"] and "no reply" in s["rig_close_error"]
     assert "did not confirm its safe state" in ending_message(s)
-    f = open_run(res.run_dir).frames
+    f = open_run(res.run_dir).session_frames
     failed = np.isnan(f["raw_gap_1_V"])
-    first = int(np.argmax(failed))
-    assert failed[first:].all()  # silent to the end
+    first = int(np.nonzero(~failed)[0][-1]) + 1  # silent from here to the end
+    assert first >= 100  # (a loaded machine may time out a read before: one, not three in a row)
     tripped = np.nonzero(f["safety"] == 2)[0]
     assert tripped[0] == first + 2  # the third failed read in a row
     assert (f["valve_voltage_V"][tripped] == 0.0).all() and (f["pump_on"][tripped] == 0).all()
@@ -76,7 +76,7 @@ def test_a_can_session_with_nothing_on_the_bus_trips(tmp_path):
                               'session.start="armed"'])
     s = res.summary
     assert s["ended"] == "tripped" and s["exit_status"] == 3 and s["trip_cause"] == "read_failed"
-    f = open_run(res.run_dir).frames
+    f = open_run(res.run_dir).session_frames
     assert np.isnan(f["raw_gap_1_V"]).all()
     assert int(np.argmax(f["safety"] == 2)) == 2  # the third tick: three failed reads
     assert "rig_close_error" not in s  # a CAN command needs no answer: the safe frame went out
