@@ -150,14 +150,13 @@ def _slcan_message(line: str) -> can.Message | None:
     return None
 
 
-class SlcanPty:
-    """An slcan adapter on a pseudo-terminal with the device behind it.
+class _AdapterPty:
+    """A CAN adapter on a pseudo-terminal with the device behind it, served in a thread:
+    ``port`` is the terminal the host opens; a subclass turns the bytes into frames
+    (:meth:`_take`). ``priority``: the serving thread's SCHED_FIFO priority where the system
+    allows it (None: the default)."""
 
-    ``port`` is the terminal the host opens (``can.Bus(interface="slcan", channel=port)``).
-    Configuration commands (``S``, ``O``, ``C``, ``V``, ...) are acknowledged with ``\\r``;
-    data frames go to the device, its answers come back as slcan frames. ``priority``: the
-    serving thread's SCHED_FIFO priority where the system allows it (None: the default).
-    """
+    name = "adapter-pty"
 
     def __init__(self, device: CanDevice, priority: int | None = None) -> None:
         self.device = device
@@ -168,9 +167,8 @@ class SlcanPty:
         tty.setraw(self._master)
         tty.setraw(self._slave)
         self.port = os.ttyname(self._slave)
-        self.open = False
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="slcan-pty", daemon=True)
+        self._thread = threading.Thread(target=self._serve, name=self.name, daemon=True)
         self._thread.start()
 
     def _serve(self) -> None:
@@ -185,23 +183,14 @@ class SlcanPty:
                 buf += os.read(self._master, 4096)
             except OSError:
                 return
-            seen = time.perf_counter()
-            while b"\r" in buf:
-                raw, buf = buf.split(b"\r", 1)
-                self._line(raw.decode("ascii", "replace"), seen)
+            buf = self._take(buf, time.perf_counter())
 
-    def _line(self, line: str, seen_s: float) -> None:
-        msg = _slcan_message(line)
-        if msg is None:  # a configuration command
-            if line[:1] == "O":
-                self.open = True
-            elif line[:1] == "C":
-                self.open = False
-            os.write(self._master, b"V1013\r" if line[:1] == "V" else b"\r")
-        elif not self.open:
-            os.write(self._master, b"\a")
-        else:
-            self.device.serve(msg, seen_s, lambda reply: os.write(self._master, _slcan_frame(reply)))
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        """Serve the whole frames at the start of ``buf`` (seen at ``seen_s``); the rest."""
+        raise NotImplementedError
+
+    def _send(self, data: bytes) -> None:
+        os.write(self._master, data)
 
     def stop(self) -> None:
         self._stop.set()
@@ -211,6 +200,40 @@ class SlcanPty:
                 os.close(fd)
             except OSError:
                 pass
+
+
+class SlcanPty(_AdapterPty):
+    """An slcan adapter on a pseudo-terminal with the device behind it.
+
+    ``port`` is the terminal the host opens (``can.Bus(interface="slcan", channel=port)``).
+    Configuration commands (``S``, ``O``, ``C``, ``V``, ...) are acknowledged with ``\\r``;
+    data frames go to the device, its answers come back as slcan frames.
+    """
+
+    name = "slcan-pty"
+
+    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
+        self.open = False
+        super().__init__(device, priority)
+
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while b"\r" in buf:
+            raw, buf = buf.split(b"\r", 1)
+            self._line(raw.decode("ascii", "replace"), seen_s)
+        return buf
+
+    def _line(self, line: str, seen_s: float) -> None:
+        msg = _slcan_message(line)
+        if msg is None:  # a configuration command
+            if line[:1] == "O":
+                self.open = True
+            elif line[:1] == "C":
+                self.open = False
+            self._send(b"V1013\r" if line[:1] == "V" else b"\r")
+        elif not self.open:
+            self._send(b"\a")
+        else:
+            self.device.serve(msg, seen_s, lambda reply: self._send(_slcan_frame(reply)))
 
 
 _SERIAL_CAN_HEAD = struct.Struct("<BIBI")  # 0xAA, timestamp ms, DLC, arbitration id
@@ -222,57 +245,25 @@ def _serial_can_frame(msg: can.Message) -> bytes:
     return _SERIAL_CAN_HEAD.pack(0xAA, t_ms, len(msg.data), ident) + bytes(msg.data) + b"\xbb"
 
 
-class SerialCanPty:
+class SerialCanPty(_AdapterPty):
     """A CAN-over-serial adapter on a pseudo-terminal with the device behind it: the binary
     frames of python-can's ``serial`` interface (``0xAA``, timestamp ms uint32, DLC, id
     uint32 (bit 31: extended), data, ``0xBB``), which ``can.Bus(interface="serial",
     channel=port)`` opens. python-can reads them a field at a time (six reads a frame), where
-    its ``slcan`` interface reads a byte at a time (22 for an 8-byte frame). ``priority``: as
-    :class:`SlcanPty`'s."""
+    its ``slcan`` interface reads a byte at a time (22 for an 8-byte frame)."""
 
-    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
-        self.device = device
-        self.priority = priority
-        self.priority_problem: str | None = None
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        self.port = os.ttyname(self._slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="serial-can-pty", daemon=True)
-        self._thread.start()
+    name = "serial-can-pty"
 
-    def _serve(self) -> None:
-        self.priority_problem = device_priority(self.priority)
-        buf = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                self.device.watchdog()
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while len(buf) >= _SERIAL_CAN_HEAD.size + 1:
+            if buf[0] != 0xAA:
+                buf = buf[1:]  # out of step: find the next start
                 continue
-            try:
-                buf += os.read(self._master, 4096)
-            except OSError:
-                return
-            seen = time.perf_counter()
-            while len(buf) >= _SERIAL_CAN_HEAD.size + 1:
-                if buf[0] != 0xAA:
-                    buf = buf[1:]  # out of step: find the next start
-                    continue
-                _, _, dlc, ident = _SERIAL_CAN_HEAD.unpack_from(buf)
-                end = _SERIAL_CAN_HEAD.size + min(dlc, 8)
-                if len(buf) < end + 1:
-                    break
-                data, buf = buf[_SERIAL_CAN_HEAD.size:end], buf[end + 1:]
-                msg = can.Message(arbitration_id=ident & 0x1FFFFFFF, is_extended_id=bool(ident & 0x80000000),
-                                  data=data)
-                self.device.serve(msg, seen, lambda reply: os.write(self._master, _serial_can_frame(reply)))
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+            _, _, dlc, ident = _SERIAL_CAN_HEAD.unpack_from(buf)
+            end = _SERIAL_CAN_HEAD.size + min(dlc, 8)
+            if len(buf) < end + 1:
+                break
+            data, buf = buf[_SERIAL_CAN_HEAD.size:end], buf[end + 1:]
+            msg = can.Message(arbitration_id=ident & 0x1FFFFFFF, is_extended_id=bool(ident & 0x80000000), data=data)
+            self.device.serve(msg, seen_s, lambda reply: self._send(_serial_can_frame(reply)))
+        return buf
