@@ -132,7 +132,7 @@ class CanRig(Rig):
         self._bus: Any = None
         self._clock: Clock | None = None
         self._seq = 0
-        self._unfinished = True  # the first read drops whatever the bus holds
+        self._unfinished = False  # a read that failed: the next one drops what the bus holds
         #: Status flags and device time (ms mod 65536) of the last AUX frame.
         self.last_status = 0
         self.last_device_time_ms: int | None = None
@@ -159,6 +159,10 @@ class CanRig(Rig):
             ) from exc
         self._clock = clock
         try:
+            # Frames an earlier session left go now, not in the first tick (an empty poll can
+            # wait the interface's own timeout: python-can's serial interface, 0.1 s).
+            while self._bus.recv(timeout=0.0) is not None:
+                pass
             self.safe_state()
         except Exception:
             self._bus.shutdown()
