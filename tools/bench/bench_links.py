@@ -12,7 +12,7 @@ prints, run as printed with ``--plan config/plans/startup.toml --duration S`` (8
 2 s of the gap (mean error from the set point, peak to peak), the deadlines missed, and the
 tick's read, law and write (``compute_s``: p50, p99).
 
-    .venv/bin/python tools/bench/bench_links.py [--ticks 2000] [--rehearse] [--seconds 8]
+    .venv/bin/python tools/bench/bench_links.py [--ticks 2000] [--rehearse] [--seconds 8] [--runs 1] [--out DIR]
 
 Timings: run it under /work/bin/quiet. No assertions: the figures depend on the machine.
 """
@@ -119,7 +119,7 @@ def rehearse(kind: str, seconds: float, out: Path) -> dict:
         emu.terminate()
         emu.wait(timeout=30)
     folder = sorted(out.iterdir())[-1]
-    f = open_run(folder).frames
+    f = open_run(folder).session_frames
     last = f["t_s"] > f["t_s"][-1] - 2.0
     gap, sp = f["gap_m"][last], f["set_point_m"][last]
     return {"line": line.strip(), "exit": run.returncode, "mean_um": float((gap - sp).mean() * 1e6),
@@ -133,16 +133,21 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=2000, help="exchanges per line (default 2000)")
     ap.add_argument("--rehearse", action="store_true", help="the rehearsals instead of the exchanges")
     ap.add_argument("--seconds", type=float, default=8.0, help="rehearsal length, s (default 8)")
+    ap.add_argument("--runs", type=int, default=1, help="rehearsals of each kind (default 1)")
+    ap.add_argument("--out", help="keep the rehearsals' run folders here (default: a temporary folder)")
     args = ap.parse_args()
     if args.rehearse:
         with tempfile.TemporaryDirectory() as tmp:
+            root = Path(args.out or tmp)
             print(f"{'rehearsal':<8s} {'exit':>4s} {'mean err':>9s} {'p-p':>8s} {'missed':>13s} {'tick p50':>9s} "
                   f"{'p99':>8s}   (last 2 s of {args.seconds:g} s)")
-            for kind in ("serial", "can"):
-                r = rehearse(kind, args.seconds, Path(tmp) / kind)
-                print(f"{kind:<8s} {r['exit']:4d} {r['mean_um']:+7.2f}um {r['pp_um']:6.2f}um "
-                      f"{r['missed']:6d}/{r['ticks']:<6d} {r['tick_p50_us']:7.0f}us {r['tick_p99_us']:6.0f}us")
-                print(f"         {r['line']}")
+            for n in range(args.runs):
+                for kind in ("serial", "can"):
+                    r = rehearse(kind, args.seconds, root / f"{kind}-{n}")
+                    print(f"{kind:<8s} {r['exit']:4d} {r['mean_um']:+7.2f}um {r['pp_um']:6.2f}um "
+                          f"{r['missed']:6d}/{r['ticks']:<6d} {r['tick_p50_us']:7.0f}us {r['tick_p99_us']:6.0f}us",
+                          flush=True)
+            print(f"(connect lines as printed, e.g. {r['line']})")
         return 0
     print(f"{'line':<28s} {'loop':>7s} {'budget a tick':>18s} {'exchange p50':>13s} {'p99':>8s}")
     for name, backend, section, rate in LINES:
