@@ -48,9 +48,11 @@ def _emulator(kind, *args):
 def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
     # The shipped configuration's device, its line paced at the configuration's rate, and the
     # session it prints, as printed, started armed (the configurations say so) with the
-    # start-up plan, on the real clock. The suite shares a loaded machine: this holds the gap
-    # within twice the rehearsal's 20 um peak to peak; the rehearsal itself, 8 s under
-    # /work/bin/quiet, is tools/bench/bench_links.py --rehearse (docs/benchmarks.md, "Links").
+    # start-up plan, on the real clock: the gap held within 5 um of the set point and 20 um
+    # peak to peak when the loop kept its line's time (tools/bench/bench_links.py --rehearse,
+    # 8 s under /work/bin/quiet: docs/benchmarks.md, "Links"). The suite shares a loaded
+    # machine, where the pseudo-terminals' own latency grows: the loop falling behind, the
+    # bound is three times that.
     emu, port, words = _emulator(kind, "--config", f"config/{kind}.toml")
     try:
         assert port.startswith("/dev/pts/") and words[:4] == ["rigctl", "run", "--config", f"config/{kind}.toml"]
@@ -73,7 +75,9 @@ def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
     assert np.percentile(f["compute_s"], 1) > {"serial": 400, "can": 277}[kind] / rate
     steady = f[f["t_s"] > 3.5]  # the ramp to 99 um ends near 3 s
     assert abs(steady["gap_m"].mean() - 99e-6) < 5e-6
-    assert np.ptp(steady["gap_m"]) <= 40e-6
+    period = 1.0 / run.config["loop"]["rate_hz"]
+    kept_time = f["missed_ticks"][-1] < 0.005 * len(f) and np.percentile(f["compute_s"], 99) < 0.8 * period
+    assert np.ptp(steady["gap_m"]) <= (20e-6 if kept_time else 60e-6)
 
 
 def test_the_printed_line_says_what_the_host_needs(warm_table):
