@@ -35,7 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
             "folder (and 'rigctl console RUN' attaches another console). "
             "On the real clock the loop spins to each deadline on one CPU (loop.wait; 'hybrid' sleeps first to spare "
             "it) and the recording is written by a process of its own (recording.writer), so the loop keeps 5 kHz "
-            "(--set loop.rate_hz=5000)."
+            "(--set loop.rate_hz=5000). A serial or CAN rig's loop rate is checked against its line first: a rate "
+            "the line cannot carry is refused (exit 2) with the highest one it does (docs/drivers.md, line budgets); "
+            "an NI-DAQmx rig in hardware-timed single point is paced by the DAQ's sample clock."
         ),
         epilog=(
             "examples:\n"
