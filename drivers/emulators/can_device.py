@@ -21,18 +21,16 @@ its last bit would. Transports:
 """
 from __future__ import annotations
 
-import os
-import select
 import struct
 import threading
 import time
-import tty
 from typing import Any
 
 import can
 
 from drivers.backends.can import FLAG_SAFE, CanConfig
-from drivers.emulators.pacing import Wire, device_priority, wait_until
+from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pty import PtyServer, open_raw_pty
 from drivers.emulators.signals import Signals
 from drivers.line_budget import can_frame_bits
 
@@ -150,9 +148,9 @@ def _slcan_message(line: str) -> can.Message | None:
     return None
 
 
-class _AdapterPty:
-    """A CAN adapter on a pseudo-terminal with the device behind it, served in a thread:
-    ``port`` is the terminal the host opens; a subclass turns the bytes into frames
+class _AdapterPty(PtyServer):
+    """A CAN adapter on a pseudo-terminal with the device behind it, served in a thread from
+    the start: ``port`` is the terminal the host opens; a subclass turns the bytes into frames
     (:meth:`_take`). ``priority``: the serving thread's SCHED_FIFO priority where the system
     allows it (None: the default)."""
 
@@ -160,46 +158,11 @@ class _AdapterPty:
 
     def __init__(self, device: CanDevice, priority: int | None = None) -> None:
         self.device = device
-        self.priority = priority
-        #: Why the serving thread did not get its real-time priority, or None.
-        self.priority_problem: str | None = None
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        self.port = os.ttyname(self._slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name=self.name, daemon=True)
-        self._thread.start()
+        super().__init__(*open_raw_pty(), priority=priority)
+        self.serve_in_thread()
 
-    def _serve(self) -> None:
-        self.priority_problem = device_priority(self.priority)
-        buf = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                self.device.watchdog()
-                continue
-            try:
-                buf += os.read(self._master, 4096)
-            except OSError:
-                return
-            buf = self._take(buf, time.perf_counter())
-
-    def _take(self, buf: bytes, seen_s: float) -> bytes:
-        """Serve the whole frames at the start of ``buf`` (seen at ``seen_s``); the rest."""
-        raise NotImplementedError
-
-    def _send(self, data: bytes) -> None:
-        os.write(self._master, data)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+    def _idle(self) -> None:
+        self.device.watchdog()
 
 
 class SlcanPty(_AdapterPty):

@@ -22,18 +22,16 @@ Fault injection (``emu.mode``): ``"normal"``, ``"silent"`` (never answers),
 """
 from __future__ import annotations
 
-import os
-import select
 import threading
 import time
-import tty
 from collections import deque
 
 import numpy as np
 
 from drivers.backends import serial_binary as sb
 from drivers.counts import CountScalingConfig
-from drivers.emulators.pacing import Wire, device_priority, wait_until
+from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pty import PtyServer, open_raw_pty
 from drivers.emulators.signals import FixedSignals, Signals
 from drivers.line_budget import serial_bits
 
@@ -41,7 +39,7 @@ N_INPUTS = 6
 _REQUESTS = (sb.IDENTIFY, sb.READ, sb.OUT, sb.SAFE)
 
 
-class SerialEmulator:
+class SerialEmulator(PtyServer):
     """Serves the rig protocols on a pty master file descriptor in a thread.
 
     Args:
@@ -63,13 +61,13 @@ class SerialEmulator:
         mode: fault injection, see the module docstring.
     """
 
+    name = "serial-emulator"
+
     def __init__(self, master_fd: int, slave_fd: int, device_id: str = "rigctl-emulator 1.0",
                  signals: Signals | None = None, watchdog_s: float | None = None,
                  baudrate: float | None = None, scaling: CountScalingConfig | None = None,
                  reply_latency_s: float = 0.0, priority: int | None = None) -> None:
-        self._master = master_fd
-        self._slave = slave_fd
-        self.port = os.ttyname(slave_fd)
+        super().__init__(master_fd, slave_fd, priority)
         self.device_id = device_id
         self.signals: Signals = signals if signals is not None else FixedSignals()
         self.watchdog_s = watchdog_s
@@ -77,9 +75,6 @@ class SerialEmulator:
         self.baudrate = baudrate
         self.scaling = scaling or CountScalingConfig()
         self.reply_latency_s = float(reply_latency_s)
-        self.priority = priority
-        #: Why the serving thread did not get its real-time priority, or None.
-        self.priority_problem: str | None = None
         self.to_device = Wire(baudrate)
         self.to_host = Wire(baudrate)
         self._last_request = time.monotonic()
@@ -89,8 +84,6 @@ class SerialEmulator:
         self.log: deque[str] = deque(maxlen=10_000)
         self.mode = "normal"
         self._t0 = time.monotonic_ns()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="serial-emulator", daemon=True)
         self._lock = threading.Lock()
 
     @property
@@ -108,62 +101,34 @@ class SerialEmulator:
               scaling: CountScalingConfig | None = None, reply_latency_s: float = 0.0,
               priority: int | None = None) -> "SerialEmulator":
         """Open a pty pair (raw mode) and serve its master side in a daemon thread."""
-        master, slave = os.openpty()
-        # Raw on both sides: no echo, no line editing, no CR/LF translation.
-        tty.setraw(slave)
-        tty.setraw(master)
+        master, slave = open_raw_pty()
         emu = cls(master, slave, device_id, signals, watchdog_s, baudrate, scaling, reply_latency_s, priority)
-        emu._thread.start()
+        emu.serve_in_thread()
         return emu
-
-    def stop(self) -> None:
-        """Stop serving and close both sides of the pty."""
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
     def __enter__(self) -> "SerialEmulator":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # --- serving ----------------------------------------------------------
-    def _serve(self) -> None:
-        self.priority_problem = device_priority(self.priority)
-        buf = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                self._watchdog()
-                continue
-            try:
-                chunk = os.read(self._master, 4096)
-            except OSError:  # the other side went away
-                return
-            seen = time.perf_counter()
-            buf += chunk
-            while buf:
-                request, buf = _split(buf)
-                if request is None:
-                    break
-                if not request:
-                    continue  # an empty line
-                # The device acts once the request's last byte is in, and its reply is on the
-                # host's side once the reply's last byte would be.
-                arrived = self.to_device.arrival(serial_bits(len(request)), seen)
-                wait_until(arrived)
-                reply = self.handle_frame(request) if request[0] == sb.START else \
-                    self.handle(request.decode("ascii", "replace").strip())
-                if reply is not None:
-                    wait_until(self.to_host.arrival(serial_bits(len(reply)), arrived + self.reply_latency_s))
-                    os.write(self._master, reply)
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while buf:
+            request, buf = _split(buf)
+            if request is None:
+                break
+            if not request:
+                continue  # an empty line
+            # The device acts once the request's last byte is in, and its reply is on the
+            # host's side once the reply's last byte would be.
+            arrived = self.to_device.arrival(serial_bits(len(request)), seen_s)
+            wait_until(arrived)
+            reply = self.handle_frame(request) if request[0] == sb.START else \
+                self.handle(request.decode("ascii", "replace").strip())
+            if reply is not None:
+                wait_until(self.to_host.arrival(serial_bits(len(reply)), arrived + self.reply_latency_s))
+                self._send(reply)
+        return buf
 
-    def _watchdog(self) -> None:
+    def _idle(self) -> None:
         """No request for watchdog_s: the outputs of the last SAFE (once per silence)."""
         if self.watchdog_s is None or self.safe is None:
             return
