@@ -62,7 +62,7 @@ examples:
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
-  rigctl study paper --set sim.valve_time_constant_s=0.001 --out studies/paper-fast-valve   # a faster valve (both)
+  rigctl study paper --set sim.valve_time_constant_s=0.001 --set control.observer.accept_low_margins=true --out studies/paper-fast-valve   # a faster valve (both; its low margins accepted)
 
 other configurations (a study of their own):
   rigctl study paper --rig my-rig.toml --out studies/paper-my-rig   # another realizable rig beside the profile
