@@ -2,15 +2,21 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import sys
 
 from rigctl.cli.commands import HELP
 from rigctl.cli.ctl import add_session_arguments, open_channel, session_name
 from rigctl.cli.errors import BadInput
 from rigctl.operator.client import ChannelError
-from rigctl.operator.console import Console, has_terminal
+from rigctl.operator.console import Console
+from rigctl.operator.console_process import has_terminal
 
 #: How long the console waits for one answer before it shows the session as not answering, s.
 CONSOLE_TIMEOUT_S = 2.0
+#: The console's niceness: on the rig's host it yields the CPU to the loop (docs/benchmarks.md).
+CONSOLE_NICE = 10
 
 _ENDINGS = {"stopped": "the session has ended", "gone": "the session no longer answers",
             "detached": "detached; the session runs on", "quit": "the session was asked to stop"}
@@ -25,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "pump, timing, interlocks and events, five times a second, and keys that send commands (Esc: "
             "E-STOP, from every screen; s set point, r ramp, a/p/m mode, v valve, u pump, k gains, n mark, "
             "c reset, d disarm, q stop the session and quit, x detach). It is a process of its own that "
-            "talks to the session through control.sock, as 'rigctl ctl' does, so it cannot stall the loop; "
+            "talks to the session through control.sock, as 'rigctl ctl' does, so it cannot stall the loop, and "
+            f"it runs at nice +{CONSOLE_NICE}, so that on the rig's host it yields the CPU to the loop; "
             "'rigctl run' in a terminal starts one for its session. Without RUN it finds the one running "
             "session under --root."
         ),
@@ -39,18 +46,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_session_arguments(c, positional=True)
     c.add_argument("--owner", action="store_true", help=argparse.SUPPRESS)  # the console of rigctl run
+    c.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # told when the first readouts are up
     c.set_defaults(func=cmd_console)
 
 
 def cmd_console(args: argparse.Namespace) -> int:
     if not has_terminal():
         raise BadInput("rigctl console needs a terminal on stdin and stdout (from a script: rigctl ctl status)")
+    with contextlib.suppress(OSError):
+        os.nice(CONSOLE_NICE)
     with open_channel(args, timeout_s=CONSOLE_TIMEOUT_S) as channel:
         try:
             status = channel.request(["status"])["status"]
         except (ChannelError, KeyError) as e:
             raise BadInput(f"session {session_name(channel)}: control socket does not answer ({e})") from None
         name = status.get("run") or session_name(channel)
-        how = Console(channel.another, owner=args.owner, run_name=name).run()
-    print(f"console of {name}: {_ENDINGS.get(how or 'quit', how)}")
+        how = Console(channel.another, owner=args.owner, run_name=name, ready_fd=args.ready_fd).run()
+    if how is None:  # textual has shown the error
+        print(f"console of {name}: ended by an error", file=sys.stderr)
+        return 1
+    print(f"console of {name}: {_ENDINGS.get(how, how)}")
     return 0

@@ -10,13 +10,12 @@ from rigctl.cli.commands import HELP
 from rigctl.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
 from rigctl.config import ConfigError
-from rigctl.operator.console import has_terminal
-from rigctl.operator.console_process import ConsoleProcess
+from rigctl.operator.console_process import ConsoleProcess, has_terminal
 from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from rigctl.session import run_session, writer_cpus
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 
 
@@ -150,7 +149,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     console = None
     if has_terminal() and not (args.no_console or args.quiet):
         if ss.control_socket:
-            console = ConsoleProcess()  # after the socket: it talks to the session through it
+            # After the socket: it talks to the session through it; off the loop's CPUs, as the writer.
+            console = ConsoleProcess(cpus=writer_cpus(cfg.loop.cpu_affinity))
             attachments.append(console.attach)
         else:
             print("no console: it talks to the session through its control socket (session.control_socket = "
@@ -168,4 +168,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     message = ending_message(res.summary)
     if message:
         print(message, file=sys.stderr)
+    if console is not None and console.returncode:
+        print(f"the console ended with status {console.returncode}", file=sys.stderr)
     return int(res.summary.get("exit_status", EXIT_STATUS[INTERRUPTED] if res.interrupted else EXIT_STATUS[ERROR]))

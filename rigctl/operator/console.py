@@ -34,8 +34,8 @@ stall the loop.
 from __future__ import annotations
 
 import math
+import os
 import queue
-import sys
 import threading
 import time
 from typing import Any, Callable
@@ -52,11 +52,6 @@ from rigctl.operator.client import Channel, ChannelError
 REFRESH_HZ = 5.0
 #: A session that has not answered for this long is gone: the console ends, s.
 GONE_S = 3.0
-
-
-def has_terminal() -> bool:
-    """True when both stdin and stdout are terminals (a console can take them)."""
-    return sys.stdin.isatty() and sys.stdout.isatty()
 
 
 def _num(v: Any, scale: float = 1.0, fmt: str = ".2f") -> str:
@@ -134,9 +129,11 @@ class Console(App[str]):
         "mark": "note for the mark",
     }
 
-    def __init__(self, connect: Callable[[], Channel], owner: bool = False, run_name: str = "") -> None:
+    def __init__(self, connect: Callable[[], Channel], owner: bool = False, run_name: str = "",
+                 ready_fd: int | None = None) -> None:
         super().__init__()
         self.connect = connect
+        self._ready_fd = ready_fd  # told once the first readouts are shown (rigctl run waits for it)
         self.owner = owner
         self.run_name = run_name
         self.status: dict[str, Any] = {}
@@ -207,7 +204,17 @@ class Console(App[str]):
             channel.close()
 
     # ------------------------------------------------------------------ readouts
+    def _tell_ready(self) -> None:
+        if self._ready_fd is not None:
+            fd, self._ready_fd = self._ready_fd, None
+            try:
+                os.write(fd, b"ready\n")
+                os.close(fd)
+            except OSError:
+                pass
+
     def _lost(self, why: str) -> None:
+        self._tell_ready()
         gone_s = time.monotonic() - self._answered
         head = self.query_one("#state", Static)
         head.set_classes("gone")
@@ -217,6 +224,7 @@ class Console(App[str]):
 
     def _show(self, s: dict[str, Any], events: dict[str, Any]) -> None:
         """Redraw from a status and the new events (textual's thread)."""
+        self._tell_ready()
         self._answered = time.monotonic()
         was = self.status.get("state")
         self.status = s

@@ -32,8 +32,7 @@ words                          loop command
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 #: Words and their argument synopsis (for errors and help).
 USAGE: dict[str, str] = {
@@ -67,8 +66,7 @@ class WordError(ValueError):
     """Words that do not make a command; the message names the word, the value and the form."""
 
 
-@dataclass(frozen=True)
-class Command:
+class Command(NamedTuple):
     """One checked command: its word and its values (SI), as :func:`parse` reads them.
 
     ``values`` by word: set-point ``(m,)``; ramp ``(m, m_per_s)``; mode ``(label,)``; valve

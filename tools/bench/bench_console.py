@@ -18,7 +18,7 @@ missed deadlines (% median, max), lateness p99 (median, us) and the answers' tim
 (median, max, ms). ``--base DIR`` runs the same conditions with another checkout
 (``git archive <commit> | tar -x -C DIR``) on this venv, interleaved with this build's.
 
-    python tools/bench/bench_console.py [--sessions 3] [--base /tmp/base-c4e04ee] [--only console]
+    python tools/bench/bench_console.py [--sessions 3] [--base /tmp/base-c4e04ee] [--only console] [--set K=V]
 """
 from __future__ import annotations
 
@@ -139,12 +139,13 @@ def _hostile(sock: Path, stop: threading.Event, times: list[float]) -> None:
             c.close()
 
 
-def one_session(tree: Path, condition: str, out: Path) -> dict:
-    """One default session under ``condition``; its summary and the answers' times."""
+def one_session(tree: Path, condition: str, out: Path, sets: list[str]) -> dict:
+    """One default session under ``condition``; its summary, the answers' times and what the
+    control socket's server says it served (this build's)."""
     env = _env(tree)
     root = out / "runs"
     console = condition.startswith("console")
-    cmd = _rigctl("run", "--out", str(root), *([] if console else ["--quiet"]))
+    cmd = _rigctl("run", "--out", str(root), *([] if console else ["--quiet"]), *(a for s in sets for a in ("--set", s)))
     times: list[float] = []
     stop = threading.Event()
     if console:
@@ -184,7 +185,13 @@ def one_session(tree: Path, condition: str, out: Path) -> dict:
         client.join(timeout=60)
     summaries = list(root.glob("*/summary.json"))
     summary = json.loads(summaries[0].read_text()) if summaries else {}
-    return {"summary": summary, "times": times}
+    served = {}
+    for events in root.glob("*/events.jsonl"):
+        for line in events.read_text().splitlines():
+            e = json.loads(line)
+            if e["kind"] == "control" and e["detail"].get("what") == "served":
+                served = e["detail"]
+    return {"summary": summary, "times": times, "served": served}
 
 
 def _med(xs: list[float]) -> float:
@@ -199,9 +206,12 @@ def report(label: str, results: list[dict]) -> None:
     p99 = [s["lateness_p99_s"] * 1e6 for s in ss if s.get("lateness_p99_s") is not None]
     times = [t * 1e3 for r in results for t in r["times"]]
     ended = ",".join(sorted({s.get("ended", "?") for s in ss}))
+    served = [r["served"] for r in results if r["served"]]
+    busy = (f"  server: {max(x['requests'] for x in served)} requests, its thread busy {_med([x['busy_s'] * 1e3 for x in served]):.1f} ms"
+            f" in all, at most {max(x['busy_max_s'] for x in served) * 1e6:.0f} us at once" if served else "")
     print(f"  {label:<34s} {held}/{len(results)} held ({ended})  p-p {_med(pp):6.1f} / {max(pp, default=float('nan')):6.1f} um"
           f"  missed {_med(missed):5.2f} / {max(missed, default=float('nan')):5.2f} %  p99 {_med(p99):7.0f} us"
-          + (f"  answers {_med(times):7.1f} / {max(times):7.1f} ms ({len(times)})" if times else ""), flush=True)
+          + (f"  answers {_med(times):7.1f} / {max(times):7.1f} ms ({len(times)})" if times else "") + busy, flush=True)
 
 
 def main() -> None:
@@ -209,6 +219,8 @@ def main() -> None:
     p.add_argument("--sessions", type=int, default=3)
     p.add_argument("--base", type=Path, help="another checkout, run interleaved with this build")
     p.add_argument("--only", action="append", choices=CONDITIONS, help="these conditions only (repeatable)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="a configuration override for every session, e.g. loop.cpu_affinity=[1]")
     args = p.parse_args()
     trees = [("this build", ROOT)] + ([(args.base.name, args.base)] if args.base else [])
     print(f"default session (real clock, 2 kHz, 5 s), {args.sessions} per condition; "
@@ -226,7 +238,7 @@ def main() -> None:
                     if condition.startswith("hostile") and name != "this build":
                         continue  # the old server took one client at a time: seconds per request
                     out = Path(tmp) / f"{condition}-{name}-{i}".replace(" ", "_")
-                    results[name].append(one_session(tree, condition, out))
+                    results[name].append(one_session(tree, condition, out, args.sets))
             for name, _ in trees:
                 if results[name]:
                     report(name, results[name])

@@ -7,7 +7,8 @@ import pytest
 
 from rigctl.control.frame import INDEX
 from rigctl.operator.client import request
-from rigctl.operator.console import Prompt, has_terminal
+from rigctl.operator.console import Prompt
+from rigctl.operator.console_process import has_terminal
 from test_loop import UM
 from ticking_session import TickingSession as Session
 

@@ -15,7 +15,6 @@ from rigctl.data.runs import open_run
 from rigctl.operator.client import request
 from rigctl.operator.control_socket import ControlServer
 from rigctl.studies.sweep import QUICK_SETS
-from test_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 
@@ -34,11 +33,6 @@ def _wait_for_socket(root: Path, proc, timeout_s=60.0) -> Path:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
     raise AssertionError("no control socket appeared")
-
-
-@pytest.fixture(scope="module")
-def warm_table(tmp_path_factory):
-    session(tmp_path_factory.mktemp("warm"), "loop.duration_s=0.01")  # the film table, before the clock matters
 
 
 def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table):

@@ -1,0 +1,110 @@
+"""The console apart from the loop: `rigctl run` on a terminal starts `rigctl console` as a
+process of its own, which draws the session, takes its keys and ends with it; the session's
+process never loads textual."""
+import fcntl
+import json
+import os
+import pty
+import select
+import struct
+import subprocess
+import sys
+import termios
+import time
+from pathlib import Path
+
+from rigctl.data.runs import open_run
+from rigctl.studies.sweep import QUICK_SETS
+
+FAST = [a for s in QUICK_SETS for a in ("--set", s)]
+# The passive bearing at 500 Hz holds whatever this shared machine's timing; the watchdog
+# is off: the console's process is what is tested, not the loop's deadlines.
+STEADY = ["--mode", "passive", "--set", "loop.rate_hz=500", "--set", "safety.max_consecutive_late=1000000"]
+
+
+class Terminal:
+    """A command on a pseudo-terminal (130 x 40) whose screen output is kept."""
+
+    def __init__(self, cmd: list[str]):
+        self.pid, self.fd = pty.fork()
+        if self.pid == 0:  # the child: the command, with the terminal as its stdin, stdout and stderr
+            os.execve(cmd[0], cmd, dict(os.environ, TERM="xterm-256color"))
+        fcntl.ioctl(self.fd, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 130, 0, 0))
+        self.out = b""
+        self.status: int | None = None
+
+    def read(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and self.status is None:
+            r, _, _ = select.select([self.fd], [], [], 0.05)
+            if r:
+                try:
+                    self.out += os.read(self.fd, 65536)
+                except OSError:
+                    pass
+            p, st = os.waitpid(self.pid, os.WNOHANG)
+            if p:
+                self.status = os.waitstatus_to_exitcode(st)
+
+    def until(self, condition, timeout_s: float = 60.0) -> None:
+        t0 = time.monotonic()
+        while not condition():
+            assert time.monotonic() - t0 < timeout_s and self.status is None, self.text()[-2000:]
+            self.read(0.1)
+
+    def text(self) -> str:
+        return self.out.decode("utf-8", "replace")
+
+    def kill(self) -> None:
+        if self.status is None:
+            os.kill(self.pid, 9)
+            os.waitpid(self.pid, 0)
+
+
+def children(pid: int) -> list[int]:
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        kids += [int(k) for k in (task / "children").read_text().split()]
+    return kids
+
+
+def cmdline(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+
+
+def test_rigctl_run_on_a_terminal_runs_its_console_as_a_process_of_its_own(tmp_path, warm_table):
+    root = tmp_path / "runs"
+    term = Terminal([sys.executable, "-m", "rigctl.cli", "run", "--clock", "real", "--duration", "120",
+                     "--out", str(root), *FAST, *STEADY])
+    try:
+        term.until(lambda: "interlocks ok" in term.text() and "PASSIVE" not in term.text() and "RUNNING" in term.text())
+        consoles = [k for k in children(term.pid) if "console" in cmdline(k)]
+        assert len(consoles) == 1, [cmdline(k) for k in children(term.pid)]
+        console = consoles[0]
+        assert cmdline(console)[-4:-2] == ["--owner", "--ready-fd"]
+        assert os.getpriority(os.PRIO_PROCESS, console) == 10  # it yields the CPU to the loop
+        os.write(term.fd, b"n")   # a dialog ...
+        term.read(0.5)
+        os.write(term.fd, b"\x1b")  # ... Esc: the E-stop, through the socket
+        term.until(lambda: "TRIPPED" in term.text())
+        os.write(term.fd, b"c")
+        term.read(1.0)
+        os.write(term.fd, b"q")   # stop the session and quit
+        term.until(lambda: term.status is not None)
+    finally:
+        term.kill()
+    assert term.status == 0, term.text()[-2000:]
+    assert "console of " in term.text() and "run folder:" in term.text()  # the summary, after the console
+    run = open_run(next(root.iterdir()))
+    ops = [(e["kind"], e["detail"].get("source")) for e in run.events
+           if e["kind"] in ("trip", "reset", "stop", "mark")]
+    # The loop's own stop (its summary) and the run folder's follow the console's.
+    assert ops == [("trip", "console"), ("reset", "console"), ("stop", "console"), ("stop", None), ("stop", None)]
+
+
+def test_the_sessions_command_never_loads_textual():
+    probe = ("import json, sys; import rigctl.cli.run, rigctl.session, rigctl.operator.control_socket; "
+             "print(json.dumps([m for m in sys.modules if m.split('.')[0] == 'textual']))")
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == []
