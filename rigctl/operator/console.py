@@ -260,8 +260,6 @@ class Console(App[str]):
             self._last_event = max(self._last_event, n)
             # The loop's own stop event (its summary, no source): the session has ended.
             ended = ended or (kind == "stop" and "source" not in (detail or {}))
-            if kind == "safety" and "tripped" not in (detail.get("from"), detail.get("to")):
-                continue  # warnings come and go every few ticks; the panels show them
             log.write(f"{_num(t, fmt='9.3f')} s  {kind:<14s} {_detail(detail or {})}")
         if self._last_event < 0:
             self._last_event = int(events.get("last") or 0)

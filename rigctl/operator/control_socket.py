@@ -35,7 +35,7 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-from rigctl.control.frame import EventKind
+from rigctl.control.frame import EventKind, SafetyState
 from rigctl.fanout import fan_out
 from rigctl.operator.client import SOCKET_NAME, SOURCES, TokenError, read_token, unix_address
 from rigctl.operator.dispatch import WAIT_S, answer, refused, status, submit
@@ -56,6 +56,8 @@ FAILURE_WINDOW_S = 10.0
 #: At most one ``control`` event for problems this often, s (the rest are counted).
 EVENT_EVERY_S = 1.0
 _CONTROL = EventKind.CONTROL.label
+_SAFETY = EventKind.SAFETY.label
+_TRIPPED = SafetyState.TRIPPED.label
 
 
 def ensure_token(path: str | os.PathLike) -> tuple[str, bool]:
@@ -140,7 +142,13 @@ class ControlServer(LineServer):
 
     # ------------------------------------------------------------ the loop's side
     def event(self, t_s: float, kind: str, detail: dict) -> None:
-        """The loop's on_event (loop thread): kept for ``events``, nothing else is done here."""
+        """The loop's on_event (loop thread): kept for ``events``, nothing else is done here.
+
+        A warning that comes and goes (a late tick, a gap near its limit) is left out: on a
+        busy host there are tens a second, and they would push the operator's events out of
+        the :data:`EVENTS_KEPT`; the event log has them, and the status shows the state."""
+        if kind == _SAFETY and _TRIPPED not in (detail.get("from"), detail.get("to")):
+            return
         with self._events_lock:
             self.events.append((next(self._numbers), t_s, kind, detail))
 

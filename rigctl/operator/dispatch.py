@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any, Sequence
 
-from drivers.backends.sim_faults import FAULT_KINDS, fault_from_keys
+from drivers.backends.sim_faults import fault_from_keys
 from rigctl.control.commands import Ticket
 from rigctl.control.frame import INDEX, SafetyState, TripCause
 from rigctl.control.states import CommandRefused
@@ -58,7 +58,7 @@ def submit(loop: Any, command: Command, source: str) -> Ticket:
         try:
             fault_from_keys(v[0])
         except ValueError as e:
-            raise WordError(f"fault: {e}; kinds: {', '.join(FAULT_KINDS)}") from None
+            raise WordError(f"fault: {e}") from None
         return loop.inject_fault(v[0], source=source)
     method = {"reset": "reset_safety", "disarm": "disarm", "stop": "stop"}.get(w)
     if method is None:

@@ -227,3 +227,17 @@ def test_a_token_file_is_made_0600_and_one_others_can_read_is_refused(tmp_path, 
     # The client checks its file too.
     assert main(["ctl", "--connect", "127.0.0.1:7600", "--token-file", str(tmp_path / "token"), "status"]) == 2
     assert "--token-file: token file" in capsys.readouterr().err
+
+
+def test_events_keep_what_the_operator_reads_and_leave_out_warnings_that_come_and_go(tmp_path):
+    with TickingSession(tmp_path) as s:
+        server = s.server
+        for detail in ({"from": "ok", "to": "warning", "reason": "late tick"}, {"from": "warning", "to": "ok"},
+                       {"from": "warning", "to": "tripped", "reason": "gap 3 um beyond min_gap_m 5 um"}):
+            server.event(1.0, "safety", detail)
+        server.event(1.5, "mark", {"text": "x", "value": float("nan")})
+        with Channel(s.path) as ch:
+            events = ch.request(["events"])["events"]
+        assert [(e[2], e[3].get("to")) for e in events[-2:]] == [("safety", "tripped"), ("mark", None)]
+        assert events[-1][3]["value"] is None  # NaN as null: plain JSON for any client
+        assert not any(e[2] == "safety" and e[3].get("to") in ("warning", "ok") for e in events)
