@@ -264,7 +264,9 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                                 "clock": cfg.loop.clock})
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
-            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+            # The loop's events reach the event log from a thread of the run's own: their JSON
+            # and their write are not done in a tick.
+            on_event = fan_out(watch.on_event, lambda t, kind, detail: run.post_event(kind, t, detail),
                                liveview.event if liveview is not None else None)
             observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
             if observer is not None:

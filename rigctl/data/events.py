@@ -1,4 +1,5 @@
-"""A run's event log: ``events.jsonl``, one JSON object per line, flushed per event."""
+"""A run's event log: ``events.jsonl``, one JSON object per line, flushed per event; and
+:class:`EventPoster`, which takes events from the loop's thread without making it wait."""
 from __future__ import annotations
 
 import errno
@@ -7,6 +8,7 @@ import logging
 import os
 import threading
 import time
+from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -76,6 +78,55 @@ class EventLog:
             if self._fd is not None:
                 os.close(self._fd)
                 self._fd = None
+
+
+class EventPoster:
+    """Events handed over at the cost of a ``deque.append``; a thread of its own writes them,
+    in the order they came, within ``interval_s``.
+
+    The loop's events go this way (:meth:`rigctl.data.writer.RunFolder.post_event`): an
+    event's JSON and its ``write(2)`` take tens of microseconds, and a write the file system
+    holds up (a journal commit) milliseconds, which the loop's thread would spend in a tick.
+
+    Args:
+        write: ``write(kind, t_s, detail)``, called on the poster's thread.
+        interval_s: how often the thread writes what has come, s.
+    """
+
+    def __init__(self, write: Callable[[Any, Optional[float], dict], Any], interval_s: float = 0.02) -> None:
+        self._write = write
+        self.interval_s = float(interval_s)
+        self._q: deque = deque()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # one drain at a time: the thread's, or close's
+        self._thread = threading.Thread(target=self._run, name="event-poster", daemon=True)
+        self._thread.start()
+
+    def post(self, kind: Any, t_s: Optional[float], detail: dict) -> None:
+        """Hand one event over (any thread; never waits)."""
+        self._q.append((kind, t_s, detail))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            self.drain()
+
+    def drain(self) -> None:
+        """Write every event handed over so far (in order)."""
+        with self._lock:
+            q = self._q
+            while q:
+                kind, t_s, detail = q.popleft()
+                try:
+                    self._write(kind, t_s, detail)
+                except Exception:  # noqa: BLE001 (one bad event must not lose the others)
+                    log.exception("an event could not be written: %s %s", kind, detail)
+
+    def close(self) -> None:
+        """Write what is left and stop the thread (idempotent)."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self.drain()
 
 
 def read_events(path: str | os.PathLike) -> list[dict]:

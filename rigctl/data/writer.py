@@ -26,7 +26,7 @@ from typing import Any, Callable, Iterable, Mapping, Optional
 
 from rigctl.control.frame import EventKind
 from rigctl.data.config_toml import dumps_toml
-from rigctl.data.events import EVENTS_NAME, EventLog
+from rigctl.data.events import EVENTS_NAME, EventLog, EventPoster
 from drivers.recording import RECORDING_NAME
 from rigctl.data.files import iso_utc, utc_now, write_json_atomic
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, ending, exit_text
@@ -84,7 +84,8 @@ class RunFolder:
 
     ``publish(frame)`` hands a frame to the recorder (never blocks; ``publish_block`` a
     block of frames, ``publish_block_waiting`` one that waits for room); ``event(kind,
-    t_s=None, **detail)`` appends to the event log; ``summary`` is a dict the caller
+    t_s=None, **detail)`` appends to the event log (``post_event`` hands it to a thread
+    that does, for the loop's thread); ``summary`` is a dict the caller
     fills with its figures (e.g. ``gap_mean_m``) before :meth:`close` writes it.
     Leaving the ``with`` block by an exception (Ctrl-C included) logs a ``fault`` (or
     an interrupted ``stop``) event and still closes the recording cleanly.
@@ -110,6 +111,7 @@ class RunFolder:
         self.failure: Optional[str] = None
         self._failure_callbacks: list[Callable[[str], None]] = []
         self._failure_lock = threading.Lock()
+        self._poster = EventPoster(lambda kind, t_s, detail: self.event(kind, t_s, **detail))
         # Bound once: the loop calls these every tick or batch.
         self.publish: Callable[[tuple], None] = recorder.publish
         self.publish_block: Callable[[Any], None] = recorder.publish_block
@@ -167,6 +169,12 @@ class RunFolder:
             self.recording_failed(describe_failure(exc, self.events.path))
             return {}
 
+    def post_event(self, kind: EventKind | str, t_s: Optional[float], detail: dict) -> None:
+        """Log one event soon, from a thread of the run's own (:class:`EventPoster`): the
+        caller, the loop's thread, does not wait for its JSON nor its write. The events
+        posted are written in order, and all of them before the run's ``stop``."""
+        self._poster.post(kind, t_s, detail)
+
     def _recorder_event(self, kind: str, detail: dict) -> None:
         try:
             self.events.log(kind, None, **detail)
@@ -198,6 +206,7 @@ class RunFolder:
             if self._closed:
                 return dict(self.summary)
             self._closed = True
+            self._poster.close()  # the events posted so far, before everything the close logs
             if summary:
                 self.summary.update(summary)
             stats = self.recorder.close()

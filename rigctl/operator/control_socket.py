@@ -337,7 +337,8 @@ def serve_control(loop: Any, run: Any, listen: str | None = None,
                              "holding the token TCP clients send)")
         token, _ = ensure_token(token_file)
         run.event(_CONTROL, 0.0, what=f"listening on TCP {listen}, with the token of {token_file}")
-    server = ControlServer(loop, Path(run.path), listen, token, log_event=lambda kind, t, d: run.event(kind, t, **d))
+    # Its events join the loop's on the run's poster, in the order they come.
+    server = ControlServer(loop, Path(run.path), listen, token, log_event=run.post_event)
     previous = loop.on_event
     loop.on_event = fan_out(previous, server.event)
     try:

@@ -12,13 +12,17 @@ running session answers it, alone and beside hostile clients.
    process against the live session.
 3. The E-stop beside hostile clients: five connections saying nothing, one sending a byte
    at a time, one 4 kB request of nested brackets and one of garbage, opened afresh for
-   each ``trip`` (then ``reset``); the trip's answer time, median / max.
+   each ``trip`` (then ``reset``); the trip's answer time, median / max. Then what the
+   session's server says it did (its last ``control`` event): requests, and the CPU time
+   its thread held (all told, per request, and at most at once: what it can hold the
+   loop's GIL).
 
     python tools/bench/bench_ctl.py [--repeats 20] [--base /tmp/base-c4e04ee]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import socket
 import statistics
@@ -129,6 +133,14 @@ def answers(repeats: int, empty: str) -> None:
                 print(f"  {name:<56s} {_figures(xs)}")
             _timed(sock, ["stop"])
             proc.wait(timeout=60)
+            for line in (sock.parent / "events.jsonl").read_text().splitlines():
+                e = json.loads(line)
+                if e["kind"] == "control" and e["detail"].get("what") == "served":
+                    d = e["detail"]
+                    print(f"  the server's thread: {d['requests']} requests ({d['bad_requests']} bad), "
+                          f"{d['clients']} connections, busy {d['busy_s'] * 1e3:.1f} ms in all "
+                          f"({d['busy_s'] / max(1, d['requests']) * 1e6:.0f} us a request), at most "
+                          f"{d['busy_max_s'] * 1e6:.0f} us at once")
         finally:
             if proc.poll() is None:
                 proc.kill()

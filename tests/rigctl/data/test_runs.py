@@ -5,6 +5,7 @@ import json
 import math
 import re
 import shutil
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -139,6 +140,29 @@ def test_events_are_flushed_per_event_and_kinds_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="not one of"):
         log.log("banana")
     log.close()
+
+
+def test_posted_events_are_written_off_the_posting_thread_in_order_and_before_the_stop(tmp_path: Path,
+                                                                                       monkeypatch) -> None:
+    writers = []
+    real_append = EventLog._append
+
+    def slow_append(self, line):  # a file system that holds a write up
+        writers.append(threading.current_thread().name)
+        time.sleep(0.05)
+        real_append(self, line)
+
+    with create_run(tmp_path, config=CONFIG) as run:
+        monkeypatch.setattr(EventLog, "_append", slow_append)
+        for i in range(5):
+            run.post_event("mark", 0.1 * i, {"text": f"m{i}"})
+        assert len(writers) < 5  # the posting thread did not wait for the writes
+        t0 = time.monotonic()
+        while not writers and time.monotonic() - t0 < 5:
+            time.sleep(0.01)
+    kinds = [(e["kind"], e["detail"].get("text")) for e in open_run(run.path).events]
+    assert kinds == [("start", None), *[("mark", f"m{i}") for i in range(5)], ("stop", None)]
+    assert writers[0] == "event-poster"  # the poster's thread wrote while the block ran
 
 
 def test_events_cut_last_line_is_skipped(tmp_path: Path) -> None:
