@@ -264,6 +264,9 @@ class LineServer:
             reply = self._request(c, line, now)
             if reply is not None:
                 self.reply(c, reply)
+            # The GIL back between requests (tens of microseconds each): the loop's thread,
+            # if it waits for it, need not wait for a whole burst.
+            time.sleep(0)
         if c.close_after or c.pending is not None or b"\n" in c.inbuf:
             return
         if len(c.inbuf) >= MAX_REQUEST:
