@@ -16,10 +16,12 @@ from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.calibration import apply_calibration_files
-from rigctl.config import apply_overrides, read_config, validate
+from rigctl.config import apply_overrides, check_sections, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
+from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
+from rigctl.data.writer import run_name_slug
 
 OBSERVER = ObserverWeights()
 
@@ -48,6 +50,10 @@ class ObserverSection(_Section):
                                     description="supply pressure that costs as much as 1 um of gap error, Pa (LQR weight)")
     load_change_N_per_sqrt_s: float = Field(OBSERVER.load_change_N_per_sqrt_s, gt=0,
                                             description="random-walk intensity of the load the observer follows, N/sqrt(s)")
+    pressure_change_Pa_per_sqrt_s: float = Field(
+        OBSERVER.pressure_change_Pa_per_sqrt_s, gt=0,
+        description="random-walk intensity of the supply pressure's departure from the valve model, Pa/sqrt(s) "
+                    "(larger: the estimate follows the pressure transducer more than the valve model)")
     gap_noise_m: float = Field(OBSERVER.gap_noise_m, gt=0, description="noise of the gap estimate the filter assumes, m rms")
     pressure_noise_Pa: float = Field(OBSERVER.pressure_noise_Pa, gt=0,
                                      description="noise of the pressure reading the filter assumes, Pa rms")
@@ -55,6 +61,9 @@ class ObserverSection(_Section):
                                     description="ticks between a read and its command reaching the valve (0 or 1)")
     max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
                                    description="gap error beyond which the law's gap feedback saturates, m")
+    integral_time_s: float = Field(OBSERVER.integral_time_s, ge=0, le=1e3,
+                                   description="integral time of the gap error's slow integral, s (0: none); it "
+                                               "removes the steady error a plant unlike the model leaves")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")
@@ -132,21 +141,49 @@ class LoopSection(_Section):
     rate_hz: float = Field(DEFAULT_RATE_HZ, ge=10, le=20000, description="loop rate, Hz")
     clock: Literal["real", "virtual"] = Field("real", description="real: wall-clock deadlines; virtual: as fast as possible")
     duration_s: float = Field(5.0, gt=0, le=7 * 86400, description="run length, s")
-    wait: Literal["hybrid", "sleep", "spin"] = Field(
-        "spin", description="real clock: spin only (the loop keeps its CPU and its caches warm: docs/control.md), "
-                            "sleep then spin the last spin_s, sleep only")
+    realtime: Literal["auto", "off", "required"] = Field(
+        "auto", description="real clock: auto runs the loop at SCHED_FIFO (loop.rt_priority) on a CPU of its own where "
+                            "the machine permits it, else says so in one line and runs it as an ordinary thread; off: "
+                            "an ordinary thread; required: no session without it (docs/control.md)")
+    wait: Literal["auto", "hybrid", "sleep", "spin"] = Field(
+        "auto", description="real clock: auto is hybrid at SCHED_FIFO and spin otherwise; hybrid sleeps then spins "
+                            "the last spin_s; spin keeps the CPU (warm caches); sleep only (docs/control.md)")
     # 0.4 ms: the oversleep of a shared VM's timer reaches a few hundred microseconds at
     # p99; spinning through it halves the 2 kHz loop's p99 lateness (docs/benchmarks.md).
     spin_s: float = Field(4e-4, ge=0, le=0.01, description="hybrid wait: spin this long before each deadline, s")
-    rt_priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority (needs CAP_SYS_NICE); off by default")
-    cpu_affinity: list[int] | None = Field(None, description="CPUs to pin the loop to; off by default")
+    rt_priority: int = Field(DEFAULT_PRIORITY, ge=1, le=99, description="the loop's SCHED_FIFO priority (loop.realtime)")
+    cpu_affinity: list[int] | None = Field(
+        None, description="CPUs to pin the loop to (default: at SCHED_FIFO, the last CPU when there are two or more; "
+                          "[]: not pinned); the process's other threads and the writer get the others")
     timer_slack_ns: int | None = Field(None, ge=1, description="timer slack for the loop thread, ns; off by default")
     settle_s: float = Field(0.5, ge=0, description="start of the steady-state summary figures, s")
+
+    @field_validator("cpu_affinity")
+    @classmethod
+    def _cpus(cls, v: list[int] | None) -> list[int] | None:
+        if v and min(v) < 0:
+            raise ValueError(f"loop.cpu_affinity = {v}: CPU numbers are >= 0")
+        return v
 
 
 class RecordingSection(_Section):
     root: str = Field("runs", description="folder that holds the run folders")
-    name: str | None = Field(None, description="appended to the run folder's name")
+    name: str | None = Field(None, description="appended to the run folder's name (letters, digits, _ . -)")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        if v is not None:
+            run_name_slug(v)  # ValueError naming what is allowed
+        return v
+
+    @field_validator("root")
+    @classmethod
+    def _root(cls, v: str) -> str:
+        if not v.strip() or any(c in v for c in "\x00\n\r"):
+            raise ValueError(f"{v!r}: a folder name without newlines or NUL")
+        return v
+
     batch_interval_s: float = Field(0.05, gt=0, le=0.1, description="a batch reaches the disk at least this often, s")
     fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
     writer: Literal["auto", "thread", "process"] = Field(
@@ -176,6 +213,14 @@ class SessionSection(_Section):
         20e-6, gt=0, description="... and its steady peak-to-peak oscillation is at most this, m")
     missed_ticks_warn_fraction: float = Field(
         1e-3, ge=0, le=1, description="warn when more than this fraction of the deadlines were missed")
+
+    @field_validator("operator", "rig")
+    @classmethod
+    def _one_line(cls, v: str) -> str:
+        bad = next((c for c in v if ord(c) < 32 or ord(c) == 127), None)
+        if bad is not None:
+            raise ValueError(f"{v!r}: one line of text (no {bad!r}); notes may hold several")
+        return v
 
     @field_validator("control_listen")
     @classmethod
@@ -276,6 +321,7 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     folder records as the exact configuration used).
     """
     data = read_config(path, "sim.toml")
+    check_sections(data, SECTIONS, f"configuration file {path}" if path else "the default configuration")
     data = apply_overrides(data, overrides, SECTIONS)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)

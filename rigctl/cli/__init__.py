@@ -13,12 +13,13 @@ import argparse
 import os
 import sys
 import traceback
+import warnings
 from importlib import import_module
-from typing import Iterable, NoReturn, Sequence
+from typing import Any, Iterable, NoReturn, Sequence
 
 from rigctl import __version__
 from rigctl.cli.commands import COMMANDS
-from rigctl.cli.errors import CONFIG_ERRORS, PATH_ERRORS, RIG_ERRORS, BadInput, loaded
+from rigctl.cli.errors import CONFIG_ERRORS, ONE_LINE_ERRORS, ONE_LINE_WARNINGS, PATH_ERRORS, RIG_ERRORS, BadInput, loaded
 from rigctl.data.outcome import BAD_INPUT_STATUS, ERROR, EXIT_STATUS, INTERRUPTED
 from rigctl.interrupts import interrupts_once
 
@@ -65,6 +66,18 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
+_show_warning = warnings.showwarning
+
+
+def _one_line_warning(message: Any, category: type, filename: str, lineno: int, file: Any = None,
+                      line: str | None = None) -> None:
+    """The loop's real-time warnings as the one line they are written as; others as Python shows them."""
+    if issubclass(category, loaded(ONE_LINE_WARNINGS)):
+        print(f"warning: {message}", file=file or sys.stderr)
+    else:
+        _show_warning(message, category, filename, lineno, file, line)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; every failure is one line on stderr and an exit status
     (docs/safety.md): 2 bad input, 1 an error, 130 interrupted, and a session's own
@@ -72,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(_command_named(argv))
     args = parser.parse_args(argv)
+    warnings.showwarning = _one_line_warning
     try:
         # The first Ctrl-C (or SIGTERM) stops the command; later ones cannot cut its close
         # short, nor the last lines it prints.
@@ -95,6 +109,9 @@ def _failed(e: Exception) -> int:
         return BAD_INPUT_STATUS
     if isinstance(e, loaded(RIG_ERRORS)):
         print(f"error: rig: {_one_line(e)}", file=sys.stderr)
+        return EXIT_STATUS[ERROR]
+    if isinstance(e, loaded(ONE_LINE_ERRORS)):
+        print(f"error: {_one_line(e)}", file=sys.stderr)
         return EXIT_STATUS[ERROR]
     if os.environ.get(TRACEBACK_ENV):
         traceback.print_exc()

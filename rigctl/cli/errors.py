@@ -24,6 +24,10 @@ CONFIG_ERRORS = ("rigctl.config:ConfigError", "rigctl.data.export:ExportError", 
 PATH_ERRORS = ("rigctl.data.writer:RunFolderError", "rigctl.data.runs:NotARunError")
 #: The rig failed (exit 1, "error: rig: ...").
 RIG_ERRORS = ("drivers.errors:DriverError",)
+#: Errors of one line, exit 1 (loop.realtime = "required" on a machine that does not permit it).
+ONE_LINE_ERRORS = ("rigctl.control.realtime:RealTimeError",)
+#: Warnings shown as the one line they are written as.
+ONE_LINE_WARNINGS = ("rigctl.control.realtime:RealTimeWarning",)
 
 
 def loaded(names: tuple[str, ...]) -> tuple[type[BaseException], ...]:

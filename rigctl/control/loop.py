@@ -47,12 +47,13 @@ from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind, Law, Mode, ProbeFault, SafetyState, TripCause
 from rigctl.control.heap import freeze_heap, thaw_heap
 from rigctl.control.loop_batches import BATCH_TICKS as _BATCH_TICKS, BatchRuns
+from rigctl.control.loop_end import LoopEnd
 from rigctl.control.loop_setup import ChannelMap, frame_tuple, tick_arrays
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.control.operator_queue import (MODES, SET_POINT_MAX_M, CommandQueue, EventCallback,
                                            _finite)
 from rigctl.control.pid import PID
-from rigctl.control.safety import SafetyMonitor, describe, describe_warnings
+from rigctl.control.safety import SafetyMonitor, describe, describe_warnings, probes_out_of_range
 from rigctl.control.states import ARMED, IDLE, RUNNING, STOPPED, TRIPPED
 from rigctl.control.tick import F_COMPUTE, N_FIELDS, N_TRUTH, O_P, O_S, tick as tick_kernel
 
@@ -86,7 +87,7 @@ class WaitClock(Protocol):
     def wait_next(self) -> tuple[float, float, int]: ...
 
 
-class ControlLoop(BatchRuns, CommandQueue):
+class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
     """Fixed-rate loop: read, tick (estimate, interlocks, law, limit, frame), write, publish.
 
     Args:
@@ -217,6 +218,7 @@ class ControlLoop(BatchRuns, CommandQueue):
         self._cmds: deque = deque()
         self._stop = False
         self.tick = 0
+        self.write_timeouts = 0  # outputs the rig did not confirm in time
         # --- session state (rigctl.control.states): idle until run() opens the rig, then
         # armed, then running straight away unless start="armed".
         if start not in ("armed", "running"):
@@ -264,6 +266,8 @@ class ControlLoop(BatchRuns, CommandQueue):
                 if to == SafetyState.TRIPPED:
                     cause = TripCause(int(v3))
                     reason = describe(cause, v4, v5, self._trip_reason)
+                    if cause in (TripCause.NO_GAP, TripCause.FEW_PROBES):  # a rotor past the probes: said so
+                        reason = probes_out_of_range(self._row, a.lim, a.cal, float(a.P[L.P_RAIL_V])) or reason
                     detail = {"from": SafetyState(int(v1)).label, "to": to.label, "reason": reason,
                               "cause": cause.label, "value": v4, "limit": v5}
                 else:
@@ -322,10 +326,13 @@ class ControlLoop(BatchRuns, CommandQueue):
                        float(self._clock.missed_total), truth, arena, row)
         mv = self._arena_mv  # its floats as Python floats, cheaper than numpy scalars
         # S_STATE: the state the interlocks just set, the frame's safety
-        if mv[_O_STATE] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
-            self._safe_state()
-        else:
-            self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
+        try:
+            if mv[_O_STATE] == _TRIPPED or self._state is not RUNNING:  # tripped or armed: the safe state
+                self._safe_state()
+            else:
+                self._write_output(u, mv[_O_LAST_PUMP] != 0.0)
+        except DeviceTimeoutError:  # a device that does not answer: the interlocks count its
+            self.write_timeouts += 1  # failed reads (max_failed_reads); its watchdog holds its outputs
         row[F_COMPUTE] = (_ns() - c0) * 1e-9
         if self._idle_until is not None:
             self._idle_until(deadline + self._period)
@@ -450,11 +457,20 @@ class ControlLoop(BatchRuns, CommandQueue):
                 pass
             raise
         finally:
+            finish = getattr(clock, "finish", None)
+            if finish is not None:  # the real clock gives back the loop thread's real-time scheduling
+                finish()
             if frozen:
                 thaw_heap()
         self._flush()
-        self.rig.safe_state()
-        summary = self.summary(done)
+        try:
+            self.rig.safe_state()
+            extra = {}
+        except DeviceTimeoutError as exc:  # after a trip on failed reads: its watchdog holds it
+            if int(self.arrays.S[L.S_STATE]) != SafetyState.TRIPPED:
+                raise
+            extra = {"safe_state_error": str(exc)}
+        summary = {**self.summary(done), **extra}
         self._event(clock.now(), _E.STOP, summary)
         return summary
 
@@ -472,5 +488,6 @@ class ControlLoop(BatchRuns, CommandQueue):
             "mode": self.mode,
             "law": self.law.label,
             "state": self.state,
+            "write_timeouts": self.write_timeouts,
         }
 

@@ -4,9 +4,11 @@ The session's process runs the loop and serves the control socket; it renders no
 Once the socket is up, :meth:`ConsoleProcess.attach` starts the console on the same
 terminal and waits (at most :data:`CONSOLE_READY_S`) until it shows its first readouts,
 before the loop's clock starts: the console's start (textual's import, the first screen)
-is a burst of CPU that would otherwise fall on the first deadlines. It runs at a lower
-priority (``rigctl console`` lowers its own) and, when the loop is pinned to CPUs, on the
-others. :meth:`ConsoleProcess.foreground` then waits: when the operator quits the console,
+is a burst of CPU that would otherwise fall on the first deadlines. Beside a loop that is
+not at SCHED_FIFO it runs at nice +10 (it yields the CPU to the loop); beside one that is,
+at the ordinary priority (the loop preempts it anyway, and the operator's keys should not
+wait behind other work). When the loop is pinned to a CPU, it runs on the others (the
+clock's ``other_cpus``, where the process's other threads go). :meth:`ConsoleProcess.foreground` then waits: when the operator quits the console,
 the session stops (as it always has); when the session ends, the console sees it stop,
 shows it and quits, and the summary is printed on a terminal given back. A console that
 crashes ends the session the same way (its E-stop key is gone). Nothing here imports
@@ -30,6 +32,8 @@ from rigctl.child_python import child_env, module_command
 CONSOLE_EXIT_S = 5.0
 #: How long the session waits for the console's first readouts before its clock starts, s.
 CONSOLE_READY_S = 10.0
+#: The console's niceness beside a loop that is not at SCHED_FIFO: it yields the CPU to it.
+CONSOLE_NICE = 10
 
 
 def has_terminal() -> bool:
@@ -42,7 +46,9 @@ class ConsoleProcess:
     starts ``rigctl console`` beside the loop, and the foreground that waits for it.
 
     Args:
-        cpus: the CPUs the console may run on (those the loop does not have), or None.
+        cpus: the CPUs the console may run on; default: those the loop's clock gives the
+            process's other threads (``other_cpus``: the CPUs but the loop's, when it is
+            pinned), else any.
     """
 
     def __init__(self, cpus: Sequence[int] | None = None) -> None:
@@ -51,22 +57,29 @@ class ConsoleProcess:
         self.returncode: int | None = None
         self.ready_s: float | None = None  # how long the console took to show its first readouts
 
-    def command(self, run_path: Path, ready_fd: int) -> list[str]:
+    def command(self, run_path: Path, ready_fd: int, nice: int) -> list[str]:
         """The console's command line (the same interpreter, the same rigctl)."""
-        return module_command("rigctl.cli", "console", str(run_path), "--owner", "--ready-fd", str(ready_fd))
+        return module_command("rigctl.cli", "console", str(run_path), "--owner", "--ready-fd", str(ready_fd),
+                              "--nice", str(nice))
 
     @contextlib.contextmanager
     def attach(self, loop: Any, run: Any) -> Iterator[None]:
+        clock = getattr(loop, "clock", None)
+        # A loop at SCHED_FIFO on a CPU of its own needs nothing of the console: it keeps the
+        # ordinary priority, so that on a busy host the operator's keys do not wait. Else it
+        # yields the CPU to the loop.
+        nice = 0 if getattr(clock, "rt_priority", None) else CONSOLE_NICE
         r, w = os.pipe()
         t0 = time.monotonic()
         try:
-            self.proc = subprocess.Popen(self.command(Path(run.path), w), env=child_env(), pass_fds=(w,))
+            self.proc = subprocess.Popen(self.command(Path(run.path), w, nice), env=child_env(), pass_fds=(w,))
         finally:
             os.close(w)
         try:
-            if self.cpus and hasattr(os, "sched_setaffinity"):
+            cpus = self.cpus or getattr(clock, "other_cpus", None)
+            if cpus and hasattr(os, "sched_setaffinity"):
                 with contextlib.suppress(OSError):
-                    os.sched_setaffinity(self.proc.pid, self.cpus)
+                    os.sched_setaffinity(self.proc.pid, set(cpus))
             # A line when its first readouts are up; nothing (the pipe closed) if it ended.
             select.select([r], [], [], CONSOLE_READY_S)
             self.ready_s = time.monotonic() - t0

@@ -5,7 +5,7 @@ the previous step finished; the default is 0), and its values in SI with the uni
 key's name::
 
     [[step]]
-    do = "pump"          # pump, wait, mode, set_point, ramp, valve, gains, load, fault, mark, stop
+    do = "pump"          # pump, wait, mode, set_point, ramp, valve, gains, load, fault, mark, steady, stop
     on = true
     at_s = 0.5
 
@@ -24,6 +24,8 @@ key's name::
 ``fault``      simulated rig: a fault (``kind`` and its keys, as ``[[sim.faults]]``; without
                ``start_s`` it starts at the step)
 ``mark``       ``note``
+``steady``     ``on`` (true: the steady part the summary judges begins here; false: it ends;
+               rigctl.data.judgement): a plan's lift-off and shut-down are not judged
 ``stop``       (none)
 =============  ===========================================================================
 
@@ -46,6 +48,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from drivers.backends.sim_faults import fault_from_keys
 from drivers.loads import parse_load
 from rigctl.config import ConfigError, format_validation_error
+from rigctl.control.command_limits import CommandLimits
 from rigctl.control.frame import INDEX
 
 #: Largest set point a plan may ask for, m (the loop's own bound).
@@ -143,10 +146,15 @@ class StopStep(_Step):
     do: Literal["stop"]
 
 
+class SteadyStep(_Step):
+    do: Literal["steady"]
+    on: bool = Field(True, description="true: the steady part the summary judges starts; false: it ends")
+
+
 STEPS: dict[str, type[_Step]] = {
     "mode": ModeStep, "pump": PumpStep, "valve": ValveStep, "set_point": SetPointStep, "ramp": RampStep,
     "gains": GainsStep, "wait": WaitStep, "load": LoadStep, "fault": FaultStep, "mark": MarkStep,
-    "stop": StopStep,
+    "stop": StopStep, "steady": SteadyStep,
 }
 #: Steps that act on the simulated rig itself.
 SIM_ONLY = ("load", "fault")
@@ -161,8 +169,13 @@ class Plan:
         self.steps = steps
 
 
-def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, float], first_step: int = 1) -> Plan:
-    """Read and check a plan; :class:`ConfigError` naming the file, the step and the key."""
+def load_plan(path: str | Path, *, backend: str, limits: CommandLimits, first_step: int = 1) -> Plan:
+    """Read and check a plan; :class:`ConfigError` naming the file, the step and the key.
+
+    ``limits`` are the session's command limits (:func:`rigctl.session.command_limits`): a
+    set point outside the gap limits, a valve voltage above what the pressure limit allows
+    or gains under a law that has none are refused here, before anything is driven, as the
+    loop would refuse them when the step comes."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"--plan {str(p)!r}: no such file")
@@ -179,7 +192,6 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
         raise ConfigError(f"plan {p}: no [[step]] tables")
     steps: list[_Step] = []
     last_at = 0.0
-    lo, hi = valve_limits_V
     for n, item in enumerate(raw, start=first_step):
         where = f"plan {p}: step {n}"
         do = item.get("do") if isinstance(item, dict) else None
@@ -192,9 +204,10 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
             raise ConfigError(f"{where}: " + format_validation_error(e).replace("\n", f"\n{where}: ")) from None
         if do in SIM_ONLY and backend != "sim":
             raise ConfigError(f"{where}: acts on the simulated rig only (rig.backend = {backend!r})")
-        v = getattr(step, "value_V", None)
-        if v is not None and not lo <= v <= hi:
-            raise ConfigError(f"{where}: value_V = {v}: must be within the valve limits {lo}..{hi} V")
+        try:
+            _check_limits(step, limits)
+        except ValueError as e:
+            raise ConfigError(f"{where}: {e}") from None
         if isinstance(step, LoadStep):
             try:
                 parse_load(step.own_keys())
@@ -213,6 +226,18 @@ def load_plan(path: str | Path, *, backend: str, valve_limits_V: tuple[float, fl
             last_at = step.at_s
         steps.append(step)
     return Plan(p.name, content, steps)
+
+
+def _check_limits(step: _Step, limits: CommandLimits) -> None:
+    """ValueError (or CommandRefused) when the step asks what the loop would refuse."""
+    if isinstance(step, (ModeStep, ValveStep)) and step.value_V is not None:
+        limits.manual_voltage(step.value_V, "value_V")
+    if isinstance(step, SetPointStep):
+        limits.set_point(step.value_m, "value_m")
+    elif isinstance(step, RampStep):
+        limits.set_point(step.to_m, "to_m")
+    elif isinstance(step, GainsStep):
+        limits.gains()
 
 
 class PlanRunner:
@@ -268,7 +293,7 @@ class PlanRunner:
                     self._do(step)
                 except ValueError as e:  # refused by the state (CommandRefused), or by the rig
                     return self._abort(t, self.i, str(e))
-            self._event(t, self.i, "done")
+            self._event(t, self.i, "done", **({"on": step.on} if isinstance(step, SteadyStep) else {}))
             self.t_prev_done = t
             self.t_started = None
             self.i += 1

@@ -81,8 +81,12 @@ def test_rigctl_run_on_a_terminal_runs_its_console_as_a_process_of_its_own(tmp_p
         consoles = [k for k in children(term.pid) if "console" in cmdline(k)]
         assert len(consoles) == 1, [cmdline(k) for k in children(term.pid)]
         console = consoles[0]
-        assert cmdline(console)[-4:-2] == ["--owner", "--ready-fd"]
-        assert os.getpriority(os.PRIO_PROCESS, console) == 10  # it yields the CPU to the loop
+        args = cmdline(console)
+        assert "--owner" in args and "--ready-fd" in args
+        # Beside a loop at SCHED_FIFO the ordinary priority; else it yields the CPU to the loop.
+        fifo = os.sched_getscheduler(term.pid) == os.SCHED_FIFO or any(
+            os.sched_getscheduler(int(t.name)) == os.SCHED_FIFO for t in Path(f"/proc/{term.pid}/task").iterdir())
+        assert os.getpriority(os.PRIO_PROCESS, console) == int(args[args.index("--nice") + 1]) == (0 if fifo else 10)
         os.write(term.fd, b"n")   # a dialog ...
         term.read(0.5)
         os.write(term.fd, b"\x1b")  # ... Esc: the E-stop, through the socket
