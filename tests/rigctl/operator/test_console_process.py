@@ -83,10 +83,9 @@ def test_rigctl_run_on_a_terminal_runs_its_console_as_a_process_of_its_own(tmp_p
         console = consoles[0]
         args = cmdline(console)
         assert "--owner" in args and "--ready-fd" in args
-        # Beside a loop at SCHED_FIFO the ordinary priority; else it yields the CPU to the loop.
-        fifo = os.sched_getscheduler(term.pid) == os.SCHED_FIFO or any(
-            os.sched_getscheduler(int(t.name)) == os.SCHED_FIFO for t in Path(f"/proc/{term.pid}/task").iterdir())
-        assert os.getpriority(os.PRIO_PROCESS, console) == int(args[args.index("--nice") + 1]) == (0 if fifo else 10)
+        nice = os.getpriority(os.PRIO_PROCESS, console)
+        assert nice == int(args[args.index("--nice") + 1])
+        console_cpus = os.sched_getaffinity(console)
         os.write(term.fd, b"n")   # a dialog ...
         term.read(0.5)
         os.write(term.fd, b"\x1b")  # ... Esc: the E-stop, through the socket
@@ -100,6 +99,15 @@ def test_rigctl_run_on_a_terminal_runs_its_console_as_a_process_of_its_own(tmp_p
     assert term.status == 0, term.text()[-2000:]
     assert "console of " in term.text() and "run folder:" in term.text()  # the summary, after the console
     run = open_run(next(root.iterdir()))
+    # Beside a loop at SCHED_FIFO on a CPU of its own: the ordinary priority, on the other
+    # CPUs; else it yields the CPU to the loop.
+    realtime = run.summary["realtime"]
+    if realtime["policy"] == "SCHED_FIFO":
+        assert nice == 0
+        if realtime["other_cpus"]:
+            assert console_cpus == set(realtime["other_cpus"]) and not console_cpus & set(realtime["cpus"])
+    else:
+        assert nice == 10
     ops = [(e["kind"], e["detail"].get("source")) for e in run.events
            if e["kind"] in ("trip", "reset", "stop", "mark")]
     # The loop's own stop (its summary) and the run folder's follow the console's.
