@@ -238,6 +238,7 @@ def test_events_keep_what_the_operator_reads_and_leave_out_warnings_that_come_an
         server.event(1.5, "mark", {"text": "x", "value": float("nan")})
         with Channel(s.path) as ch:
             events = ch.request(["events"])["events"]
-        assert [(e[2], e[3].get("to")) for e in events[-2:]] == [("safety", "tripped"), ("mark", None)]
-        assert events[-1][3]["value"] is None  # NaN as null: plain JSON for any client
+        mine = [e for e in events if e[1] in (1.0, 1.5)]  # the loop's own may come between
+        assert [(e[2], e[3].get("to")) for e in mine] == [("safety", "tripped"), ("mark", None)]
+        assert mine[-1][3]["value"] is None  # NaN as null: plain JSON for any client
         assert not any(e[2] == "safety" and e[3].get("to") in ("warning", "ok") for e in events)
