@@ -1,13 +1,13 @@
 """The console apart from the loop: `rigctl run` on a terminal starts `rigctl console` as a
 process of its own, which draws the session, takes its keys and ends with it; the session's
 process never loads textual."""
+import ast
 import fcntl
-import json
+import functools
 import os
 import pty
 import select
 import struct
-import subprocess
 import sys
 import termios
 import time
@@ -16,6 +16,7 @@ from pathlib import Path
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
 
+ROOT = Path(__file__).resolve().parents[3]
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 # The passive bearing at 500 Hz holds whatever this shared machine's timing; the watchdog
 # is off: the console's process is what is tested, not the loop's deadlines.
@@ -114,9 +115,43 @@ def test_rigctl_run_on_a_terminal_runs_its_console_as_a_process_of_its_own(tmp_p
     assert ops == [("trip", "console"), ("reset", "console"), ("stop", "console"), ("stop", None), ("stop", None)]
 
 
+@functools.lru_cache(maxsize=None)
+def _imports(name: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(our modules, external top-level packages) that module ``name`` imports."""
+    base = ROOT.joinpath(*name.split("."))
+    source = next((f for f in (base.with_suffix(".py"), base / "__init__.py") if f.is_file()), None)
+    if source is None:
+        return (), ()  # a name imported from a module, not a module
+    ours, external = [], []
+    for node in ast.parse(source.read_text()).body:  # imports sit at the top (tests/test_architecture.py)
+        names = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        for n in names:
+            parts = n.split(".")
+            if parts[0] in ("rigctl", "drivers", "model"):
+                ours += [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
+            else:
+                external.append(parts[0])
+    return tuple(ours), tuple(external)
+
+
+def imported_by(module: str) -> set[str]:
+    """Every module ``module`` imports, directly or through ours, read from the sources."""
+    seen, todo, external = set(), [module], set()
+    while todo:
+        name = todo.pop()
+        if name not in seen:
+            seen.add(name)
+            ours, ext = _imports(name)
+            todo += ours
+            external.update(ext)
+    return seen | external
+
+
 def test_the_sessions_command_never_loads_textual():
-    probe = ("import json, sys; import rigctl.cli.run, rigctl.session, rigctl.operator.control_socket; "
-             "print(json.dumps([m for m in sys.modules if m.split('.')[0] == 'textual']))")
-    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
-    assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout) == []
+    for module in ("rigctl.cli.run", "rigctl.session", "rigctl.operator.control_socket"):
+        assert "textual" not in imported_by(module), module
+    assert "textual" in imported_by("rigctl.cli.console")  # the walk sees it where it is
