@@ -38,10 +38,14 @@ class LoopEnd:
             self._event(self.clock.now(), EventKind.SAFE_STATE, detail)
             return
         self.arrays.P[L.P_OUTPUTS] = 0.0  # stopped: the tick drives its safe command
+        missed = self.clock.missed_total
         try:
             t, deadline, _ = self._wait_next()
         except Exception:  # noqa: BLE001 (a clock that cannot go on: the frame at its time)
             t = deadline = self.clock.now()
+        # The end is not a deadline of the run: the slots since its last tick (the session
+        # closing its console, an interrupt) are not deadlines the loop missed.
+        self.clock.missed_total = missed
         c0 = time.perf_counter_ns()
         volts, truth, read_ok, t_acq = self._volts, self._truth, False, t
         if getattr(self.rig, "reads_left", None) != 0:

@@ -13,8 +13,11 @@ import termios
 import time
 from pathlib import Path
 
+from rigctl.control.clock import RealClock
+from rigctl.control.frame import INDEX
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
+from test_loop import make_loop
 
 ROOT = Path(__file__).resolve().parents[3]
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
@@ -155,3 +158,16 @@ def test_the_sessions_command_never_loads_textual():
     for module in ("rigctl.cli.run", "rigctl.session", "rigctl.operator.control_socket"):
         assert "textual" not in imported_by(module), module
     assert "textual" in imported_by("rigctl.cli.console")  # the walk sees it where it is
+
+
+def test_the_time_a_console_takes_to_close_is_not_counted_as_missed_deadlines():
+    # The session's end frame comes after the console has shown the end and given the
+    # terminal back (a few tenths of a second): those slots are not deadlines of the run.
+    loop, rig, frames, events = make_loop()
+    loop.clock = RealClock(1e-2, wait="sleep")
+    loop.run(n_ticks=20)
+    missed = loop.clock.missed_total
+    time.sleep(0.3)  # 30 slots
+    loop.end(loop.clock.now(), "duration reached")
+    assert frames[-1][INDEX["missed_ticks"]] == missed == loop.clock.missed_total
+    assert [k for _, k, _ in events][-1] == "safe_state"
