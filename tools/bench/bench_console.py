@@ -18,11 +18,14 @@ missed deadlines (% median, max), lateness p99 (median, us) and the answers' tim
 (median, max, ms). ``--base DIR`` runs the same conditions with another checkout
 (``git archive <commit> | tar -x -C DIR``) on this venv, interleaved with this build's.
 
-    python tools/bench/bench_console.py [--sessions 3] [--base /tmp/base-c4e04ee] [--only console] [--set K=V]
+``--keep DIR`` keeps the run folders there (one per session: its events say what happened).
+
+    python tools/bench/bench_console.py [--sessions 3] [--base /tmp/base-c4e04ee] [--only console] [--set K=V] [--keep DIR]
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import fcntl
 import json
 import os
@@ -221,11 +224,13 @@ def main() -> None:
     p.add_argument("--only", action="append", choices=CONDITIONS, help="these conditions only (repeatable)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
                    help="a configuration override for every session, e.g. loop.cpu_affinity=[1]")
+    p.add_argument("--keep", type=Path, metavar="DIR", help="keep the run folders in DIR (default: a temporary folder)")
     args = p.parse_args()
     trees = [("this build", ROOT)] + ([(args.base.name, args.base)] if args.base else [])
     print(f"default session (real clock, 2 kHz, 5 s), {args.sessions} per condition; "
           "held, p-p median / max, missed median / max, lateness p99 median, answers median / max")
-    with tempfile.TemporaryDirectory() as tmp:
+    with contextlib.ExitStack() as stack:
+        tmp = args.keep or stack.enter_context(tempfile.TemporaryDirectory())
         for name, tree in trees:  # kernels compiled and the film table built before anything is timed
             subprocess.run(_rigctl("run", "--clock", "virtual", "--duration", "0.2", "--quiet", "--out",
                                    str(Path(tmp) / f"warm-{name}".replace(" ", "_"))), env=_env(tree),
