@@ -226,6 +226,10 @@ def main() -> None:
                    help="a configuration override for every session, e.g. loop.cpu_affinity=[1]")
     p.add_argument("--keep", type=Path, metavar="DIR", help="keep the run folders in DIR (default: a temporary folder)")
     args = p.parse_args()
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+        if any(args.keep.iterdir()):  # a session's figures are read from the run folder it made
+            p.error(f"--keep {args.keep}: not empty; allowed: a new or empty folder")
     trees = [("this build", ROOT)] + ([(args.base.name, args.base)] if args.base else [])
     print(f"default session (real clock, 2 kHz, 5 s), {args.sessions} per condition; "
           "held, p-p median / max, missed median / max, lateness p99 median, answers median / max")
