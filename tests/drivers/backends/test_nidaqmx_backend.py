@@ -141,7 +141,11 @@ def test_the_watchdog_drives_the_safe_outputs_when_the_host_stops(daq):
                       "watchdog_timeout_s": 0.05})
     rig.open(Clock())
     wd = daq["watchdog"]
-    assert wd["started"] and wd["timeout"] == 0.05
+    assert not wd["started"] and wd["timeout"] == 0.05  # the set-up after open may take longer
+    time.sleep(0.1)
+    assert device_outputs() == (0.5, True) and not wd["expired"]  # safe since open, unwatched
+    rig.safe_state()  # the loop's first tick
+    assert wd["started"]
     assert (wd["ao_channel"], wd["ao_state"]) == ("Dev1/ao0", 0.5)
     assert (wd["do_channel"], wd["do_state"]) == ("Dev1/port0/line0", True)  # pump off = high, active low
     for _ in range(5):  # a loop writing every few ms keeps it from expiring
