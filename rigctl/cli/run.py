@@ -10,8 +10,7 @@ from rigctl.cli.commands import HELP
 from rigctl.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
 from rigctl.config import ConfigError, toml_string
-from rigctl.operator.console import has_terminal
-from rigctl.operator.console_process import ConsoleProcess
+from rigctl.operator.console_process import ConsoleProcess, has_terminal
 from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
@@ -169,4 +168,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     message = ending_message(res.summary)
     if message:
         print(message, file=sys.stderr)
+    if console is not None and console.returncode:
+        print(f"the console ended with status {console.returncode}", file=sys.stderr)
     return int(res.summary.get("exit_status", EXIT_STATUS[INTERRUPTED] if res.interrupted else EXIT_STATUS[ERROR]))
