@@ -96,7 +96,8 @@ def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None =
     o = cfg.control.observer
     weights = ObserverWeights(effort_Pa_per_um=o.effort_Pa_per_um, load_change_N_per_sqrt_s=o.load_change_N_per_sqrt_s,
                               gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
-                              output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m)
+                              output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
+                              load_trend_s=o.load_trend_s)
     try:
         return design_observer_law(plant or plant_model(cfg, rig), period_s, weights)
     except ValueError as e:

@@ -57,6 +57,9 @@ class ObserverSection(_Section):
     max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
                                    description="gap error beyond which the law's gap feedback saturates, m")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
+    load_trend_s: float = Field(OBSERVER.load_trend_s, ge=0, le=0.1,
+                                description="through ticks without a reading the load goes on at its rate, low-passed "
+                                            "over this, s (0: off, the load held)")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")
     rotor_mass_kg: float | None = Field(None, gt=0, description="rotor mass, kg (default: the rig's)")

@@ -24,7 +24,9 @@ limit, the substep shrinks to 1/(B/m + sqrt(K/m)). See docs/sim.md.
 
 Time: ``read()`` advances the plant to ``clock.now()`` (whatever clock the loop
 uses: real or virtual) and samples the sensors; ``write()`` holds the valve voltage
-and pump output until the next write (zero-order hold).
+and pump output until the next write (zero-order hold), or until the device's
+watchdog (``watchdog_s``) drives the safe outputs because no command came for that
+long (a frozen host), as the serial and CAN devices do.
 
 Sensors: four gap probes (angle, radius) see the gap plus static tilt plus
 once-per-revolution runout, with Gaussian noise, emitted through the inverse of each
@@ -99,6 +101,12 @@ class SimConfig(SafeStateConfig):
     table_cache_dir: str | None = Field(None, description="film table cache (default $RIGCTL_CACHE_DIR or ~/.cache/rigctl/film-tables)")
     model: ModelConfig | None = Field(None, description="film model (bearing, fluid, operating, solver)")
     faults: list[FaultConfig] = Field(default_factory=list, description="injected faults ([[sim.faults]] tables)")
+    # 20 ms: twice the host's own stall trip (safety.max_stall_s, 10 ms), so that a host that
+    # wakes up trips first and says why, and short against the film's response to a held command.
+    watchdog_s: float | None = Field(
+        0.02, gt=0, le=10,
+        description="the device's watchdog: with no command (or safe state) from the host for this long, the "
+                    "valve and pump go to their safe state until the next command, s (none: no watchdog)")
     chamber_force: bool = Field(
         True,
         description="include the central feeding chamber's force pi R_in^2 p_s in the film force "
@@ -183,6 +191,7 @@ class SimRig(Rig):
         pp[K.LEVELS] = float(2 ** c.adc_bits - 1) if c.adc_bits else 0.0
         pp[K.VMIN], pp[K.VMAX] = c.valve_min_V, c.valve_max_V
         pp[K.SAFE_V], pp[K.SAFE_PUMP] = c.safe_valve_voltage_V, 1.0 if c.safe_pump_on else 0.0
+        pp[K.WATCHDOG_S] = c.watchdog_s or 0.0
         self._pp = pp
         self._ps = np.zeros(K.N_PS)
         self._faults = fault_table(list(c.faults))
@@ -222,6 +231,7 @@ class SimRig(Rig):
         self._rng[:] = K.seed_state(c.seed)
         ps = self._ps
         ps[:] = 0.0
+        ps[K.LAST_CMD] = math.nan  # the watchdog is armed by the host's first command
         ps[K.VALVE] = float(c.initial_valve_voltage_V)
         ps[K.PUMP] = 1.0 if c.initial_pump_on else 0.0
         self._faults[:, K.F_HELD] = math.nan
@@ -415,5 +425,5 @@ class SimRig(Rig):
             supply_pressure_Pa=p, power_loss_W=self.table.power_loss(h, p, v), contact=contact,
             extra={"contact_force_N": f_con, "valve_voltage_V": float(ps[K.VALVE]), "pump_on": bool(ps[K.PUMP]),
                    "target_pressure_Pa": self._target_pressure(), "substeps": int(ps[K.SUBSTEPS]),
-                   "sim_time_s": self._t},
+                   "sim_time_s": self._t, "watchdog_trips": int(ps[K.WATCHDOG_TRIPS])},
         )

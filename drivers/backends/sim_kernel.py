@@ -40,7 +40,10 @@ SUBSTEPS = 6               # RK4 substeps of the last advance
 SPARE = 7                  # the second normal deviate of the last Box-Muller pair
 HAS_SPARE = 8
 SI = 9                     # 6 slots: this read's SI readings (scratch: a read allocates nothing)
-N_PS = 15
+LAST_CMD = 15              # plant time of the host's last command or safe state, s (NaN: none yet, or
+                           # the watchdog drove the safe state since; the watchdog is armed by a command)
+WATCHDOG_TRIPS = 16        # times the device's watchdog drove the safe outputs
+N_PS = 17
 
 # --- parameters (pp) -----------------------------------------------------------------
 (MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
@@ -48,7 +51,8 @@ N_PS = 15
  T0,
  # where the arena's arrays start (pack): each ends where the next starts
  O_PHI, O_FPAR, O_PPAR, O_LPAR, O_LT, O_LF, O_CAL, O_LIM, O_VCAL, O_FAULTS, O_END,
- N_PP) = range(38)
+ WATCHDOG_S,   # the device's watchdog: no command for this long drives the safe outputs, s (<= 0: none)
+ N_PP) = range(39)
 
 # --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
 F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
@@ -246,17 +250,38 @@ def _spike_force(faults: np.ndarray, t: float) -> float:
 
 
 @njit(cache=True)
-def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
-    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N)."""
+def _advance_span(arrays: tuple, t0: float, t1: float, extra: float) -> None:
+    """Integrate from plant time ``t0`` to ``t1`` (s) under the outputs held, with ``extra`` force (N)."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
+    pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
+    p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
+    ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
+                           pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+    ps[T] = t1
+
+
+@njit(cache=True)
+def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
+    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N).
+
+    The device's watchdog acts on the way: when the host's last command is older than
+    ``WATCHDOG_S`` the outputs go to their safe state at that moment (as the serial and CAN
+    devices do), and stay there until the next command."""
+    ps, pp, faults = arrays[0], arrays[1], arrays[13]
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     if t1 > t0:
-        pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
-        p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
-        ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
-                               pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
-        ps[T] = t1
+        wd = pp[WATCHDOG_S]
+        last = ps[LAST_CMD]
+        if wd > 0.0 and last == last and t1 > last + wd:
+            t_w = last + wd
+            if t_w > t0:
+                _advance_span(arrays, t0, t_w, extra)
+                t0 = t_w
+            _hold_safe(ps, pp, faults)
+            ps[LAST_CMD] = np.nan  # disarmed until the host commands again
+            ps[WATCHDOG_TRIPS] += 1.0
+        _advance_span(arrays, t0, t1, extra)
 
 
 @njit(cache=True)
@@ -360,6 +385,7 @@ def plant_command(ps: np.ndarray, pp: np.ndarray, vcal: np.ndarray, faults: np.n
             u = pp[VMAX]
         ps[VALVE] = u
     ps[PUMP] = 1.0 if pump_on else 0.0
+    ps[LAST_CMD] = ps[T]
 
 
 @njit(cache=True)
@@ -372,11 +398,17 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
 
 
 @njit(cache=True)
-def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
-    """:func:`plant_safe` over the three arrays it uses."""
+def _hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
     if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
         ps[VALVE] = pp[SAFE_V]
     ps[PUMP] = pp[SAFE_PUMP]
+
+
+@njit(cache=True)
+def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
+    """:func:`plant_safe` over the three arrays it uses (the host's command: it feeds the watchdog)."""
+    _hold_safe(ps, pp, faults)
+    ps[LAST_CMD] = ps[T]
 
 
 @njit(cache=True)

@@ -28,7 +28,10 @@ and the clock skips forward to the latest deadline it can still start within
 ``max_lateness_s`` of, or else waits for the next future one. There is never a
 burst of catch-up ticks: at most one tick per period slot, always on the
 original grid. ``max_lateness_s=0`` gives the strict rule "a late tick is
-dropped and the loop waits for the next future deadline".
+dropped and the loop waits for the next future deadline". A wait that ends beyond the
+slot (the process was stopped, or the OS gave it no CPU) is treated the same way: the
+deadlines that passed meanwhile are missed, so ``missed`` always counts the slots between
+two ticks (the observer law predicts through exactly those).
 
 Real-time knobs (all off in :class:`RealClock` itself; a session turns them on where the
 machine permits, :mod:`rigctl.control.realtime`; Linux): SCHED_FIFO priority
@@ -271,38 +274,49 @@ class RealClock:
         t0 = self._t0_ns
         deadline = t0 + k * period
         missed = 0
-        late = now - deadline
-        if late > 0:
-            # Overran: tick k is late. Skip to the latest deadline already
-            # passed; if even that one is too late, to the next future one.
-            n = late // period
-            if late - n * period > self._max_late_ns:
-                n += 1
-            if n:
-                missed = n
-                k += n
-                deadline = t0 + k * period
-                self.missed_total += n
-        if now < deadline:
-            wait = self.wait
-            if wait == "sleep":
-                rem = deadline - now
-                self._sleep(rem * 1e-9)
-                now = time_ns()
-            else:
-                if wait == "hybrid":
-                    rem = deadline - now - self._spin_ns
-                    if rem > 0:
-                        self._sleep(rem * 1e-9)
-                now = time_ns()
-                if now < deadline:
-                    if self._spin_nogil:
-                        now = spin_until(deadline, self._spin_buffer)
-                    else:
-                        while now < deadline:
-                            now = time_ns()
+        max_late = self._max_late_ns
+        while True:
+            late = now - deadline
+            if late > 0:
+                # Overran: tick k is late. Skip to the latest deadline already
+                # passed; if even that one is too late, to the next future one.
+                n = late // period
+                if late - n * period > max_late:
+                    n += 1
+                if n:
+                    missed += n
+                    k += n
+                    deadline = t0 + k * period
+            if now >= deadline:
+                break
+            now = self._wait_until(now, deadline)
+            if now - deadline <= max_late:
+                break
+            # Woke up beyond the slot (the process was stopped, or not given its CPU): the
+            # deadlines that passed meanwhile are missed too, as for an overrun.
+        self.missed_total += missed
         self._k = k + 1
         return (now - t0) * 1e-9, (deadline - t0) * 1e-9, missed
+
+    def _wait_until(self, now: int, deadline: int) -> int:
+        """Sleep, spin or both from ``now`` to ``deadline`` (ns); the time on waking, ns."""
+        time_ns = self._time_ns
+        wait = self.wait
+        if wait == "sleep":
+            self._sleep((deadline - now) * 1e-9)
+            return time_ns()
+        if wait == "hybrid":
+            rem = deadline - now - self._spin_ns
+            if rem > 0:
+                self._sleep(rem * 1e-9)
+        now = time_ns()
+        if now < deadline:
+            if self._spin_nogil:
+                now = spin_until(deadline, self._spin_buffer)
+            else:
+                while now < deadline:
+                    now = time_ns()
+        return now
 
     @property
     def ticks(self) -> int:

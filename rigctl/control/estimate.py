@@ -158,7 +158,7 @@ class GapEstimator:
         ok = np.asarray(in_range, dtype=float)[:N_SENSORS]
         out = self._out
         self.S[L.S_NEV] = 0.0
-        estimate(g, ok, self.P, self.S, self.pinv, self.valid, self.xy, out, self._ev)
+        estimate(g, ok, self.P, self.S, self.pinv, self.valid, self.xy, out, self._ev, self.P[L.P_DT])
         self.residual_m = float(out[OUT_RESIDUAL])
         self.h0_m = float(out[OUT_H0])
         est = GapEstimate(float(out[OUT_GAP]), float(out[OUT_TILT_X]), float(out[OUT_TILT_Y]),

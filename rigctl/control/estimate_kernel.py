@@ -102,8 +102,9 @@ def _median3(a: float, b: float, c: float) -> float:
 
 @njit(cache=True, error_model="numpy")
 def estimate(g: np.ndarray, ok: np.ndarray, P: np.ndarray, S: np.ndarray, pinv: np.ndarray,
-             valid: np.ndarray, xy: np.ndarray, out: np.ndarray, ev: np.ndarray) -> None:
-    """One tick's estimate from the four probe gaps ``g`` (m) and their raw checks ``ok``."""
+             valid: np.ndarray, xy: np.ndarray, out: np.ndarray, ev: np.ndarray, dt: float) -> None:
+    """One tick's estimate from the four probe gaps ``g`` (m) and their raw checks ``ok``;
+    ``dt``: time since the previous reading, s (the drift detector's filter step)."""
     stale_n = P[P_STALE_TICKS]
     reason = S[S_SCRATCH:S_SCRATCH + N_PROBES]  # this tick's verdicts (a view: no allocation)
     cand = 0
@@ -135,7 +136,7 @@ def estimate(g: np.ndarray, ok: np.ndarray, P: np.ndarray, S: np.ndarray, pinv: 
                 mean += g[i]
         if n_c == N_PROBES:
             mean /= n_c
-            alpha = 1.0 - math.exp(-P[P_DT] / P[P_DRIFT_TAU_S])
+            alpha = 1.0 - math.exp(-dt / P[P_DRIFT_TAU_S])
             if S[S_BASE_SET] == 0.0:
                 # Start the filter here; the baseline follows it for three time constants
                 # (S_BASE_SET counts down to 1), so one sample's runout is not taken as the baseline.

@@ -125,6 +125,7 @@ class TripCause(_Named):
     PUMP_LOST = 11
     OPERATOR = 12
     RECORDING = 13
+    STALL = 14       # the loop stood still longer than safety.max_stall_s between two ticks
 
 
 class ProbeFault(_Named):

@@ -8,6 +8,9 @@ tripped the limiter drives the safe state. Trip causes, in the order they are ch
 (the first one found is the one recorded):
 
 * ``OPERATOR`` / ``RECORDING``: asked from outside (``S_EXT_CAUSE``), at once;
+* ``STALL``: this tick started more than ``P_MAX_STALL_S`` later than one period after
+  the previous one (the loop stood still: a frozen process, a machine that did not
+  schedule it), at once; its value is that time beyond the period;
 * ``READ_FAILED``: ``P_MAX_FAILED_READS`` failed reads in a row;
 * ``NO_GAP``: no gap estimate (no healthy probe), at once;
 * ``FEW_PROBES``: fewer than ``P_MIN_HEALTHY`` healthy probes, at once;
@@ -20,8 +23,8 @@ tripped the limiter drives the safe state. Trip causes, in the order they are ch
 * ``PUMP_LOST``: the pump is on and the valve asks for at least twice
   ``P_MIN_P_RUN`` (its target ``K_sv u``), but the measured pressure has stayed below
   ``P_MIN_P_RUN`` for ``P_PUMP_GRACE_S``;
-* ``LATE``: ``P_MAX_LATE`` late ticks in a row (a missed deadline, or lateness above
-  ``P_LATE_THR``).
+* ``LATE``: ``P_MAX_LATE`` deadlines missed in a row (a tick after k skipped deadlines
+  counts k; a tick later than ``P_LATE_THR`` but in its own slot counts 1).
 
 Every limit but the immediate ones must hold for ``P_LIMIT_TICKS`` ticks in a row
 (one noisy sample does not trip the rig). Warnings (not latched, bits of ``S_WARN``):
@@ -35,7 +38,7 @@ from numba import njit
 
 from rigctl.control.estimate_kernel import _event
 from rigctl.control.layout import (
-    EV_SAFETY, P_LATE_THR, P_LIMIT_TICKS, P_MAX_FAILED_READS, P_MAX_GAP, P_MAX_LATE, P_MAX_P,
+    EV_SAFETY, P_DT, P_LATE_THR, P_LIMIT_TICKS, P_MAX_FAILED_READS, P_MAX_GAP, P_MAX_LATE, P_MAX_P, P_MAX_STALL_S,
     P_MAX_TEMP, P_MIN_GAP, P_MIN_HEALTHY, P_MIN_P_RUN, P_OBS_KSV, P_PUMP_GRACE_S, P_WARN_GAP,
     P_WARN_P_FRAC, S_CAUSE, S_CAUSE_LIMIT, S_CAUSE_VALUE, S_EXT_CAUSE, S_FAILED_READS, S_GAP_BAD,
     S_LATE_COUNT, S_P_BAD, S_PUMP_ON_T, S_STATE, S_T_BAD, S_WARN,
@@ -45,7 +48,7 @@ from rigctl.control.layout import (
 OK, WARNING, TRIPPED = 0, 1, 2
 # TripCause codes (rigctl.control.frame.TripCause).
 (NONE, GAP_LOW, GAP_HIGH, NO_GAP, FEW_PROBES, PRESSURE_HIGH, PRESSURE_SENSOR, TEMPERATURE_HIGH,
- TEMPERATURE_SENSOR, READ_FAILED, LATE, PUMP_LOST, OPERATOR, RECORDING) = range(14)
+ TEMPERATURE_SENSOR, READ_FAILED, LATE, PUMP_LOST, OPERATOR, RECORDING, STALL) = range(15)
 # Warning bits (rigctl.control.frame.WarningFlag).
 W_GAP, W_PRESSURE, W_PROBES, W_LATE, W_TEMPERATURE = 1, 2, 4, 8, 16
 
@@ -62,7 +65,7 @@ def _count(S: np.ndarray, slot: int, bad: bool) -> float:
 @njit(cache=True, error_model="numpy")
 def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: float, p: float,
                p_ok: bool, temp: float, temp_ok: bool, lateness: float, missed: float, read_ok: bool,
-               pump_on: bool, valve_V: float, ev: np.ndarray, watch: bool = True) -> int:
+               pump_on: bool, valve_V: float, ev: np.ndarray, watch: bool = True, elapsed: float = 0.0) -> int:
     """One tick of the interlocks; returns the SafetyState code.
 
     Args:
@@ -74,10 +77,16 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
         valve_V: the valve voltage being applied, V (for the pump check's target pressure).
         watch: False while nothing is driven (an armed session): only a trip asked from
             outside latches; the limits are not evaluated.
+        elapsed: time since the previous tick's start, s (0: none, the first tick).
     """
     thr = P[P_LATE_THR]
     late = missed > 0.0 or (thr > 0.0 and lateness > thr)
-    n_late = _count(S, S_LATE_COUNT, late)
+    # Deadlines, not ticks: a loop frozen for a second is one late tick but 2000 missed deadlines.
+    if late:
+        S[S_LATE_COUNT] += missed if missed > 0.0 else 1.0
+    else:
+        S[S_LATE_COUNT] = 0.0
+    n_late = S[S_LATE_COUNT]
     n_fail = _count(S, S_FAILED_READS, not read_ok)
     lim_n = P[P_LIMIT_TICKS]
     if read_ok:
@@ -115,9 +124,12 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
     value = np.nan
     limit = np.nan
     ext = S[S_EXT_CAUSE]
+    stall = P[P_MAX_STALL_S]
     if ext != NONE:
         cause = int(ext)
         S[S_EXT_CAUSE] = NONE
+    elif stall > 0.0 and elapsed - P[P_DT] > stall:
+        cause, value, limit = STALL, elapsed - P[P_DT], stall
     elif n_fail >= P[P_MAX_FAILED_READS]:
         cause, value, limit = READ_FAILED, n_fail, P[P_MAX_FAILED_READS]
     elif not read_ok:

@@ -68,8 +68,11 @@ from __future__ import annotations
     P_PUMP_GRACE_S,               # time after the pump is switched on before that check, s
     P_MAX_FAILED_READS,           # failed reads in a row that trip
     P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
+    P_MAX_STALL_S,                # two ticks' starts further apart than a period and this trip, s (<= 0: off)
+    P_OBS_COV,                    # observer law: 1 when its design gives the filter's covariance
+    P_OBS_TREND_S,                # observer law: low-pass of the load's rate carried through ticks without a reading, s
     N_P,
-) = range(50)
+) = range(53)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -116,7 +119,11 @@ S_EV_LOST = 52     # events that did not fit the buffer
 S_WARN = 53        # WarningFlag bits of the last tick
 S_SCRATCH = 54     # 4 slots of scratch for a kernel's temporaries
 S_OBS_STARTED = 58 # 1 once the observer law's estimate has been started from a reading
-N_S = 59
+S_T_READ = 59      # start of the last tick that had a reading, s (NaN before the first)
+S_OBS_COV = 60     # observer law: 1 while its covariance differs from the steady one (after ticks without a reading)
+S_LOAD_PREV = 61   # observer law: the load estimate of the last reading, N (NaN: none yet)
+S_LOAD_RATE = 62   # ... and its rate, low-passed over P_OBS_TREND_S, N/s
+N_S = 63
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.

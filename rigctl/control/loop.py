@@ -367,7 +367,8 @@ class ControlLoop(BatchRuns, CommandQueue):
     def _start(self) -> None:
         """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""
         S = self.arrays.S
-        S[L.S_T_PREV] = math.nan
+        S[L.S_T_PREV] = S[L.S_T_READ] = S[L.S_LOAD_PREV] = math.nan
+        S[L.S_LOAD_RATE] = 0.0
         if Mode(int(self.arrays.P[L.P_MODE])) == Mode.ACTIVE:
             S[L.S_HANDOVER] = 1.0
 

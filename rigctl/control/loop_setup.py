@@ -73,6 +73,13 @@ def load_observer(arrays: TickArrays, design: ObserverDesign) -> None:
     arrays.bo[:] = design.b
     arrays.lo[:] = design.l
     arrays.kc[:] = design.k
+    has_cov = design.q is not None and design.r is not None and design.p is not None
+    if has_cov:
+        arrays.qo[:] = design.q
+        arrays.ro[:] = design.r
+        arrays.pss[:] = design.p
+    P[L.P_OBS_COV] = 1.0 if has_cov else 0.0
+    P[L.P_OBS_TREND_S] = design.load_trend_s
     P[L.P_OBS_H] = pl.gap_m
     P[L.P_OBS_K] = pl.stiffness_N_per_m
     P[L.P_OBS_G] = pl.force_per_Pa_m2
@@ -123,7 +130,7 @@ def tick_arrays(channel_map: ChannelMap, estimator: GapEstimator, controller: PI
     init_estimator(S)
     init_safety(S)
     S[L.S_SP] = math.nan
-    S[L.S_T_PREV] = math.nan
+    S[L.S_T_PREV] = S[L.S_T_READ] = S[L.S_LOAD_PREV] = math.nan
     S[L.S_LAST_V] = passive_valve_voltage_V if mode != Mode.MANUAL else manual_valve_voltage_V
     S[L.S_LAST_PUMP] = P[L.P_PUMP]
     S[L.S_HANDOVER] = 1.0

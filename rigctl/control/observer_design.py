@@ -12,7 +12,10 @@ pressure: the estimate of ``d`` absorbs it.
 * **Observer** (a steady-state Kalman filter in current-estimator form) on
   ``[x, x', p, d]`` (plus the previous command when one tick of output delay is
   modelled), sampled exactly (zero-order hold) at the loop period, measuring the gap
-  and the supply pressure. ``d`` is a random walk of intensity
+  and the supply pressure. After ticks without a reading (a failed read, deadlines
+  the loop missed) the tick carries the filter's covariance through them and weighs
+  the next readings by it, back to the steady gain as it settles
+  (:mod:`rigctl.control.observer`). ``d`` is a random walk of intensity
   ``load_change_N_per_sqrt_s**2`` (N^2/s): the larger, the faster the estimate follows
   the load and the more probe noise it lets through.
 * **Feedforward**: the pressure that holds the set point against the estimated load,
@@ -61,6 +64,7 @@ class ObserverWeights:
     pressure_noise_Pa: float = 20.0
     output_delay_ticks: int = 0
     max_gap_error_m: float = 5e-6
+    load_trend_s: float = 2e-3
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,14 @@ class ObserverDesign:
     plant: PlantModel
     period_s: float
     max_gap_error_m: float = 5e-6
+    #: The filter's process noise (OBS_MAX, OBS_MAX), measurement noise variances (gap m^2,
+    #: pressure Pa^2) and steady-state prior covariance (OBS_MAX, OBS_MAX): what the tick
+    #: needs to weigh the readings after ticks without one (None: the steady gain always).
+    q: np.ndarray | None = None
+    r: np.ndarray | None = None
+    p: np.ndarray | None = None
+    #: Low-pass of the load's rate the tick carries through ticks without a reading, s (0: off).
+    load_trend_s: float = 0.0
 
     @property
     def closed_loop_poles(self) -> np.ndarray:
@@ -137,6 +149,8 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
         v = getattr(w, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"control.observer.{name} = {v!r}; allowed: a finite number > 0")
+    if not (math.isfinite(w.load_trend_s) and 0.0 <= w.load_trend_s <= 0.1):
+        raise ValueError(f"control.observer.load_trend_s = {w.load_trend_s!r}; allowed: 0 (off) to 0.1 s")
     if w.output_delay_ticks not in (0, 1):
         raise ValueError(f"control.observer.output_delay_ticks = {w.output_delay_ticks!r}; allowed: 0 or 1")
     dt = float(period_s)
@@ -201,4 +215,9 @@ def design_observer_law(plant: PlantModel, period_s: float, weights: ObserverWei
     l_pad[:n] = lk
     k_pad = np.zeros(OBS_MAX)
     k_pad[:kc.size] = kc
-    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m)
+    q_pad = np.zeros((OBS_MAX, OBS_MAX))
+    q_pad[:n, :n] = wq
+    p_pad = np.zeros((OBS_MAX, OBS_MAX))
+    p_pad[:n, :n] = 0.5 * (pk + pk.T)
+    return ObserverDesign(a_pad, b_pad, l_pad, k_pad, n, delay, plant, dt, w.max_gap_error_m,
+                          q_pad, np.diag(v).copy(), p_pad, w.load_trend_s)

@@ -50,7 +50,9 @@ def describe(cause: TripCause | int, value: float, limit: float, operator_reason
     if c == TripCause.READ_FAILED:
         return f"{value:.0f} failed reads in a row (max_failed_reads {limit:.0f})"
     if c == TripCause.LATE:
-        return f"{value:.0f} consecutive late ticks (max_consecutive_late {limit:.0f})"
+        return f"{value:.0f} deadlines missed or late in a row (max_consecutive_late {limit:.0f})"
+    if c == TripCause.STALL:
+        return f"the loop stood still {value * 1e3:.1f} ms beyond its period (max_stall_s {limit * 1e3:.1f} ms)"
     if c == TripCause.PUMP_LOST:
         return (f"supply pressure {value:.0f} Pa below min_running_pressure_Pa {limit:.0f} Pa with the pump on "
                 "and the valve open (pump stopped?)")
@@ -80,7 +82,7 @@ def describe_warnings(bits: int, gap_m: float, p: float, n_healthy: int) -> str:
 
 def configure(P: np.ndarray, *, min_gap_m: float, max_gap_m: float, max_supply_pressure_Pa: float,
               max_inflow_temperature_C: float, min_healthy_sensors: int, max_consecutive_late: int,
-              late_threshold_s: float | None, limit_ticks: int, max_failed_reads: int,
+              late_threshold_s: float | None, limit_ticks: int, max_failed_reads: int, max_stall_s: float,
               min_running_pressure_Pa: float, pump_grace_s: float, warn_gap_margin_m: float,
               warn_pressure_fraction: float, valve_gain_Pa_per_V: float) -> None:
     """Write the interlocks' limits into a tick parameter array ``P`` (SI)."""
@@ -93,6 +95,7 @@ def configure(P: np.ndarray, *, min_gap_m: float, max_gap_m: float, max_supply_p
     P[L.P_LATE_THR] = late_threshold_s or 0.0
     P[L.P_LIMIT_TICKS] = limit_ticks
     P[L.P_MAX_FAILED_READS] = max_failed_reads
+    P[L.P_MAX_STALL_S] = max_stall_s
     P[L.P_MIN_P_RUN] = min_running_pressure_Pa
     P[L.P_PUMP_GRACE_S] = pump_grace_s
     P[L.P_WARN_GAP] = warn_gap_margin_m
@@ -156,7 +159,7 @@ class SafetyMonitor:
 
     @property
     def late_count(self) -> int:
-        """Late ticks in a row."""
+        """Deadlines missed (or ticks late) in a row."""
         return int(self.S[L.S_LATE_COUNT])
 
     @property
@@ -181,7 +184,8 @@ class SafetyMonitor:
     def update(self, gap_m: float, supply_pressure_Pa: float, n_healthy: int,
                lateness_s: float = 0.0, missed: int = 0, *, inflow_temperature_C: float = 20.0,
                pressure_ok: bool = True, temperature_ok: bool = True, read_ok: bool = True,
-               pump_on: bool = False, valve_voltage_V: float = 0.0, t_s: float | None = None) -> SafetyState:
+               pump_on: bool = False, valve_voltage_V: float = 0.0, t_s: float | None = None,
+               elapsed_s: float | None = None) -> SafetyState:
         """Evaluate one tick; return the state.
 
         Args:
@@ -195,13 +199,16 @@ class SafetyMonitor:
             read_ok: this tick's read succeeded.
             pump_on: the pump output applied; valve_voltage_V: the valve voltage applied, V.
             t_s: tick start, s (default: 1 ms after the previous update).
+            elapsed_s: time since the previous tick's start, s, for the stall check (None: not checked).
         """
         self._t = (self._t + 1e-3) if t_s is None else float(t_s)
+        elapsed = 0.0 if elapsed_s is None else float(elapsed_s)
         S = self.S
         S[L.S_NEV] = 0.0
         st = interlocks(self.P, S, self._t, float(gap_m), float(n_healthy), float(supply_pressure_Pa),
                         bool(pressure_ok), float(inflow_temperature_C), bool(temperature_ok), float(lateness_s),
-                        float(missed), bool(read_ok), bool(pump_on), float(valve_voltage_V), self._ev)
+                        float(missed), bool(read_ok), bool(pump_on), float(valve_voltage_V), self._ev, True,
+                        elapsed)
         state = SafetyState(st)
         if state == _TRIPPED:
             if int(S[L.S_NEV]):  # tripped on this update

@@ -57,7 +57,14 @@ class SafetySettings(_Settings):
     max_supply_pressure_Pa: float = Field(90e3, gt=0, description="trip above this supply pressure, Pa")
     max_inflow_temperature_C: float = Field(60.0, description="trip above this inflow temperature, degC")
     min_healthy_sensors: int = Field(2, ge=1, le=4, description="fewest healthy gap probes")
-    max_consecutive_late: int = Field(50, ge=0, description="late ticks in a row that trip the watchdog (0 = off)")
+    max_consecutive_late: int = Field(
+        50, ge=0, description="deadlines missed (or ticks late) in a row that trip the watchdog (0 = off)")
+    # 10 ms: the control law rides through a 5 ms stall with no loss (the observer predicts
+    # through the missed slots); a command held 10 ms at the load's peak rate triples the
+    # gap's oscillation (docs/safety.md, "The stall trip").
+    max_stall_s: float = Field(
+        0.01, ge=0, le=1, description="trip when the loop stands still this long beyond its period between two "
+                                      "ticks, s (0 = off)")
     late_threshold_s: float | None = Field(None, gt=0, description="a tick later than this counts as late, s (none: only missed deadlines)")
     limit_ticks: int = Field(3, ge=1, description="ticks a limit must be exceeded before it trips (debounce)")
     max_failed_reads: int = Field(3, ge=1, description="failed reads in a row that trip")

@@ -35,12 +35,13 @@ from rigctl.control.estimate_kernel import (
 from rigctl.control.frame import FIELD_NAMES, INDEX
 from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
-    OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
+    OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_COV, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
     P_RAIL_V, P_RAMP, P_SAFE_PUMP, P_SAFE_V, P_SCALE, P_SLEW, P_SP_TARGET, P_VMAX, P_VMIN, S_CAUSE,
-    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_STARTED, S_OFFSET, S_PT, S_SP,
-    S_T_PREV, S_TICK, S_WARN,
+    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_COV, S_OBS_STARTED, S_OFFSET, S_PT, S_SP,
+    S_LOAD_RATE, S_T_PREV, S_T_READ, S_TICK, S_WARN,
 )
-from rigctl.control.observer import observer_command, observer_correct, observer_predict, observer_start
+from rigctl.control.observer import (covariance_predict, covariance_settled, load_trend, observer_command,
+                                     observer_correct, observer_correct_cov, observer_predict, observer_start)
 from rigctl.control.pid_kernel import pid_output, pid_take_over, pid_terms, ramp
 
 N_FIELDS = len(FIELD_NAMES)
@@ -86,8 +87,9 @@ if (FIELD_NAMES[F_TRUTH:F_TRUTH + N_TRUTH] != ("true_gap_m", "external_force_N",
 
 _ACTIVE = 2
 _OBSERVER = 1
-#: A tick this many periods late restarts the observer's estimate from its reading.
-_OBS_RESTART_PERIODS = 5.0
+#: Deadlines missed in a row that the observer law still predicts through (2 s at 2 kHz: far
+#: beyond the stall trip, safety.max_stall_s); after more it starts afresh from the reading.
+_MAX_PREDICTED = 4096.0
 
 
 #: Most coefficients of a channel's calibration polynomial (degree 7).
@@ -115,6 +117,11 @@ _ARENA = (
     ("si", (6,)),
     ("ok", (6,)),
     ("terms", (3,)),
+    ("pk", (OBS_MAX, OBS_MAX)),    # observer law: its covariance after ticks without a reading
+    ("pss", (OBS_MAX, OBS_MAX)),   # ... the steady one
+    ("qo", (OBS_MAX, OBS_MAX)),    # ... its process noise
+    ("ro", (2,)),                  # ... its measurement noise variances (gap m^2, pressure Pa^2)
+    ("ow", (OBS_MAX, OBS_MAX)),    # ... scratch
 )
 _OFF = {}
 _o = 0
@@ -123,7 +130,10 @@ for _name, _shape in _ARENA:
     _o += int(np.prod(_shape))
 ARENA_SIZE = _o
 (O_P, O_S, O_CAL, O_LIM, O_VCAL, O_VLIM, O_PINV, O_VALID, O_XY, O_XI, O_AO, O_BO, O_LO, O_KC, O_EV, O_EST,
- O_SI, O_OK, O_TERMS) = (_OFF[n] for n, _ in _ARENA)
+ O_SI, O_OK, O_TERMS, O_PK, O_PSS, O_QO, O_RO, O_OW) = (_OFF[n] for n, _ in _ARENA)
+_OBS2 = OBS_MAX * OBS_MAX
+#: Covariance within this of the steady one (relative to its standard deviations): settled.
+_COV_SETTLED = 1e-3
 
 
 class TickArrays:
@@ -224,11 +234,22 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     si = arena[O_SI:O_SI + 6]
     ok = arena[O_OK:O_OK + 6]
     terms = arena[O_TERMS:O_TERMS + 3]
+    pk = arena[O_PK:O_PK + _OBS2].reshape((OBS_MAX, OBS_MAX))
+    pss = arena[O_PSS:O_PSS + _OBS2].reshape((OBS_MAX, OBS_MAX))
+    qo = arena[O_QO:O_QO + _OBS2].reshape((OBS_MAX, OBS_MAX))
+    ro = arena[O_RO:O_RO + 2]
+    ow = arena[O_OW:O_OW + _OBS2].reshape((OBS_MAX, OBS_MAX))
     prev = S[S_T_PREV]
     dt = t - prev if prev == prev else P[P_DT]
     if not dt > 0.0:
         dt = P[P_DT]
     S[S_T_PREV] = t
+    # What filters a measurement steps by: the time since the last reading (a tick with a
+    # failed read, or deadlines missed in between, make it longer than one period).
+    t_read = S[S_T_READ]
+    dt_read = t - t_read if t_read == t_read and t > t_read else dt
+    if read_ok:
+        S[S_T_READ] = t
 
     # 1. calibrate
     rail = P[P_RAIL_V]
@@ -244,46 +265,68 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
 
     # 2. estimate (a failed read keeps the last estimate: there is nothing new to estimate from)
     if read_ok:
-        estimate(si[:4], ok[:4], P, S, pinv, valid, xy, est, ev)
+        estimate(si[:4], ok[:4], P, S, pinv, valid, xy, est, ev, dt_read)
     gap = est[OUT_GAP]
 
     # 3. interlocks (on the outputs being applied, from the previous tick)
     state = interlocks(P, S, t, gap, est[OUT_N], si[_I_P], ok[_I_P] != 0.0, si[_I_T], ok[_I_T] != 0.0,
-                       lateness, missed, read_ok, S[S_LAST_PUMP] != 0.0, S[S_LAST_V], ev, P[P_OUTPUTS] != 0.0)
+                       lateness, missed, read_ok, S[S_LAST_PUMP] != 0.0, S[S_LAST_V], ev, P[P_OUTPUTS] != 0.0,
+                       dt if prev == prev else 0.0)
 
     # 4. set point and control law
     sp = ramp(S[S_SP], P[P_SP_TARGET], P[P_RAMP], dt)
     S[S_SP] = sp
     driving = state != TRIPPED and P[P_OUTPUTS] != 0.0
     mode = P[P_MODE]
-    # Without a reading the law holds its command (the interlocks count the failed reads).
-    active = driving and mode == _ACTIVE and read_ok
+    active = driving and mode == _ACTIVE
     law = P[P_LAW]
     last_v = S[S_LAST_V]
     rate = math.nan
     load = math.nan
+    u = last_v
     if law == _OBSERVER:
-        # The estimate was predicted one period ahead; a late tick (a real clock that
-        # missed deadlines) is further on: predict the rest of the way with the command
-        # held, and after a long gap start afresh from the reading.
-        behind = round(dt / P[P_DT]) - 1.0
-        if behind > _OBS_RESTART_PERIODS:
-            # ... and take over from the voltage being applied, as on entering active
-            # mode: after a stall the law resumes gently instead of slamming the valve.
+        # The estimate was predicted one slot ahead at the end of the last tick. Deadlines
+        # missed since (the loop stood still) held its command: predict through them with
+        # it. A tick without a reading is a prediction alone, and the law commands from it.
+        if S[S_OBS_STARTED] != 0.0 and missed > _MAX_PREDICTED:
+            # ... but after a gap longer than any ride-through, start afresh from the reading
+            # and take over from the voltage being applied, as on entering active mode.
             S[S_OBS_STARTED] = 0.0
             S[S_HANDOVER] = 1.0
         if S[S_OBS_STARTED] == 0.0:
-            observer_start(P, xi, gap, si[_I_P], last_v)
-            S[S_OBS_STARTED] = 1.0
+            if read_ok:
+                observer_start(P, xi, gap, si[_I_P], last_v)
+                S[S_OBS_STARTED] = 1.0
+                S[S_OBS_COV] = 0.0
         else:
-            for _ in range(int(behind)):
-                observer_predict(P, xi, ao, bo, last_v, S[S_LAST_PUMP] != 0.0)
-        if read_ok:
-            observer_correct(P, xi, lo, gap, si[_I_P])
-        u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)
-        rate = xi[1]
-        load = xi[3]
-        if active:
+            # Ticks without a reading: carry the covariance through them (from the steady
+            # one, where it had settled), so that the next reading is weighed by it.
+            cov = S[S_OBS_COV] != 0.0
+            if P[P_OBS_COV] != 0.0 and not cov and (missed > 0.0 or not read_ok):
+                pk[:, :] = pss
+                cov = True
+            pump_held = S[S_LAST_PUMP] != 0.0
+            trend = S[S_LOAD_RATE] * P[P_DT]
+            for _ in range(int(missed)):
+                observer_predict(P, xi, ao, bo, last_v, pump_held)
+                xi[3] += trend
+                if cov:
+                    covariance_predict(P, pk, ao, qo, ow)
+            if read_ok:
+                if cov:
+                    observer_correct_cov(P, xi, pk, ro, gap, si[_I_P], ow)
+                else:
+                    observer_correct(P, xi, lo, gap, si[_I_P])
+                load_trend(P, S, xi[3], dt_read)
+            S[S_OBS_COV] = 1.0 if cov else 0.0
+        started = S[S_OBS_STARTED] != 0.0
+        if started:
+            u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)
+            rate = xi[1]
+            load = xi[3]
+        else:
+            terms[0] = terms[1] = terms[2] = math.nan
+        if active and started:
             if S[S_HANDOVER] != 0.0:
                 S[S_OFFSET] = last_v - u_law
                 S[S_HANDOVER] = 0.0
@@ -291,27 +334,21 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
                 S[S_OFFSET] *= math.exp(-dt / P[P_HANDOVER_S])
             u = u_law + S[S_OFFSET]
             terms[1] += S[S_OFFSET]
-        else:
-            u = last_v
     else:
         if gap == gap and read_ok:
-            pid_terms(P, S, sp, gap, dt)
+            pid_terms(P, S, sp, gap, dt_read)
         terms[0] = S[S_PT]
         terms[2] = S[S_DT]
         rate = S[S_DFILT] / P[P_SCALE]
-        if active:
+        # Without a reading the PID holds its command (it has no model to predict with).
+        if active and read_ok:
             if S[S_HANDOVER] != 0.0:
                 pid_take_over(S, last_v)
                 S[S_HANDOVER] = 0.0
-                u = last_v
             else:
-                u = pid_output(P, S, dt, P[P_VMIN], P[P_VMAX])
-        else:
-            u = last_v
+                u = pid_output(P, S, dt_read, P[P_VMIN], P[P_VMAX])
         terms[1] = S[S_I]
-    if not read_ok and driving:
-        u = last_v
-    elif not active:
+    if not active and (read_ok or not driving):
         S[S_HANDOVER] = 1.0
         if mode == 0.0:
             u = P[P_PASSIVE_V]
@@ -338,8 +375,14 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
         pump = P[P_SAFE_PUMP]
     S[S_LAST_V] = u
     S[S_LAST_PUMP] = pump
-    if law == _OBSERVER:
+    if law == _OBSERVER and S[S_OBS_STARTED] != 0.0:
         observer_predict(P, xi, ao, bo, u, pump != 0.0)
+        if not read_ok:
+            xi[3] += S[S_LOAD_RATE] * P[P_DT]  # a tick without a reading: the load goes on as it went
+        if S[S_OBS_COV] != 0.0:
+            covariance_predict(P, pk, ao, qo, ow)
+            if covariance_settled(P, pk, pss, _COV_SETTLED):
+                S[S_OBS_COV] = 0.0
 
     # 6. valve output calibration
     u_daq = valve_output(vcal, vlim, u)

@@ -40,12 +40,14 @@ def passive_bearing(rig: Rig, channel_map: ChannelMap, valve_voltage_V: float, v
     truth = np.zeros(5)
     gap = np.empty(n)
     touched = False
+    command = Command(valve_voltage_V=channel_map.valve_to_volts(valve_voltage_V), pump_on=True)
     rig.open(clock)
     try:
-        rig.write(Command(valve_voltage_V=channel_map.valve_to_volts(valve_voltage_V), pump_on=True))
+        rig.write(command)
         for k in range(n):
             clock.t = k * period_s
             rig.read()
+            rig.write(command)  # every tick, as the loop does: the device's watchdog sees a host
             rig.fill_truth(truth)
             gap[k] = truth[0]
             touched = touched or (k >= first and truth[4] != 0.0)

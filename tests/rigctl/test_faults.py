@@ -56,10 +56,10 @@ class Session:
         return trips[0]
 
 
-def session(tmp_path: Path, *faults: str, duration_s: float = 0.6) -> Session:
+def session(tmp_path: Path, *faults: str, duration_s: float = 0.6, sets: tuple[str, ...] = ()) -> Session:
     """A recorded virtual-clock session with ``faults`` (inline TOML tables), checked intact."""
     rc = main(["run", "--out", str(tmp_path), "--quiet", "--clock", "virtual", "--duration", str(duration_s),
-               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]"])
+               *FAST, "--set", f"sim.faults=[{', '.join(faults)}]", *(a for s in sets for a in ("--set", s))])
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     run = open_run(run_dir)
     n = round(duration_s / DT)
@@ -252,11 +252,17 @@ def test_a_load_spike_beyond_capacity_trips_within_limit_ticks(tmp_path):
 
 def test_a_read_timeout_shorter_than_max_failed_reads_is_survived_and_recorded(tmp_path):
     """Two failed reads (0.8 ms from K0), fewer than safety.max_failed_reads (3): the rig runs
-    on; the two frames record no reading (NaN), the command held."""
+    on; the two frames record no reading (NaN) and keep the last gap estimate; the observer
+    law goes on commanding from its prediction (the paper's PID, with no model, holds)."""
     s = session(tmp_path, '{kind = "read_timeout", start_s = 0.3, duration_s = 0.0008}')
     raw = s.f["raw_gap_1_V"]
     assert np.isnan(raw[K0:K0 + 2]).all() and not np.isnan(raw[K0 + 2:]).any() and not np.isnan(raw[:K0]).any()
-    v = s.f["valve_voltage_V"]
+    gap, v = s.f["gap_m"], s.f["valve_voltage_V"]
+    assert gap[K0] == gap[K0 + 1] == gap[K0 - 1]
+    assert v[K0] != v[K0 - 1] and v[K0 + 1] != v[K0]               # a prediction-only tick commands
+    pid = session(tmp_path / "pid", '{kind = "read_timeout", start_s = 0.3, duration_s = 0.0008}',
+                  sets=('control.law="pid"',))
+    v = pid.f["valve_voltage_V"]
     assert v[K0] == v[K0 + 1] == v[K0 - 1]
 
 

@@ -40,8 +40,10 @@ def table(tmp_path_factory, model_cfg):
 
 
 def make(table, model_cfg, **cfg):
-    # These tests were written against a 10 kPa/V valve (0.5 V = 5 kPa): pin it.
+    # These tests were written against a 10 kPa/V valve (0.5 V = 5 kPa): pin it. They hold a
+    # command for many periods on purpose: no device watchdog (its own tests below).
     cfg.setdefault("valve_gain_Pa_per_V", 1e4)
+    cfg.setdefault("watchdog_s", None)
     return SimRig(cfg, model_config=model_cfg, table=table)
 
 
@@ -375,3 +377,71 @@ def test_integrating_ahead_before_the_first_read_does_nothing(table, model_cfg):
     clock.t = 0.0
     rig.read()
     assert rig._t == pytest.approx(0.0, abs=1e-12)
+
+
+# --------------------------------------------------------------------------- the device's watchdog
+def _watched(table, model_cfg, **cfg):
+    """A rig with the device's watchdog (20 ms by default), driven at 0.5 V with the pump on."""
+    rig = make(table, model_cfg, watchdog_s=cfg.pop("watchdog_s", 0.02), **cfg)
+    clock = Clock()
+    rig.open(clock)
+    rig.read()
+    rig.write(Command(0.5, True))
+    return rig, clock
+
+
+def _outputs(rig) -> tuple[float, bool]:
+    x = rig.truth().extra
+    return x["valve_voltage_V"], x["pump_on"]
+
+
+def test_a_host_that_stops_commanding_finds_the_device_in_its_safe_state(table, model_cfg):
+    rig, clock = _watched(table, model_cfg)
+    clock.t = 0.019
+    rig.read()
+    assert _outputs(rig) == (0.5, True) and rig.truth().extra["watchdog_trips"] == 0
+    clock.t = 0.2
+    rig.read()
+    safe = rig.safe_command
+    assert _outputs(rig) == (safe.valve_voltage_V, safe.pump_on)
+    assert rig.truth().extra["watchdog_trips"] == 1
+    # From 20 ms on the pump was off: the supply pressure decays with T_sv from there.
+    held, _ = _watched(table, model_cfg, watchdog_s=None)
+    clock2 = Clock()
+    held.open(clock2)
+    held.read()
+    held.write(Command(0.5, True))
+    clock2.t = 0.02
+    held.read()
+    p_at_watchdog = held.truth().supply_pressure_Pa
+    tsv = rig.config.valve_time_constant_s
+    assert rig.truth().supply_pressure_Pa == pytest.approx(p_at_watchdog * math.exp(-0.18 / tsv), rel=1e-3, abs=1e-6)
+    # The next command drives again and re-arms the watchdog.
+    rig.write(Command(0.5, True))
+    clock.t = 0.21
+    rig.read()
+    assert _outputs(rig) == (0.5, True) and rig.truth().extra["watchdog_trips"] == 1
+
+
+def test_a_host_that_commands_every_tick_or_holds_the_safe_state_keeps_the_watchdog_quiet(table, model_cfg):
+    rig, clock = _watched(table, model_cfg)
+    for k in range(1, 1000):  # 0.5 s
+        clock.t = k * DT
+        rig.read()
+        if k < 500:
+            rig.write(Command(0.5, True))
+        else:
+            rig.safe_state()  # a tripped or armed loop: the safe state is a command too
+    assert rig.truth().extra["watchdog_trips"] == 0
+
+
+def test_the_watchdog_is_armed_by_the_first_command(table, model_cfg):
+    # Opened and read for a second before the loop's first tick: the initial outputs stay.
+    rig = make(table, model_cfg, watchdog_s=0.02)
+    clock = Clock()
+    rig.open(clock)
+    for k in range(0, 2000, 100):
+        clock.t = k * DT
+        rig.read()
+    assert _outputs(rig) == (rig.config.initial_valve_voltage_V, True)
+    assert rig.truth().extra["watchdog_trips"] == 0

@@ -119,6 +119,19 @@ def test_overrun_skips_forward_no_catch_up_burst():
     assert c.ticks == 7
 
 
+@pytest.mark.parametrize("wait", ["sleep", "hybrid"])
+def test_a_wait_that_wakes_beyond_its_slot_counts_the_slots_it_missed(wait):
+    # The process stopped 5 ms while it waited (SIGSTOP, a machine that gave it no CPU): the
+    # tick starts in the slot it woke in, and the ones in between are missed, so that the
+    # tick knows how many periods passed since the last (the observer law predicts them).
+    c, ft = make(1e-3, wait, spin_s=2e-4, wake_late_ns=5_000_000)
+    c.wait_next()
+    ft.work(1e-4)
+    t, d, m = c.wait_next()  # asleep from 0.1 ms to 5 ms past its deadline (hybrid: 0.8 ms; sleep: 1 ms)
+    assert t > 5.5e-3 and 0.0 <= t - d <= c.max_lateness_s  # started in the slot it woke in ...
+    assert m == round(d / 1e-3) - 1 == c.missed_total >= 4  # ... the slots since it slept missed
+
+
 def test_strict_skip_waits_for_next_future_deadline():
     c, ft = make(1e-3, "hybrid", max_lateness_s=0.0)
     c.wait_next()

@@ -212,8 +212,9 @@ def _real_session(tmp_path, *sets):
     from rigctl.rig_config import load_rig_config
     from rigctl.session import run_session
 
+    # No stall trip: these sessions are about the scheduling, on a machine the suite keeps busy.
     cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.2", f'recording.root="{tmp_path}"',
-                                      *QUICK_SETS, *sets])
+                                      "safety.max_stall_s=0", *QUICK_SETS, *sets])
     return run_session(cfg, raw, seed=3, progress=False)
 
 

@@ -5,7 +5,8 @@ import math
 
 import pytest
 
-from rigctl.control.frame import SafetyState
+from rigctl.control import layout as L
+from rigctl.control.frame import SafetyState, TripCause
 from rigctl.control.safety import SafetyMonitor
 
 UM = 1e-6
@@ -53,15 +54,30 @@ def test_warning_band_not_latched():
     assert s.update(50 * UM, 2e5, 4) == SafetyState.OK
 
 
-def test_watchdog_consecutive_late_ticks():
+def test_watchdog_counts_missed_deadlines_in_a_row_not_ticks():
     s = mon(max_consecutive_late=3)
     assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.WARNING
-    assert s.update(50 * UM, 2e5, 4, missed=2) == SafetyState.WARNING
+    assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.WARNING
+    assert s.late_count == 2
     assert s.update(50 * UM, 2e5, 4) == SafetyState.OK  # streak broken
     for _ in range(2):
         assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.WARNING
     assert s.update(50 * UM, 2e5, 4, missed=1) == SafetyState.TRIPPED
-    assert "consecutive late" in s.reason
+    assert s.cause == TripCause.LATE and "3 deadlines missed or late in a row" in s.reason
+    # A loop that stood still for a second is one tick, 2000 deadlines at 2 kHz: at once.
+    s = mon(max_consecutive_late=50)
+    assert s.update(50 * UM, 2e5, 4, missed=2000) == SafetyState.TRIPPED and s.cause == TripCause.LATE
+
+
+def test_a_gap_between_ticks_longer_than_max_stall_s_trips_at_once():
+    s = mon(max_stall_s=0.01, max_consecutive_late=0)
+    assert s.update(50 * UM, 2e5, 4, elapsed_s=5.5e-3) == SafetyState.OK  # 5 ms: rides through
+    assert s.update(50 * UM, 2e5, 4, elapsed_s=0.0101) == SafetyState.TRIPPED
+    assert s.cause == TripCause.STALL
+    assert s.reason == "the loop stood still 10.1 ms beyond its period (max_stall_s 10.0 ms)"
+    assert (s.S[L.S_CAUSE_VALUE], s.S[L.S_CAUSE_LIMIT]) == (0.0101, 0.01)
+    s = mon(max_stall_s=0.0)  # off
+    assert s.update(50 * UM, 2e5, 4, elapsed_s=5.0) == SafetyState.OK
 
 
 def test_watchdog_lateness_threshold():
