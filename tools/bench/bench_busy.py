@@ -85,11 +85,12 @@ def _stop_every(proc: subprocess.Popen, stall_s: float, every_s: float, stops: l
         t0 = time.perf_counter()
         try:
             os.kill(proc.pid, signal.SIGSTOP)
-            while time.perf_counter() - t0 < stall_s:
-                pass
-        finally:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(proc.pid, signal.SIGCONT)
+        except ProcessLookupError:  # it ended meanwhile
+            return
+        while time.perf_counter() - t0 < stall_s:
+            pass
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(proc.pid, signal.SIGCONT)
         stops.append(time.perf_counter() - t0)
 
 
