@@ -16,11 +16,12 @@ from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.calibration import apply_calibration_files
-from rigctl.config import apply_overrides, read_config, validate
+from rigctl.config import apply_overrides, check_sections, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
+from rigctl.data.writer import run_name_slug
 
 OBSERVER = ObserverWeights()
 
@@ -49,6 +50,10 @@ class ObserverSection(_Section):
                                     description="supply pressure that costs as much as 1 um of gap error, Pa (LQR weight)")
     load_change_N_per_sqrt_s: float = Field(OBSERVER.load_change_N_per_sqrt_s, gt=0,
                                             description="random-walk intensity of the load the observer follows, N/sqrt(s)")
+    pressure_change_Pa_per_sqrt_s: float = Field(
+        OBSERVER.pressure_change_Pa_per_sqrt_s, gt=0,
+        description="random-walk intensity of the supply pressure's departure from the valve model, Pa/sqrt(s) "
+                    "(larger: the estimate follows the pressure transducer more than the valve model)")
     gap_noise_m: float = Field(OBSERVER.gap_noise_m, gt=0, description="noise of the gap estimate the filter assumes, m rms")
     pressure_noise_Pa: float = Field(OBSERVER.pressure_noise_Pa, gt=0,
                                      description="noise of the pressure reading the filter assumes, Pa rms")
@@ -56,6 +61,9 @@ class ObserverSection(_Section):
                                     description="ticks between a read and its command reaching the valve (0 or 1)")
     max_gap_error_m: float = Field(OBSERVER.max_gap_error_m, gt=0, le=1e-3,
                                    description="gap error beyond which the law's gap feedback saturates, m")
+    integral_time_s: float = Field(OBSERVER.integral_time_s, ge=0, le=1e3,
+                                   description="integral time of the gap error's slow integral, s (0: none); it "
+                                               "removes the steady error a plant unlike the model leaves")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
     load_trend_s: float = Field(OBSERVER.load_trend_s, ge=0, le=0.1,
                                 description="through ticks without a reading the load goes on at its rate, low-passed "
@@ -163,7 +171,22 @@ class LoopSection(_Section):
 
 class RecordingSection(_Section):
     root: str = Field("runs", description="folder that holds the run folders")
-    name: str | None = Field(None, description="appended to the run folder's name")
+    name: str | None = Field(None, description="appended to the run folder's name (letters, digits, _ . -)")
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str | None) -> str | None:
+        if v is not None:
+            run_name_slug(v)  # ValueError naming what is allowed
+        return v
+
+    @field_validator("root")
+    @classmethod
+    def _root(cls, v: str) -> str:
+        if not v.strip() or any(c in v for c in "\x00\n\r"):
+            raise ValueError(f"{v!r}: a folder name without newlines or NUL")
+        return v
+
     batch_interval_s: float = Field(0.05, gt=0, le=0.1, description="a batch reaches the disk at least this often, s")
     fsync_interval_s: float | None = Field(0.0, ge=0, description="fsync at most this often, s (0 = every batch)")
     writer: Literal["auto", "thread", "process"] = Field(
@@ -182,13 +205,25 @@ class SessionSection(_Section):
     notes: str = Field("", description="free text recorded in the run folder")
     control_socket: bool = Field(True, description="serve control.sock (mode 0600) in the run folder")
     control_listen: str | None = Field(
-        None, description="HOST:PORT: also listen for control commands on TCP (unauthenticated; off by default)")
+        None, description="HOST:PORT: also listen for control commands on TCP, each request with the token of "
+                          "control_token_file (off by default)")
+    control_token_file: str | None = Field(
+        None, description="the TCP listener's token: a file of its owner's only (mode 0600), made with a new "
+                          "token when it does not exist; required by control_listen")
     gap_tolerance_m: float = Field(
         5e-6, gt=0, description="the gap is held when its mean is within this of the set point, m")
     gap_peak_to_peak_max_m: float = Field(
         20e-6, gt=0, description="... and its steady peak-to-peak oscillation is at most this, m")
     missed_ticks_warn_fraction: float = Field(
         1e-3, ge=0, le=1, description="warn when more than this fraction of the deadlines were missed")
+
+    @field_validator("operator", "rig")
+    @classmethod
+    def _one_line(cls, v: str) -> str:
+        bad = next((c for c in v if ord(c) < 32 or ord(c) == 127), None)
+        if bad is not None:
+            raise ValueError(f"{v!r}: one line of text (no {bad!r}); notes may hold several")
+        return v
 
     @field_validator("control_listen")
     @classmethod
@@ -199,6 +234,14 @@ class SessionSection(_Section):
         if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise ValueError(f"control_listen = {v!r}: must be HOST:PORT, e.g. 127.0.0.1:7600")
         return v
+
+    @model_validator(mode="after")
+    def _token(self) -> "SessionSection":
+        # A TCP listener only with a token, or not at all.
+        if self.control_listen and not self.control_token_file:
+            raise ValueError(f"control_listen = {self.control_listen!r} needs control_token_file (a file of mode "
+                             "0600 holding the token every TCP request carries; made when it does not exist)")
+        return self
 
 
 class CalibrationSection(_Section):
@@ -281,6 +324,7 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     folder records as the exact configuration used).
     """
     data = read_config(path, "sim.toml")
+    check_sections(data, SECTIONS, f"configuration file {path}" if path else "the default configuration")
     data = apply_overrides(data, overrides, SECTIONS)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)

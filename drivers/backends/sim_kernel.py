@@ -40,19 +40,29 @@ SUBSTEPS = 6               # RK4 substeps of the last advance
 SPARE = 7                  # the second normal deviate of the last Box-Muller pair
 HAS_SPARE = 8
 SI = 9                     # 6 slots: this read's SI readings (scratch: a read allocates nothing)
-LAST_CMD = 15              # plant time of the host's last command or safe state, s (NaN: none yet, or
-                           # the watchdog drove the safe state since; the watchdog is armed by a command)
-WATCHDOG_TRIPS = 16        # times the device's watchdog drove the safe outputs
-N_PS = 17
+# The valve's dead time: commands on their way to the valve, a ring of (plant time it
+# acts from s, voltage V) pairs.
+Q_HEAD = 15                # ring index of the oldest command in flight
+Q_COUNT = 16               # commands in flight
+Q_RING = 17                # 2 * Q_MAX slots
+#: Most commands in flight (a dead time of 10 ms at a 20 kHz loop is 200); a fuller ring
+#: hands its oldest command to the valve early.
+Q_MAX = 256
+LAST_CMD = Q_RING + 2 * Q_MAX  # plant time of the host's last command or safe state, s (NaN: none yet,
+                               # or the watchdog drove the safe state since; a command arms the watchdog)
+WATCHDOG_TRIPS = LAST_CMD + 1  # times the device's watchdog drove the safe outputs
+N_PS = LAST_CMD + 2
 
 # --- parameters (pp) -----------------------------------------------------------------
 (MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
  RUNOUT_PHASE, GAP_NOISE, P_NOISE, T_SUPPLY, T_NOISE, LEVELS, VMIN, VMAX, SAFE_V, SAFE_PUMP, LOAD_CODE,
  T0,
+ DEAD_TIME,                 # the valve's dead time, s ([sim.truth]; 0: a command acts at once)
+ TRUE_OFFSET, _O2, _O3, _O4,  # static offsets of the four gap probes, m ([sim.truth])
  # where the arena's arrays start (pack): each ends where the next starts
  O_PHI, O_FPAR, O_PPAR, O_LPAR, O_LT, O_LF, O_CAL, O_LIM, O_VCAL, O_FAULTS, O_END,
  WATCHDOG_S,   # the device's watchdog: no command for this long drives the safe outputs, s (<= 0: none)
- N_PP) = range(39)
+ N_PP) = range(44)
 
 # --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
 F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
@@ -250,14 +260,37 @@ def _spike_force(faults: np.ndarray, t: float) -> float:
 
 
 @njit(cache=True)
-def _advance_span(arrays: tuple, t0: float, t1: float, extra: float) -> None:
-    """Integrate from plant time ``t0`` to ``t1`` (s) under the outputs held, with ``extra`` force (N)."""
+def _advance_segment(arrays: tuple, t0: float, t1: float, extra: float) -> float:
+    """Integrate from plant time ``t0`` to ``t1`` (s) under the valve voltage the plant holds;
+    returns the RK4 substeps taken."""
     ps, pp, phi, fc, fpar, pc, ppar, lpar, lt, lf, cal, lim, vcal, faults, rng = arrays
     pump = ps[PUMP] != 0.0 and fault_active(faults, PUMP_STOP, t0) < 0
     p_target = pp[K_SV] * ps[VALVE] if pump else 0.0
-    ps[SUBSTEPS] = advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C],
-                           pp[K_C], pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+    return advance(ps, t0, t1, p_target, pp[DT_MAX], pp[MASS], pp[GRAVITY], pp[T_SV], pp[H_C], pp[K_C],
+                   pp[C_C], fc, fpar, int(pp[LOAD_CODE]), lpar, lt, lf, pp[A_OFF], extra)
+
+
+@njit(cache=True)
+def _advance_span(arrays: tuple, t0: float, t1: float, extra: float) -> float:
+    """Integrate from plant time ``t0`` to ``t1`` (s), a command in flight (the valve's dead
+    time) reaching the valve at its time on the way; returns the RK4 substeps taken."""
+    ps = arrays[0]
+    n = 0.0
+    while ps[Q_COUNT] > 0.0:
+        i = Q_RING + 2 * int(ps[Q_HEAD])
+        t_act = ps[i]
+        if t_act > t1:
+            break
+        if t_act > t0:
+            n += _advance_segment(arrays, t0, t_act, extra)
+            t0 = t_act
+        ps[VALVE] = ps[i + 1]
+        ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
+        ps[Q_COUNT] -= 1.0
+    if t1 > t0:
+        n += _advance_segment(arrays, t0, t1, extra)
     ps[T] = t1
+    return n
 
 
 @njit(cache=True)
@@ -271,17 +304,37 @@ def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     if t1 > t0:
+        n = 0.0
         wd = pp[WATCHDOG_S]
         last = ps[LAST_CMD]
         if wd > 0.0 and last == last and t1 > last + wd:
             t_w = last + wd
             if t_w > t0:
-                _advance_span(arrays, t0, t_w, extra)
+                n += _advance_span(arrays, t0, t_w, extra)
                 t0 = t_w
             _hold_safe(ps, pp, faults)
             ps[LAST_CMD] = np.nan  # disarmed until the host commands again
             ps[WATCHDOG_TRIPS] += 1.0
-        _advance_span(arrays, t0, t1, extra)
+        n += _advance_span(arrays, t0, t1, extra)
+        ps[SUBSTEPS] = n
+
+
+@njit(cache=True)
+def _to_valve(ps: np.ndarray, pp: np.ndarray, u: float) -> None:
+    """Send the valve voltage ``u`` (V): at once, or after the dead time (queued)."""
+    dead = pp[DEAD_TIME]
+    if dead <= 0.0:
+        ps[VALVE] = u
+        return
+    if ps[Q_COUNT] >= Q_MAX:
+        # The ring is full: its oldest command reaches the valve now.
+        ps[VALVE] = ps[Q_RING + 2 * int(ps[Q_HEAD]) + 1]
+        ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
+        ps[Q_COUNT] -= 1.0
+    i = Q_RING + 2 * int((ps[Q_HEAD] + ps[Q_COUNT]) % Q_MAX)
+    ps[i] = ps[T] + dead
+    ps[i + 1] = u
+    ps[Q_COUNT] += 1.0
 
 
 @njit(cache=True)
@@ -326,7 +379,7 @@ def plant_read_arrays(arrays: tuple, t_clock: float, volts: np.ndarray, truth: n
         x = pp[RADIUS] * math.cos(phi[k])
         y = pp[RADIUS] * math.sin(phi[k])
         si[k] = (h - pp[TAN_TY] * x + pp[TAN_TX] * y + pp[RUNOUT] * math.cos(wt - phi[k] - pp[RUNOUT_PHASE])
-                 + pp[GAP_NOISE] * normal(ps, rng))
+                 + pp[TRUE_OFFSET + k] + pp[GAP_NOISE] * normal(ps, rng))
     si[4] = p + pp[P_NOISE] * normal(ps, rng)
     si[5] = pp[T_SUPPLY] + pp[T_NOISE] * normal(ps, rng)
     for i in range(faults.shape[0]):
@@ -383,7 +436,7 @@ def plant_command(ps: np.ndarray, pp: np.ndarray, vcal: np.ndarray, faults: np.n
             u = pp[VMIN]
         elif u > pp[VMAX]:
             u = pp[VMAX]
-        ps[VALVE] = u
+        _to_valve(ps, pp, u)
     ps[PUMP] = 1.0 if pump_on else 0.0
     ps[LAST_CMD] = ps[T]
 
@@ -400,7 +453,7 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
 @njit(cache=True)
 def _hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
     if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
-        ps[VALVE] = pp[SAFE_V]
+        _to_valve(ps, pp, pp[SAFE_V])
     ps[PUMP] = pp[SAFE_PUMP]
 
 

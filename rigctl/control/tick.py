@@ -37,11 +37,12 @@ from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
     OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_COV, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
     P_RAIL_V, P_RAMP, P_SAFE_PUMP, P_SAFE_V, P_SCALE, P_SLEW, P_SP_TARGET, P_VMAX, P_VMIN, S_CAUSE,
-    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_COV, S_OBS_STARTED, S_OFFSET, S_PT, S_SP,
+    S_DFILT, S_DT, S_HANDOVER, S_I, S_LAST_PUMP, S_LAST_V, S_OBS_COV, S_OBS_STARTED, S_OBS_Z, S_OFFSET, S_PT, S_SP,
     S_LOAD_RATE, S_T_PREV, S_T_READ, S_TICK, S_WARN,
 )
 from rigctl.control.observer import (covariance_predict, covariance_settled, load_trend, observer_command,
-                                     observer_correct, observer_correct_cov, observer_predict, observer_start)
+                                     observer_correct, observer_correct_cov, observer_integrate, observer_predict,
+                                     observer_start)
 from rigctl.control.pid_kernel import pid_output, pid_take_over, pid_terms, ramp
 
 N_FIELDS = len(FIELD_NAMES)
@@ -298,6 +299,7 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
                 observer_start(P, xi, gap, si[_I_P], last_v)
                 S[S_OBS_STARTED] = 1.0
                 S[S_OBS_COV] = 0.0
+                S[S_OBS_Z] = 0.0
         else:
             # Ticks without a reading: carry the covariance through them (from the steady
             # one, where it had settled), so that the next reading is weighed by it.
@@ -321,7 +323,7 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
             S[S_OBS_COV] = 1.0 if cov else 0.0
         started = S[S_OBS_STARTED] != 0.0
         if started:
-            u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms)
+            u_law = observer_command(P, xi, kc, sp - P[P_OBS_H], terms, S[S_OBS_Z])
             rate = xi[1]
             load = xi[3]
         else:
@@ -376,6 +378,13 @@ def tick(volts: np.ndarray, read_ok: bool, t: float, t_acq: float, lateness: flo
     S[S_LAST_V] = u
     S[S_LAST_PUMP] = pump
     if law == _OBSERVER and S[S_OBS_STARTED] != 0.0:
+        # The integral runs while the law drives the valve (through ticks without a reading
+        # too: the law commands from its prediction), over the time since the last tick, and
+        # starts from zero each time it takes over.
+        if not driving or mode != _ACTIVE:
+            S[S_OBS_Z] = 0.0
+        elif active:
+            S[S_OBS_Z] = observer_integrate(P, xi, kc, sp - P[P_OBS_H], S[S_OBS_Z], dt, u, P[P_VMIN], P[P_VMAX])
         observer_predict(P, xi, ao, bo, u, pump != 0.0)
         if not read_ok:
             xi[3] += S[S_LOAD_RATE] * P[P_DT]  # a tick without a reading: the load goes on as it went

@@ -65,12 +65,17 @@ class RunFolderError(OSError):
     where the root folder should be); the message names the path and the reason."""
 
 
-def _slug(name: str) -> str:
+def run_name_slug(name: str) -> str:
+    """The part of a run folder's name a run name gives: its letters, digits, ``_ . -``
+    (others become ``-``), at most 64; ValueError when nothing is left."""
     s = re.sub(r"[^A-Za-z0-9_.-]+", "-", name).strip("-.")
     if not s:
         raise ValueError(f"run name {name!r} has no usable characters "
-                         "(letters, digits, _ . -)")
+                         "(allowed: letters, digits, _ . -)")
     return s[:64]
+
+
+_slug = run_name_slug
 
 
 def _folder_name(now: _dt.datetime, name: Optional[str]) -> str:
@@ -217,6 +222,8 @@ class RunFolder:
             # The space held since creation: the stop event and the summary fit on a full disk.
             self._free_reserve()
             stop_utc = utc_now()
+            if t_s is None and stats.frames_written and not math.isnan(stats.t_last_s):
+                t_s = stats.t_last_s  # rig time, as every other event: the last frame's
             try:
                 self.events.log(EventKind.STOP, t_s, exit=exit_str, ended=ended, frames=stats.frames_written,
                                 dropped=stats.dropped)
