@@ -33,9 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
             "a process of its own on the session's control socket, so the loop's process renders nothing; without "
             "a terminal, a progress line. While it runs, 'rigctl ctl' sends commands through control.sock in the run "
             "folder (and 'rigctl console RUN' attaches another console). "
-            "On the real clock the loop spins to each deadline on one CPU (loop.wait; 'hybrid' sleeps first to spare "
-            "it) and the recording is written by a process of its own (recording.writer), so the loop keeps 5 kHz "
-            "(--set loop.rate_hz=5000)."
+            "On the real clock the loop runs at SCHED_FIFO on a CPU of its own where the machine permits it (root, "
+            "CAP_SYS_NICE or an rtprio limit; loop.realtime, loop.rt_priority, loop.cpu_affinity), its other threads "
+            "and the recording's writer process on the other CPUs, and waits for each deadline with the hybrid wait "
+            "(loop.wait); where it is not permitted one line says so and the loop spins as an ordinary thread. "
+            "summary.json's 'realtime' says what was in force. The law rides through missed deadlines and failed "
+            "reads (it predicts through them); a loop that stood still longer than safety.max_stall_s (10 ms) trips "
+            "('stall', exit 3) before it writes a command."
         ),
         epilog=(
             "examples:\n"
@@ -43,7 +47,8 @@ def register(sub: argparse._SubParsersAction) -> None:
             "  rigctl run --mode passive                         # the passive bearing (constant supply pressure)\n"
             "  rigctl run --set sim.load.amplitude_N=75 --set control.kp_V_per_mm=5\n"
             "  rigctl run --config config/sim.toml --out runs/seed7 --seed 7\n"
-            "  rigctl run --armed --plan config/plans/startup.toml --plan config/plans/shutdown.toml --duration 20"
+            "  rigctl run --armed --plan config/plans/startup.toml --plan config/plans/shutdown.toml --duration 20\n"
+            "  rigctl run --set 'loop.realtime=\"off\"'           # the loop an ordinary thread (as where not permitted)"
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -69,9 +69,11 @@ class PlantRig(Rig):
 
 
 def config_dict(root: Path, seconds: float = 1.0, rate_hz: float = 1000.0, clock: str = "virtual") -> dict:
+    # A shared test machine stalls a real-clock loop now and then: no stall trip (its own tests).
     return {"rig": {"backend": PLANT},
             "loop": {"clock": clock, "rate_hz": rate_hz, "duration_s": seconds, "wait": "sleep"},
             "control": {"set_point_m": 60e-6, "law": "pid"},
+            "safety": {"max_stall_s": 0.0},
             "recording": {"root": str(root), "batch_interval_s": 0.05}}
 
 

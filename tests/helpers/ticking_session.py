@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from rigctl.control.clock import RealClock
+from rigctl.control.safety import SafetyMonitor
 from rigctl.operator.client import Channel
 from rigctl.operator.console import Console
 from rigctl.operator.control_socket import ControlServer
@@ -20,7 +21,9 @@ class TickingSession:
 
     def __init__(self, run_dir: Path, rate_hz: float = 100.0, **server_kw):
         Path(run_dir).mkdir(parents=True, exist_ok=True)
-        self.loop, self.rig, self.frames, self.events = make_loop(mode="active", set_point_m=40 * UM)
+        # No stall trip: a loaded test machine stalls a 100 Hz loop beyond 10 ms now and then.
+        safety = SafetyMonitor(min_gap_m=5 * UM, max_gap_m=150 * UM, max_supply_pressure_Pa=1e6, max_stall_s=0.0)
+        self.loop, self.rig, self.frames, self.events = make_loop(mode="active", set_point_m=40 * UM, safety=safety)
         self.loop.clock = RealClock(1.0 / rate_hz, wait="sleep")
         self.server = ControlServer(self.loop, Path(run_dir),
                                     log_event=lambda kind, t, d: self.events.append((t, kind, d)), **server_kw)

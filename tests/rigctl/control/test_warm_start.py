@@ -39,7 +39,8 @@ SCRIPT = textwrap.dedent("""
         return start(self)
 
     clock.RealClock.start = starts
-    cfg, _ = load_rig_config(None, sys.argv[1:] + ['loop.clock="real"', "safety.max_consecutive_late=1000000"])
+    cfg, _ = load_rig_config(None, sys.argv[1:] + ['loop.clock="real"', "safety.max_consecutive_late=1000000",
+                                                       "safety.max_stall_s=0"])
     cm = ChannelMap(cfg.channels)
     rig = build_rig(cfg, cm, 1)
     loop = build_loop(cfg, rig, cm, lambda frame: None, None)

@@ -49,7 +49,7 @@ def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table)
                              # passive bearing at 500 Hz is stable whatever the timing, and the
                              # watchdog is off, since neither is what is tested here.
                              "--mode", "passive", "--set", "loop.rate_hz=500",
-                             "--set", "safety.max_consecutive_late=1000000"], stdout=subprocess.PIPE,
+                             "--set", "safety.max_consecutive_late=1000000", "--set", "safety.max_stall_s=0"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         sock = _wait_for_socket(root, proc)

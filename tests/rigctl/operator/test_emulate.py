@@ -27,7 +27,7 @@ STEADY = ["--set", "sim.load.amplitude_N=0.0", "--set", "sim.valve_gain_Pa_per_V
 # and the paper's PID, whose gentle gains ride out the stalls of a loaded machine (the
 # observer law needs a loop that keeps time: docs/control.md). This test is about the
 # transport across processes, not the law.
-HOST = ["--set", "loop.rate_hz=1000", "--set", "safety.max_consecutive_late=100000",
+HOST = ["--set", "loop.rate_hz=1000", "--set", "safety.max_consecutive_late=100000", "--set", "safety.max_stall_s=0",
         "--set", 'control.law="pid"', "--set", "control.passive_valve_voltage_V=0.299"]
 
 
