@@ -145,6 +145,24 @@ def test_a_true_film_the_grid_cannot_resolve_is_an_error_naming_the_truth(table,
         make(table, model_cfg, truth={"taper_fraction": 0.05})
 
 
+def test_the_device_watchdog_acts_through_the_valve_dead_time(table, model_cfg):
+    # A host that stops commanding: at 20 ms the device drives its safe outputs, and the
+    # valve takes the safe voltage a dead time later, as it takes every command.
+    dead = 2e-3
+    rig = make(table, model_cfg, truth={"valve_dead_time_s": dead}, watchdog_s=0.02, initial_valve_voltage_V=0.03)
+    clock = Clock()
+    rig.open(clock)
+    rig.read()
+    rig.write(Command(0.06, True))
+    clock.t = 0.02 + dead / 2  # the watchdog fired, its safe voltage still on the line
+    rig.read()
+    x = rig.truth().extra
+    assert x["watchdog_trips"] == 1 and not x["pump_on"] and x["valve_voltage_V"] == pytest.approx(0.06)
+    clock.t = 0.02 + 1.5 * dead
+    rig.read()
+    assert rig.truth().extra["valve_voltage_V"] == rig.safe_command.valve_voltage_V
+
+
 @pytest.mark.parametrize("key,value", [("valve_gain_Pa_per_V", -1.0), ("valve_dead_time_s", 0.5),
                                        ("cavitation", "none"), ("probe_offsets_m", [0.0, 1e-6])])
 def test_bad_truth_values_are_refused(table, model_cfg, key, value):
