@@ -180,6 +180,9 @@ def figures(runs: list[dict]) -> str:
         row += f"  ({len(stops)} stops of {1e3 * statistics.mean(stops):.2f} ms)"
     if ends or trips:
         row += f"  [{', '.join(ends)}{'; ' if ends and trips else ''}{', '.join(trips)}]"
+    for r in runs:  # each trip: when, and what it says
+        if r["summary"].get("trip_reason"):
+            row += f"\n      tripped at {r['summary'].get('trip_t_s') or float('nan'):.3f} s: {r['summary']['trip_reason']}"
     return row
 
 
