@@ -162,9 +162,18 @@ def session(condition: str, sched: str, duration_s: float, sets: list[str]) -> d
     return {"summary": summary, **extra}
 
 
+def _missed_pct(s: dict) -> float:
+    """Deadlines the loop missed while it ran, % (the loop's own count: not the slots between
+    its last tick and the session's end frame, which a console closing can lengthen)."""
+    ticks, missed = s.get("loop_ticks"), s.get("loop_missed_ticks")
+    if ticks is None or missed is None:
+        return 100.0 * (s.get("missed_ticks_fraction") or 0.0)
+    return 100.0 * missed / max(1, ticks + missed)
+
+
 def figures(runs: list[dict]) -> str:
     held = sum(1 for r in runs if r["summary"].get("gap_held") and r["summary"].get("ended") == "completed")
-    missed = [100.0 * (r["summary"].get("missed_ticks_fraction") or 0.0) for r in runs]
+    missed = [_missed_pct(r["summary"]) for r in runs]
     pp = [1e6 * r["summary"]["true_gap_peak_to_peak_m"] for r in runs
           if r["summary"].get("true_gap_peak_to_peak_m") is not None]
     ends = sorted({r["summary"].get("ended") or "?" for r in runs} - {"completed"})
