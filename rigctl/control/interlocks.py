@@ -10,7 +10,8 @@ tripped the limiter drives the safe state. Trip causes, in the order they are ch
 * ``OPERATOR`` / ``RECORDING``: asked from outside (``S_EXT_CAUSE``), at once;
 * ``STALL``: this tick started more than ``P_MAX_STALL_S`` later than one period after
   the previous one (the loop stood still: a frozen process, a machine that did not
-  schedule it), at once; its value is that time beyond the period;
+  schedule it), at once; its value is that time beyond the period. Not after a tick whose
+  read failed: that time went to the device's timeout, and ``READ_FAILED`` counts it;
 * ``READ_FAILED``: ``P_MAX_FAILED_READS`` failed reads in a row, in every state (armed too:
   a device that does not answer is a fault whether or not anything is driven);
 * ``NO_GAP``: no gap estimate (no healthy probe), at once;
@@ -88,6 +89,9 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
     else:
         S[S_LATE_COUNT] = 0.0
     n_late = S[S_LATE_COUNT]
+    # A read that failed on the previous tick waited for the device's timeout: the time
+    # since then is the device's, which the failed reads count, not a loop standing still.
+    prev_failed = S[S_FAILED_READS] > 0.0
     n_fail = _count(S, S_FAILED_READS, not read_ok)
     lim_n = P[P_LIMIT_TICKS]
     if read_ok:
@@ -137,7 +141,7 @@ def interlocks(P: np.ndarray, S: np.ndarray, t: float, gap: float, n_healthy: fl
     if ext != NONE:
         cause = int(ext)
         S[S_EXT_CAUSE] = NONE
-    elif stall > 0.0 and elapsed - P[P_DT] > stall:
+    elif stall > 0.0 and elapsed - P[P_DT] > stall and not prev_failed:
         cause, value, limit = STALL, elapsed - P[P_DT], stall
     elif n_fail >= P[P_MAX_FAILED_READS]:
         cause, value, limit = READ_FAILED, n_fail, P[P_MAX_FAILED_READS]

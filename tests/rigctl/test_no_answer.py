@@ -18,10 +18,10 @@ from rigctl.studies.sweep import QUICK_SETS
 _channels = itertools.count()
 # The paper's PID (no plant model to design), a short real-clock session that sleeps to its
 # deadlines, and a reply timeout of 10 ms: a silent device costs 30 ms a tick (the read, and
-# the safe state tried twice).
+# the safe state tried twice). No lateness or stall trips: a loaded test machine has both.
 HOST = ['control.law="pid"', "loop.rate_hz=1000", 'loop.wait="sleep"', "loop.duration_s=0.6",
-        "safety.max_failed_reads=3", "safety.max_consecutive_late=0", "control.passive_valve_voltage_V=0.3",
-        *QUICK_SETS]
+        "safety.max_failed_reads=3", "safety.max_consecutive_late=0", "safety.max_stall_s=0",
+        "control.passive_valve_voltage_V=0.3", *QUICK_SETS]
 
 
 class GoesSilent(FixedSignals):

@@ -80,6 +80,22 @@ def test_a_gap_between_ticks_longer_than_max_stall_s_trips_at_once():
     assert s.update(50 * UM, 2e5, 4, elapsed_s=5.0) == SafetyState.OK
 
 
+def test_the_time_a_failed_read_waited_for_the_device_is_not_a_stall():
+    # A device that stops answering costs its reply timeout every tick: that is the failed
+    # reads' to count (read_failed), not the loop standing still.
+    s = mon(max_stall_s=0.01, max_consecutive_late=0, max_failed_reads=3)
+    assert s.update(50 * UM, 2e5, 4, read_ok=False, elapsed_s=5e-4) == SafetyState.OK
+    assert s.update(50 * UM, 2e5, 4, read_ok=False, elapsed_s=0.03) != SafetyState.TRIPPED
+    assert s.update(50 * UM, 2e5, 4, read_ok=False, elapsed_s=0.03) == SafetyState.TRIPPED
+    assert s.cause == TripCause.READ_FAILED
+    # ... and a reading that comes back after a slow failed read is no stall either.
+    s = mon(max_stall_s=0.01, max_consecutive_late=0, max_failed_reads=3)
+    s.update(50 * UM, 2e5, 4, read_ok=False, elapsed_s=5e-4)
+    assert s.update(50 * UM, 2e5, 4, elapsed_s=0.03) != SafetyState.TRIPPED
+    # After a good reading the stall check is back.
+    assert s.update(50 * UM, 2e5, 4, elapsed_s=0.03) == SafetyState.TRIPPED and s.cause == TripCause.STALL
+
+
 def test_watchdog_lateness_threshold():
     s = mon(max_consecutive_late=2, late_threshold_s=1e-4)
     assert s.update(50 * UM, 2e5, 4, lateness_s=5e-5) == SafetyState.OK
