@@ -25,9 +25,10 @@ input_min_V) / 65535`` volts (default 0..10 V, so one count is 153 uV). The valv
 count ``n`` (-32767..32767) is ``n * valve_full_scale_V / 32767`` volts (default
 +-10 V, 305 uV per count).
 
-One read: the host drops whatever is queued, sends SYNC with a new sequence
-number, and waits up to ``timeout_s`` for GAPS then AUX with that sequence
-number. Frames of an older sequence (late replies) are skipped. The timestamp is
+One read: the host sends SYNC with a new sequence number and waits up to
+``timeout_s`` for GAPS then AUX with that sequence number; AUX frames of an older
+sequence (late replies) are skipped, and after a read that failed the next one first
+drops whatever is queued (a late GAPS carries no sequence number). The timestamp is
 the loop clock when SYNC is sent. The command frame is not acknowledged by the
 device (the CAN controller's own acknowledgement and the next read's timeout
 detect a dead device).
@@ -64,7 +65,8 @@ class CanConfig(CountScalingConfig, OutputSafetyConfig):
     """Configuration of the ``can`` backend.
 
     Keys: ``interface`` (python-can interface name), ``channel`` (e.g. ``can0``),
-    ``bitrate`` (bit/s), ``line_utilisation`` (the share of the bus a tick may take),
+    ``bitrate`` (bit/s), ``line_utilisation`` (the share of the period a tick's frames may
+    take), ``reply_latency_s`` (the device's and adapter's time to start answering SYNC, s),
     ``timeout_s`` (wait for the sensor frames, s),
     ``sync_id`` / ``gaps_id`` / ``aux_id`` / ``command_id`` (arbitration ids),
     ``extended_id`` (29-bit ids), ``input_min_V`` / ``input_max_V`` (volts of input
@@ -78,6 +80,7 @@ class CanConfig(CountScalingConfig, OutputSafetyConfig):
     channel: str = "can0"
     bitrate: int = 1_000_000
     line_utilisation: float = Field(default=DEFAULT_UTILISATION, gt=0.0, le=1.0)
+    reply_latency_s: float = Field(default=0.0, ge=0.0, le=0.1)
     timeout_s: float = Field(default=0.05, gt=0.0, le=10.0)
     sync_id: int = 0x080
     gaps_id: int = 0x181
@@ -111,7 +114,10 @@ def can_budget(cfg: CanConfig) -> LineBudget:
         line_rate_bps=float(cfg.bitrate), rate_key="can.bitrate",
         messages=tuple((n, can_frame_bits_worst(b, cfg.extended_id)) for n, b in TICK_FRAMES),
         utilisation=cfg.line_utilisation, utilisation_key="can.line_utilisation",
-        remedy="a faster bus (can.bitrate)" if cfg.bitrate < max(BITRATES) else "")
+        remedy=", or ".join(r for r, wanted in (("a faster bus (can.bitrate)", cfg.bitrate < max(BITRATES)),
+                                                ("a quicker adapter (can.reply_latency_s)", cfg.reply_latency_s > 0))
+                            if wanted),
+        replies=1, reply_latency_s=cfg.reply_latency_s, latency_key="can.reply_latency_s")
 
 
 class CanRig(Rig):
@@ -126,6 +132,7 @@ class CanRig(Rig):
         self._bus: Any = None
         self._clock: Clock | None = None
         self._seq = 0
+        self._unfinished = False  # a read that failed: the next one drops what the bus holds
         #: Status flags and device time (ms mod 65536) of the last AUX frame.
         self.last_status = 0
         self.last_device_time_ms: int | None = None
@@ -152,6 +159,10 @@ class CanRig(Rig):
             ) from exc
         self._clock = clock
         try:
+            # Frames an earlier session left go now, not in the first tick (an empty poll can
+            # wait the interface's own timeout: python-can's serial interface, 0.1 s).
+            while self._bus.recv(timeout=0.0) is not None:
+                pass
             self.safe_state()
         except Exception:
             self._bus.shutdown()
@@ -165,9 +176,13 @@ class CanRig(Rig):
         bus = self._bus
         if bus is None:
             raise DeviceError("CAN rig is not open")
-        # Late frames of an earlier, timed-out read must not pass for this one.
-        while bus.recv(timeout=0.0) is not None:
-            pass
+        if self._unfinished:
+            # Late frames of an earlier, failed read must not pass for this one. (Only then: an
+            # empty poll is not free on every interface; python-can's slcan waits its port's
+            # timeout, a millisecond, for a byte.)
+            while bus.recv(timeout=0.0) is not None:
+                pass
+        self._unfinished = True
         self._seq = (self._seq + 1) & 0xFF
         t = self._clock.now()
         self._send(cfg.sync_id, bytes((self._seq,)), "SYNC")
@@ -199,6 +214,7 @@ class CanRig(Rig):
                         f"{cfg.gaps_id:#x} on CAN channel {cfg.channel!r}"
                     )
                 break
+        self._unfinished = False
         self.last_status = status
         self.last_device_time_ms = t_ms
         if status:

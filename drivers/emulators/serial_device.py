@@ -6,7 +6,8 @@ lines of :mod:`drivers.backends.serial_ascii`) on the master side of a pty, so t
 talks to it through a real terminal device exactly as it would to a USB-serial box. With a
 ``baudrate`` every request is acted on once its last byte would have arrived and every reply
 is released when its last byte would have (:mod:`drivers.emulators.pacing`, 10 bits a byte),
-so a session meets the line's timing. What it reads and drives is its
+not before ``reply_latency_s`` after its request (the device's and adapter's turnaround), so
+a session meets the line's timing. What it reads and drives is its
 :class:`~drivers.emulators.signals.Signals`: fixed voltages (tests) or the simulated rig
 (``rigctl emulate serial``)::
 
@@ -21,17 +22,16 @@ Fault injection (``emu.mode``): ``"normal"``, ``"silent"`` (never answers),
 """
 from __future__ import annotations
 
-import os
-import select
 import threading
 import time
-import tty
+from collections import deque
 
 import numpy as np
 
 from drivers.backends import serial_binary as sb
 from drivers.counts import CountScalingConfig
 from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pty import PtyServer, open_raw_pty
 from drivers.emulators.signals import FixedSignals, Signals
 from drivers.line_budget import serial_bits
 
@@ -39,7 +39,7 @@ N_INPUTS = 6
 _REQUESTS = (sb.IDENTIFY, sb.READ, sb.OUT, sb.SAFE)
 
 
-class SerialEmulator:
+class SerialEmulator(PtyServer):
     """Serves the rig protocols on a pty master file descriptor in a thread.
 
     Args:
@@ -48,39 +48,42 @@ class SerialEmulator:
             request (a device-side watchdog, as the protocols intend), s; None: none.
         baudrate: the emulated line's rate, bit/s (8N1); None: bytes at memory speed.
         scaling: the binary frames' count scaling (default: 0..10 V inputs, 10 V valve).
+        reply_latency_s: a reply starts no sooner than this after its request arrived, s.
+        priority: SCHED_FIFO priority of the serving thread where the system allows it
+            (:func:`~drivers.emulators.pacing.device_priority`); None: the system's default.
 
     Attributes:
         volts: the six input voltages a read reports, V (fixed signals only; set them freely).
         valve_V, pump_on: the last outputs written (out or safe).
         safe: ``(valve_V, pump_on)`` remembered from the last safe-state request.
-        log: every request received, in order (ASCII: the line; binary: its type letter, and
-            the valve count and pump of ``O`` and ``S``).
+        log: the last 10 000 requests received, in order (ASCII: the line; binary: its type
+            letter, and the valve count and pump of ``O`` and ``S``).
         mode: fault injection, see the module docstring.
     """
 
+    name = "serial-emulator"
+
     def __init__(self, master_fd: int, slave_fd: int, device_id: str = "rigctl-emulator 1.0",
                  signals: Signals | None = None, watchdog_s: float | None = None,
-                 baudrate: float | None = None, scaling: CountScalingConfig | None = None) -> None:
-        self._master = master_fd
-        self._slave = slave_fd
-        self.port = os.ttyname(slave_fd)
+                 baudrate: float | None = None, scaling: CountScalingConfig | None = None,
+                 reply_latency_s: float = 0.0, priority: int | None = None) -> None:
+        super().__init__(master_fd, slave_fd, priority)
         self.device_id = device_id
         self.signals: Signals = signals if signals is not None else FixedSignals()
         self.watchdog_s = watchdog_s
         self.watchdog_trips = 0
         self.baudrate = baudrate
         self.scaling = scaling or CountScalingConfig()
+        self.reply_latency_s = float(reply_latency_s)
         self.to_device = Wire(baudrate)
         self.to_host = Wire(baudrate)
         self._last_request = time.monotonic()
         self.valve_V = float("nan")
         self.pump_on = False
         self.safe: tuple[float, bool] | None = None
-        self.log: list[str] = []
+        self.log: deque[str] = deque(maxlen=10_000)
         self.mode = "normal"
         self._t0 = time.monotonic_ns()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="serial-emulator", daemon=True)
         self._lock = threading.Lock()
 
     @property
@@ -95,62 +98,37 @@ class SerialEmulator:
     @classmethod
     def start(cls, device_id: str = "rigctl-emulator 1.0", signals: Signals | None = None,
               watchdog_s: float | None = None, baudrate: float | None = None,
-              scaling: CountScalingConfig | None = None) -> "SerialEmulator":
+              scaling: CountScalingConfig | None = None, reply_latency_s: float = 0.0,
+              priority: int | None = None) -> "SerialEmulator":
         """Open a pty pair (raw mode) and serve its master side in a daemon thread."""
-        master, slave = os.openpty()
-        # Raw on both sides: no echo, no line editing, no CR/LF translation.
-        tty.setraw(slave)
-        tty.setraw(master)
-        emu = cls(master, slave, device_id, signals, watchdog_s, baudrate, scaling)
-        emu._thread.start()
+        master, slave = open_raw_pty()
+        emu = cls(master, slave, device_id, signals, watchdog_s, baudrate, scaling, reply_latency_s, priority)
+        emu.serve_in_thread()
         return emu
-
-    def stop(self) -> None:
-        """Stop serving and close both sides of the pty."""
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
 
     def __enter__(self) -> "SerialEmulator":
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # --- serving ----------------------------------------------------------
-    def _serve(self) -> None:
-        buf = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                self._watchdog()
-                continue
-            try:
-                chunk = os.read(self._master, 4096)
-            except OSError:  # the other side went away
-                return
-            seen = time.perf_counter()
-            buf += chunk
-            while buf:
-                request, buf = _split(buf)
-                if request is None:
-                    break
-                if not request:
-                    continue  # an empty line
-                # The device acts once the request's last byte is in, and its reply is on the
-                # host's side once the reply's last byte would be.
-                wait_until(self.to_device.arrival(serial_bits(len(request)), seen))
-                reply = self.handle_frame(request) if request[0] == sb.START else \
-                    self.handle(request.decode("ascii", "replace").strip())
-                if reply is not None:
-                    wait_until(self.to_host.arrival(serial_bits(len(reply))))
-                    os.write(self._master, reply)
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while buf:
+            request, buf = _split(buf)
+            if request is None:
+                break
+            if not request:
+                continue  # an empty line
+            # The device acts once the request's last byte is in, and its reply is on the
+            # host's side once the reply's last byte would be.
+            arrived = self.to_device.arrival(serial_bits(len(request)), seen_s)
+            wait_until(arrived)
+            reply = self.handle_frame(request) if request[0] == sb.START else \
+                self.handle(request.decode("ascii", "replace").strip())
+            if reply is not None:
+                wait_until(self.to_host.arrival(serial_bits(len(reply)), arrived + self.reply_latency_s))
+                self._send(reply)
+        return buf
 
-    def _watchdog(self) -> None:
+    def _idle(self) -> None:
         """No request for watchdog_s: the outputs of the last SAFE (once per silence)."""
         if self.watchdog_s is None or self.safe is None:
             return

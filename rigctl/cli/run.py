@@ -39,7 +39,10 @@ def register(sub: argparse._SubParsersAction) -> None:
             "(loop.wait); where it is not permitted one line says so and the loop spins as an ordinary thread. "
             "summary.json's 'realtime' says what was in force. The law rides through missed deadlines and failed "
             "reads (it predicts through them); a loop that stood still longer than safety.max_stall_s (10 ms) trips "
-            "('stall', exit 3) before it writes a command."
+            "('stall', exit 3) before it writes a command. A serial or CAN rig's loop rate is checked against its "
+            "line first: a rate the line cannot carry is refused (exit 2) with the highest one it does "
+            "(docs/drivers.md, line budgets); an NI-DAQmx rig in hardware-timed single point is paced by the DAQ's "
+            "sample clock."
         ),
         epilog=(
             "examples:\n"
