@@ -62,12 +62,13 @@ def hogs(n: int) -> Iterator[None]:
 
 
 def _loop_started(out: Path, proc: subprocess.Popen, timeout_s: float = 120.0) -> bool:
-    """Wait until the session's loop runs (its events log a start), or it ended."""
+    """Wait until the session's loop runs (its events log the loop's start, which names its
+    period: the run folder's own start comes first), or it ended."""
     give_up = time.monotonic() + timeout_s
     while proc.poll() is None and time.monotonic() < give_up:
         for ev in glob.glob(str(out / "*" / "events.jsonl")):
             with contextlib.suppress(OSError):
-                if '"start"' in Path(ev).read_text():
+                if any('"start"' in line and '"period_s"' in line for line in Path(ev).read_text().splitlines()):
                     return True
         time.sleep(0.02)
     return False
