@@ -122,7 +122,7 @@ def observer_weights(cfg: Any) -> ObserverWeights:
                            pressure_change_Pa_per_sqrt_s=o.pressure_change_Pa_per_sqrt_s,
                            gap_noise_m=o.gap_noise_m, pressure_noise_Pa=o.pressure_noise_Pa,
                            output_delay_ticks=o.output_delay_ticks, max_gap_error_m=o.max_gap_error_m,
-                           integral_time_s=o.integral_time_s)
+                           integral_time_s=o.integral_time_s, load_trend_s=o.load_trend_s)
 
 
 def observer_for(cfg: Any, rig: Rig, period_s: float, plant: PlantModel | None = None) -> ObserverDesign:

@@ -126,6 +126,7 @@ class TripCause(_Named):
     OPERATOR = 12
     RECORDING = 13
     OSCILLATION = 14   # the law limit-cycles or oscillates (rigctl.control.oscillation)
+    STALL = 15         # the loop stood still longer than safety.max_stall_s between two ticks
 
 
 class ProbeFault(_Named):

@@ -83,8 +83,11 @@ from __future__ import annotations
     P_OSC_BAND,                   # corner of that band, Hz
     P_OSC_HP,                     # 5 slots: the band's high-pass biquad (b0, b1, b2, a1, a2) at P_DT
     _P_OSC_HP1, _P_OSC_HP2, _P_OSC_HP3, _P_OSC_HP4,
+    P_MAX_STALL_S,                # two ticks' starts further apart than a period and this trip, s (<= 0: off)
+    P_OBS_COV,                    # observer law: 1 when its design gives the filter's covariance
+    P_OBS_TREND_S,                # observer law: low-pass of the load's rate carried through ticks without a reading, s
     N_P,
-) = range(66)
+) = range(69)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -146,7 +149,11 @@ S_OSC_ARMED = 71   # 1 while it watches (its figures are live)
 S_OSC_FALLBACK = 72  # 1 from an oscillation until the loop has switched to passive mode
 S_OSC_SIGN = 73    # the gap band's sign, with hysteresis (+1, -1; 0 before it leaves the dead band)
 S_OSC_CROSS = 74   # averaged rate of its sign changes, 1/s
-N_S = 75
+S_T_READ = 75      # start of the last tick that had a reading, s (NaN before the first)
+S_OBS_COV = 76     # observer law: 1 while its covariance differs from the steady one (after ticks without a reading)
+S_LOAD_PREV = 77   # observer law: the load estimate of the last reading, N (NaN: none yet)
+S_LOAD_RATE = 78   # ... and its rate, low-passed over P_OBS_TREND_S, N/s
+N_S = 79
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.
