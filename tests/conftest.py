@@ -49,6 +49,16 @@ def quick_paper_study(tmp_path_factory, film_table_cache):
 
 
 @pytest.fixture(scope="session")
+def quick_quality_study(tmp_path_factory, film_table_cache):
+    """One quick quality study for the suite: (its folder, its result). The quality tests and
+    the check of docs/quality.md's quick table read it."""
+    from rigctl.studies.study_quality import run_quality_study  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("quality") / "q"
+    return out, run_quality_study(out, quick=True, executor="local:2", progress=False)
+
+
+@pytest.fixture(scope="session")
 def quick_identification(tmp_path_factory, film_table_cache):
     """One quick identification for the suite: (its folder, its results.json). The identify
     tests read it; the documented `rigctl study identify --quick` resumes it."""

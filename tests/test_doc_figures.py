@@ -12,18 +12,34 @@ session make (measured against the default table and the documented length), so 
 figure that drifts by more than that fails here. Every marker must name a figure and every
 figure must be quoted somewhere. Real-clock figures are not checked here: they belong in
 docs/benchmarks.md with the command that measured them.
+
+Whole tables and command outputs are marked on the line before them (``<!-- figures: NAME
+-->``, tests/helpers/doc_blocks.py) and :data:`BLOCKS` renders each fresh: a quoted
+``$ rigctl ...`` output is that command's output on the quick film table (``--quick``); a
+study's table is the same table of the quick study's ``report.md`` (the suite's one quick
+paper study, identification and quality study, run once for every test that reads them);
+the observer law's table of efforts is measured on short sessions as the figures above.
+Every number of a marked block must be within the block's relative tolerance (plus one unit
+of its last quoted digit) of the fresh one, and every word the same.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import re
+import shlex
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
 import pytest
 
 from drivers.channels import ChannelMap
+from doc_blocks import Block, differences, marked_blocks, section_table
+from rigctl.cli import main
 from rigctl.operator.check import check_rig
+from rigctl.studies.analysis import analyse
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_rig, run_session
 from rigctl.studies.sweep import QUICK_SETS
@@ -134,3 +150,98 @@ def test_a_quoted_figure_is_what_a_fresh_run_gives(sessions, where, name, value)
     fresh = measure(sessions)
     assert abs(fresh - value) <= tolerance, (f"{where} quotes {name} = {value:g}; a fresh run gives {fresh:.3g} "
                                              f"(tolerance {tolerance:g}): update the documentation")
+
+
+def _command_output(request: pytest.FixtureRequest, block: Block) -> str:
+    """The quoted ``$ rigctl ...`` command's output on the quick film table, from the line the
+    quoted output starts with (a block may quote a part of the output)."""
+    first, *quoted = block.text.splitlines()
+    assert first.startswith("$ rigctl "), f"{block.where}: an output block starts with '$ rigctl ...'"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main([*shlex.split(first[len("$ rigctl "):]), "--quick"]) == 0
+    lines = out.getvalue().splitlines()
+    start = next((i for i, ln in enumerate(lines) if ln.split()[:2] == quoted[0].split()[:2]), 0)
+    return "\n".join([first, *lines[start:]])
+
+
+def _report_table(fixture: str, heading: str, nth: int = 0) -> Callable[[pytest.FixtureRequest, Block], str]:
+    """The ``nth`` table under ``heading`` of a quick study's report.md (a session fixture)."""
+    def render(request: pytest.FixtureRequest, block: Block) -> str:
+        out, _ = request.getfixturevalue(fixture)
+        return section_table((out / "report.md").read_text(), heading, nth)
+    return render
+
+
+def _efforts_table(request: pytest.FixtureRequest, block: Block) -> str:
+    """docs/control.md's observer law over its effort weight: margins at 2 kHz (the linear loop)
+    and the true gap's p-p with its reduction (short sessions as :data:`FIGURES`)."""
+    s: Sessions = request.getfixturevalue("sessions")
+    head, sep, passive_row, *rows = block.text.splitlines()
+    passive = 'control.mode="passive"'
+    out = [head, sep, "| passive bearing (p-p) | | "
+           + " | ".join(f"{s.true_pp_um(a, passive):.1f} um" for a in (25.0, 50.0, 75.0)) + " | |"]
+    default = load_rig_config(None, list(QUICK_SETS))[0].control.observer.effort_Pa_per_um
+    for row in rows:
+        e = row.split("|")[1].replace("*", "").split()[0]
+        # The default row's sessions are those of FIGURES (no override: the same cache key).
+        sets = () if float(e) == default else (f"control.observer.effort_Pa_per_um={e}",)
+        cfg, _ = load_rig_config(None, [*QUICK_SETS, *sets])
+        mg = analyse(cfg, rates_hz=[2000.0], valve_tau_s=[5e-3])["margins"]  # the configured 2 kHz and T_sv
+        cells = [f"{s.true_pp_um(a, *sets):.1f} um ({s.reduction_pct(a, *sets):.0f} %)" for a in (25.0, 50.0, 75.0)]
+        cells.append(f"{s.true_pp_um(50.0, 'loop.rate_hz=5000', *sets):.1f} um "
+                     f"({s.reduction_pct(50.0, 'loop.rate_hz=5000', *sets):.0f} %)")
+        out.append(f"| {row.split('|')[1].strip()} | {mg['gain_margin_dB']:.1f} dB / {mg['phase_margin_deg']:.0f} deg | "
+                   + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+@dataclass(frozen=True)
+class BlockCheck:
+    render: Callable[[pytest.FixtureRequest, Block], str]
+    rel: float               #: relative tolerance of every number (plus a unit of its last digit)
+    prefix: bool = False     #: the quoted lines may be a part of a longer output
+    why: str = ""
+
+
+#: name -> how a marked table or output is rendered fresh, and how close it must be.
+BLOCKS: dict[str, BlockCheck] = {
+    # The quick film table moves rigctl analyse's figures by up to 1.9 % (the passive open loop's
+    # 124.31 / 126.70 um; everything else within 1 %) against the default table the page quotes.
+    "analyse_observer": BlockCheck(_command_output, 0.03, prefix=True),
+    "analyse_pid": BlockCheck(_command_output, 0.03, prefix=True),
+    # Quick studies: the page quotes the quick report's own tables (the same code and sizes).
+    "paper_quick_headline": BlockCheck(_report_table("quick_paper_study", "Headline"), 0.01),
+    "paper_quick_bearings": BlockCheck(_report_table("quick_paper_study", "Per bearing, paper profile (analysis window; true gap)"), 0.01),
+    "identify_quick_estimate": BlockCheck(_report_table("quick_identification", "Estimate"), 0.01),
+    "identify_quick_runs": BlockCheck(_report_table("quick_identification", "The runs at the estimate"), 0.01),
+    "quality_quick_best": BlockCheck(_report_table("quick_quality_study", "Least Q per (roughness, A_D)"), 0.01),
+    # 3 s sessions on the quick table against the page's 6 s full-table runs (seed 2).
+    "control_efforts": BlockCheck(_efforts_table, 0.05),
+}
+
+BLOCKS_QUOTED = marked_blocks(list(DOCS), ROOT)
+
+
+def test_every_block_marker_names_a_check_and_every_check_is_quoted():
+    names = [b.name for b in BLOCKS_QUOTED]
+    assert not sorted(set(names) - set(BLOCKS)), f"block markers without a check: {sorted(set(names) - set(BLOCKS))}"
+    assert set(names) == set(BLOCKS), f"block checks quoted nowhere: {sorted(set(BLOCKS) - set(names))}"
+
+
+@pytest.mark.parametrize("block", BLOCKS_QUOTED, ids=[f"{b.where}: {b.name}" for b in BLOCKS_QUOTED])
+def test_a_quoted_table_or_output_is_what_a_fresh_run_gives(request, block):
+    check = BLOCKS[block.name]
+    problems = differences(block, check.render(request, block), check.rel, check.prefix)
+    assert not problems, (f"{block.where} ({block.name}) differs from a fresh run beyond {check.rel:.0%} "
+                          "(plus a unit of the last digit): update the documentation\n" + "\n".join(problems))
+
+
+def test_the_block_comparison_catches_a_changed_figure_or_word_and_not_a_rounded_one():
+    quoted = Block("docs/x.md:3", "x", "| gain margin | **16.3 dB** | 86 % less | 3.2e+06 | -0.06 |", 3)
+    assert not differences(quoted, "| gain margin | 16.34 dB | 86 % less | 3.24e+06 | -0.06 |", 0.0)
+    assert differences(quoted, "| gain margin | 5.1 dB | 86 % less | 3.2e+06 | -0.06 |", 0.03) == [
+        "docs/x.md:3: quoted 16.3, a fresh run gives 5.1 (tolerance 0.589)"]
+    assert differences(quoted, "| gain margin | 16.3 dB | 86 % more | 3.2e+06 | -0.06 |", 0.03)
+    assert differences(quoted, "| gain margin | 16.3 dB | 86 % less | 3.2e+06 | +0.06 |", 0.03)
+    assert differences(quoted, "| gain margin | 16.3 dB | 86 % less | 3.2e+06 | -0.06 |\n| one more row |", 0.03)

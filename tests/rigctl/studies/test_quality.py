@@ -93,10 +93,10 @@ def test_mixed_lubrication_contact_and_trip_penalties():
     assert math.isinf(quality_index(lost, 5e-6).index)
 
 
-def test_quick_quality_study_finds_a_minimising_set_point_per_case(tmp_path):
+def test_quick_quality_study_finds_a_minimising_set_point_per_case(quick_quality_study):
     from rigctl.studies.study_quality import run_quality_study
 
-    st = run_quality_study(tmp_path / "q", quick=True, executor="local:2", progress=False)
+    out, st = quick_quality_study
     assert len(st.rows) == 3 * 2 * 2
     assert st.csv_path.is_file() and st.report_path.is_file()
     assert sorted(p.name for p in st.plots) == ["quality_AD25.png", "quality_AD75.png"]
@@ -124,7 +124,7 @@ def test_quick_quality_study_finds_a_minimising_set_point_per_case(tmp_path):
     assert r["film_parameter"] < 3 and r["mixed_penalty"] > 0
     assert by[(60.0, 0.4, 75.0)]["mixed_penalty"] == 0
     # A second call resumes every case from its run folder and gives the same map.
-    again = run_quality_study(tmp_path / "q", quick=True, executor="local:2", progress=False)
+    again = run_quality_study(out, quick=True, executor="local:2", progress=False)
     assert [r["index"] for r in again.rows] == [r["index"] for r in st.rows]
 
 
