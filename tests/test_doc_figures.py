@@ -210,6 +210,10 @@ BLOCKS: dict[str, BlockCheck] = {
     # 124.31 / 126.70 um; everything else within 1 %) against the default table the page quotes.
     "analyse_observer": BlockCheck(_command_output, 0.03, prefix=True),
     "analyse_pid": BlockCheck(_command_output, 0.03, prefix=True),
+    "analyse_pid_tuned": BlockCheck(_command_output, 0.03, prefix=True),
+    "analyse_pid_default_valve": BlockCheck(_command_output, 0.03, prefix=True),
+    # At the weight alone (3 kPa) the quick table's operating point is 4.3 % off (2.989 / 3.117 kPa).
+    "analyse_pid_weight": BlockCheck(_command_output, 0.05, prefix=True),
     # Quick studies: the page quotes the quick report's own tables (the same code and sizes).
     "paper_quick_headline": BlockCheck(_report_table("quick_paper_study", "Headline"), 0.01),
     "paper_quick_bearings": BlockCheck(_report_table("quick_paper_study", "Per bearing, paper profile (analysis window; true gap)"), 0.01),
