@@ -11,25 +11,26 @@ its last bit would. Transports:
 
 * :meth:`CanDevice.serve_bus`: any python-can bus (``virtual`` in one process; ``socketcan``
   on a ``vcan`` interface across processes, where the kernel has one);
-* :class:`SlcanPty`: a pseudo-terminal speaking the slcan (Lawicel) ASCII protocol, which
-  python-can's ``slcan`` interface opens as a CAN adapter: across processes with no kernel
-  module (``rigctl emulate can``; the host: ``can.interface = "slcan"``,
-  ``can.channel = "/dev/pts/N"``).
+* :class:`SerialCanPty`: a pseudo-terminal speaking python-can's CAN-over-serial frames, which
+  its ``serial`` interface opens as a CAN adapter: across processes with no kernel module
+  (``rigctl emulate can``; the host: ``can.interface = "serial"``, ``can.channel =
+  "/dev/pts/N"``);
+* :class:`SlcanPty`: the same with the slcan (Lawicel) ASCII protocol, which python-can's
+  ``slcan`` interface opens (``rigctl emulate can --adapter slcan``); python-can reads it a
+  byte at a time, about half a millisecond of the host's time a tick more.
 """
 from __future__ import annotations
 
-import os
-import select
 import struct
 import threading
 import time
-import tty
 from typing import Any
 
 import can
 
 from drivers.backends.can import FLAG_SAFE, CanConfig
 from drivers.emulators.pacing import Wire, wait_until
+from drivers.emulators.pty import PtyServer, open_raw_pty
 from drivers.emulators.signals import Signals
 from drivers.line_budget import can_frame_bits
 
@@ -47,14 +48,16 @@ class CanDevice:
         watchdog_s: with no SYNC for this long, drive the safe outputs of the last safe-state
             request, s; None: no watchdog.
         bitrate: the emulated bus's rate, bit/s; None: frames at memory speed.
+        reply_latency_s: the answer to a SYNC starts no sooner than this after it arrived, s.
     """
 
     def __init__(self, signals: Signals, config: CanConfig | None = None, watchdog_s: float | None = None,
-                 bitrate: float | None = None) -> None:
+                 bitrate: float | None = None, reply_latency_s: float = 0.0) -> None:
         self.signals = signals
         self.config = config or CanConfig(interface="virtual", channel="emulated")
         self.watchdog_s = watchdog_s
         self.bitrate = bitrate
+        self.reply_latency_s = float(reply_latency_s)
         #: The bus, shared by the host's frames and the device's.
         self.bus_wire = Wire(bitrate)
         self.safe: tuple[float, bool] | None = None
@@ -70,9 +73,12 @@ class CanDevice:
     def serve(self, msg: Any, seen_s: float, send: Any) -> None:
         """Take ``msg`` off the bus (seen at ``seen_s`` on the perf counter) and ``send`` each
         answer at the time its last bit arrives."""
-        wait_until(self.bus_wire.arrival(self._bits(msg), seen_s))
+        arrived = self.bus_wire.arrival(self._bits(msg), seen_s)
+        wait_until(arrived)
+        start = arrived + self.reply_latency_s
         for reply in self.handle(msg):
-            wait_until(self.bus_wire.arrival(self._bits(reply)))
+            wait_until(self.bus_wire.arrival(self._bits(reply), start))
+            start = 0.0  # the next answer follows on the bus
             send(reply)
 
     def handle(self, msg: Any) -> list[can.Message]:
@@ -142,7 +148,24 @@ def _slcan_message(line: str) -> can.Message | None:
     return None
 
 
-class SlcanPty:
+class _AdapterPty(PtyServer):
+    """A CAN adapter on a pseudo-terminal with the device behind it, served in a thread from
+    the start: ``port`` is the terminal the host opens; a subclass turns the bytes into frames
+    (:meth:`_take`). ``priority``: the serving thread's SCHED_FIFO priority where the system
+    allows it (None: the default)."""
+
+    name = "adapter-pty"
+
+    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
+        self.device = device
+        super().__init__(*open_raw_pty(), priority=priority)
+        self.serve_in_thread()
+
+    def _idle(self) -> None:
+        self.device.watchdog()
+
+
+class SlcanPty(_AdapterPty):
     """An slcan adapter on a pseudo-terminal with the device behind it.
 
     ``port`` is the terminal the host opens (``can.Bus(interface="slcan", channel=port)``).
@@ -150,32 +173,17 @@ class SlcanPty:
     data frames go to the device, its answers come back as slcan frames.
     """
 
-    def __init__(self, device: CanDevice) -> None:
-        self.device = device
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        self.port = os.ttyname(self._slave)
-        self.open = False
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name="slcan-pty", daemon=True)
-        self._thread.start()
+    name = "slcan-pty"
 
-    def _serve(self) -> None:
-        buf = b""
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self._master], [], [], 0.05)
-            if not ready:
-                self.device.watchdog()
-                continue
-            try:
-                buf += os.read(self._master, 4096)
-            except OSError:
-                return
-            seen = time.perf_counter()
-            while b"\r" in buf:
-                raw, buf = buf.split(b"\r", 1)
-                self._line(raw.decode("ascii", "replace"), seen)
+    def __init__(self, device: CanDevice, priority: int | None = None) -> None:
+        self.open = False
+        super().__init__(device, priority)
+
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while b"\r" in buf:
+            raw, buf = buf.split(b"\r", 1)
+            self._line(raw.decode("ascii", "replace"), seen_s)
+        return buf
 
     def _line(self, line: str, seen_s: float) -> None:
         msg = _slcan_message(line)
@@ -184,17 +192,41 @@ class SlcanPty:
                 self.open = True
             elif line[:1] == "C":
                 self.open = False
-            os.write(self._master, b"V1013\r" if line[:1] == "V" else b"\r")
+            self._send(b"V1013\r" if line[:1] == "V" else b"\r")
         elif not self.open:
-            os.write(self._master, b"\a")
+            self._send(b"\a")
         else:
-            self.device.serve(msg, seen_s, lambda reply: os.write(self._master, _slcan_frame(reply)))
+            self.device.serve(msg, seen_s, lambda reply: self._send(_slcan_frame(reply)))
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+
+_SERIAL_CAN_HEAD = struct.Struct("<BIBI")  # 0xAA, timestamp ms, DLC, arbitration id
+
+
+def _serial_can_frame(msg: can.Message) -> bytes:
+    ident = msg.arbitration_id | (0x80000000 if msg.is_extended_id else 0)
+    t_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+    return _SERIAL_CAN_HEAD.pack(0xAA, t_ms, len(msg.data), ident) + bytes(msg.data) + b"\xbb"
+
+
+class SerialCanPty(_AdapterPty):
+    """A CAN-over-serial adapter on a pseudo-terminal with the device behind it: the binary
+    frames of python-can's ``serial`` interface (``0xAA``, timestamp ms uint32, DLC, id
+    uint32 (bit 31: extended), data, ``0xBB``), which ``can.Bus(interface="serial",
+    channel=port)`` opens. python-can reads them a field at a time (six reads a frame), where
+    its ``slcan`` interface reads a byte at a time (22 for an 8-byte frame)."""
+
+    name = "serial-can-pty"
+
+    def _take(self, buf: bytes, seen_s: float) -> bytes:
+        while len(buf) >= _SERIAL_CAN_HEAD.size + 1:
+            if buf[0] != 0xAA:
+                buf = buf[1:]  # out of step: find the next start
+                continue
+            _, _, dlc, ident = _SERIAL_CAN_HEAD.unpack_from(buf)
+            end = _SERIAL_CAN_HEAD.size + min(dlc, 8)
+            if len(buf) < end + 1:
+                break
+            data, buf = buf[_SERIAL_CAN_HEAD.size:end], buf[end + 1:]
+            msg = can.Message(arbitration_id=ident & 0x1FFFFFFF, is_extended_id=bool(ident & 0x80000000), data=data)
+            self.device.serve(msg, seen_s, lambda reply: self._send(_serial_can_frame(reply)))
+        return buf
