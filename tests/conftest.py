@@ -14,6 +14,8 @@ sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 sys.path.insert(0, str(Path(__file__).parent / "rigctl"))
 sys.path.insert(0, str(Path(__file__).parent / "rigctl" / "control"))
 
+from truths import IDENTIFY_TRUTH  # noqa: E402 (after the helpers folder is on the path)
+
 
 @pytest.fixture(autouse=True)
 def switch_interval():
@@ -69,14 +71,11 @@ def quick_identification(tmp_path_factory, film_table_cache):
     return out, json.loads((out / "results.json").read_text())
 
 
-#: The rig the suite's quick identification runs on: its valve stronger, faster and late, its rotor heavier.
-IDENTIFY_TRUTH = ("sim.truth.valve_gain_Pa_per_V=150e3", "sim.truth.valve_time_constant_s=0.0035",
-                  "sim.truth.valve_dead_time_s=0.00015", "sim.truth.rotor_mass_kg=6.0")
 
 
 @pytest.fixture(scope="session")
 def quick_plant(tmp_path_factory, film_table_cache):
-    """One quick ``rigctl identify`` for the suite, on :data:`IDENTIFY_TRUTH`: (its folder, its
+    """One quick ``rigctl identify`` for the suite, on :data:`truths.IDENTIFY_TRUTH`: (its folder, its
     plant file). The identify tests read it; the documented ``rigctl identify --from RUN`` fits
     its run again."""
     from rigctl.cli import main  # after the cache folder is set

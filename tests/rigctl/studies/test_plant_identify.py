@@ -9,7 +9,7 @@ import re
 import numpy as np
 import pytest
 
-from conftest import IDENTIFY_TRUTH
+from truths import IDENTIFY_TRUTH
 from drivers.channels import ChannelMap
 from rigctl.cli import main
 from rigctl.config import ConfigError
