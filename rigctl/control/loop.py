@@ -287,8 +287,7 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
             elif kind == L.EV_OSCILLATION:
                 # The tick has handed the rig to the passive bearing: the loop's mode follows.
                 a.P[L.P_MODE], S[L.S_OSC_FALLBACK], S[L.S_HANDOVER] = Mode.PASSIVE, 0.0, 1.0
-                reason = describe(TripCause.OSCILLATION, v2, v3)
-                self.safety.reason = reason
+                self.safety.reason = reason = describe(TripCause.OSCILLATION, v2, v3)
                 self._event(t, _E.OSCILLATION, {"action": "passive", "from": Mode.ACTIVE.label,
                                                  "to": Mode.PASSIVE.label, "reason": reason, "value": v2, "limit": v3})
         S[L.S_NEV] = 0.0
