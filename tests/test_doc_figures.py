@@ -25,7 +25,9 @@ of its last quoted digit) of the fresh one, and every word the same.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
+import math
 import re
 import shlex
 import tempfile
@@ -37,6 +39,7 @@ import pytest
 
 from drivers.channels import ChannelMap
 from doc_blocks import Block, differences, marked_blocks, section_table
+from model import ModelConfig, Problem, equilibrium as model_equilibrium, solve as model_solve, stiffness_damping
 from rigctl.cli import main
 from rigctl.operator.check import check_rig
 from rigctl.studies.analysis import analyse
@@ -46,7 +49,8 @@ from rigctl.studies.sweep import QUICK_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))
-MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?)\s*(?:µm|um|kPa|V|%|W|N|kHz|Hz|s)?\s*<!-- figure: (?P<name>[\w.-]+) -->")
+MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|s)?\s*"
+                    r"<!-- figure: (?P<name>[\w.-]+) -->")
 #: Rig time of each checked session, s (the summaries judge from loop.settle_s, 0.5 s).
 SECONDS = 3.0
 
@@ -94,6 +98,68 @@ def _check_gap_um(s: Sessions) -> float:
     return sum(p["mean_m"] for p in report["probes"].values()) / 4 * 1e6
 
 
+class Film:
+    """The full film model (``model``) at the paper's case (config/paper.toml's defaults): the
+    figures docs/model.md and docs/sim.md quote from ``rigctl model solve`` / ``equilibrium``.
+    Deterministic, about 0.1-1 s a solve, each run once."""
+
+    ROTOR_KG = 5.5
+
+    @staticmethod
+    @functools.lru_cache(maxsize=None)
+    def solve(h_um: float = 100.0, p_s_Pa: float = 5000.0, **solver: Any) -> tuple[Any, float, float]:
+        """(result, K in N/m, B in N s/m) at land film thickness ``h_um`` and supply pressure ``p_s_Pa``."""
+        pr = Problem.from_config(ModelConfig(operating=dict(film_thickness_m=h_um * 1e-6, supply_pressure_Pa=p_s_Pa),
+                                             solver=solver))
+        res = model_solve(pr)
+        k, b = stiffness_damping(pr, res) if not solver else (float("nan"), float("nan"))
+        return res, k, b
+
+    @staticmethod
+    @functools.lru_cache(maxsize=None)
+    def equilibrium_um(load_N: float, p_s_Pa: float = 5000.0) -> float:
+        pr = Problem.from_config(ModelConfig(operating=dict(supply_pressure_Pa=p_s_Pa)))
+        return model_equilibrium(pr, load_N=load_N).film_thickness_m * 1e6
+
+    @classmethod
+    def mode_hz(cls, h_um: float) -> float:
+        _, k, _ = cls.solve(h_um)
+        return math.sqrt(k / cls.ROTOR_KG) / (2 * math.pi)
+
+    @staticmethod
+    def taper_depth_um(r_m: float) -> float:
+        b = ModelConfig().bearing
+        return r_m * math.tan(math.radians(b.taper_angle_deg)) * b.taper_fraction * 2 * math.pi / b.pads * 1e6
+
+
+_FILM_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
+    # docs/model.md, "The paper's case" and the geometry; docs/sim.md, "Integration step".
+    "paper_pad_load_N": (lambda s: Film.solve()[0].load_N, 0.05),
+    "paper_chamber_force_N": (lambda s: Film.solve()[0].chamber_force_N, 0.05),
+    "paper_power_loss_W": (lambda s: Film.solve()[0].power_loss_W, 0.05),
+    "paper_stiffness_N_per_um": (lambda s: Film.solve()[1] * 1e-6, 0.005),
+    "paper_damping_kNs_per_m": (lambda s: Film.solve()[2] * 1e-3, 0.05),
+    "paper_max_pressure_kPa": (lambda s: Film.solve()[0].max_pressure_Pa * 1e-3, 0.05),
+    "paper_temperature_rise_K": (lambda s: Film.solve()[0].max_temperature_C - ModelConfig().fluid.supply_temperature_C, 0.005),
+    "paper_rotor_gap_um": (lambda s: Film.equilibrium_um(54.0), 0.5),
+    "taper_depth_r_in_um": (lambda s: Film.taper_depth_um(ModelConfig().bearing.r_in_m), 0.5),
+    "taper_depth_r_out_um": (lambda s: Film.taper_depth_um(ModelConfig().bearing.r_out_m), 0.5),
+    "paper_mode_hz": (lambda s: Film.mode_hz(100.0), 0.5),
+    "paper_damping_ratio": (lambda s: Film.solve()[2] / (2 * math.sqrt(Film.solve()[1] * Film.ROTOR_KG)), 0.05),
+    "mode_50um_hz": (lambda s: Film.mode_hz(50.0), 5.0),
+    "squeeze_rate_30um_per_s": (lambda s: Film.solve(30.0)[2] / Film.ROTOR_KG, 500.0),
+    # The hydrostatic force per Pa of supply pressure: a 2 mm film lifts nothing hydrodynamically.
+    "hydrostatic_N_per_Pa": (lambda s: Film.solve(2000.0)[0].total_force_N / 5000.0, 0.05e-3),
+    # The unloaded rotor (5.5 kg) at the default initial valve voltage's 2.99 kPa.
+    "float_gap_2.99kPa_um": (lambda s: Film.equilibrium_um(Film.ROTOR_KG * 9.81, 2990.0), 0.5),
+    # JFO on the paper's bearing at h0 = 30 um: the starved taper against the Reynolds condition.
+    "jfo_30um_min_film_fraction": (lambda s: float(Film.solve(30.0, cavitation="jfo")[0].film_fraction.min()), 0.005),
+    "jfo_30um_pad_load_N": (lambda s: Film.solve(30.0, cavitation="jfo")[0].load_N, 0.5),
+    "reynolds_30um_pad_load_N": (lambda s: Film.solve(30.0)[0].load_N, 0.5),
+    "carry_over_0.99_load_change_pct": (lambda s: 100 * abs(Film.solve(carry_over=0.99)[0].load_N / Film.solve()[0].load_N - 1), 0.005),
+}
+
+
 #: name -> (measure, tolerance in the figure's unit).
 FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "active_pp_um": (lambda s: s.pp_um(), 0.5),
@@ -113,6 +179,7 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "reduction_75N_pct": (lambda s: s.reduction_pct(75.0), 1.5),
     "active_mean_error_um": (lambda s: abs(s.summary()["gap_mean_error_m"]) * 1e6, 0.5),
     "check_gap_um": (_check_gap_um, 1.0),
+    **_FILM_FIGURES,
 }
 
 

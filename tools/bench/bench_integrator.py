@@ -69,7 +69,7 @@ def run(step_s: float, duration_s: float, amplitude_N: float, root: Path, extra:
     t0 = time.perf_counter()
     res = run_session(cfg, raw, seed=0, progress=False)
     wall = time.perf_counter() - t0
-    frames = open_run(res.run_dir).frames
+    frames = open_run(res.run_dir).session_frames  # without the end's safe-state tick
     return frames, wall, substeps(cfg, frames)
 
 
