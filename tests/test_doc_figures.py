@@ -49,7 +49,7 @@ from rigctl.studies.sweep import QUICK_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))
-MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|s)?\s*"
+MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|ms|s)?\s*"
                     r"<!-- figure: (?P<name>[\w.-]+) -->")
 #: Rig time of each checked session, s (the summaries judge from loop.settle_s, 0.5 s).
 SECONDS = 3.0
@@ -160,6 +160,34 @@ _FILM_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
 }
 
 
+def _drift_vote_s(rate_m_s: float) -> float:
+    """docs/safety.md: when a probe drifting at ``rate_m_s`` is voted out, s after the drift
+    starts: its filtered deviation (3/4) r (t - tau (1 - exp(-t / tau))) reaches drift_m (the
+    configured estimator; tests/rigctl/test_faults.py holds a session to it)."""
+    est = load_rig_config(None, [])[0].estimator
+    move = lambda t: 0.75 * rate_m_s * (t - est.drift_tau_s * (1.0 - math.exp(-t / est.drift_tau_s)))  # noqa: E731
+    lo, hi = 0.0, 100.0
+    for _ in range(60):
+        lo, hi = (lo, (lo + hi) / 2) if move((lo + hi) / 2) >= est.drift_m else ((lo + hi) / 2, hi)
+    return hi
+
+
+def _fault_trip_ms(s: Sessions, fault: str) -> float:
+    """ms from the fault's start (0.3 s) to the trip, in tests/rigctl/test_faults.py's session."""
+    summary = s.summary("loop.duration_s=0.6", f"sim.faults=[{{{fault}, start_s = 0.3}}]")
+    return (summary["trip_t_s"] - 0.3) * 1e3
+
+
+_SAFETY_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
+    "drift_vote_20um_s_s": (lambda s: _drift_vote_s(20e-6), 0.005),
+    "drift_vote_100um_s_s": (lambda s: _drift_vote_s(100e-6), 0.005),
+    # The estimate carries a quarter of the drift until the vote (quoted as a bound: "under").
+    "drift_carried_20um_s_um": (lambda s: 0.25 * 20.0 * _drift_vote_s(20e-6), 0.5),
+    "fault_valve_stuck_trip_ms": (lambda s: _fault_trip_ms(s, 'kind = "valve_stuck"'), 1.0),
+    "fault_pump_stop_trip_ms": (lambda s: _fault_trip_ms(s, 'kind = "pump_stop"'), 1.5),
+}
+
+
 #: name -> (measure, tolerance in the figure's unit).
 FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "active_pp_um": (lambda s: s.pp_um(), 0.5),
@@ -180,6 +208,7 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "active_mean_error_um": (lambda s: abs(s.summary()["gap_mean_error_m"]) * 1e6, 0.5),
     "check_gap_um": (_check_gap_um, 1.0),
     **_FILM_FIGURES,
+    **_SAFETY_FIGURES,
 }
 
 
