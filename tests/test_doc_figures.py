@@ -35,12 +35,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import pytest
 
 from drivers.channels import ChannelMap
 from doc_blocks import Block, differences, marked_blocks, section_table
 from model import ModelConfig, Problem, equilibrium as model_equilibrium, solve as model_solve, stiffness_damping
 from rigctl.cli import main
+from rigctl.data.runs import open_run
 from rigctl.operator.check import check_rig
 from rigctl.studies.analysis import analyse
 from rigctl.rig_config import load_rig_config
@@ -53,6 +55,8 @@ MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W
                     r"<!-- figure: (?P<name>[\w.-]+) -->")
 #: Rig time of each checked session, s (the summaries judge from loop.settle_s, 0.5 s).
 SECONDS = 3.0
+#: The recorded columns whose range over the settled session :meth:`Sessions.range` gives.
+RANGE_COLUMNS = ("supply_pressure_Pa", "error_m")
 
 
 class Sessions:
@@ -67,8 +71,16 @@ class Sessions:
             with tempfile.TemporaryDirectory() as d:
                 cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="virtual"', f"loop.duration_s={SECONDS}",
                                                   f'recording.root="{d}"', *sets])
-                self._cache[key] = run_session(cfg, raw, seed=0, progress=False).summary
+                res = run_session(cfg, raw, seed=0, progress=False)
+                frames = open_run(res.run_dir).session_frames
+                steady = frames[frames["t_s"] >= cfg.loop.settle_s]
+                self._cache[key] = {**res.summary, "_range": {c: (float(np.nanmin(steady[c])), float(np.nanmax(steady[c])))
+                                                            for c in RANGE_COLUMNS}}
         return self._cache[key]
+
+    def range(self, column: str, *sets: str) -> tuple[float, float]:
+        """(least, largest) of a recorded column over the session from loop.settle_s on."""
+        return self.summary(*sets)["_range"][column]
 
     def pp_um(self, *sets: str) -> float:
         return self.summary(*sets)["gap_peak_to_peak_m"] * 1e6
@@ -209,6 +221,10 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "check_gap_um": (_check_gap_um, 1.0),
     **_FILM_FIGURES,
     **_SAFETY_FIGURES,
+    # docs/liveview.md: the default session's ranges that set the viewer's axis labels.
+    "supply_pressure_min_kPa": (lambda s: s.range("supply_pressure_Pa")[0] * 1e-3, 1.5),
+    "supply_pressure_max_kPa": (lambda s: s.range("supply_pressure_Pa")[1] * 1e-3, 1.5),
+    "gap_error_extreme_um": (lambda s: max(abs(v) for v in s.range("error_m")) * 1e6, 1.0),
 }
 
 
