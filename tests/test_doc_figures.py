@@ -39,7 +39,7 @@ import numpy as np
 import pytest
 
 from drivers.channels import ChannelMap
-from doc_blocks import Block, differences, marked_blocks, section_table
+from doc_blocks import NUM, Block, differences, marked_blocks, section_table
 from model import ModelConfig, Problem, equilibrium as model_equilibrium, solve as model_solve, stiffness_damping
 from rigctl.cli import main
 from rigctl.data.runs import open_run
@@ -228,6 +228,30 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
 }
 
 
+def _headline(row: str, column: int, pick: Callable[[list[float]], float] = min
+               ) -> Callable[[pytest.FixtureRequest], float]:
+    """A figure of the quick paper study's headline table (the suite's one quick study): the
+    numbers of the first row that starts with ``row``, in ``column`` (1 the paper, 2 the paper
+    profile, 3 the realizable rig), reduced by ``pick``."""
+    def measure(request: pytest.FixtureRequest) -> float:
+        out, _ = request.getfixturevalue("quick_paper_study")
+        table = section_table((out / "report.md").read_text(), "Headline")
+        line = next(ln for ln in table.splitlines() if ln.split("|")[1].strip().startswith(row))  # the first
+        return pick([float(x) for x in NUM.findall(line.split("|")[column + 1])])
+    return measure
+
+
+#: Figures of the quick studies the prose quotes (the full study agrees within a point on
+#: every reduction, docs/study.md): name -> (measure, tolerance in the figure's unit).
+STUDY_FIGURES: dict[str, tuple[Callable[[pytest.FixtureRequest], float], float]] = {
+    "paper_profile_best_reduction_pct": (_headline("oscillation (peak-to-peak), best", 2), 1.5),
+    "paper_profile_power_reduction_pct": (_headline("friction power loss, mean", 2), 1.5),
+    "rig_reduction_min_pct": (_headline("the same at A_D = 25 / 35 / 50 / 75 N", 3, min), 1.5),
+    "rig_reduction_max_pct": (_headline("the same at A_D = 25 / 35 / 50 / 75 N", 3, max), 1.5),
+    "rig_power_reduction_pct": (_headline("friction power loss, mean", 3), 1.5),
+}
+
+
 def quoted() -> list[tuple[str, str, float]]:
     """(where, figure name, the number quoted) of every marker in the documentation."""
     out = []
@@ -243,9 +267,10 @@ QUOTED = quoted()
 
 def test_every_marker_names_a_figure_and_every_figure_is_quoted():
     names = {name for _, name, _ in QUOTED}
-    unknown = sorted((where, name) for where, name, _ in QUOTED if name not in FIGURES)
+    known = set(FIGURES) | set(STUDY_FIGURES)
+    unknown = sorted((where, name) for where, name, _ in QUOTED if name not in known)
     assert not unknown, f"markers without a measured figure: {unknown}"
-    assert names == set(FIGURES), f"figures quoted nowhere: {sorted(set(FIGURES) - names)}"
+    assert names == known, f"figures quoted nowhere: {sorted(known - names)}"
     for path in DOCS:  # a marker the pattern did not take (no number right before it) is an error too
         text = path.read_text()
         assert text.count("<!-- figure:") == len(MARKER.findall(text)), path
@@ -257,9 +282,13 @@ def sessions() -> Sessions:
 
 
 @pytest.mark.parametrize("where, name, value", QUOTED, ids=[f"{w}: {n}" for w, n, _ in QUOTED])
-def test_a_quoted_figure_is_what_a_fresh_run_gives(sessions, where, name, value):
-    measure, tolerance = FIGURES[name]
-    fresh = measure(sessions)
+def test_a_quoted_figure_is_what_a_fresh_run_gives(request, where, name, value):
+    if name in STUDY_FIGURES:
+        measure, tolerance = STUDY_FIGURES[name]
+        fresh = measure(request)
+    else:
+        measure, tolerance = FIGURES[name]
+        fresh = measure(request.getfixturevalue("sessions"))
     assert abs(fresh - value) <= tolerance, (f"{where} quotes {name} = {value:g}; a fresh run gives {fresh:.3g} "
                                              f"(tolerance {tolerance:g}): update the documentation")
 
