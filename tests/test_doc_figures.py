@@ -326,7 +326,10 @@ def _efforts_table(request: pytest.FixtureRequest, block: Block) -> str:
     for row in rows:
         e = row.split("|")[1].replace("*", "").split()[0]
         # The default row's sessions are those of FIGURES (no override: the same cache key).
-        sets = () if float(e) == default else (f"control.observer.effort_Pa_per_um={e}",)
+        # A row whose margins fall short of the session's thresholds (1e4: 28 deg of phase)
+        # runs as the page's command says, with the shortfall accepted.
+        sets = () if float(e) == default else (f"control.observer.effort_Pa_per_um={e}",
+                                               "control.observer.accept_low_margins=true")
         cfg, _ = load_rig_config(None, [*QUICK_SETS, *sets])
         mg = analyse(cfg, rates_hz=[2000.0], valve_tau_s=[5e-3])["margins"]  # the configured 2 kHz and T_sv
         cells = [f"{s.true_pp_um(a, *sets):.1f} um ({s.reduction_pct(a, *sets):.0f} %)" for a in (25.0, 50.0, 75.0)]
