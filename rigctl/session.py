@@ -394,6 +394,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             # and drop frames; the real clock never waits (its drops are counted).
             sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
             loop = build_loop(cfg, rig, channel_map, None, on_event, observer, sink, realtime)
+            loop.end_on_return = True
             # The clock starts once the writer is up (a writer process's start-up is half a
             # second of CPU): else it would compete with the first deadlines. A writer that
             # does not start fails the run through its health check, as any other.

@@ -25,16 +25,16 @@ applied at the start of the next tick, each producing an event
 ``on_event(t_s, kind, detail)`` on the loop thread (keep it quick); ``kind`` is the
 :class:`~rigctl.control.frame.EventKind` label the event log writes.
 
-Safe state: while the interlocks are tripped the loop calls ``rig.safe_state()``
-instead of ``rig.write`` (its frames record ``rig.safe_command``); on any exception or
-KeyboardInterrupt the loop calls ``rig.safe_state()`` then re-raises; ``run``
-always ends with the rig in its safe state.
+Safe state: while the interlocks are tripped the loop calls ``rig.safe_state()`` instead of
+``rig.write`` (its frames record ``rig.safe_command``); on any exception or KeyboardInterrupt
+it calls ``rig.safe_state()`` then re-raises; ``run`` always ends with the rig safe.
 """
 from __future__ import annotations
 
 import math
 import time
 from collections import deque
+from contextlib import suppress
 from typing import Any, Callable, Protocol
 
 import numpy as np
@@ -458,10 +458,8 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
                 self.rig.safe_state()
             except Exception as safe_exc:  # report it, but re-raise the original cause
                 detail["safe_state_error"] = f"{type(safe_exc).__name__}: {safe_exc}"
-            try:
+            with suppress(Exception):
                 self._event(clock.now(), _E.ERROR, detail)
-            except Exception:
-                pass
             raise
         finally:
             finish = getattr(clock, "finish", None)
@@ -479,6 +477,8 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
             extra = {"safe_state_error": str(exc)}
         summary = {**self.summary(done), **extra}
         self._event(clock.now(), _E.STOP, summary)
+        if self.end_on_return:  # the safe-state tick at once, not when the caller ends (loop_end.py)
+            self.end(clock.now(), "duration reached")
         return summary
 
     def summary(self, ticks: int) -> dict:

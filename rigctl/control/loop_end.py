@@ -27,6 +27,13 @@ _V, _PUMP, _TICK = INDEX["valve_voltage_V"], INDEX["pump_on"], INDEX["tick"]
 class LoopEnd:
     """The safe-state frame at the end (a mixin of :class:`rigctl.control.loop.ControlLoop`)."""
 
+    #: True: a ``run`` that returns (its duration reached, a stop) ends the session itself, so
+    #: its safe-state tick follows the safe state it drove at once. Else it comes when the
+    #: caller calls ``end``: on a real clock the rig, already safe, has moved on meanwhile (a
+    #: rotor sinking for the milliseconds a session takes to close its console), and the frame
+    #: would record that as the run's last gap.
+    end_on_return: bool = False
+
     def _safe_end(self: Any, reason: str) -> None:
         """One tick with the outputs held safe, recorded, and its ``safe_state`` event."""
         detail: dict[str, Any] = {"reason": reason}
