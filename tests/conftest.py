@@ -9,10 +9,6 @@ import pytest
 # Shared test helpers (a plant backend, synthetic frames, an .rrd reader) are plain
 # modules in tests/helpers, imported by name from test files in any folder.
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
-# The session and loop tests' fixtures (a quick session, a loop on a stand-in rig) serve the
-# operator's tests too.
-sys.path.insert(0, str(Path(__file__).parent / "rigctl"))
-sys.path.insert(0, str(Path(__file__).parent / "rigctl" / "control"))
 
 
 @pytest.fixture(autouse=True)

@@ -49,3 +49,19 @@ def test_no_source_file_is_over_500_lines():
             if n > 500:
                 long.append(f"{path.relative_to(ROOT)}: {n} lines")
     assert not long, "source files over 500 lines:\n" + "\n".join(long)
+
+
+def test_tests_import_helpers_never_other_test_modules():
+    # A test module imported by another runs its module-level setup twice and ties the two
+    # files together; what several test files share lives in tests/helpers.
+    bad = []
+    for path in sorted((ROOT / "tests").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            bad += [f"{path.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
+                    if n.split(".")[-1].startswith("test_") or n.startswith("tests.rigctl")]
+    assert not bad, "test modules imported by others (move what they share to tests/helpers):\n" + "\n".join(bad)

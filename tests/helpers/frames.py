@@ -1,4 +1,4 @@
-"""Synthetic frames for the live view and replay tests."""
+"""Synthetic frames for the live view, replay and recorder tests, and a clock the test advances."""
 from __future__ import annotations
 
 import math
@@ -27,3 +27,30 @@ def synthetic_frame(k: int, sim: bool = True, rate_hz: float = 1000.0) -> tuple:
     for name in ("true_gap_m", "external_force_N", "film_force_N", "power_loss_W"):
         f[INDEX[name]] = (40e-6 if name == "true_gap_m" else 10.0) if sim else math.nan
     return tuple(f)
+
+
+def frame(i: int, rate_hz: float = 1000.0) -> tuple:
+    """A frame whose fields all differ, and differ from tick to tick."""
+    out = []
+    for j, name in enumerate(FIELD_NAMES):
+        if name == "t_s":
+            out.append(i / rate_hz)
+        elif name == "tick":
+            out.append(i)
+        elif DTYPE[name].kind == "f":
+            out.append((i + 1) * 10.0 ** -(j % 7) + j)
+        elif DTYPE[name].itemsize == 1:
+            out.append((i + j) % 3)
+        else:
+            out.append(i * 1000 + j)
+    return tuple(out)
+
+
+class FakeClock:
+    """Virtual time, s: advanced by the test, never by the wall."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t

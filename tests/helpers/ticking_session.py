@@ -10,7 +10,7 @@ from rigctl.control.clock import RealClock
 from rigctl.operator.client import Channel
 from rigctl.operator.console import Console
 from rigctl.operator.control_socket import ControlServer
-from test_loop import UM, make_loop
+from stand_in_loop import UM, make_loop
 
 
 class TickingSession:

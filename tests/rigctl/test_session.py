@@ -14,14 +14,7 @@ from rigctl.control.frame import FIELD_NAMES
 from rigctl.rig_config import load_rig_config
 from rigctl.data.runs import open_run
 from rigctl.session import run_session
-from rigctl.studies.sweep import QUICK_SETS
-
-FAST = list(QUICK_SETS)
-
-
-def session(tmp_path, *sets, seed=3):
-    cfg, raw = load_rig_config(None, ['loop.clock="virtual"', f'recording.root="{tmp_path}"', *FAST, *sets])
-    return run_session(cfg, raw, seed=seed, progress=False), cfg
+from quick_session import FAST, session
 
 
 def test_two_virtual_runs_with_one_seed_record_identical_frames(tmp_path):

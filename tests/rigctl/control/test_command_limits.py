@@ -13,7 +13,7 @@ from rigctl.operator.dispatch import execute
 from rigctl.rig_config import load_rig_config
 from rigctl.session import build_loop, build_rig, command_limits, nominal_valve_gain
 from rigctl.studies.sweep import QUICK_SETS
-from test_loop import UM, make_loop
+from stand_in_loop import UM, make_loop
 
 V = INDEX["valve_voltage_V"]
 

@@ -5,7 +5,7 @@ from rigctl.control.commands import Ticket
 from rigctl.control.frame import INDEX
 from rigctl.control.states import (ARMED, COMMANDS, IDLE, RUNNING, STOPPED, TRIPPED, CommandRefused,
                                    after, refusal, tripped_by_interlock)
-from test_loop import UM, make_loop
+from stand_in_loop import UM, make_loop
 
 
 def test_every_state_allows_or_refuses_every_command_with_a_reason():

@@ -16,7 +16,7 @@ from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
 from tests.helpers.fresh_numba import run_fresh
-from tests.rigctl.control.test_loop import UM, FirstOrderRig, StandInChannels
+from stand_in_loop import UM, FirstOrderRig, StandInChannels
 
 SCRIPT = """
 import numpy as np

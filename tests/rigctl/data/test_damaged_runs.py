@@ -19,7 +19,7 @@ from rigctl.data.runs import CONFIG_NAME, SUMMARY_NAME, open_run
 from rigctl.data.writer import create_run
 
 from scratch_fs import tmpfs
-from test_recorder import frame
+from frames import frame
 
 N = 600
 

@@ -12,7 +12,7 @@ from drivers.recording import COMPLETE, CORRUPT, RECORDING_NAME, TRUNCATED
 from rigctl.data.reading import read_recording_stream as read_stream
 from rigctl.data.recorder import Recorder
 
-from test_recorder import FakeClock, frame
+from frames import FakeClock, frame
 
 BATCHES, ROWS = 6, 37
 

@@ -11,7 +11,7 @@ from rigctl.control.safety import SafetyMonitor
 from rigctl.data.judgement import Course, describe_course
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
-from test_loop import UM, make_loop
+from stand_in_loop import UM, make_loop
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 

@@ -15,32 +15,7 @@ from rigctl.data.reading import read_recording, read_recording_stream, table_to_
 from rigctl.data.recorder import Recorder
 from rigctl.data.recording_schema import frame_schema
 
-
-def frame(i: int, rate_hz: float = 1000.0) -> tuple:
-    """A frame whose fields all differ, and differ from tick to tick."""
-    out = []
-    for j, name in enumerate(FIELD_NAMES):
-        if name == "t_s":
-            out.append(i / rate_hz)
-        elif name == "tick":
-            out.append(i)
-        elif DTYPE[name].kind == "f":
-            out.append((i + 1) * 10.0 ** -(j % 7) + j)
-        elif DTYPE[name].itemsize == 1:
-            out.append((i + j) % 3)
-        else:
-            out.append(i * 1000 + j)
-    return tuple(out)
-
-
-class FakeClock:
-    """Virtual time, s: advanced by the test, never by the wall."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def __call__(self) -> float:
-        return self.t
+from frames import FakeClock, frame
 
 
 def test_round_trip_every_field_and_dtype(tmp_path: Path) -> None:

@@ -23,7 +23,7 @@ from rigctl.data.recorder import Recorder
 from rigctl.data.runs import SUMMARY_NAME, NotARunError, open_run
 from rigctl.data.writer import create_run
 
-from test_recorder import FakeClock, frame
+from frames import FakeClock, frame
 
 
 # ------------------------------------------------------------------------ TOML

@@ -8,7 +8,7 @@ import pytest
 from rigctl.control.frame import INDEX
 from rigctl.operator.client import request
 from rigctl.operator.console import Prompt, has_terminal
-from test_loop import UM
+from stand_in_loop import UM
 from ticking_session import TickingSession as Session
 
 DIALOGS = ("s", "r", "v", "k", "n")

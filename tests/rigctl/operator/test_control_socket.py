@@ -15,7 +15,7 @@ from rigctl.data.runs import open_run
 from rigctl.operator.client import request
 from rigctl.operator.control_socket import ControlServer
 from rigctl.studies.sweep import QUICK_SETS
-from test_session import session
+from quick_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 

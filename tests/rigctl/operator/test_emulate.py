@@ -16,7 +16,7 @@ from drivers.emulators.can_device import CanDevice, SlcanPty
 from drivers.emulators.signals import FixedSignals
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
-from test_session import session
+from quick_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 # No load but the weight: the set point is then held to within the probes' noise and runout.
