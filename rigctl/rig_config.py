@@ -16,7 +16,7 @@ from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
 from rigctl.calibration import apply_calibration_files
-from rigctl.config import apply_overrides, check_sections, read_config, validate
+from rigctl.config import apply_overrides, check_sections, parse_value, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.realtime import DEFAULT_PRIORITY
@@ -248,7 +248,14 @@ class CalibrationSection(_Section):
 
 
 class RigConfig(_Section):
-    """The whole configuration of a session."""
+    """The whole configuration of a session.
+
+    Besides the sections below, one more is allowed: the one named by ``rig.backend`` when
+    that backend has no section here (a plug-in's, e.g. ``[mydaq]``); like every backend's
+    section it is validated by the backend's own schema when the rig is built.
+    """
+
+    model_config = ConfigDict(extra="allow")
 
     rig: RigSection = Field(default_factory=RigSection)
     control: ControlSection = Field(default_factory=ControlSection)
@@ -269,6 +276,22 @@ class RigConfig(_Section):
     serial: dict[str, Any] = Field(default_factory=dict)
     can: dict[str, Any] = Field(default_factory=dict)
     replay: dict[str, Any] = Field(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _plug_in_section(cls, data: Any) -> Any:
+        # The one section beyond the fields: that of the backend rig.backend names.
+        if not isinstance(data, dict):
+            return data
+        plug_in = plug_in_backend(data)
+        for key, value in data.items():
+            if key in cls.model_fields:
+                continue
+            if key not in plug_in:
+                raise ValueError(f"unknown key {key} (value {value!r})")
+            if not isinstance(value, dict):
+                raise ValueError(f"{key} = {value!r}: [{key}] is a section (a table of keys), not a value")
+        return data
 
     @model_validator(mode="after")
     def _limits_within_the_sensors(self) -> "RigConfig":
@@ -301,10 +324,25 @@ class RigConfig(_Section):
         return ModelConfig(bearing=self.bearing, fluid=self.fluid, operating=self.operating, solver=self.solver)
 
     def backend_section(self) -> dict[str, Any]:
+        """The section of the backend ``rig.backend`` names (built-in or plug-in; empty if absent)."""
         return dict(getattr(self, self.rig.backend, None) or {})
 
 
 SECTIONS = tuple(RigConfig.model_fields)
+
+
+def plug_in_backend(data: dict[str, Any], overrides: Iterable[str] = ()) -> tuple[str, ...]:
+    """The name of the backend ``rig.backend`` selects in ``data`` (after ``overrides``) when
+    it has no section of :class:`RigConfig`'s own (a plug-in), as a 1-tuple; else ``()``."""
+    rig = data.get("rig")
+    name = rig.get("backend") if isinstance(rig, dict) else None
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if sep and key.strip() == "rig.backend":
+            name = parse_value(value.strip())
+    if isinstance(name, str) and name and name not in RigConfig.model_fields:
+        return (name,)
+    return ()
 
 
 def full_scale(channel: Any) -> tuple[float, float]:
@@ -321,8 +359,10 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     folder records as the exact configuration used).
     """
     data = read_config(path, "sim.toml")
-    check_sections(data, SECTIONS, f"configuration file {path}" if path else "the default configuration")
-    data = apply_overrides(data, overrides, SECTIONS)
+    overrides = list(overrides)
+    sections = SECTIONS + plug_in_backend(data, overrides)
+    check_sections(data, sections, f"configuration file {path}" if path else "the default configuration")
+    data = apply_overrides(data, overrides, sections)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)
     return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]
