@@ -372,9 +372,13 @@ class OutputSafetyConfig(SafeStateConfig):
     """Output limits and safe state shared by the hardware backends' configurations.
 
     Keys: the :class:`~drivers.base.SafeStateConfig` keys ``safe_valve_voltage_V``
-    (valve voltage of the safe state, V) and ``safe_pump_on``; ``valve_min_V`` /
-    ``valve_max_V`` (the backend never drives the valve outside this range, V;
-    the application's limiter clamps first, this is the last line of defence).
+    (valve voltage of the safe state, V: valve volts, as on the simulated rig, in
+    ``[control]`` and in the frames) and ``safe_pump_on``; ``valve_min_V`` /
+    ``valve_max_V`` (the output, DAQ or device volts, the backend never drives outside,
+    V; the application's limiter clamps first, this is the last line of defence).
+
+    The backend drives the output that commands the safe valve voltage through the
+    channel map's valve calibration (:meth:`safe_output_V`), as the loop does every tick.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -389,15 +393,28 @@ class OutputSafetyConfig(SafeStateConfig):
                 f"valve_min_V must be below valve_max_V, got valve_min_V={self.valve_min_V} V, "
                 f"valve_max_V={self.valve_max_V} V"
             )
-        if not self.valve_min_V <= self.safe_valve_voltage_V <= self.valve_max_V:
-            raise ValueError(
-                f"safe_valve_voltage_V={self.safe_valve_voltage_V} V is outside the allowed range "
-                f"[valve_min_V, valve_max_V] = [{self.valve_min_V}, {self.valve_max_V}] V"
-            )
         return self
 
-    def clip_valve(self, valve_V: float) -> float:
-        """``valve_V`` clamped to ``[valve_min_V, valve_max_V]``, V (NaN goes to the safe voltage)."""
+    def safe_output_V(self, channel_map: "ChannelMap | None" = None) -> float:
+        """The output voltage, V, that commands ``safe_valve_voltage_V`` (valve volts)
+        through ``channel_map``'s valve calibration (identity without a map).
+
+        Raises :class:`CalibrationError` naming the key, its value and the allowed range
+        when that output lies outside ``[valve_min_V, valve_max_V]``.
+        """
+        v = self.safe_valve_voltage_V
+        out = v if channel_map is None else channel_map.valve_to_volts(v)
+        if not self.valve_min_V <= out <= self.valve_max_V:
+            through = "" if out == v else f" needs an output of {out:g} V through the valve calibration, which"
+            raise CalibrationError(
+                f"safe_valve_voltage_V={v} V{through} is outside the allowed range "
+                f"[valve_min_V, valve_max_V] = [{self.valve_min_V}, {self.valve_max_V}] V"
+            )
+        return out
+
+    def clip_valve(self, valve_V: float, safe_V: float | None = None) -> float:
+        """The output ``valve_V`` clamped to ``[valve_min_V, valve_max_V]``, V; NaN goes to
+        ``safe_V``, the safe state's output (default: :meth:`safe_output_V` without a map)."""
         if valve_V != valve_V:  # NaN: never write it to hardware
-            return self.safe_valve_voltage_V
+            return self.safe_output_V() if safe_V is None else safe_V
         return min(max(valve_V, self.valve_min_V), self.valve_max_V)

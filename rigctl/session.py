@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from drivers.base import Rig, RigContext
 from drivers.channels import ChannelMap
-from drivers.errors import DeviceTimeoutError
+from drivers.errors import CalibrationError, DeviceTimeoutError
 from drivers.registry import create_rig, load_backend
 from model.film import FilmSolutionError
 from rigctl.control import compile_ahead
@@ -70,6 +70,8 @@ def build_rig(cfg: RigConfig, channel_map: ChannelMap, seed: int | None = None) 
         return create_rig(name, cfg.backend_section(), context=context)
     except FilmSolutionError as e:  # the simulated rig's film, built from the configuration
         raise ConfigError(str(e)) from None
+    except CalibrationError as e:  # the safe valve voltage, through the valve's calibration
+        raise ConfigError(f"{name}.{e}") from None
     except ValidationError as e:
         message = format_validation_error(e, prefix=f"{name}.")
         model = getattr(load_backend(name), "Config", None)

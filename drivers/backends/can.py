@@ -43,8 +43,8 @@ from pydantic import ConfigDict, Field, field_validator, model_validator
 
 import can  # optional library: a missing python-can surfaces as BackendUnavailableError
 
-from drivers.base import Clock, Command, RawSample, Rig, as_config
-from drivers.channels import OutputSafetyConfig
+from drivers.base import Clock, Command, RawSample, Rig, RigContext, as_config
+from drivers.channels import ChannelMap, OutputSafetyConfig
 from drivers.counts import CountScalingConfig
 from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
 from drivers.line_budget import DEFAULT_UTILISATION, LineBudget, can_frame_bits_worst
@@ -120,15 +120,24 @@ class CanRig(Rig):
     name = "can"
     Config = CanConfig
 
-    def __init__(self, config: CanConfig | dict[str, Any] | None = None) -> None:
+    def __init__(self, config: CanConfig | dict[str, Any] | None = None,
+                 channel_map: ChannelMap | None = None) -> None:
         config = as_config(CanConfig, config)
         self.config = config
+        #: The output, V, that commands the safe valve voltage (the channel map's valve calibration).
+        self._safe_out_V = config.safe_output_V(channel_map)
         self._bus: Any = None
         self._clock: Clock | None = None
         self._seq = 0
         #: Status flags and device time (ms mod 65536) of the last AUX frame.
         self.last_status = 0
         self.last_device_time_ms: int | None = None
+
+    @classmethod
+    def from_config(cls, section: Any, context: RigContext) -> "CanRig":
+        """The rig of a rig configuration: its section, and the channel map whose valve
+        calibration turns the safe valve voltage into the output that commands it."""
+        return cls(section, channel_map=context.channel_map)
 
     def line_budget(self) -> LineBudget:
         """One tick's frames at the configured bit rate (:func:`can_budget`)."""
@@ -207,7 +216,7 @@ class CanRig(Rig):
 
     def write(self, command: Command) -> None:
         """Send the command frame: valve voltage (clamped, V) and pump."""
-        v = self.config.clip_valve(float(command.valve_voltage_V))
+        v = self.config.clip_valve(float(command.valve_voltage_V), self._safe_out_V)
         self._send(self.config.command_id, self._cmd_payload(v, bool(command.pump_on), 0), "CMD")
 
     @property
@@ -223,7 +232,7 @@ class CanRig(Rig):
         if self._bus is None:
             return
         cfg = self.config
-        payload = self._cmd_payload(cfg.safe_valve_voltage_V, cfg.safe_pump_on, FLAG_SAFE)
+        payload = self._cmd_payload(self._safe_out_V, cfg.safe_pump_on, FLAG_SAFE)
         try:
             self._send(cfg.command_id, payload, "CMD(safe)")
         except DeviceError as first:

@@ -74,8 +74,8 @@ from nidaqmx.system import WatchdogTask
 from nidaqmx.types import AOExpirationState, DOExpirationState
 
 from drivers.backends import nidaqmx_rt
-from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
-from drivers.channels import OutputSafetyConfig
+from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, RigContext, as_config
+from drivers.channels import ChannelMap, OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
 
 log = logging.getLogger(__name__)
@@ -157,9 +157,12 @@ class NidaqmxRig(Rig):
     name = "nidaqmx"
     Config = NidaqmxConfig
 
-    def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None) -> None:
+    def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None,
+                 channel_map: ChannelMap | None = None) -> None:
         config = as_config(NidaqmxConfig, config)
         self.config = config
+        #: The output, V, that commands the safe valve voltage (the channel map's valve calibration).
+        self._safe_out_V = config.safe_output_V(channel_map)
         self._clock: Clock | None = None
         self._tasks: list[Any] = []
         self._ai: Any = None
@@ -170,6 +173,12 @@ class NidaqmxRig(Rig):
         self._pump_state: bool | None = None
         self._buf = np.zeros(len(INPUT_CHANNELS))
         self._loop_rate_hz: float | None = None
+
+    @classmethod
+    def from_config(cls, section: Any, context: RigContext) -> "NidaqmxRig":
+        """The rig of a rig configuration: its section, and the channel map whose valve
+        calibration turns the safe valve voltage into the output that commands it."""
+        return cls(section, channel_map=context.channel_map)
 
     def sample_clock(self, period_s: float) -> "DaqSampleClock | None":
         """With ``timing = "hw_single_point"``: the AI task's sample clock at ``period_s`` (s),
@@ -263,7 +272,7 @@ class NidaqmxRig(Rig):
         wdt = WatchdogTask(cfg.device, timeout=cfg.watchdog_timeout_s)
         self._tasks.append(wdt)
         wdt.cfg_watchdog_ao_expir_states([AOExpirationState(
-            cfg.valve_channel, cfg.safe_valve_voltage_V, ni_const.WatchdogAOExpirState.VOLTAGE)])
+            cfg.valve_channel, self._safe_out_V, ni_const.WatchdogAOExpirState.VOLTAGE)])
         high = cfg.safe_pump_on if cfg.pump_active_high else not cfg.safe_pump_on
         wdt.cfg_watchdog_do_expir_states([DOExpirationState(
             cfg.pump_line, ni_const.Level.HIGH if high else ni_const.Level.LOW)])
@@ -285,7 +294,8 @@ class NidaqmxRig(Rig):
     def write(self, command: Command) -> None:
         """Write the valve voltage (clamped, V) and, when it changes, the pump line."""
         assert self._valve_writer is not None, "open() the rig first"
-        self._write(self.config.clip_valve(float(command.valve_voltage_V)), bool(command.pump_on), False)
+        valve_V = self.config.clip_valve(float(command.valve_voltage_V), self._safe_out_V)
+        self._write(valve_V, bool(command.pump_on), False)
 
     @property
     def safe_command(self) -> Command:
@@ -293,7 +303,7 @@ class NidaqmxRig(Rig):
         return self.config.safe_command
 
     def safe_state(self) -> None:
-        """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``; retries once.
+        """Valve to ``safe_valve_voltage_V`` (the output the channel map commands it with), pump to ``safe_pump_on``; retries once.
 
         Raises :class:`DeviceError` only if both attempts fail (device unreachable).
         """
@@ -301,10 +311,10 @@ class NidaqmxRig(Rig):
             return
         cfg = self.config
         try:
-            self._write(cfg.safe_valve_voltage_V, cfg.safe_pump_on, True)
+            self._write(self._safe_out_V, cfg.safe_pump_on, True)
         except DeviceError as first:
             log.warning("NI-DAQmx safe state: first attempt failed (%s); retrying", first)
-            self._write(cfg.safe_valve_voltage_V, cfg.safe_pump_on, True)
+            self._write(self._safe_out_V, cfg.safe_pump_on, True)
 
     def close(self) -> None:
         """Go to the safe state, then stop and clear every task (also if that failed)."""

@@ -43,8 +43,8 @@ import serial  # optional library: a missing pyserial surfaces as BackendUnavail
 from drivers.backends import serial_ascii, serial_binary
 from drivers.backends.serial_ascii import AsciiLink
 from drivers.backends.serial_binary import BinaryLink
-from drivers.base import Clock, Command, RawSample, Rig, as_config
-from drivers.channels import OutputSafetyConfig
+from drivers.base import Clock, Command, RawSample, Rig, RigContext, as_config
+from drivers.channels import ChannelMap, OutputSafetyConfig
 from drivers.counts import CountScalingConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
 from drivers.line_budget import DEFAULT_UTILISATION, LineBudget, serial_bits
@@ -111,9 +111,12 @@ class SerialRig(Rig):
     name = "serial"
     Config = SerialConfig
 
-    def __init__(self, config: SerialConfig | dict[str, Any] | None = None) -> None:
+    def __init__(self, config: SerialConfig | dict[str, Any] | None = None,
+                 channel_map: ChannelMap | None = None) -> None:
         config = as_config(SerialConfig, config)
         self.config = config
+        #: The output, V, that commands the safe valve voltage (the channel map's valve calibration).
+        self._safe_out_V = config.safe_output_V(channel_map)
         self._ser: Any = None
         self._link: Any = None
         self._clock: Clock | None = None
@@ -122,6 +125,12 @@ class SerialRig(Rig):
         self.last_device_time_us: int | None = None
         #: Status flags of the last read (binary frames; 0 = healthy).
         self.last_status = 0
+
+    @classmethod
+    def from_config(cls, section: Any, context: RigContext) -> "SerialRig":
+        """The rig of a rig configuration: its section, and the channel map whose valve
+        calibration turns the safe valve voltage into the output that commands it."""
+        return cls(section, channel_map=context.channel_map)
 
     def line_budget(self) -> LineBudget:
         """One tick's bytes at the configured baud rate (:func:`serial_budget`)."""
@@ -169,7 +178,7 @@ class SerialRig(Rig):
 
     def write(self, command: Command) -> None:
         """Drive the valve voltage (clamped to the configured range, V) and the pump."""
-        v = self.config.clip_valve(float(command.valve_voltage_V))
+        v = self.config.clip_valve(float(command.valve_voltage_V), self._safe_out_V)
         self._exchange(lambda: self._link.output(v, bool(command.pump_on)), "OUT")
 
     @property
@@ -178,7 +187,7 @@ class SerialRig(Rig):
         return self.config.safe_command
 
     def safe_state(self) -> None:
-        """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``.
+        """Valve to ``safe_valve_voltage_V`` (the output the channel map commands it with), pump to ``safe_pump_on``.
 
         Retries once; raises a :class:`DeviceError` (or its subclass for a timeout
         or a protocol error) only if both attempts fail. A closed rig has nothing
@@ -189,7 +198,7 @@ class SerialRig(Rig):
         cfg = self.config
 
         def safe() -> None:
-            self._link.output(cfg.safe_valve_voltage_V, cfg.safe_pump_on, safe=True)
+            self._link.output(self._safe_out_V, cfg.safe_pump_on, safe=True)
 
         try:
             self._exchange(safe, "SAFE")

@@ -7,6 +7,7 @@ from pydantic import ValidationError
 
 from drivers.base import INPUT_CHANNELS
 from drivers.channels import ChannelMap, ChannelMapConfig, OutputSafetyConfig
+from drivers.errors import CalibrationError
 
 POLY_GAP = {"kind": "polynomial", "unit": "m", "coefficients": [1e-5, 4.5e-5, 6e-7, -2e-8]}
 
@@ -108,5 +109,17 @@ def test_output_safety_config():
     c = OutputSafetyConfig(valve_min_V=0.0, valve_max_V=10.0)
     assert c.clip_valve(11.0) == 10.0 and c.clip_valve(-1.0) == 0.0 and c.clip_valve(4.0) == 4.0
     assert c.clip_valve(float("nan")) == c.safe_valve_voltage_V
-    with pytest.raises(ValidationError, match=r"safe_valve_voltage_V=-1.0 V is outside .*\[0.0, 10.0\]"):
-        OutputSafetyConfig(valve_min_V=0.0, valve_max_V=10.0, safe_valve_voltage_V=-1.0)
+    with pytest.raises(CalibrationError, match=r"safe_valve_voltage_V=-1.0 V is outside .*\[0.0, 10.0\]"):
+        OutputSafetyConfig(valve_min_V=0.0, valve_max_V=10.0, safe_valve_voltage_V=-1.0).safe_output_V()
+
+
+def test_the_safe_valve_voltage_is_in_valve_volts_through_the_valve_calibration():
+    # An amplifier of gain 2 between the DAQ and the valve: 6 V at the valve is 3 V out of the DAQ,
+    # the safe state's as every tick's command.
+    cm = ChannelMap({"valve": {"unit": "V", "gain": 2.0, "min_V": -10.0, "max_V": 10.0}})
+    c = OutputSafetyConfig(valve_min_V=0.0, valve_max_V=5.0, safe_valve_voltage_V=6.0)
+    assert c.safe_output_V(cm) == pytest.approx(3.0)
+    assert c.clip_valve(float("nan"), c.safe_output_V(cm)) == pytest.approx(3.0)
+    with pytest.raises(CalibrationError, match=r"safe_valve_voltage_V=12.0 V needs an output of 6 V through the "
+                                               r"valve calibration, which is outside .*\[0.0, 5.0\] V"):
+        OutputSafetyConfig(valve_min_V=0.0, valve_max_V=5.0, safe_valve_voltage_V=12.0).safe_output_V(cm)

@@ -52,3 +52,20 @@ def test_the_valve_channel_calibration_reaches_the_valve():
     finally:
         rig.close()
     assert abs(np.mean(c["gap_m"][-200:]) - 99e-6) < 1e-6  # held as without an amplifier
+
+
+@pytest.mark.parametrize("sets, message", [
+    ([], "serial.safe_valve_voltage_V=11.0 V is outside the allowed range [valve_min_V, valve_max_V] = [-10.0, 10.0] V"),
+    (["channels.valve.gain=2.0"], None),  # 11 V at the valve is 5.5 V out: allowed
+    (["channels.valve.gain=0.5"], "serial.safe_valve_voltage_V=11.0 V needs an output of 22 V through the valve "
+                                  "calibration, which is outside the allowed range"),
+])
+def test_the_hardware_safe_valve_voltage_is_checked_in_valve_volts(sets, message):
+    cfg, _ = load_rig_config(None, ['rig.backend="serial"', 'serial.port="/dev/null"', "serial.safe_valve_voltage_V=11",
+                                    *sets])
+    if message is None:
+        assert build_rig(cfg, ChannelMap(cfg.channels))._safe_out_V == pytest.approx(5.5)
+        return
+    with pytest.raises(ConfigError) as e:
+        build_rig(cfg, ChannelMap(cfg.channels))
+    assert message in str(e.value)

@@ -17,6 +17,7 @@ import pytest
 from pydantic import ValidationError
 
 from drivers.base import Command
+from drivers.channels import ChannelMap
 from drivers.backends.can import CanConfig, CanRig, can_budget
 from drivers.emulators.can_device import CanDevice as EmulatedDevice
 from drivers.emulators.signals import FixedSignals
@@ -120,6 +121,19 @@ def test_open_sends_safe_command(device, rig):
     cmds = device.wait_commands(1)
     # 2.0 V of 10 V full scale = 6553.4 -> 6553 counts, pump off, safe flag
     assert cmds[0] == (6553, 0, 1)
+
+
+def test_the_safe_command_is_the_valve_voltage_through_its_calibration(device, channel):
+    # safe_valve_voltage_V is valve volts: behind an amplifier of gain 2, 4 V at the valve is
+    # the device's 2.0 V output, the counts of the test above.
+    cm = ChannelMap({"valve": {"unit": "V", "gain": 2.0, "min_V": -10.0, "max_V": 10.0}})
+    r = CanRig({"interface": "virtual", "channel": channel, "timeout_s": 0.05, "safe_valve_voltage_V": 4.0},
+               channel_map=cm)
+    r.open(Clock())
+    try:
+        assert device.wait_commands(1)[0] == (6553, 0, 1)
+    finally:
+        r.close()
 
 
 def test_read_scales_counts_to_volts(device, rig):

@@ -20,7 +20,8 @@ from daqmx import ATTR_CONV_LATE_ERRORS_TO_WARNINGS, ATTR_READ_OFFSET, ATTR_READ
 from drivers.backends import nidaqmx_rt
 from drivers.backends.nidaqmx import NidaqmxConfig, NidaqmxRig
 from drivers.base import INPUT_CHANNELS, Command
-from drivers.errors import DeviceError, DeviceTimeoutError
+from drivers.channels import ChannelMap
+from drivers.errors import CalibrationError, DeviceError, DeviceTimeoutError
 
 
 @pytest.fixture()
@@ -163,6 +164,21 @@ def test_the_watchdog_drives_the_safe_outputs_when_the_host_stops(daq):
     assert daq["tasks"] == {}
 
 
+def test_the_safe_outputs_are_the_valve_voltage_through_its_calibration(daq):
+    # safe_valve_voltage_V is valve volts, as every tick's command: behind an amplifier of gain
+    # 2 the safe state and the watchdog's expiration state both drive the AO to half of it.
+    cm = ChannelMap({"valve": {"unit": "V", "gain": 2.0, "min_V": -10.0, "max_V": 10.0}})
+    rig = NidaqmxRig({"safe_valve_voltage_V": 3.0, "watchdog_timeout_s": 1.0}, channel_map=cm)
+    rig.open(Clock())
+    assert daq["watchdog"]["ao_state"] == pytest.approx(1.5)
+    rig.write(Command(4.0, True))
+    rig.safe_state()
+    assert device_outputs() == (pytest.approx(1.5), False)
+    rig.close()
+    with pytest.raises(CalibrationError, match=r"safe_valve_voltage_V=12.0 V is outside the allowed range"):
+        NidaqmxRig({"safe_valve_voltage_V": 12})
+
+
 def test_no_watchdog_task_when_its_timeout_is_zero(daq):
     rig = NidaqmxRig({"watchdog_timeout_s": 0})
     rig.open(Clock())
@@ -259,7 +275,6 @@ def test_the_real_time_calls_reach_the_c_library_when_nidaqmx_does_not_wrap_them
         ({"terminal_config": "single"}, "terminal_config"),
         ({"ai_min_V": 5, "ai_max_V": 1}, "ai_min_V"),
         ({"timeout_s": 0}, "timeout_s"),
-        ({"safe_valve_voltage_V": 12}, "safe_valve_voltage_V=12"),
         ({"sample_rate": 1000}, "sample_rate"),
         ({"timing": "single_point"}, "timing"),
         ({"watchdog_timeout_s": -1}, "watchdog_timeout_s"),

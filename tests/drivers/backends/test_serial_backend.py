@@ -13,7 +13,8 @@ from pydantic import ValidationError
 from drivers.backends import serial_binary as sb
 from drivers.backends.serial import SerialConfig, SerialRig, serial_budget
 from drivers.base import Command
-from drivers.errors import DeviceError, DeviceTimeoutError, ProtocolError
+from drivers.channels import ChannelMap
+from drivers.errors import CalibrationError, DeviceError, DeviceTimeoutError, ProtocolError
 
 _EMU_PATH = pathlib.Path(__file__).resolve().parents[3] / "tools" / "serial_emulator.py"
 _spec = importlib.util.spec_from_file_location("serial_emulator", _EMU_PATH)
@@ -96,6 +97,21 @@ def test_close_goes_safe_first(emu, protocol):
     assert emu.log[-1] == {"ascii": "SAFE 1.500000 1", "binary": "S 4915 1"}[protocol]
     assert emu.valve_V == pytest.approx(1.5, abs=2e-4) and emu.pump_on
     r.close()  # idempotent
+
+
+def test_the_safe_valve_voltage_reaches_the_valve_through_its_calibration(emu, protocol):
+    # safe_valve_voltage_V is in valve volts, as every tick's command: behind an amplifier of
+    # gain 2 the device's output is half of it, in the safe state as in a tick's command.
+    cm = ChannelMap({"valve": {"unit": "V", "gain": 2.0, "min_V": -10.0, "max_V": 10.0}})
+    r = SerialRig({"port": emu.port, "protocol": protocol, "baudrate": LINES[protocol],
+                   "safe_valve_voltage_V": 3.0, "safe_pump_on": True}, channel_map=cm)
+    r.open(Clock())
+    r.safe_state()
+    assert emu.valve_V == pytest.approx(1.5, abs=2e-4) and emu.pump_on
+    r.close()
+    with pytest.raises(CalibrationError, match=r"safe_valve_voltage_V=30.0 V needs an output of 15 V .* outside "
+                                               r"the allowed range \[valve_min_V, valve_max_V\] = \[-10.0, 10.0\] V"):
+        SerialRig({"port": emu.port, "safe_valve_voltage_V": 30.0}, channel_map=cm)
 
 
 def test_a_host_that_stops_talking_leaves_the_device_on_its_safe_outputs(protocol):
@@ -326,7 +342,6 @@ def test_the_documented_frames_byte_by_byte():
         ({"line_utilisation": 1.5}, "line_utilisation"),
         ({"line_utilisation": 0}, "line_utilisation"),
         ({"valve_full_scale_V": 5.0}, r"valve range \[-10.0, 10.0\] V exceeds valve_full_scale_V=5.0"),
-        ({"safe_valve_voltage_V": 11}, r"safe_valve_voltage_V=11.0 V is outside"),
         ({"valve_min_V": 5, "valve_max_V": 5}, "valve_min_V must be below"),
         ({"baud": 9600}, "baud"),
     ],
