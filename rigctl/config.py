@@ -17,6 +17,7 @@ from typing import Any, Iterable, get_args
 
 from pydantic import BaseModel, ValidationError
 
+from drivers.errors import BadInputError
 from model.config import ModelConfig
 
 #: The package holding the default configurations (``sim.toml``, ``paper.toml``).
@@ -24,7 +25,7 @@ DEFAULTS_PACKAGE = "rigctl.defaults"
 MODEL_SECTIONS = ("bearing", "fluid", "operating", "solver")
 
 
-class ConfigError(ValueError):
+class ConfigError(BadInputError):
     """A configuration file or override is not valid; the message says what to change."""
 
 

@@ -65,3 +65,22 @@ def test_tests_import_helpers_never_other_test_modules():
             bad += [f"{path.relative_to(ROOT)}:{node.lineno}: {n}" for n in names
                     if n.split(".")[-1].startswith("test_") or n.startswith("tests.rigctl")]
     assert not bad, "test modules imported by others (move what they share to tests/helpers):\n" + "\n".join(bad)
+
+
+def test_every_error_of_the_application_derives_from_the_one_root():
+    # An error class of rigctl or drivers reaches drivers.errors.RigctlError through its bases
+    # (read from the sources: nothing imported), so the command line maps it to an exit status
+    # without a list of every room's errors. The film model is a library of its own.
+    bases: dict[str, list[str]] = {}
+    for package in ("rigctl", "drivers"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ClassDef) and node.name.endswith("Error"):
+                    bases[node.name] = [b.id if isinstance(b, ast.Name) else getattr(b, "attr", "") for b in node.bases]
+
+    def rooted(name: str, seen: frozenset = frozenset()) -> bool:
+        return name == "RigctlError" or any(rooted(b, seen | {name}) for b in bases.get(name, ()) if b not in seen)
+
+    assert len(bases) > 15
+    loose = sorted(n for n in bases if not rooted(n))
+    assert not loose, f"error classes outside the root drivers.errors.RigctlError: {loose}"

@@ -19,7 +19,7 @@ from typing import Any, Iterable, NoReturn, Sequence
 
 from rigctl import __version__
 from rigctl.cli.commands import COMMANDS
-from rigctl.cli.errors import CONFIG_ERRORS, ONE_LINE_ERRORS, ONE_LINE_WARNINGS, PATH_ERRORS, RIG_ERRORS, BadInput, loaded
+from rigctl.cli.errors import ONE_LINE_WARNINGS, RigctlError, error_lines, loaded, one_line
 from rigctl.data.outcome import BAD_INPUT_STATUS, ERROR, EXIT_STATUS, INTERRUPTED
 from rigctl.interrupts import interrupts_once
 
@@ -62,10 +62,6 @@ def _command_named(argv: Sequence[str]) -> list[str]:
     return []
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
-
-
 _show_warning = warnings.showwarning
 
 
@@ -99,23 +95,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _failed(e: Exception) -> int:
-    """The exit status of an error, with its line(s) on stderr."""
-    if isinstance(e, (BadInput, *loaded(CONFIG_ERRORS))):
-        # A configuration error may hold one line per problem: each names its key.
-        print("\n".join(f"error: {line}" for line in str(e).splitlines() or [type(e).__name__]), file=sys.stderr)
+    """The exit status of an error, with its line(s) on stderr: what its class says for an
+    error of rigctl's (:class:`drivers.errors.RigctlError`), bad input for a path that
+    cannot be read, else an unexpected error of one line (or its traceback)."""
+    if isinstance(e, RigctlError):
+        print("\n".join(error_lines(e)), file=sys.stderr)
+        return e.exit_status
+    if isinstance(e, (FileNotFoundError, IsADirectoryError, PermissionError)):
+        print(f"error: {one_line(e)}", file=sys.stderr)
         return BAD_INPUT_STATUS
-    if isinstance(e, (FileNotFoundError, IsADirectoryError, PermissionError, *loaded(PATH_ERRORS))):
-        print(f"error: {_one_line(e)}", file=sys.stderr)
-        return BAD_INPUT_STATUS
-    if isinstance(e, loaded(RIG_ERRORS)):
-        print(f"error: rig: {_one_line(e)}", file=sys.stderr)
-        return EXIT_STATUS[ERROR]
-    if isinstance(e, loaded(ONE_LINE_ERRORS)):
-        print(f"error: {_one_line(e)}", file=sys.stderr)
-        return EXIT_STATUS[ERROR]
     if os.environ.get(TRACEBACK_ENV):
         traceback.print_exc()
     else:
-        print(f"error: {type(e).__name__}: {_one_line(e)} (set {TRACEBACK_ENV}=1 for the traceback)",
+        print(f"error: {type(e).__name__}: {one_line(e)} (set {TRACEBACK_ENV}=1 for the traceback)",
               file=sys.stderr)
     return EXIT_STATUS[ERROR]

@@ -23,6 +23,8 @@ import threading
 from dataclasses import dataclass
 from typing import Iterable
 
+from drivers.errors import RigctlError
+
 __all__ = ["RealTimeError", "RealTimePlan", "RealTimeWarning", "configure_realtime", "fifo_refusal", "give_threads_back",
            "in_force", "keep_threads_off", "plan_realtime", "rt_budget_us", "rt_throttling_problem",
            "switch_interval_for"]
@@ -46,7 +48,7 @@ class RealTimeWarning(RuntimeWarning):
     """A real-time knob could not be applied."""
 
 
-class RealTimeError(RuntimeError):
+class RealTimeError(RigctlError, RuntimeError):
     """A real-time knob could not be applied and it was required."""
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from drivers.errors import BadInputError
 from drivers.recording import COMPLETE
 from rigctl.data.output_file import OutputFileError, atomic_output
 from rigctl.data.runs import open_run
@@ -22,7 +23,7 @@ from rigctl.data.runs import open_run
 FORMATS = ("csv", "parquet")
 
 
-class ExportError(ValueError):
+class ExportError(BadInputError):
     """An export argument is not valid; the message names it and what is allowed."""
 
 

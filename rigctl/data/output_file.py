@@ -18,8 +18,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from drivers.errors import BadInputError
 
-class OutputFileError(ValueError):
+
+class OutputFileError(BadInputError):
     """The output path cannot be written as asked; the message names it and says why."""
 
 

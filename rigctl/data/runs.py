@@ -27,6 +27,7 @@ from typing import Optional, Sequence
 import numpy as np
 import pyarrow as pa
 
+from drivers.errors import RigctlError
 from drivers.recording import CORRUPT, RECORDING_NAME, StreamRead
 from rigctl.data.events import EVENTS_NAME, read_event_log
 from rigctl.data.reading import read_recording_stream, table_to_frames
@@ -40,8 +41,10 @@ SUMMARY_KEYS = ("frames", "batches", "duration_s", "wall_duration_s", "t_first_s
                 "exit", "ended", "exit_status", "recording_failure", "recorder_error")
 
 
-class NotARunError(FileNotFoundError):
+class NotARunError(RigctlError, FileNotFoundError):
     """A folder that lacks the files of a run."""
+
+    exit_status = 2
 
 
 class Run:

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional
 
+from drivers.errors import RigctlError
 from rigctl.control.frame import EventKind
 from rigctl.data.config_toml import dumps_toml
 from rigctl.data.events import EVENTS_NAME, EventLog
@@ -60,9 +61,11 @@ def choose_writer(setting: str, clock: str) -> str:
     return setting
 
 
-class RunFolderError(OSError):
+class RunFolderError(RigctlError, OSError):
     """A run folder cannot be made or started (read-only or full file system, a file
     where the root folder should be); the message names the path and the reason."""
+
+    exit_status = 2
 
 
 def run_name_slug(name: str) -> str:

@@ -24,6 +24,8 @@ import stat
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
+from drivers.errors import BadInputError, RigctlError
+
 SOCKET_NAME = "control.sock"
 #: Longest request line, bytes (its newline included).
 MAX_REQUEST = 4096
@@ -45,11 +47,11 @@ MIN_TOKEN = 16
 _SUN_PATH_MAX = 100
 
 
-class ChannelError(OSError):
+class ChannelError(RigctlError, OSError):
     """The session cannot be reached or does not answer; the message says which and why."""
 
 
-class TokenError(ValueError):
+class TokenError(BadInputError):
     """A token file that may not be used (missing, readable by others, too short)."""
 
 

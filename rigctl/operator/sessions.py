@@ -8,11 +8,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from drivers.errors import RigctlError
 from rigctl.operator.client import SOCKET_NAME, request
 
 
-class NoSessionError(LookupError):
+class NoSessionError(RigctlError, LookupError):
     """No running session, or more than one when one was asked for; the message says which."""
+
+    exit_status = 2
 
 
 def _answers(sock: Path) -> bool:

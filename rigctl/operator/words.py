@@ -35,6 +35,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+from drivers.errors import BadInputError
+
 #: Words and their argument synopsis (for errors and help).
 USAGE: dict[str, str] = {
     "status": "status",
@@ -63,7 +65,7 @@ MODES = ("passive", "manual", "active")
 EVENTS_PER_ANSWER = 50
 
 
-class WordError(ValueError):
+class WordError(BadInputError):
     """Words that do not make a command; the message names the word, the value and the form."""
 
 

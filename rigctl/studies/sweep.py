@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 from tqdm import tqdm
 
+from drivers.errors import RigctlError
 from rigctl.config import ConfigError
 from rigctl.rig_config import load_rig_config
 from rigctl.session import run_session
@@ -63,7 +64,7 @@ class Case:
     config: str | None = None
 
 
-class CaseError(RuntimeError):
+class CaseError(RigctlError, RuntimeError):
     """A case of a sweep failed; the message names the case and the cause.
 
     Attributes:

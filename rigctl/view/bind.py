@@ -13,13 +13,15 @@ import socket
 import time
 from pathlib import Path
 
+from drivers.errors import RigctlError
+
 LOCAL_HOST = "127.0.0.1"
 
 _PROC_NET = (Path("/proc/net/tcp"), Path("/proc/net/tcp6"))
 _TCP_LISTEN = "0A"
 
 
-class BindError(OSError):
+class BindError(RigctlError, OSError):
     """An address the live view cannot listen on; the message names it and why."""
 
 

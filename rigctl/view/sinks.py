@@ -25,13 +25,14 @@ from typing import Any, Sequence
 import rerun as rr
 import rerun_bindings  # the SDK's native part: its spawn takes the viewer's own arguments
 
+from drivers.errors import BadInputError
 from rigctl.view.bind import LOCAL_HOST, BindError, claim_port, is_loopback, listeners, parse_host, wait_listening
 
 DEFAULT_SERVE_PORT = 9876
 DEFAULT_CONNECT_URL = "rerun+http://127.0.0.1:9876/proxy"
 
 
-class LiveViewError(ValueError):
+class LiveViewError(BadInputError):
     """A live-view argument is not valid; the message names it and what is allowed."""
 
 
