@@ -24,7 +24,8 @@ from typing import Any
 
 from drivers.base import Rig
 from drivers.film_cache import load_or_build
-from model.film_table import FilmTableSpec, NoSupplyPressure
+from model.film_table import FilmTableSpec
+from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config import ConfigError
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, ObserverWeights, PlantModel, design_observer_law
 
@@ -32,26 +33,6 @@ GRAVITY_M_S2 = 9.81
 #: The observer law a run used, in its run folder: its model and tuning (controller replays
 #: design the same law from it, whatever rig replays the recording).
 LAW_NAME = "law.json"
-
-
-def film_slopes(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_max_Pa: float
-                ) -> tuple[float, float, float, float]:
-    """Supply pressure carrying ``load_N`` at ``h_m`` and the film's K, B, dF/dp_s there (SI).
-
-    Where no pressure in ``[0, p_max_Pa]`` carries the load at this gap (the film alone
-    lifts the rotor there, or the valve cannot), the slopes are taken at the end of the
-    range the law will sit at (0 or ``p_max_Pa``): the law then saturates, as any law must.
-    """
-    try:
-        p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
-    except NoSupplyPressure as e:
-        p = 0.0 if e.too_much_at_zero else p_max_Pa
-    _, dfdh, dfdv = table.force_and_slopes(h_m, p)
-    dp = max(50.0, 0.01 * p)
-    lo = max(0.0, p - dp)
-    dfdp = ((table.force(h_m, p + dp) - chamber_off_m2 * (p + dp)) - (table.force(h_m, lo) - chamber_off_m2 * lo)
-            ) / (p + dp - lo)
-    return p, -dfdh, -dfdv, dfdp
 
 
 def plant_model(cfg: Any, rig: Rig) -> PlantModel:
@@ -78,8 +59,11 @@ def plant_model(cfg: Any, rig: Rig) -> PlantModel:
     if o.design_load_N is not None:
         load = o.design_load_N
     h = o.design_gap_m if o.design_gap_m is not None else cfg.control.set_point_m
-    p_max = ksv * cfg.control.valve_max_V
-    _, k, b, g = film_slopes(table, h, load, chamber_off, p_max)
+    # Where no supply pressure carries the load at this gap, the law is designed at the end of the
+    # range it will sit at, where it saturates.
+    op = operating_point(table, h, load, chamber_off, largest_supply_pressure_Pa(ksv, cfg.control.valve_max_V),
+                         saturate=True)
+    k, b, g = op.stiffness_N_per_m, op.damping_Ns_per_m, op.force_per_Pa_m2
     if not (k > 0 and b > 0 and g > 0 and math.isfinite(k + b + g)):
         raise ConfigError(f"control.observer: the film at {h * 1e6:.4g} um gives K = {k:.4g} N/m, B = {b:.4g} N s/m, "
                           f"dF/dp = {g:.4g} m^2; the law needs all three > 0 (choose another design gap)")

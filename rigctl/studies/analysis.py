@@ -35,6 +35,7 @@ import numpy as np
 from drivers.channels import ChannelMap
 from drivers.loads import LoadProfile
 from model.film_table import NoSupplyPressure
+from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config import ConfigError
 from rigctl.control.pid import ERROR_SCALE_PER_MM
 from rigctl.session import build_rig
@@ -126,18 +127,15 @@ class LoopModel:
         return out
 
 
-def operating_point(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_max_Pa: float
-                    ) -> dict[str, float]:
-    """Supply pressure carrying ``load_N`` at gap ``h_m`` and the film's slopes there (SI).
+def design_point(table: Any, h_m: float, load_N: float, chamber_off_m2: float, p_max_Pa: float) -> dict[str, float]:
+    """:func:`model.operating_point.operating_point` as the analysis's fields (SI), its
+    :class:`~model.film_table.NoSupplyPressure` as the ``--gap-um`` / ``--load-N`` to change.
 
     Raises:
         ConfigError: no supply pressure in [0, p_max_Pa] carries the load at this gap.
     """
-    def force(p: float) -> float:
-        return table.force(h_m, p) - chamber_off_m2 * p
-
     try:
-        p = table.supply_pressure(load_N, h_m, p_max_Pa, chamber_off_m2)
+        return operating_point(table, h_m, load_N, chamber_off_m2, p_max_Pa).as_dict()
     except NoSupplyPressure as e:
         if e.too_much_at_zero:
             raise ConfigError(
@@ -148,12 +146,6 @@ def operating_point(table: Any, h_m: float, load_N: float, chamber_off_m2: float
             f"--gap-um {h_m * 1e6:g}: even the valve's full {p_max_Pa / 1e3:g} kPa carries only "
             f"{e.force_at_max_N:.4g} N < the load {load_N:.4g} N there (choose a smaller gap or a smaller load)"
         ) from None
-    f, dfdh, dfdv = table.force_and_slopes(h_m, p)
-    dp = max(50.0, 0.01 * p)
-    lo = max(0.0, p - dp)
-    dfdp = (force(p + dp) - force(lo)) / (p + dp - lo)
-    return {"gap_m": h_m, "load_N": load_N, "supply_pressure_Pa": p, "stiffness_N_per_m": -dfdh,
-            "damping_Ns_per_m": -dfdv, "force_per_Pa_m2": dfdp}
 
 
 def film_loads(sim: Any, speed_rad_s: float) -> tuple[float, float, float]:
@@ -169,7 +161,7 @@ def film_loads(sim: Any, speed_rad_s: float) -> tuple[float, float, float]:
 
 def loop_model(op: dict[str, float], sim: Any, gains: Sequence[float], derivative_filter_s: float,
                rate_hz: float, valve_tau_s: float | None = None) -> Any:
-    """:class:`rigctl.studies.analysis.LoopModel` of an operating point (from :func:`operating_point`)."""
+    """:class:`rigctl.studies.analysis.LoopModel` of an operating point (from :func:`design_point`)."""
     kp, ki, kd = (float(g) for g in gains)
     return LoopModel(mass_kg=sim.rotor_mass_kg, stiffness_N_per_m=op["stiffness_N_per_m"],
                      damping_Ns_per_m=op["damping_Ns_per_m"], force_per_Pa_m2=op["force_per_Pa_m2"],
@@ -210,8 +202,8 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
         if min(gains) < 0 or not all(math.isfinite(g) for g in gains):
             raise ConfigError(f"--gains {' '.join(f'{g:g}' for g in gains)}: gains must be finite and >= 0")
     chamber_off = 0.0 if sim.chamber_force else cfg.bearing.chamber_area_m2
-    p_max = sim.valve_gain_Pa_per_V * min(sim.valve_max_V, cfg.control.valve_max_V)
-    op = operating_point(table, h, float(load_N), chamber_off, p_max)
+    p_max = largest_supply_pressure_Pa(sim.valve_gain_Pa_per_V, sim.valve_max_V, cfg.control.valve_max_V)
+    op = design_point(table, h, float(load_N), chamber_off, p_max)
     load_hz = (speed / (20 * math.pi), 3 * speed / (20 * math.pi))
     rate0 = cfg.loop.rate_hz
 

@@ -1,7 +1,7 @@
 """``rigctl analyse`` of the observer law, and the figures it prints for every law: the gap's
 predicted peak-to-peak under the load, the full-state-feedback bound, the passive bearing.
 
-At the operating point of :func:`rigctl.studies.analysis.operating_point` (a gap and the
+At the operating point of :func:`model.operating_point.operating_point` (a gap and the
 supply pressure that carries the mean load there), the rig is the linear plant
 :class:`rigctl.control.observer_design.PlantModel` of the film's K, B and dF/dp_s, the
 rotor mass and the valve; the law is the one the rig would run there, designed by

@@ -44,11 +44,13 @@ from scipy.optimize import minimize
 
 from drivers.backends.sim import SimRig
 from drivers.channels import ChannelMap
+from model.film_table import NoSupplyPressure
+from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config import ConfigError
 from rigctl.control.frame import DTYPE, INDEX, SafetyState
 from rigctl.rig_config import RigConfig
 from rigctl.session import build_loop
-from rigctl.studies.analysis import film_loads, loop_model, operating_point
+from rigctl.studies.analysis import film_loads, loop_model
 from rigctl.studies.simulated import film_table, sim_config
 
 #: The paper's gains, read per millimetre of gap error (docs/control.md).
@@ -212,12 +214,12 @@ class SimEvaluator:
         """Linearisations at the set point under the least, mean and largest film force of the load."""
         c = self.cfg.control
         chamber_off = 0.0 if self.sim_config.chamber_force else self.cfg.bearing.chamber_area_m2
-        p_max = self.sim_config.valve_gain_Pa_per_V * min(self.sim_config.valve_max_V, c.valve_max_V)
+        p_max = largest_supply_pressure_Pa(self.sim_config.valve_gain_Pa_per_V, self.sim_config.valve_max_V, c.valve_max_V)
         ops = []
         for load in sorted(set(film_loads(self.sim_config, self.cfg.operating.speed_rad_s))):
             try:
-                ops.append(operating_point(self.table, c.set_point_m, load, chamber_off, p_max))
-            except ConfigError:
+                ops.append(operating_point(self.table, c.set_point_m, load, chamber_off, p_max).as_dict())
+            except NoSupplyPressure:
                 pass  # no supply pressure holds the set point under this load: nothing to linearise
         return ops
 

@@ -8,6 +8,7 @@ import numpy as np
 from drivers.backends.sim import SimConfig
 from drivers.film_cache import load_or_build
 from model.film_table import FilmTable, NoSupplyPressure
+from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config import ConfigError
 from rigctl.control.frame import SafetyState
 from rigctl.studies.paper.plan import POWER_SAMPLE_HZ
@@ -30,16 +31,17 @@ def float_pressure(cfg: Any, extra_load_N: float = 0.0, progress: bool = True) -
     h = cfg.control.set_point_m
     area = 0.0 if sim.chamber_force else cfg.bearing.chamber_area_m2
     need = sim.rotor_mass_kg * sim.gravity_m_s2 + extra_load_N
-    p_max = sim.valve_gain_Pa_per_V * sim.valve_max_V
+    p_max = largest_supply_pressure_Pa(sim.valve_gain_Pa_per_V, sim.valve_max_V, cfg.control.valve_max_V)
     try:
-        return table.supply_pressure(need, h, p_max, area)
+        return operating_point(table, h, need, area, p_max).supply_pressure_Pa
     except NoSupplyPressure as e:
         if e.too_much_at_zero:
             raise ConfigError(
                 f"control.set_point_m = {h:g}: the film alone carries {need:.4g} N there at 0 Pa supply pressure; "
                 "allowed: a set point the rotor sinks below without supply pressure (a larger gap)") from None
         raise ConfigError(
-            f"control.set_point_m = {h:g}: even {p_max:g} Pa (sim.valve_max_V x sim.valve_gain_Pa_per_V) "
+            f"control.set_point_m = {h:g}: even {p_max:g} Pa (sim.valve_gain_Pa_per_V at the least of sim.valve_max_V "
+            f"and control.valve_max_V) "
             f"does not carry {need:.4g} N there; allowed: a smaller set point or a larger valve gain") from None
 
 
