@@ -15,8 +15,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from drivers.processes import CompileAhead, is_cached
 from model.config import ModelConfig
 from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, table_key
+from model.compile_ahead import SQUEEZE_KERNELS
 from model.table_build import build_table
 
 
@@ -87,13 +89,24 @@ def load_table(path: Path, key: str) -> FilmTable | None:
         return None
 
 
+def squeeze_kernels_ahead(model_config: ModelConfig) -> CompileAhead | None:
+    """The film table's squeeze kernels compiling in another process (:mod:`model.compile_ahead`)
+    while a first build compiles the THD kernels here; not started when they are cached
+    already. None for the JFO cavitation model, which does not use them."""
+    if model_config.solver.cavitation == "jfo":
+        return None
+    return CompileAhead("model.compile_ahead").start(all(is_cached(k) for k in SQUEEZE_KERNELS))
+
+
 def _build(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None,
            progress: ProgressCallback | bool | None, workers: int | None) -> FilmTable:
-    """:func:`model.table_build.build_table`, with a tqdm bar on stderr for ``progress=True``."""
+    """:func:`model.table_build.build_table`, with the squeeze kernels compiled ahead
+    (:func:`squeeze_kernels_ahead`) and a tqdm bar on stderr for ``progress=True``."""
+    compiling = squeeze_kernels_ahead(model_config)
     if progress is not True:
-        return build_table(model_config, spec, speed_rad_s, progress or None, workers)
+        return build_table(model_config, spec, speed_rad_s, progress or None, workers, compiling)
     with tqdm(total=spec.n_h * spec.n_p, desc="film table", unit="pt", file=sys.stderr, leave=False) as bar:
-        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1), workers)
+        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1), workers, compiling)
 
 
 def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec | None = None, *,

@@ -23,16 +23,6 @@ def package_dir(name: str) -> Path:
     return Path(find_spec(name).origin).resolve().parent
 
 
-def is_cached(dispatcher: object) -> bool:
-    """Whether numba's on-disk cache has an index for this ``@njit(cache=True)`` dispatcher
-    (any signature); True if that cannot be told (another numba version's layout, or
-    caching disabled), so that nothing is compiled ahead for it."""
-    try:
-        return Path(dispatcher._cache._cache_file._index_path).exists()  # type: ignore[attr-defined]
-    except AttributeError:
-        return True
-
-
 def _kernel_sources(roots: list[Path]) -> list[Path]:
     out = []
     for root in roots:

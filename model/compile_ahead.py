@@ -14,13 +14,13 @@ The child runs only when the cache has no squeeze kernels yet (a first build); i
 fails or is killed, this process compiles them itself, as before. It writes nothing but
 numba's own cache files. It also compiles one THD kernel (``dissipation``), so that the
 two processes finish compiling at about the same time (:func:`warm_up`).
+
+This module is the child's half (``python -m model.compile_ahead``); the process is
+started and waited for by :class:`drivers.processes.CompileAhead`
+(:func:`drivers.film_cache.squeeze_kernels_ahead`), since the film model starts no
+process of its own.
 """
 from __future__ import annotations
-
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 
@@ -28,53 +28,8 @@ from model import energy, squeeze_nodes as sn
 from model.config import ModelConfig
 from model.problem import Problem
 
-#: The package root (the folder holding ``model/``), put on the child's import path.
-_ROOT = Path(__file__).resolve().parents[1]
-
-
-def _is_cached(dispatcher: object) -> bool:
-    """Whether numba's cache has an index for this dispatcher (any signature); True if
-    that cannot be told (then nothing is started: the kernels compile here as usual).
-    (The same test for the tick is :func:`drivers.kernel_cache.is_cached`: the film model
-    imports nothing of drivers.)"""
-    try:
-        return os.path.exists(dispatcher._cache._cache_file._index_path)  # type: ignore[attr-defined]
-    except AttributeError:  # another numba version's layout, or caching disabled
-        return True
-
-
-def squeeze_kernels_cached() -> bool:
-    """True when the squeeze batch's kernels are (or may be) in numba's on-disk cache."""
-    return all(_is_cached(k) for k in (sn._sweeps, sn._operator, sn._forces))
-
-
-def start() -> subprocess.Popen | None:
-    """Launch the compiling process if the squeeze kernels are not cached; returns it
-    (wait for it before the first squeeze batch) or None."""
-    if squeeze_kernels_cached():
-        return None
-    # -P: not the current folder first on the import path, which may hold another
-    # checkout's model/ (whose kernels would go to other cache entries); this one's root.
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(_ROOT), env.get("PYTHONPATH")) if p)
-    try:
-        return subprocess.Popen([sys.executable, "-P", "-c", "from model.compile_ahead import warm_up; warm_up()"],
-                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
-    except OSError:  # no process can be started: compile here
-        return None
-
-
-def finish(proc: subprocess.Popen | None, timeout_s: float = 120.0) -> None:
-    """Wait for the compiling process (at most ``timeout_s``, s; then it is killed and the
-    kernels compile here). Safe to call from several threads and more than once."""
-    if proc is None:
-        return
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+#: The squeeze batch's kernels: a first build waits for the child's cache entries of these.
+SQUEEZE_KERNELS = (sn._sweeps, sn._operator, sn._forces)
 
 
 def _warm_sweeps() -> None:
@@ -113,3 +68,7 @@ def warm_up() -> None:
                      2000.0, float(cfg.operating.ambient_pressure_Pa), 0.0, True,
                      float(sv.cavitation_pressure_Pa), float(pr.omega_sor), float(sv.pressure_tolerance),
                      int(sv.max_sweeps), p_start, int(pr.pads), float(pr.chamber_area_m2))
+
+
+if __name__ == "__main__":
+    warm_up()

@@ -17,20 +17,20 @@ the kernel's autogroup scheduler shares a busy machine between sessions, not thr
 and threads that take turns at the GIL there wait for the scheduler at each turn; so by
 default a build uses as many threads as CPUs are idle (:func:`default_workers`).
 
-A first build (numba's cache empty) has the squeeze kernels compiled by a second process
-(:mod:`model.compile_ahead`) while this one compiles the THD kernels and solves the nodes
-at rest; their squeeze batches are held until it has finished.
+A first build (numba's cache empty) can have the squeeze kernels compiled by a second
+process (:mod:`model.compile_ahead`, which the caller starts: ``compiling``; the film
+model starts no process of its own) while this one compiles the THD kernels and solves
+the nodes at rest; their squeeze batches are held until it has finished.
 """
 from __future__ import annotations
 
 import os
-import subprocess
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
+from typing import Protocol
 
 import numpy as np
 
-from model import compile_ahead
 from model.config import ModelConfig
 from model.film import SolveResult, solve
 from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, squeeze_scale_rad_s, table_axes, table_key
@@ -108,7 +108,7 @@ class _Builder:
     """The solves of one table; :meth:`node` fills one (h, p_s) column of hdot values."""
 
     def __init__(self, model_config: ModelConfig, spec: FilmTableSpec, speed: float,
-                 compiling: subprocess.Popen | None = None) -> None:
+                 compiling: "Compiling | None" = None) -> None:
         self.cfg, self.spec, self.speed = model_config, spec, speed
         self.compiling = compiling  # the process compiling the squeeze kernels, if any
         self.problem = Problem.from_config(model_config)
@@ -137,7 +137,8 @@ class _Builder:
         if sv.cavitation == "jfo":
             f, w, bad = _squeeze_jfo(pr, base, h, p_s, hdot, self.speed)
         else:
-            compile_ahead.finish(self.compiling)  # then the kernels load from numba's cache
+            if self.compiling is not None:
+                self.compiling.finish()  # then the kernels load from numba's cache
             p_a = op.ambient_pressure_Pa
             p_g = p_s if b.groove_pressure == "supply" else p_a
             f, w, _, ok = squeeze_nodes(
@@ -162,8 +163,19 @@ class _Builder:
         return f0, (f1 - f0) / p_max
 
 
+class Compiling(Protocol):
+    """Kernels being compiled in another process (:class:`drivers.processes.CompileAhead`)."""
+
+    def ready(self) -> bool:
+        """True when nothing is compiling any more."""
+
+    def finish(self) -> None:
+        """Wait until the kernels are compiled (or give up on the process)."""
+
+
 def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None = None,
-                progress: ProgressCallback | None = None, workers: int | None = None) -> FilmTable:
+                progress: ProgressCallback | None = None, workers: int | None = None,
+                compiling: Compiling | None = None) -> FilmTable:
     """Build the table from the full solver.
 
     Args:
@@ -174,11 +186,12 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
             thread), or None.
         workers: solver threads (default :func:`default_workers`); the table does not
             depend on it.
+        compiling: the squeeze kernels compiling in another process
+            (:func:`drivers.film_cache.squeeze_kernels_ahead`), or None: they compile here.
     """
     t0 = time.perf_counter()
-    # A first build: the squeeze kernels compile in another process while this one
+    # A first build: the squeeze kernels may compile in another process while this one
     # compiles the THD kernels and solves the first nodes at rest (model.compile_ahead).
-    compiling = compile_ahead.start() if model_config.solver.cavitation != "jfo" else None
     speed = model_config.operating.speed_rad_s if speed_rad_s is None else float(speed_rad_s)
     bld = _Builder(model_config, spec, speed, compiling)
     total = spec.n_h * spec.n_p
@@ -189,7 +202,7 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
         return base, (bld.squeeze(i, j, base) if squeeze else None)
 
     def ready() -> bool:  # the squeeze kernels are compiled (or compile here)
-        return compiling is None or compiling.poll() is not None
+        return compiling is None or compiling.ready()
 
     pool = ThreadPoolExecutor(max_workers=max(1, min(workers or default_workers(), spec.n_p)),
                               thread_name_prefix="film-table")
@@ -202,7 +215,8 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
             pool.submit(node, 0, j, None, ready()): (0, j) for j in range(spec.n_p)}
         while pending or held:
             if held and (ready() or not pending):
-                compile_ahead.finish(compiling)
+                if compiling is not None:
+                    compiling.finish()
                 for i, j, base in held:
                     pending[pool.submit(lambda i, j, b: (b, bld.squeeze(i, j, b)), i, j, base)] = (-1 - i, j)
                 held.clear()
@@ -223,7 +237,8 @@ def build_table(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: flo
                     progress(done, total)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
-        compile_ahead.finish(compiling)
+        if compiling is not None:
+            compiling.finish()
     return FilmTable(
         spec=spec, key=table_key(model_config, spec, speed), speed_rad_s=speed, h_m=bld.h,
         supply_pressure_Pa=bld.ps, z=bld.z, force_N=bld.force, power_loss_W=bld.power,

@@ -17,18 +17,13 @@ table's kernels, is :mod:`model.compile_ahead`.
 """
 from __future__ import annotations
 
-import subprocess
-import threading
-
 import numpy as np
 from numba import typeof
 
-from drivers.kernel_cache import is_cached
-from rigctl.child_python import child_env, module_command
+from drivers.processes import CompileAhead, is_cached
 from rigctl.control.tick import N_FIELDS, N_TRUTH, tick as tick_kernel
 
-_lock = threading.Lock()
-_pending: subprocess.Popen | None = None
+_AHEAD = CompileAhead(__name__)
 
 
 def tick_args(arena: np.ndarray) -> tuple:
@@ -39,30 +34,13 @@ def tick_args(arena: np.ndarray) -> tuple:
 
 def start() -> None:
     """Launch the compiling process unless the tick is cached or one is already running."""
-    global _pending
-    with _lock:
-        if _pending is not None or is_cached(tick_kernel):
-            return
-        try:
-            _pending = subprocess.Popen(module_command(__name__), env=child_env(), stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        except OSError:  # no process can be started: the loop compiles the tick itself
-            _pending = None
+    _AHEAD.start(is_cached(tick_kernel))
 
 
 def finish(timeout_s: float = 120.0) -> None:
     """Wait for the compiling process, if any (at most ``timeout_s``, s; then it is killed
     and the tick compiles here). Safe to call from several threads and more than once."""
-    global _pending
-    with _lock:
-        proc, _pending = _pending, None
-    if proc is None:
-        return
-    try:
-        proc.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    _AHEAD.finish(timeout_s)
 
 
 def warm_up() -> None:

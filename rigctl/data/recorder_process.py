@@ -34,7 +34,7 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 from drivers.recording import RECORDING_NAME
-from rigctl.child_python import child_env, module_command
+from drivers.processes import child_env, module_command
 from rigctl.control.frame import FIELD_NAMES, EventKind
 from rigctl.data import frame_ring as R
 from rigctl.data.batch_file import ConsumerSpec

@@ -15,7 +15,7 @@ import threading
 from pathlib import Path
 from typing import Any, Iterator
 
-from rigctl.child_python import child_env, module_command
+from drivers.processes import child_env, module_command
 
 #: How long the console is given to show the end and give the terminal back, s.
 CONSOLE_EXIT_S = 5.0

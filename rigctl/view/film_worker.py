@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from model import ModelConfig, Problem, solve
-from rigctl.child_python import child_env, module_command
+from drivers.processes import child_env, module_command
 from rigctl.view.encoding import send_film
 from rigctl.view.film_map import PadGeometry
 

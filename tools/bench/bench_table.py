@@ -131,9 +131,11 @@ t0 = time.perf_counter()
 from model import ModelConfig
 from model.film_table import FilmTableSpec
 from model.table_build import build_table, default_workers
+from drivers.film_cache import squeeze_kernels_ahead
 t1 = time.perf_counter()
 workers = int(sys.argv[1]) or None
-table = build_table(ModelConfig(), FilmTableSpec(), workers=workers)
+cfg = ModelConfig()
+table = build_table(cfg, FilmTableSpec(), workers=workers, compiling=squeeze_kernels_ahead(cfg))
 t2 = time.perf_counter()
 ru = resource.getrusage(resource.RUSAGE_SELF)
 rc = resource.getrusage(resource.RUSAGE_CHILDREN)  # the process compiling the squeeze kernels, if any
@@ -146,7 +148,7 @@ def first_build(repeats: int, workers: int) -> None:
     """A first session's table build: a fresh interpreter with an empty numba cache (the
     kernels compile), then one with the kernels cached; wall and CPU (all threads) of each,
     and the CPU of the process that compiles the squeeze kernels meanwhile
-    (:mod:`model.compile_ahead`); medians of ``repeats``."""
+    (:mod:`model.compile_ahead`, started as :mod:`drivers.film_cache` starts it); medians of ``repeats``."""
     import subprocess
     import tempfile
 

@@ -21,20 +21,22 @@ from stand_in_loop import UM, FirstOrderRig, StandInChannels
 SCRIPT = """
 import numpy as np
 from numba import typeof
-from drivers.kernel_cache import is_cached
+from drivers.processes import is_cached
 from rigctl.control import compile_ahead as ca
 from rigctl.control.tick import tick
 
 assert not is_cached(tick)
 ca.start()
-assert ca._pending is not None
+first = ca._AHEAD.started
+assert first is not None
 ca.finish()
+assert first.returncode == 0
 assert is_cached(tick) and tick.overloads == {}
 tick.compile(tuple(typeof(a) for a in ca.tick_args(np.zeros(8))))
 assert sum(tick.stats.cache_misses.values()) == 0, tick.stats
 assert sum(tick.stats.cache_hits.values()) == 1, tick.stats
 ca.start()
-assert ca._pending is None  # cached now: no process
+assert ca._AHEAD.started is None  # cached now: no process
 print("ok")
 """
 

@@ -1,4 +1,5 @@
-"""A first build's squeeze kernels, compiled by another process into numba's cache.
+"""A first build's squeeze kernels, compiled by another process into numba's cache
+(:func:`drivers.film_cache.squeeze_kernels_ahead`).
 
 In a fresh interpreter with an empty numba cache: the cache has no squeeze kernels, a
 build starts the compiling process, holds its squeeze batches until it has finished and
@@ -12,24 +13,27 @@ from tests.helpers.fresh_numba import run_fresh
 
 SCRIPT = """
 import numpy as np
-from model import ModelConfig, compile_ahead, squeeze_nodes as sn
-import model.table_build as tb
+from drivers import film_cache
+from drivers.processes import is_cached
+from model import ModelConfig
+from model.compile_ahead import SQUEEZE_KERNELS
 from model.film_table import FilmTableSpec
 
-assert not compile_ahead.squeeze_kernels_cached()
+assert not any(is_cached(k) for k in SQUEEZE_KERNELS)
 started = []
-start = compile_ahead.start
-compile_ahead.start = lambda: started.append(start()) or started[-1]
+ahead = film_cache.squeeze_kernels_ahead
+film_cache.squeeze_kernels_ahead = lambda cfg: started.append(ahead(cfg)) or started[-1]
 cfg = ModelConfig(solver={"n_r": 21, "n_theta": 32})
 spec = FilmTableSpec.quick(n_h=5, n_p=4, n_v=7)
-first = tb.build_table(cfg, spec, workers=2)
-assert started and started[0] is not None and started[0].returncode == 0, started
-assert compile_ahead.squeeze_kernels_cached()
-for k in (sn._sweeps, sn._operator, sn._forces):
+first = film_cache._build(cfg, spec, None, None, 2)
+proc = started[0].started
+assert proc is not None and proc.returncode == 0, proc
+assert all(is_cached(k) for k in SQUEEZE_KERNELS)
+for k in SQUEEZE_KERNELS:
     assert sum(k.stats.cache_misses.values()) == 0, (k, k.stats)
     assert sum(k.stats.cache_hits.values()) >= 1, (k, k.stats)
-again = tb.build_table(cfg, spec, workers=1)
-assert started[1] is None  # cached now: no process
+again = film_cache._build(cfg, spec, None, None, 1)
+assert started[1].started is None  # cached now: no process
 np.testing.assert_array_equal(first.force_N, again.force_N)
 np.testing.assert_array_equal(first.power_loss_W, again.power_loss_W)
 print("ok")
