@@ -34,6 +34,7 @@ import math
 import numpy as np
 from numba import njit
 
+from rigctl.control.frame import ProbeFault
 from rigctl.control.layout import (
     EV_COLS, EV_FALLBACK, EV_PROBE, P_DISAGREE_M, P_DRIFT_M, P_DRIFT_TAU_S, P_DT, P_EST_BLEND_S, P_EST_MODE,
     P_SENSOR, P_STALE_TICKS, S_BASE, S_BASE_SET, S_DEV, S_EST_KEY, S_EST_OFFSET, S_EST_RAW, S_EV_LOST,
@@ -54,8 +55,9 @@ OUT_RESIDUAL = 7   # RMS of the plane-fit residuals, m
 OUT_H0 = 8         # plane centre, m
 N_OUT = 9
 
-# ProbeFault codes (rigctl.control.frame.ProbeFault mirrors them).
-_OK, _RAILED, _STUCK, _DRIFT, _DISAGREE = 0, 1, 2, 3, 4
+# ProbeFault codes, from the enum the event log names them by.
+_OK, _RAILED, _STUCK = int(ProbeFault.OK), int(ProbeFault.RAILED), int(ProbeFault.STUCK)
+_DRIFT, _DISAGREE = int(ProbeFault.DRIFT), int(ProbeFault.DISAGREE)
 
 
 def plane_fits(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

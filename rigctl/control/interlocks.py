@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from rigctl.control.estimate_kernel import _event
+from rigctl.control.frame import SafetyState, TripCause, WarningFlag
 from rigctl.control.layout import (
     EV_SAFETY, P_LATE_THR, P_LIMIT_TICKS, P_MAX_FAILED_READS, P_MAX_GAP, P_MAX_LATE, P_MAX_P,
     P_MAX_TEMP, P_MIN_GAP, P_MIN_HEALTHY, P_MIN_P_RUN, P_OBS_KSV, P_PUMP_GRACE_S, P_WARN_GAP,
@@ -42,13 +43,17 @@ from rigctl.control.layout import (
     S_LATE_COUNT, S_P_BAD, S_PUMP_ON_T, S_STATE, S_T_BAD, S_WARN,
 )
 
-# SafetyState codes (rigctl.control.frame.SafetyState).
-OK, WARNING, TRIPPED = 0, 1, 2
-# TripCause codes (rigctl.control.frame.TripCause).
-(NONE, GAP_LOW, GAP_HIGH, NO_GAP, FEW_PROBES, PRESSURE_HIGH, PRESSURE_SENSOR, TEMPERATURE_HIGH,
- TEMPERATURE_SENSOR, READ_FAILED, LATE, PUMP_LOST, OPERATOR, RECORDING) = range(14)
-# Warning bits (rigctl.control.frame.WarningFlag).
-W_GAP, W_PRESSURE, W_PROBES, W_LATE, W_TEMPERATURE = 1, 2, 4, 8, 16
+# The kernels' codes, from the enums the frames and the event log name them by (numba reads
+# module-level ints as constants).
+OK, WARNING, TRIPPED = int(SafetyState.OK), int(SafetyState.WARNING), int(SafetyState.TRIPPED)
+NONE, GAP_LOW, GAP_HIGH = int(TripCause.NONE), int(TripCause.GAP_LOW), int(TripCause.GAP_HIGH)
+NO_GAP, FEW_PROBES = int(TripCause.NO_GAP), int(TripCause.FEW_PROBES)
+PRESSURE_HIGH, PRESSURE_SENSOR = int(TripCause.PRESSURE_HIGH), int(TripCause.PRESSURE_SENSOR)
+TEMPERATURE_HIGH, TEMPERATURE_SENSOR = int(TripCause.TEMPERATURE_HIGH), int(TripCause.TEMPERATURE_SENSOR)
+READ_FAILED, LATE, PUMP_LOST = int(TripCause.READ_FAILED), int(TripCause.LATE), int(TripCause.PUMP_LOST)
+OPERATOR, RECORDING = int(TripCause.OPERATOR), int(TripCause.RECORDING)
+W_GAP, W_PRESSURE, W_PROBES = int(WarningFlag.GAP), int(WarningFlag.PRESSURE), int(WarningFlag.PROBES)
+W_LATE, W_TEMPERATURE = int(WarningFlag.LATE), int(WarningFlag.TEMPERATURE)
 
 
 @njit(cache=True, error_model="numpy")

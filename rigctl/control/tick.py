@@ -32,7 +32,7 @@ from rigctl.control import layout as L
 from rigctl.control.estimate_kernel import (
     N_OUT, OUT_GAP, OUT_MASK, OUT_N, OUT_RUNOUT, OUT_TILT_X, OUT_TILT_Y, estimate, new_event_buffer,
 )
-from rigctl.control.frame import FIELD_NAMES, INDEX
+from rigctl.control.frame import FIELD_NAMES, INDEX, Law, Mode
 from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
     OBS_MAX, P_DT, P_HANDOVER_S, P_LAW, P_MANUAL_V, P_MODE, P_OBS_H, P_OUTPUTS, P_PASSIVE_V, P_PUMP,
@@ -85,8 +85,8 @@ if (FIELD_NAMES[F_TRUTH:F_TRUTH + N_TRUTH] != ("true_gap_m", "external_force_N",
     raise ImportError("rigctl.control.tick writes runs of frame fields by position and is out of step with "
                       "rigctl.control.frame.FIELDS")
 
-_ACTIVE = 2
-_OBSERVER = 1
+_ACTIVE = int(Mode.ACTIVE)
+_OBSERVER = int(Law.OBSERVER)
 #: A tick this many periods late restarts the observer's estimate from its reading.
 _OBS_RESTART_PERIODS = 5.0
 
