@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Mapping, NamedTuple, Protocol, TypeVar
+from typing import Any, Mapping, NamedTuple, Protocol, TypeVar, runtime_checkable
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -63,6 +63,24 @@ class SampleClock(Protocol):
         passed before the wait began: a sample missed). Raises DeviceTimeoutError when no
         edge comes within ``timeout_s``."""
         ...
+
+
+@runtime_checkable
+class DeviceDiscovery(Protocol):
+    """A backend that can list what it could open on this machine (``rigctl devices``): a
+    hardware backend's capability, as class methods of its :class:`Rig` class."""
+
+    #: The heading of its part of the report.
+    device_heading: str
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """What this machine offers the backend, with a ``note`` saying why there is
+        nothing (empty when something was found); never raises."""
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per device of ``found`` (:meth:`discover_devices`'s), without the note."""
 
 
 class RawSample(NamedTuple):

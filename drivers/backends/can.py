@@ -114,11 +114,40 @@ def can_budget(cfg: CanConfig) -> LineBudget:
         remedy="a faster bus (can.bitrate)" if cfg.bitrate < max(BITRATES) else "")
 
 
+#: CAN adapters worth looking for (python-can interface names); the virtual and UDP
+#: multicast "interfaces" are always there and are not devices.
+CAN_INTERFACES = ("socketcan", "pcan", "kvaser", "vector", "ixxat", "gs_usb", "nican", "neovi")
+
+
 class CanRig(Rig):
     """The rig behind a CAN bus with the frame layout of this module."""
 
     name = "can"
     Config = CanConfig
+
+    #: ``rigctl devices``: the heading of this backend's part.
+    device_heading = "CAN interfaces"
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """The CAN interfaces python-can detects among :data:`CAN_INTERFACES`."""
+        # python-can logs a line for every vendor library it cannot load while detecting:
+        # quiet while asking, these are not this rig's problems.
+        quiet = logging.getLogger("can")
+        level = quiet.level
+        quiet.setLevel(logging.CRITICAL)
+        try:
+            configs = can.detect_available_configs(interfaces=list(CAN_INTERFACES))
+        finally:
+            quiet.setLevel(level)
+        found = [{k: str(v) for k, v in cfg.items()} for cfg in configs]
+        return {"interfaces": found, "note": "" if found else
+                "no CAN interface detected (socketcan needs a can0/vcan0 link; rigctl emulate can makes an slcan adapter)"}
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per interface: its detected configuration."""
+        return ["  ".join(f"{k}={v}" for k, v in c.items()) for c in found["interfaces"]]
 
     def __init__(self, config: CanConfig | dict[str, Any] | None = None,
                  channel_map: ChannelMap | None = None) -> None:

@@ -70,6 +70,7 @@ import nidaqmx.constants as ni_const
 import nidaqmx.errors as ni_errors
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter, DigitalSingleChannelWriter
+import nidaqmx.system
 from nidaqmx.system import WatchdogTask
 from nidaqmx.types import AOExpirationState, DOExpirationState
 
@@ -156,6 +157,25 @@ class NidaqmxRig(Rig):
 
     name = "nidaqmx"
     Config = NidaqmxConfig
+
+    #: ``rigctl devices``: the heading of this backend's part.
+    device_heading = "NI-DAQmx"
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """The NI-DAQmx devices the driver sees, or why there are none (never raises)."""
+        try:
+            system = nidaqmx.system.System.local()
+            devices = [{"name": d.name, "product": d.product_type, "serial_number": d.serial_num}
+                       for d in system.devices]
+        except Exception as e:  # the library raises its own error types when the C driver is absent
+            return {"devices": [], "note": f"NI-DAQmx driver not usable here: {type(e).__name__}: {e}"}
+        return {"devices": devices, "note": "" if devices else "the NI-DAQmx driver sees no device"}
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per device: name, product, serial number."""
+        return [f"{d['name']}  {d['product']}  serial {d['serial_number']}" for d in found["devices"]]
 
     def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None,
                  channel_map: ChannelMap | None = None) -> None:

@@ -39,6 +39,7 @@ from typing import Any, Literal
 from pydantic import ConfigDict, Field, field_validator
 
 import serial  # optional library: a missing pyserial surfaces as BackendUnavailableError
+from serial.tools import list_ports
 
 from drivers.backends import serial_ascii, serial_binary
 from drivers.backends.serial_ascii import AsciiLink
@@ -110,6 +111,20 @@ class SerialRig(Rig):
 
     name = "serial"
     Config = SerialConfig
+
+    #: ``rigctl devices``: the heading of this backend's part.
+    device_heading = "serial ports"
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """The serial ports pyserial lists (USB-serial adapters, on-board ports)."""
+        ports = [{"device": p.device, "description": p.description, "hwid": p.hwid} for p in list_ports.comports()]
+        return {"ports": ports, "note": "" if ports else "no serial port found (rigctl emulate serial makes one)"}
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per port: its device and description."""
+        return [f"{p['device']}  {p['description']}" for p in found["ports"]]
 
     def __init__(self, config: SerialConfig | dict[str, Any] | None = None,
                  channel_map: ChannelMap | None = None) -> None:

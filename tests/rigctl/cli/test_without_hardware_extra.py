@@ -47,3 +47,11 @@ def test_a_hardware_command_names_the_extra_to_install(tmp_path):
     out = _rigctl("run", "--set", "rig.backend=serial", "--set", "serial.port=/dev/null", "--out",
                   str(tmp_path / "runs"), *sets, cwd=tmp_path)
     assert out.returncode != 0 and "rigctl[hardware]" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_devices_says_which_library_each_hardware_backend_misses(tmp_path):
+    out = _rigctl("devices", cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    for heading, module in (("NI-DAQmx:", "nidaqmx"), ("serial ports:", "serial"), ("CAN interfaces:", "can")):
+        part = out.stdout.split(heading, 1)[1].splitlines()[1]
+        assert f"module {module!r} could not be imported" in part and "pip install 'rigctl[hardware]'" in part
