@@ -381,7 +381,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             if observer is not None:
                 write_law(run.path, observer)
             # Frames reach the recorder in blocks: a virtual-clock run of the simulated
-            # rig then goes in compiled batches (rigctl.control.batch). With no deadline
+            # rig then goes in compiled batches (rigctl.batch). With no deadline
             # to keep, the virtual clock waits for the writer rather than outrun the disk
             # and drop frames; the real clock never waits (its drops are counted).
             sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
