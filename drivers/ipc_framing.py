@@ -41,10 +41,6 @@ class Framing:
     zeros_from: int
 
 
-def _u32(b: memoryview, at: int) -> int:
-    return struct.unpack_from("<I", b, at)[0]
-
-
 class _Flat:
     """Bounds-checked reads of one flatbuffer (a message's metadata); any read outside it
     raises IndexError. Flatbuffers: a table starts with the signed offset back to its

@@ -11,7 +11,6 @@ the equilibrium film thickness for a given load.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -317,10 +316,3 @@ def equilibrium(
     log_h = brentq(residual, math.log(lo), math.log(hi), xtol=xtol_rel, rtol=1e-12, maxiter=200)
     res = solve(problem, film_thickness_m=math.exp(log_h), supply_pressure_Pa=p_s, initial=state.get("last"))
     return res
-
-
-def timed_solve(problem: Problem, **kwargs: Any) -> tuple[SolveResult, float]:
-    """:func:`solve` and its wall time, s."""
-    t0 = time.perf_counter()
-    res = solve(problem, **kwargs)
-    return res, time.perf_counter() - t0
