@@ -7,10 +7,13 @@ table behind; an unreadable or foreign file is rebuilt.
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from tqdm import tqdm
@@ -135,11 +138,38 @@ def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec |
         table = load_table(path, key)
         if table is not None:
             return table
-    table = _build(model_config, spec, speed_rad_s, progress, workers)
-    if use_cache:
-        try:
-            save_table(table, path)
-            table.path = path
-        except OSError as exc:  # a read-only home must not stop a simulation
-            print(f"warning: could not cache the film table at {path}: {exc}", file=sys.stderr)
+    with _building(path if use_cache else None):
+        # Another process may have built it while this one waited for the folder's lock.
+        if use_cache and path.exists():
+            table = load_table(path, key)
+            if table is not None:
+                return table
+        table = _build(model_config, spec, speed_rad_s, progress, workers)
+        if use_cache:
+            try:
+                save_table(table, path)
+                table.path = path
+            except OSError as exc:  # a read-only home must not stop a simulation
+                print(f"warning: could not cache the film table at {path}: {exc}", file=sys.stderr)
     return table
+
+
+@contextmanager
+def _building(path: Path | None) -> Iterator[None]:
+    """Hold ``path``'s build lock (a lock file beside it): two processes that need the same
+    table (two sessions started together, a study's workers) build it once, the second
+    loading what the first wrote. Without a writable folder, no lock: each builds its own."""
+    if path is None:
+        yield
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path.with_suffix(".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock

@@ -1,6 +1,8 @@
 """The film-table cache: hits, invalidation by a changed bearing or fluid, corrupt files."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 
@@ -68,3 +70,15 @@ def test_corrupt_cache_file_is_rebuilt(tmp_path, coarse_model, builds):
     before = len(builds)
     t2 = load_or_build(coarse_model, spec, cache_dir=tmp_path, progress=False)
     assert t2.built and len(builds) == before + 1
+
+
+def test_two_builders_of_one_table_build_it_once(tmp_path, coarse_model, builds):
+    # Two sessions (or a study's workers, or the suite's) that need the same table at once:
+    # the second waits on the folder's lock, then loads what the first wrote.
+    spec = FilmTableSpec.quick(n_h=4, n_p=4, n_v=5)
+    before = len(builds)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        tables = list(pool.map(lambda _: load_or_build(coarse_model, spec, cache_dir=tmp_path, progress=False),
+                               range(2)))
+    assert len(builds) == before + 1 and sorted(t.built for t in tables) == [False, True]
+    np.testing.assert_array_equal(tables[0].force_N, tables[1].force_N)
