@@ -1,6 +1,8 @@
 """Suite-wide fixtures, and the helpers folder on the import path."""
+import hashlib
 import json
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -8,7 +10,25 @@ import pytest
 
 # Shared test helpers (a plant backend, synthetic frames, an .rrd reader) are plain
 # modules in tests/helpers, imported by name from test files in any folder.
+ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
+
+
+#: Test files that read the suite's quick paper study and quick identification (session
+#: fixtures of a minute of CPU between them). In parallel (``-n auto --dist loadgroup``) one
+#: worker runs them all, so each is made once, and it starts with them: the longest group,
+#: taken last, would leave its worker running alone at the end.
+STUDY_FILES = ("test_doc_examples.py", "test_study_paper.py", "test_identify.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under pytest-xdist's ``loadgroup``: a test file is one group (its module fixtures, the
+    processes and sessions it starts, are made once), the study files one group together."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            group = "studies" if item.path.name in STUDY_FILES else item.nodeid.split("::", 1)[0]
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: item.path.name not in STUDY_FILES)
 
 
 @pytest.fixture(autouse=True)
@@ -20,11 +40,37 @@ def switch_interval():
     sys.setswitchinterval(old)
 
 
+def _film_model_digest() -> str:
+    """A digest of the film model's sources: a table key names the configuration, not the
+    code that solved it, so the suite keeps its tables per version of that code."""
+    h = hashlib.sha256()
+    for f in sorted((ROOT / "model").glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @pytest.fixture(scope="session", autouse=True)
-def film_table_cache(tmp_path_factory):
-    """One film-table cache for the whole run, away from the user's: the quick tables are
-    built once and shared; spawned sweep workers inherit it through the environment."""
-    d = tmp_path_factory.mktemp("film-tables")
+def film_table_cache(request, tmp_path_factory):
+    """One film-table cache for the suite, away from the user's, that spawned sweep workers
+    inherit through the environment: in pytest's cache folder (``.pytest_cache``), so the
+    quick tables are built on the first run and loaded on the next ones (kept per version of
+    the film model's code: another version's folder is removed), as numba keeps its compiled
+    kernels. Without pytest's cache (``-p no:cacheprovider``), a temporary folder: shared by
+    pytest-xdist's workers, each a process of its own (the cache's lock makes a table two
+    workers need at once built once)."""
+    name = f"film-tables-{_film_model_digest()}"
+    cache = getattr(request.config, "cache", None)
+    if cache is not None:
+        d = Path(cache.mkdir(name))
+        for other in d.parent.glob("film-tables-*"):
+            if other != d:
+                shutil.rmtree(other, ignore_errors=True)
+    elif os.environ.get("PYTEST_XDIST_WORKER"):
+        d = tmp_path_factory.getbasetemp().parent / name
+        d.mkdir(exist_ok=True)
+    else:
+        d = tmp_path_factory.mktemp("film-tables")
     old = os.environ.get("RIGCTL_CACHE_DIR")
     os.environ["RIGCTL_CACHE_DIR"] = str(d)
     yield d
