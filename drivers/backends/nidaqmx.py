@@ -33,12 +33,15 @@ Timing (``timing``):
 All tasks are started at open (the AI task last, as its sample clock drives the AO's), so
 reads and writes skip DAQmx's implicit start/stop.
 
-Watchdog (``watchdog_timeout_s``, 0.1 s by default; 0: none): a DAQmx watchdog timer task
+Watchdog (``watchdog_timeout_s``, 0.5 s by default; 0: none): a DAQmx watchdog timer task
 (``nidaqmx.system.WatchdogTask``) with the safe valve voltage as the AO channel's expiration
-state and the pump line's safe level as the DO line's; every write (each tick, armed and
-tripped included) resets its timer, so a host that stops (killed, hung) leaves the device
-to drive the valve and the pump to their safe states within the timeout. A device whose
-watchdog timer expired stays locked until a new session clears the expiration at open.
+state and the pump line's safe level as the DO line's, configured at open (the outputs then
+safe) and started by the first write after it, the loop's first tick (the session's set-up
+between the two may take longer than the timeout). Every write (each tick, armed and tripped
+included) resets its timer, so a host that stops (killed, hung, stalled past the timeout)
+leaves the device to drive the valve and the pump to their safe states. An expired watchdog
+locks the outputs: the next write is refused (a DeviceError that ends the session) until a
+new session clears the expiration.
 
 Reads and writes use the stream readers/writers
 (``AnalogMultiChannelReader.read_one_sample`` into a preallocated array,
@@ -103,7 +106,7 @@ class NidaqmxConfig(OutputSafetyConfig):
     (on_demand | hardware | hw_single_point), ``sample_rate_Hz`` and ``buffer_samples``
     (hardware timing only; hw_single_point runs at the loop rate), ``timeout_s`` (per
     read, write and sample clock wait, s), ``watchdog_timeout_s`` (the device's watchdog
-    timer, s; 0 = none), plus the output safety keys
+    timer, s; 0 = none; 0.5 by default), plus the output safety keys
     of :class:`~drivers.channels.OutputSafetyConfig` (``valve_min_V`` /
     ``valve_max_V`` are also the AO channel's range).
     """
@@ -122,7 +125,7 @@ class NidaqmxConfig(OutputSafetyConfig):
     sample_rate_Hz: float = Field(default=10_000.0, gt=0.0, le=10e6)
     buffer_samples: int = Field(default=10_000, ge=2, le=100_000_000)
     timeout_s: float = Field(default=0.1, gt=0.0, le=10.0)
-    watchdog_timeout_s: float = Field(default=0.1, ge=0.0, le=100.0)
+    watchdog_timeout_s: float = Field(default=0.5, ge=0.0, le=100.0)
 
     @model_validator(mode="after")
     def _fill(self) -> "NidaqmxConfig":
@@ -190,6 +193,7 @@ class NidaqmxRig(Rig):
         self._valve_writer: Any = None
         self._pump_writer: Any = None
         self._watchdog: Any = None
+        self._watchdog_running = False
         self._pump_state: bool | None = None
         self._buf = np.zeros(len(INPUT_CHANNELS))
         self._loop_rate_hz: float | None = None
@@ -274,8 +278,8 @@ class NidaqmxRig(Rig):
             if cfg.watchdog_timeout_s > 0:
                 self._watchdog = self._start_watchdog()
             ai.start()  # last: in hardware-timed single point its sample clock times the AO
-            self._ai = ai
             self.safe_state()
+            self._ai = ai  # open: the next write starts the watchdog
         except ni_errors.DaqNotFoundError as exc:
             self._release()
             raise DeviceError(f"NI-DAQmx driver not found on this machine: {exc}") from exc
@@ -287,7 +291,8 @@ class NidaqmxRig(Rig):
             raise
 
     def _start_watchdog(self) -> Any:
-        """The device's watchdog timer: the safe outputs as its expiration states."""
+        """The device's watchdog timer, configured (the safe outputs as its expiration states),
+        started by the first write after open."""
         cfg = self.config
         wdt = WatchdogTask(cfg.device, timeout=cfg.watchdog_timeout_s)
         self._tasks.append(wdt)
@@ -296,9 +301,7 @@ class NidaqmxRig(Rig):
         high = cfg.safe_pump_on if cfg.pump_active_high else not cfg.safe_pump_on
         wdt.cfg_watchdog_do_expir_states([DOExpirationState(
             cfg.pump_line, ni_const.Level.HIGH if high else ni_const.Level.LOW)])
-        wdt.start()
-        # A watchdog that expired under an earlier session leaves the outputs locked: unlock them.
-        wdt.clear_expiration()
+        self._watchdog_running = False
         return wdt
 
     def read(self) -> RawSample:
@@ -357,10 +360,21 @@ class NidaqmxRig(Rig):
                 self._pump_writer.write_one_sample_one_line(line, timeout=self.config.timeout_s)
                 self._pump_state = pump_on
             if self._watchdog is not None:
-                self._watchdog.reset_timer()  # the host is alive: every tick writes
+                self._feed_watchdog()
         except ni_errors.DaqError as exc:
             self._pump_state = None  # unknown now: write it next time
             raise _wrap(exc, "write outputs") from exc
+
+    def _feed_watchdog(self) -> None:
+        """Reset the watchdog's timer (the host is alive: every tick writes); the first write
+        after open starts it, unlocking outputs an earlier session's expiry left locked."""
+        wdt = self._watchdog
+        if self._watchdog_running:
+            wdt.reset_timer()
+        elif self._ai is not None:  # open has finished
+            wdt.start()
+            wdt.clear_expiration()
+            self._watchdog_running = True
 
     def _release(self) -> None:
         tasks, self._tasks = self._tasks, []

@@ -17,8 +17,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("rigctl.cli.export", "export a run's recording as CSV or Parquet"),
     "devices": ("rigctl.cli.devices", "list NI-DAQmx devices, serial ports and CAN interfaces (or why none)"),
     "check": ("rigctl.cli.check", "bring-up check: read every channel for a second (volts, SI, range, noise, "
-                                  "probe agreement)"),
-    "emulate": ("rigctl.cli.emulate", "serve the simulated rig as a serial or CAN device (bring-up without hardware)"),
+                                  "probe agreement, the line's budget)"),
+    "emulate": ("rigctl.cli.emulate", "serve the simulated rig as a serial or CAN device at the line's pace (bring-up "
+                                      "without hardware)"),
     "model": ("rigctl.cli.model", "solve the thermo-hydrodynamic film model"),
     "study": ("rigctl.cli.study", "studies on the simulated rig: the paper's results, its open parameters, the "
                                   "quality index"),
