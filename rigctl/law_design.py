@@ -26,7 +26,7 @@ from drivers.base import Rig
 from drivers.film_cache import load_or_build
 from model.film_table import FilmTableSpec
 from model.operating_point import largest_supply_pressure_Pa, operating_point
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, ObserverWeights, PlantModel, design_observer_law
 
 GRAVITY_M_S2 = 9.81

@@ -30,7 +30,7 @@ from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.control.device_clock import DeviceClock
 from rigctl.control.realtime import RealTimePlan, RealTimeWarning, plan_realtime, rt_throttling_problem
 from rigctl.fanout import fan_out
-from rigctl.config import ConfigError, add_allowed_keys, format_validation_error
+from rigctl.config.loading import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
 from rigctl.control.frame import INDEX, EventKind
@@ -43,7 +43,7 @@ from rigctl.control.pid import PID
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.batch import batch_for
 from rigctl.law_design import observer_for, write_law
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.data.batch_file import consumer_spec
 from rigctl.data.writer import RunFolder, choose_writer, create_run
 from rigctl.control.safety import SafetyMonitor

@@ -24,7 +24,7 @@ import pytest
 
 from drivers.channels import ChannelMap
 from rigctl.operator.check import check_rig
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_rig, run_session
 from rigctl.studies.sweep import QUICK_SETS
 

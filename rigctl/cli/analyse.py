@@ -10,8 +10,8 @@ from typing import Any, Sequence
 
 from rigctl.cli.commands import HELP
 from rigctl.cli.table import format_table
-from rigctl.config import ConfigError
-from rigctl.rig_config import load_rig_config
+from rigctl.config.loading import ConfigError
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.analysis import analyse
 from rigctl.studies.sweep import QUICK_SETS
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from drivers.recording import RECORDING_NAME
 from rigctl.data.listing import find_run
 from rigctl.data.runs import CONFIG_NAME, NotARunError

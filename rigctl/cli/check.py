@@ -7,9 +7,9 @@ import math
 
 from rigctl.cli.commands import HELP
 from drivers.channels import ChannelMap
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.operator.check import check_rig, format_check
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_rig, check_line, loop_clock
 
 

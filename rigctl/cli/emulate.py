@@ -7,9 +7,9 @@ import threading
 import time
 
 from rigctl.cli.commands import HELP
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.operator.emulate import CAN_ADAPTERS, DEVICE_PRIORITY, start_emulator
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.interrupts import interrupts_once
 
 

@@ -6,7 +6,7 @@ import hashlib
 import json
 import sys
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.studies.claims import CLAIM_KEYS, PAPER_CLAIMS, with_targets
 from rigctl.studies.identify import FULL, QUICK, run_identify
 from rigctl.studies.identify_report import fmt

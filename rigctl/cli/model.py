@@ -11,7 +11,7 @@ from typing import Any, Callable
 from rigctl.cli.commands import HELP
 from model import EquilibriumError, FilmSolutionError, ModelConfig, Problem, SolveResult, equilibrium, solve, stiffness_damping
 from rigctl.cli.table import format_table
-from rigctl.config import ConfigError, load_model_config
+from rigctl.config.loading import ConfigError, load_model_config
 from rigctl.studies.plots import film_maps
 
 _ROWS = (

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from rigctl.cli.commands import HELP
 from rigctl.cli.args import check_run
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from drivers.recording import COMPLETE
 from rigctl.data.outcome import DAMAGED_STATUS
 from rigctl.data.runs import open_run

@@ -7,15 +7,15 @@ import sys
 from typing import Any
 
 from rigctl.cli.commands import HELP
-from rigctl.calibration import calibration_copies
+from rigctl.config.calibration import calibration_copies
 from rigctl.cli.summary import format_summary
-from rigctl.config import ConfigError, toml_string
+from rigctl.config.loading import ConfigError, toml_string
 from rigctl.operator.console import has_terminal
 from rigctl.operator.console_process import ConsoleProcess
 from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import command_limits, nominal_valve_gain, run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 

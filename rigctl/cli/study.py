@@ -7,7 +7,7 @@ from typing import Any
 
 from rigctl.cli.commands import HELP
 from rigctl.cli import identify
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
 from rigctl.studies.paper.study import run_paper_study

@@ -1,7 +1,7 @@
 """The schemas of the tick's settings: the gap estimator's and the interlocks' (one source).
 
 The rig configuration's ``[estimator]`` and ``[safety]`` sections are these models
-(:mod:`rigctl.rig_config`), and :class:`~rigctl.control.estimate.GapEstimator` and
+(:mod:`rigctl.config.rig`), and :class:`~rigctl.control.estimate.GapEstimator` and
 :class:`~rigctl.control.safety.SafetyMonitor` validate their arguments through them, so
 a default or an allowed range is written once. A bad value raises
 ``pydantic.ValidationError`` (a ``ValueError``) naming the key.

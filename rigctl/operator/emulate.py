@@ -29,7 +29,7 @@ from drivers.emulators.serial_device import SerialEmulator
 from drivers.emulators.signals import SimSignals
 from drivers.errors import BackendUnavailableError
 from drivers.registry import HARDWARE_HINT
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.session import build_rig, check_line
 
 #: The device-side watchdog: without a request for this long the device drives its safe outputs, s.

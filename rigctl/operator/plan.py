@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from drivers.backends.sim_faults import fault_from_keys
 from drivers.loads import parse_load
-from rigctl.config import ConfigError, format_validation_error
+from rigctl.config.loading import ConfigError, format_validation_error
 from rigctl.control.command_limits import CommandLimits
 from rigctl.control.frame import INDEX
 

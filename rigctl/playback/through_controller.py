@@ -36,7 +36,7 @@ import pyarrow.ipc as ipc
 
 from drivers.channels import ChannelMap
 from drivers.registry import create_rig
-from rigctl.config import apply_overrides, validate
+from rigctl.config.loading import apply_overrides, validate
 from rigctl.control.frame import INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
 from rigctl.data.runs import Run, open_run
 from rigctl.data.writer import create_run
@@ -44,7 +44,7 @@ from rigctl.law_design import observer_for, read_plant
 from rigctl.control.states import CommandRefused
 from rigctl.playback.errors import ReplayError
 from rigctl.playback.recorded_clock import RecordedClock, tick_starts
-from rigctl.rig_config import SAFE_STATE_KEYS, SECTIONS, RigConfig
+from rigctl.config.rig import SAFE_STATE_KEYS, SECTIONS, RigConfig
 from rigctl.session import build_loop
 
 COMPARE_NAME = "compare.arrow"

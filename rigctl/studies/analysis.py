@@ -36,7 +36,7 @@ from drivers.channels import ChannelMap
 from drivers.loads import LoadProfile
 from model.film_table import NoSupplyPressure
 from model.operating_point import largest_supply_pressure_Pa, operating_point
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.pid import ERROR_SCALE_PER_MM
 from rigctl.session import build_rig
 from rigctl.studies.observer_analysis import (

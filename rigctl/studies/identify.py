@@ -34,9 +34,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rigctl.config import ConfigError, default_path
+from rigctl.config.loading import ConfigError, default_path
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.claims import PAPER_CLAIMS, Claim, measured, objective, residuals
 from rigctl.studies.identify_fit import Design, Surface, fit, sensitivity
 from rigctl.studies.identify_space import Grid, Point

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from rigctl.config import default_path
+from rigctl.config.loading import default_path
 from rigctl.studies.claims import AMPLITUDES_N
 from rigctl.studies.identify_fit import DELTA_J, Fit, Surface
 from rigctl.studies.identify_plots import oscillation_map, power_map, profiles

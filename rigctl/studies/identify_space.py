@@ -25,7 +25,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Sequence
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 
 #: The parameters, in the order of every table and array.
 PARAMETERS: tuple[str, ...] = ("valve_gain_Pa_per_V", "rate_hz", "set_point_m", "passive_supply_pressure_Pa",

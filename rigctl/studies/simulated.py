@@ -7,8 +7,8 @@ from pydantic import ValidationError
 from drivers.backends.sim import SimConfig
 from drivers.film_cache import load_or_build
 from model.film_table import FilmTable
-from rigctl.config import ConfigError, format_validation_error
-from rigctl.rig_config import RigConfig
+from rigctl.config.loading import ConfigError, format_validation_error
+from rigctl.config.rig import RigConfig
 
 
 def sim_config(cfg: RigConfig, *, needs: str | None = None, seed: int | None = None) -> SimConfig:

@@ -41,10 +41,10 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.data.verdict import held
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.quality import QualityParams, quality_index
 from rigctl.studies.sweep import PAPER_LOOP, QUICK_SETS, cases_grid, run_sweep
 

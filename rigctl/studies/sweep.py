@@ -26,8 +26,8 @@ from typing import Any, Callable, Iterable, Sequence
 from tqdm import tqdm
 
 from drivers.errors import RigctlError
-from rigctl.config import ConfigError
-from rigctl.rig_config import load_rig_config
+from rigctl.config.loading import ConfigError
+from rigctl.config.rig import load_rig_config
 from rigctl.session import run_session
 from rigctl.studies.simulated import film_table, sim_config
 

@@ -46,9 +46,9 @@ from drivers.backends.sim import SimRig
 from drivers.channels import ChannelMap
 from model.film_table import NoSupplyPressure
 from model.operating_point import largest_supply_pressure_Pa, operating_point
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.frame import DTYPE, INDEX, SafetyState
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.session import build_loop
 from rigctl.studies.analysis import film_loads, loop_model
 from rigctl.studies.simulated import film_table, sim_config

@@ -9,9 +9,9 @@ import numpy as np
 
 from drivers.base import Command, RawSample, Rig, Truth
 from drivers.channels import ChannelMap
-from rigctl.config import validate
+from rigctl.config.loading import validate
 from rigctl.data.writer import create_run
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.session import build_loop, build_rig
 from rigctl.fanout import fan_out
 

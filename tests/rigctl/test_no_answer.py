@@ -11,7 +11,7 @@ from drivers.emulators.serial_device import SerialEmulator
 from drivers.emulators.signals import FixedSignals
 from rigctl.cli.run import ending_message
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import run_session
 from rigctl.studies.sweep import QUICK_SETS
 

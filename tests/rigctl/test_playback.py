@@ -132,7 +132,7 @@ def test_controller_replay_reproduces_the_recorded_commands(recorded, tmp_path):
 
 
 def test_controller_replay_what_if_changes_the_commands(recorded, tmp_path):
-    from rigctl.rig_config import ControlSection
+    from rigctl.config.rig import ControlSection
 
     kp = next(k for k in ControlSection.model_fields if k.startswith("kp"))
     base = float(open_run(recorded).config["control"][kp])
@@ -190,7 +190,7 @@ def test_a_control_replay_with_a_damaged_event_log_says_its_commands_are_missing
 
 
 def test_controller_replay_bad_override_names_the_key(recorded, tmp_path):
-    from rigctl.config import ConfigError
+    from rigctl.config.loading import ConfigError
 
     with pytest.raises(ConfigError, match="nosuchsection"):
         replay_through_controller(recorded, ["nosuchsection.x=1"], out_root=tmp_path)

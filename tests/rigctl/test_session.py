@@ -11,7 +11,7 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.data.runs import open_run
 from rigctl.session import run_session
 from quick_session import FAST, session

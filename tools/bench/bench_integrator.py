@@ -29,7 +29,7 @@ import numpy as np  # noqa: E402
 from drivers.base import Command  # noqa: E402
 from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.data.runs import open_run  # noqa: E402
-from rigctl.rig_config import load_rig_config  # noqa: E402
+from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.session import build_rig, run_session  # noqa: E402
 
 

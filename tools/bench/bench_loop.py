@@ -30,7 +30,7 @@ from drivers.base import Command  # noqa: E402
 from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.control.clock import VirtualClock  # noqa: E402
 from rigctl.control.loop import DEFAULT_RATE_HZ  # noqa: E402
-from rigctl.rig_config import load_rig_config  # noqa: E402
+from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.data.runs import open_run  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
 from rigctl.session import build_loop, build_rig, run_session  # noqa: E402

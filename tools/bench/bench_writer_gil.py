@@ -30,7 +30,7 @@ from rigctl.control.frame import FIELD_NAMES  # noqa: E402
 from rigctl.data.batch_file import consumer_spec  # noqa: E402
 from rigctl.data.stats import RunStats  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
-from rigctl.rig_config import load_rig_config  # noqa: E402
+from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.session import build_loop, build_rig, writer_cpus  # noqa: E402
 
 

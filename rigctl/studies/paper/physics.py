@@ -9,7 +9,7 @@ from drivers.backends.sim import SimConfig
 from drivers.film_cache import load_or_build
 from model.film_table import FilmTable, NoSupplyPressure
 from model.operating_point import largest_supply_pressure_Pa, operating_point
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.frame import SafetyState
 from rigctl.studies.paper.plan import POWER_SAMPLE_HZ
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Sequence
 
-from rigctl.config import default_path
+from rigctl.config.loading import default_path
 from rigctl.studies.claims import PAPER_CLAIMS
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more

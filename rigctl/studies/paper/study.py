@@ -18,9 +18,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rigctl.config import ConfigError, default_path
+from rigctl.config.loading import ConfigError, default_path
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.paper.figures import fig4, fig7, fig8, write_sensitivity_csv
 from rigctl.studies.paper.physics import FIGURE_FIELDS, float_pressure, run_figures
 from rigctl.studies.paper.plan import (AMPLITUDES_N, FULL, NEARLY_CONSTANT, PAPER_PID, QUICK, REPRODUCED_WITHIN,

@@ -27,7 +27,7 @@ def test_operating_point_carries_the_load_and_margins_match_loop_model(capsys):
     assert op["stiffness_N_per_m"] > 0 and op["damping_Ns_per_m"] > 0 and op["force_per_Pa_m2"] > 0
     from drivers.film_cache import load_or_build
     from drivers.backends.sim import SimConfig
-    from rigctl.rig_config import load_rig_config
+    from rigctl.config.rig import load_rig_config
     from rigctl.cli.tune import QUICK_SETS
 
     cfg, _ = load_rig_config(None, list(QUICK_SETS) + ["sim.valve_gain_Pa_per_V=1e4"])

@@ -12,7 +12,7 @@ from pydantic import BaseModel
 from drivers.backends.sim import SimConfig
 from rigctl.cli import main
 from rigctl.data.outcome import BAD_INPUT_STATUS, EXIT_STATUS
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.studies.sweep import QUICK_SETS
 
 from scratch_fs import tmpfs

@@ -7,7 +7,7 @@ import pytest
 
 from model import ModelConfig
 from rigctl.cli import main
-from rigctl.config import ConfigError, apply_overrides, load_model_config, parse_value
+from rigctl.config.loading import ConfigError, apply_overrides, load_model_config, parse_value
 
 KEYS = (
     "load_N total_force_N flow_in_m3_s flow_out_m3_s friction_torque_Nm power_loss_W "

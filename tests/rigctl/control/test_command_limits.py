@@ -4,13 +4,13 @@ operator's choice of what the reset applies while tripped."""
 import pytest
 
 from drivers.channels import ChannelMap
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.command_limits import CommandLimits
 from rigctl.control.frame import INDEX
 from rigctl.control.safety import SafetyMonitor
 from rigctl.control.states import CommandRefused
 from rigctl.operator.dispatch import execute
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_loop, build_rig, command_limits, nominal_valve_gain
 from rigctl.studies.sweep import QUICK_SETS
 from stand_in_loop import UM, make_loop

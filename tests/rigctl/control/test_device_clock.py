@@ -8,9 +8,9 @@ import daqmx
 from drivers.errors import DeviceTimeoutError
 from rigctl.control.device_clock import DeviceClock
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import loop_clock, run_session
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.session import build_rig
 from drivers.channels import ChannelMap
 

@@ -143,7 +143,7 @@ def test_bad_parameters(kwargs, word):
 def test_estimator_takes_the_configuration_section():
     # One schema: the [estimator] section is the estimator's settings, so a configuration
     # value reaches the estimator unchanged and a bad one is refused in both places alike.
-    from rigctl.rig_config import EstimatorSection
+    from rigctl.config.rig import EstimatorSection
 
     section = EstimatorSection(mode="sensor", sensor=3, stale_ticks=7, drift_m=None)
     est = GapEstimator(section, period_s=1e-3)

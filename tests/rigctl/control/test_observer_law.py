@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 from drivers.channels import ChannelMap

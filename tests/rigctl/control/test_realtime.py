@@ -209,7 +209,7 @@ def test_a_fifo_loop_that_never_sleeps_is_refused_while_the_kernel_throttles_it(
 
 # --------------------------------------------------------------------------- a session
 def _real_session(tmp_path, *sets):
-    from rigctl.rig_config import load_rig_config
+    from rigctl.config.rig import load_rig_config
     from rigctl.session import run_session
 
     cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.2", f'recording.root="{tmp_path}"',
@@ -218,7 +218,7 @@ def _real_session(tmp_path, *sets):
 
 
 def test_a_session_refuses_fifo_with_a_throttled_spin_before_it_makes_a_run_folder(tmp_path, monkeypatch):
-    from rigctl.config import ConfigError
+    from rigctl.config.loading import ConfigError
 
     budget = tmp_path / "sched_rt_runtime_us"
     budget.write_text("950000\n")

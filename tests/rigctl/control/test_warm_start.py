@@ -19,7 +19,7 @@ SCRIPT = textwrap.dedent("""
     from numba.core import dispatcher
     from drivers.channels import ChannelMap
     from rigctl.control import clock
-    from rigctl.rig_config import load_rig_config
+    from rigctl.config.rig import load_rig_config
     from rigctl.session import build_loop, build_rig
 
     window = {"open": False}

@@ -8,10 +8,10 @@ import pytest
 
 from drivers.backends.sim import SimConfig
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.metadata import sha256
 from rigctl.operator.check import first_order
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.sweep import QUICK_SETS
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]

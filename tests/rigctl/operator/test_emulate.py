@@ -17,10 +17,10 @@ from drivers.base import Command
 from drivers.emulators.can_device import CanDevice, SerialCanPty, SlcanPty
 from drivers.emulators.signals import FixedSignals
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.operator.emulate import start_emulator
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.sweep import QUICK_SETS
 from quick_session import session
 

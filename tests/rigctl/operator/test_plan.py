@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.frame import FIELD_NAMES, Mode
 from rigctl.data.runs import open_run
 from rigctl.control.command_limits import CommandLimits

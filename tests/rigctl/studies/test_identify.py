@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.studies.claims import AMPLITUDES_N, PAPER_CLAIMS, with_targets
 from rigctl.studies.identify import QUICK, run_identify
 from rigctl.studies.identify_fit import mesh

@@ -15,7 +15,7 @@ from rigctl.control import layout as L
 from rigctl.control.frame import to_columns
 from rigctl.control.observer import observer_command, observer_correct, observer_integrate, observer_predict
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.analysis import analyse
 from rigctl.studies.observer_loop import ObserverLoop

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.study import run_paper_study
 

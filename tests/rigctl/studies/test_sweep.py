@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import CASE_FILE, QUICK_SETS, Case, CaseError, cases_grid, make_executor, run_sweep
 

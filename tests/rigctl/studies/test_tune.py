@@ -6,7 +6,7 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.control.frame import DTYPE
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.tune import FAIL_SCORE, PAPER_GAINS, Objective, SimEvaluator, run_tune, score_frames
 from rigctl.studies.sweep import QUICK_SETS
 

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.channels import CHANNEL_UNITS
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 
 #: Keys of a calibration file that identify the sensor (the rest is the channel's calibration).
 IDENTITY_KEYS = ("channel", "serial_number", "date")

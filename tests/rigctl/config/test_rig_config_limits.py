@@ -6,9 +6,9 @@ import pytest
 
 from drivers.channels import ChannelMap
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.frame import to_columns
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 

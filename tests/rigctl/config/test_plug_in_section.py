@@ -11,9 +11,9 @@ from drivers.base import as_config
 from drivers.channels import ChannelMap
 from drivers.registry import register_backend, unregister_backend
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.session import build_rig
 
 from plant import PlantRig

@@ -15,8 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from drivers.base import SafeStateConfig
 from drivers.channels import ChannelMapConfig
 from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConfig, ModelConfig
-from rigctl.calibration import apply_calibration_files
-from rigctl.config import apply_overrides, check_sections, parse_value, read_config, validate
+from rigctl.config.calibration import apply_calibration_files
+from rigctl.config.loading import apply_overrides, check_sections, parse_value, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.realtime import DEFAULT_PRIORITY
@@ -242,7 +242,7 @@ class SessionSection(_Section):
 
 
 class CalibrationSection(_Section):
-    """Calibration files, one per sensor (rigctl.calibration), applied to ``[channels]``."""
+    """Calibration files, one per sensor (rigctl.config.calibration), applied to ``[channels]``."""
 
     files: list[str] = Field(default_factory=list, description="calibration files (beside the configuration file first)")
 
