@@ -25,7 +25,7 @@ import pytest
 from drivers.channels import ChannelMap
 from rigctl.operator.check import check_rig
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_rig, run_session
+from rigctl.session.run import build_rig, run_session
 from rigctl.studies.sweep import QUICK_SETS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -6,7 +6,7 @@ real rig's channels would carry (the inverse of each channel's calibration) and
 quantises them like the ADC; it also writes the truth (true gap, load, film force,
 power loss, contact). :func:`plant_write` holds a command until the next read.
 :class:`drivers.backends.sim.SimRig` calls both from Python on the real clock; the
-compiled batch loop (:mod:`rigctl.control.batch`) calls them directly, so both clocks run
+compiled batch loop (:mod:`rigctl.session.sim_batch`) calls them directly, so both clocks run
 the same arithmetic and, for one seed, the same noise.
 
 Every array the two functions use travels in one tuple, ``(arena, force_coef, power_coef,

@@ -10,7 +10,7 @@ from drivers.channels import ChannelMap
 from rigctl.config.loading import ConfigError
 from rigctl.operator.check import check_rig, format_check
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_rig, check_line, loop_clock
+from rigctl.session.run import build_rig, check_line, loop_clock
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -16,7 +16,7 @@ from rigctl.operator.control_socket import ensure_token, serve_control
 from rigctl.operator.plan import Plan, join_plans, load_plan, run_plan
 from rigctl.data.outcome import ERROR, EXIT_STATUS, INTERRUPTED, RECORDING_FAILED, TRIPPED
 from rigctl.config.rig import load_rig_config
-from rigctl.session import command_limits, nominal_valve_gain, run_session
+from rigctl.session.run import command_limits, nominal_valve_gain, run_session
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args
 
 

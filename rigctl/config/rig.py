@@ -42,7 +42,7 @@ class ObserverSection(_Section):
     """The observer law (``control.law = "observer"``; docs/control.md).
 
     Tuning (defaults: :class:`rigctl.control.observer_design.ObserverWeights`) and the
-    model it is designed from (:mod:`rigctl.law_design`: unset keys come from what the
+    model it is designed from (:mod:`rigctl.session.law`: unset keys come from what the
     rig knows of itself, the simulated rig's own values; a hardware rig sets them).
     """
 

@@ -5,7 +5,7 @@ under the PID.
 The loop checks every command against one :class:`CommandLimits` in the caller's thread
 (:mod:`rigctl.control.operator_queue`), so the console, the control socket, a plan, a replay
 and Python meet the same limits; a session plan is checked against the same object when it
-is loaded, before anything is driven (:func:`rigctl.session.command_limits`).
+is loaded, before anything is driven (:func:`rigctl.session.run.command_limits`).
 
 The manual valve voltage's ceiling is the voltage whose steady supply pressure, by the
 servovalve's equation (4) ``p = K_sv u``, is ``safety.max_supply_pressure_Pa``: with the

@@ -12,7 +12,7 @@ One tick (see ``ARCHITECTURE.md``)::
     frame -> publish(frame)            # plain tuple in rigctl.control.frame.FIELD_NAMES order
 
 The arithmetic of a tick is :func:`rigctl.control.tick.tick`, the same compiled code the
-batch loop on the virtual clock runs (:mod:`rigctl.batch`); this module is the
+batch loop on the virtual clock runs (:mod:`rigctl.session.sim_batch`); this module is the
 Python composition around it: clock, rig, commands, events.
 
 Default rate: 2 kHz, up to 20 kHz (``loop.rate_hz``); why, and what 5 kHz gains:
@@ -103,7 +103,7 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
             ``queue.put_nowait``), or None.
         publish_block: sink for blocks of frames (a float array, one row per frame in
             FIELD_NAMES order, integer fields as floats; the sink keeps a copy), or None.
-        batch: a compiled batch of ticks for this rig (``rigctl.batch.batch_for``), called with
+        batch: a compiled batch of ticks for this rig (``rigctl.session.sim_batch.batch_for``), called with
             ``rig.compiled_plant().data``; or None. With it, ``publish_block`` and no
             ``publish``, a virtual-clock run goes in compiled batches.
         mode: ``"active"`` (the control law: the ATHB), ``"passive"`` (fixed valve voltage:

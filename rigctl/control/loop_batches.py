@@ -1,7 +1,7 @@
 """The virtual clock's run in compiled batches: :class:`ControlLoop`'s other way to run.
 
 On the virtual clock nothing waits between ticks, so a run goes in batches of up to
-:data:`BATCH_TICKS` ticks through the compiled batch (:mod:`rigctl.batch`), the
+:data:`BATCH_TICKS` ticks through the compiled batch (:mod:`rigctl.session.sim_batch`), the
 same tick and plant arithmetic as the tick-by-tick loop, frame for frame. Between batches
 the loop does what it does at the start of a tick: plan steps, operator commands, events.
 """

@@ -2,7 +2,7 @@
 
 :func:`tick` is the one implementation the loop runs on every clock: the Python loop
 calls it between ``rig.read`` and ``rig.write`` on the real clock, the compiled batch
-loop (:mod:`rigctl.control.batch`) calls it between the simulated rig's compiled read
+loop (:mod:`rigctl.session.sim_batch`) calls it between the simulated rig's compiled read
 and write, replay and studies call it the same way. Its arrays (:class:`TickArrays`)
 are allocated once; a tick allocates nothing.
 

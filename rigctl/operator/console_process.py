@@ -22,7 +22,7 @@ CONSOLE_EXIT_S = 5.0
 
 
 class ConsoleProcess:
-    """Both halves of a console for :func:`rigctl.session.run_session`: an attachment that
+    """Both halves of a console for :func:`rigctl.session.run.run_session`: an attachment that
     learns the run folder, and the foreground that runs ``rigctl console`` beside the loop."""
 
     def __init__(self) -> None:

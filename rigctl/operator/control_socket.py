@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from rigctl.control.frame import EventKind
-from rigctl.fanout import fan_out
+from rigctl.session.fanout import fan_out
 from rigctl.operator.client import SOCKET_NAME, SOURCES, TokenError, read_token, unix_address
 from rigctl.operator.dispatch import WAIT_S, answer, refused, status, submit
 from rigctl.operator.line_server import MAX_CLIENTS, Client, LineServer, Listener

@@ -30,7 +30,7 @@ from drivers.emulators.signals import SimSignals
 from drivers.errors import BackendUnavailableError
 from drivers.registry import HARDWARE_HINT
 from rigctl.config.rig import RigConfig
-from rigctl.session import build_rig, check_line
+from rigctl.session.run import build_rig, check_line
 
 #: The device-side watchdog: without a request for this long the device drives its safe outputs, s.
 WATCHDOG_S = 0.5

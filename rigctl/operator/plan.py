@@ -172,7 +172,7 @@ class Plan:
 def load_plan(path: str | Path, *, backend: str, limits: CommandLimits, first_step: int = 1) -> Plan:
     """Read and check a plan; :class:`ConfigError` naming the file, the step and the key.
 
-    ``limits`` are the session's command limits (:func:`rigctl.session.command_limits`): a
+    ``limits`` are the session's command limits (:func:`rigctl.session.run.command_limits`): a
     set point outside the gap limits, a valve voltage above what the pressure limit allows
     or gains under a law that has none are refused here, before anything is driven, as the
     loop would refuse them when the step comes."""

@@ -2,7 +2,7 @@
 
 :func:`replay_through_controller` feeds the recorded measurements (the raw volts, through
 the ``replay`` backend) to the controller again: the run's own ``config.toml`` with
-``--set`` overrides, the loop of :func:`rigctl.session.build_loop`, one tick per recorded
+``--set`` overrides, the loop of :func:`rigctl.session.run.build_loop`, one tick per recorded
 row on the recorded run's own tick times, and the recorded operator commands (set point,
 mode, gains, manual voltage, pump, trip, reset, mark) applied at the ticks they were
 applied. The result is a new run folder whose ``recording.arrow`` holds the replayed loop's
@@ -40,12 +40,12 @@ from rigctl.config.loading import apply_overrides, validate
 from rigctl.control.frame import INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
 from rigctl.data.runs import Run, open_run
 from rigctl.data.writer import create_run
-from rigctl.law_design import observer_for, read_plant
+from rigctl.session.law import observer_for, read_plant
 from rigctl.control.states import CommandRefused
 from rigctl.playback.errors import ReplayError
 from rigctl.playback.recorded_clock import RecordedClock, tick_starts
 from rigctl.config.rig import SAFE_STATE_KEYS, SECTIONS, RigConfig
-from rigctl.session import build_loop
+from rigctl.session.run import build_loop
 
 COMPARE_NAME = "compare.arrow"
 

@@ -38,7 +38,7 @@ from model.film_table import NoSupplyPressure
 from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config.loading import ConfigError
 from rigctl.control.pid import ERROR_SCALE_PER_MM
-from rigctl.session import build_rig
+from rigctl.session.run import build_rig
 from rigctl.studies.observer_analysis import (
     PREDICT_DURATION_S, PREDICT_WINDOW_S, LoadCase, analyse_observer, bounds, load_case, point_config, reduction,
     rig_plant,

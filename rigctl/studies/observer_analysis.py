@@ -5,7 +5,7 @@ At the operating point of :func:`model.operating_point.operating_point` (a gap a
 supply pressure that carries the mean load there), the rig is the linear plant
 :class:`rigctl.control.observer_design.PlantModel` of the film's K, B and dF/dp_s, the
 rotor mass and the valve; the law is the one the rig would run there, designed by
-:func:`rigctl.law_design.observer_for` (set point and, with ``--load-N``, design load
+:func:`rigctl.session.law.observer_for` (set point and, with ``--load-N``, design load
 moved to the point), closed around that plant (:class:`rigctl.studies.observer_loop.ObserverLoop`).
 
 Predicted peak-to-peak: the linear closed loop from rest for :data:`PREDICT_DURATION_S`,
@@ -31,7 +31,7 @@ from drivers.loads import LoadProfile
 from rigctl.control.estimate import probe_xy
 from rigctl.control.estimate_kernel import plane_fits
 from rigctl.control.observer_design import PlantModel
-from rigctl.law_design import observer_for, plant_model
+from rigctl.session.law import observer_for, plant_model
 from rigctl.studies.observer_loop import ObserverLoop
 from rigctl.studies.sampled import pole_table
 from rigctl.studies.state_feedback_bound import EFFORTS_PA_PER_UM, INTEGRAL_TIME_S, bound
@@ -112,7 +112,7 @@ def point_config(cfg: Any, gap_m: float | None, load_N: float | None) -> Any:
 
 def law_loop(cfg: Any, rig: Rig, design_plant: PlantModel, plant: PlantModel, rate_hz: float) -> ObserverLoop:
     """The observer law the rig would run at ``rate_hz`` around ``plant``, designed from
-    ``design_plant`` (:func:`rigctl.law_design.plant_model`), whose valve follows the plant's
+    ``design_plant`` (:func:`rigctl.session.law.plant_model`), whose valve follows the plant's
     unless ``control.observer.valve_time_constant_s`` fixes it."""
     if cfg.control.observer.valve_time_constant_s is None:
         design_plant = dataclasses.replace(design_plant, valve_time_constant_s=plant.valve_time_constant_s)

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from drivers.errors import RigctlError
 from rigctl.config.loading import ConfigError
 from rigctl.config.rig import load_rig_config
-from rigctl.session import run_session
+from rigctl.session.run import run_session
 from rigctl.studies.simulated import film_table, sim_config
 
 #: ``--quick`` overrides shared by the studies, ``tune`` and ``analyse``: a coarse film grid

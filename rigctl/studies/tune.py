@@ -2,7 +2,7 @@
 
 Each evaluation of a gain set (Kp, Ki, Kd in the controller's units: V/mm, V/(mm s),
 V s/mm) is one session of the configured loop and simulated rig (the same
-:func:`rigctl.session.build_loop` as ``rigctl run``) on the virtual clock, under the
+:func:`rigctl.session.run.build_loop` as ``rigctl run``) on the virtual clock, under the
 configuration's own load profile (``sim.load``), from the rig's initial equilibrium,
 with the same noise seed every time (common random numbers: two gain sets differ only
 by their gains, and the search is deterministic). Nothing is recorded; frames are
@@ -49,7 +49,7 @@ from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config.loading import ConfigError
 from rigctl.control.frame import DTYPE, INDEX, SafetyState
 from rigctl.config.rig import RigConfig
-from rigctl.session import build_loop
+from rigctl.session.run import build_loop
 from rigctl.studies.analysis import film_loads, loop_model
 from rigctl.studies.simulated import film_table, sim_config
 

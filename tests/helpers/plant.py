@@ -12,8 +12,8 @@ from drivers.channels import ChannelMap
 from rigctl.config.loading import validate
 from rigctl.data.writer import create_run
 from rigctl.config.rig import RigConfig
-from rigctl.session import build_loop, build_rig
-from rigctl.fanout import fan_out
+from rigctl.session.run import build_loop, build_rig
+from rigctl.session.fanout import fan_out
 
 UM = 1e-6
 PLANT = "replaytest_plant"

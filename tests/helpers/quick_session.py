@@ -3,7 +3,7 @@ the operator's tests that warm the film table before their clock matters."""
 from __future__ import annotations
 
 from rigctl.config.rig import load_rig_config
-from rigctl.session import run_session
+from rigctl.session.run import run_session
 from rigctl.studies.sweep import QUICK_SETS
 
 FAST = list(QUICK_SETS)

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import rigctl.cli  # noqa: E402,F401  (what `rigctl run` imports)
 import rigctl.control.loop as loop_module  # noqa: E402
 from rigctl.config.rig import load_rig_config  # noqa: E402
-from rigctl.session import run_session  # noqa: E402
+from rigctl.session.run import run_session  # noqa: E402
 
 
 def _session(tmp: str, overrides: list[str]) -> dict:

@@ -30,7 +30,7 @@ from drivers.base import Command  # noqa: E402
 from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.data.runs import open_run  # noqa: E402
 from rigctl.config.rig import load_rig_config  # noqa: E402
-from rigctl.session import build_rig, run_session  # noqa: E402
+from rigctl.session.run import build_rig, run_session  # noqa: E402
 
 
 class _Clock:

@@ -28,12 +28,12 @@ from drivers.channels import ChannelMap  # noqa: E402
 from drivers.registry import register_backend  # noqa: E402
 from rigctl.config.loading import validate  # noqa: E402
 from rigctl.control.frame import DTYPE, FIELD_NAMES, INDEX  # noqa: E402
-from rigctl.fanout import fan_out  # noqa: E402
+from rigctl.session.fanout import fan_out  # noqa: E402
 from rigctl.view.liveview import LiveView  # noqa: E402
 from rigctl.playback import replay_to_viewer  # noqa: E402
 from rigctl.config.rig import RigConfig  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
-from rigctl.session import build_loop, build_rig  # noqa: E402
+from rigctl.session.run import build_loop, build_rig  # noqa: E402
 
 UM = 1e-6
 

@@ -33,7 +33,7 @@ from rigctl.control.loop import DEFAULT_RATE_HZ  # noqa: E402
 from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.data.runs import open_run  # noqa: E402
 from rigctl.data.writer import create_run  # noqa: E402
-from rigctl.session import build_loop, build_rig, run_session  # noqa: E402
+from rigctl.session.run import build_loop, build_rig, run_session  # noqa: E402
 
 
 def _virtual_run(cfg, raw, cm, seconds: float, batched: bool) -> float:

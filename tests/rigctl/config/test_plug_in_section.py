@@ -14,7 +14,7 @@ from rigctl.cli import main
 from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_rig
+from rigctl.session.run import build_rig
 
 from plant import PlantRig
 

@@ -9,7 +9,7 @@ from rigctl.cli import main
 from rigctl.config.loading import ConfigError
 from rigctl.control.frame import to_columns
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 
 

@@ -7,7 +7,7 @@ import pytest
 from drivers.channels import ChannelMap
 from rigctl.control.frame import FIELD_NAMES, INDEX, to_columns
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 
 

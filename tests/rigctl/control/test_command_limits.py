@@ -11,7 +11,7 @@ from rigctl.control.safety import SafetyMonitor
 from rigctl.control.states import CommandRefused
 from rigctl.operator.dispatch import execute
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig, command_limits, nominal_valve_gain
+from rigctl.session.run import build_loop, build_rig, command_limits, nominal_valve_gain
 from rigctl.studies.sweep import QUICK_SETS
 from stand_in_loop import UM, make_loop
 

@@ -9,9 +9,9 @@ from drivers.errors import DeviceTimeoutError
 from rigctl.control.device_clock import DeviceClock
 from rigctl.data.runs import open_run
 from rigctl.config.rig import load_rig_config
-from rigctl.session import loop_clock, run_session
+from rigctl.session.run import loop_clock, run_session
 from rigctl.config.loading import ConfigError
-from rigctl.session import build_rig
+from rigctl.session.run import build_rig
 from drivers.channels import ChannelMap
 
 PERIOD_NS = 1_000_000  # 1 kHz

@@ -8,7 +8,7 @@ import pytest
 
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 from drivers.channels import ChannelMap
 
@@ -153,10 +153,10 @@ def test_passive_to_active_is_bumpless_and_ramps_are_followed():
 def test_a_controller_replay_of_an_observer_run_gives_the_same_commands(tmp_path):
     # The replay backend knows nothing of the rig's mechanics: the law is designed again
     # from the model the run recorded (law.json), and every command is the same.
-    from rigctl.law_design import LAW_NAME
+    from rigctl.session.law import LAW_NAME
     from rigctl.playback import replay_through_controller
     from rigctl.data.runs import open_run
-    from rigctl.session import run_session
+    from rigctl.session.run import run_session
 
     cfg, raw = load_rig_config(None, list(QUICK_SETS) + ['loop.clock="virtual"', "loop.duration_s=0.5",
                                                           f'recording.root="{tmp_path}"'])

@@ -210,7 +210,7 @@ def test_a_fifo_loop_that_never_sleeps_is_refused_while_the_kernel_throttles_it(
 # --------------------------------------------------------------------------- a session
 def _real_session(tmp_path, *sets):
     from rigctl.config.rig import load_rig_config
-    from rigctl.session import run_session
+    from rigctl.session.run import run_session
 
     cfg, raw = load_rig_config(None, ['loop.clock="real"', "loop.duration_s=0.2", f'recording.root="{tmp_path}"',
                                       *QUICK_SETS, *sets])

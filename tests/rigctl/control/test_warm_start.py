@@ -20,7 +20,7 @@ SCRIPT = textwrap.dedent("""
     from drivers.channels import ChannelMap
     from rigctl.control import clock
     from rigctl.config.rig import load_rig_config
-    from rigctl.session import build_loop, build_rig
+    from rigctl.session.run import build_loop, build_rig
 
     window = {"open": False}
     late = []

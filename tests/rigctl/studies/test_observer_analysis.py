@@ -16,7 +16,7 @@ from rigctl.control.frame import to_columns
 from rigctl.control.observer import observer_command, observer_correct, observer_integrate, observer_predict
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.analysis import analyse
 from rigctl.studies.observer_loop import ObserverLoop
 from rigctl.studies.sampled import expm, sample

@@ -15,7 +15,7 @@ import pytest
 
 from rigctl.control.frame import FIELD_NAMES
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args, viewer_sinks
-from rigctl.fanout import fan_out
+from rigctl.session.fanout import fan_out
 from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
 from rigctl.view.liveview import LiveView
 from rigctl.view.sinks import LiveViewError, parse_sink

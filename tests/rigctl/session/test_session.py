@@ -13,7 +13,7 @@ from rigctl.cli import main
 from rigctl.control.frame import FIELD_NAMES
 from rigctl.config.rig import load_rig_config
 from rigctl.data.runs import open_run
-from rigctl.session import run_session
+from rigctl.session.run import run_session
 from quick_session import FAST, session
 
 
@@ -33,7 +33,7 @@ def test_two_virtual_runs_with_one_seed_record_identical_frames(tmp_path):
 def test_a_virtual_run_faster_than_its_writer_records_every_tick(tmp_path, monkeypatch):
     # The virtual clock has no deadline: it waits for the writer instead of dropping frames.
     # A hand-off of 1024 frames against 20 000 ticks at 20 kHz makes the loop outrun it.
-    import rigctl.session as session_module
+    import rigctl.session.run as session_module
 
     real_create_run = session_module.create_run
     monkeypatch.setattr(session_module, "create_run", lambda *a, **kw: real_create_run(*a, max_pending=1024, **kw))

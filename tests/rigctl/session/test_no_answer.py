@@ -12,7 +12,7 @@ from drivers.emulators.signals import FixedSignals
 from rigctl.cli.run import ending_message
 from rigctl.data.runs import open_run
 from rigctl.config.rig import load_rig_config
-from rigctl.session import run_session
+from rigctl.session.run import run_session
 from rigctl.studies.sweep import QUICK_SETS
 
 _channels = itertools.count()

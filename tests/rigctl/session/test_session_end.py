@@ -110,7 +110,7 @@ def test_a_writer_process_that_is_killed_stops_the_rig(tmp_path) -> None:
         return attach()
 
     from rigctl.config.rig import load_rig_config
-    from rigctl.session import run_session
+    from rigctl.session.run import run_session
 
     cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="real"', "loop.duration_s=3",
                                       f'recording.root="{tmp_path}"', 'recording.writer="process"'])

@@ -29,7 +29,7 @@ from rigctl.data.runs import Run, open_run
 from rigctl.operator.dispatch import execute
 from rigctl.operator.words import WordError, parse
 from rigctl.config.rig import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 from ticking_session import TickingSession
 

@@ -29,7 +29,7 @@ from rigctl.control import compile_ahead
 from rigctl.control.clock import RealClock, VirtualClock
 from rigctl.control.device_clock import DeviceClock
 from rigctl.control.realtime import RealTimePlan, RealTimeWarning, plan_realtime, rt_throttling_problem
-from rigctl.fanout import fan_out
+from rigctl.session.fanout import fan_out
 from rigctl.config.loading import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
@@ -41,14 +41,14 @@ from rigctl.data.verdict import judge
 from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.observer_design import ObserverDesign
-from rigctl.batch import batch_for
-from rigctl.law_design import observer_for, write_law
+from rigctl.session.sim_batch import batch_for
+from rigctl.session.law import observer_for, write_law
 from rigctl.config.rig import RigConfig
 from rigctl.data.batch_file import consumer_spec
 from rigctl.data.writer import RunFolder, choose_writer, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
-from rigctl.session_end import SessionWatch, interrupts_once
+from rigctl.session.end import SessionWatch, interrupts_once
 
 _I_GAP, _I_SET_POINT, _I_VALVE = INDEX["gap_m"], INDEX["set_point_m"], INDEX["valve_voltage_V"]
 
@@ -151,7 +151,7 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
     """The control loop of a configuration around an already built rig.
 
     ``observer``: the observer law's design when the caller made it (default: designed
-    here from the configuration and the rig, :func:`rigctl.law_design.observer_for`).
+    here from the configuration and the rig, :func:`rigctl.session.law.observer_for`).
     ``realtime``: the real clock's plan when the caller made it (default:
     :func:`realtime_plan`).
     """
@@ -381,7 +381,7 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
             if observer is not None:
                 write_law(run.path, observer)
             # Frames reach the recorder in blocks: a virtual-clock run of the simulated
-            # rig then goes in compiled batches (rigctl.batch). With no deadline
+            # rig then goes in compiled batches (rigctl.session.sim_batch). With no deadline
             # to keep, the virtual clock waits for the writer rather than outrun the disk
             # and drop frames; the real clock never waits (its drops are counted).
             sink = run.publish_block_waiting if cfg.loop.clock == "virtual" else run.publish_block
