@@ -84,3 +84,9 @@ def test_every_error_of_the_application_derives_from_the_one_root():
     assert len(bases) > 15
     loose = sorted(n for n in bases if not rooted(n))
     assert not loose, f"error classes outside the root drivers.errors.RigctlError: {loose}"
+
+
+def test_every_module_of_rigctl_is_in_a_room():
+    # The top of rigctl/ holds its __init__.py and at most two modules; the rest is in rooms.
+    top = sorted(p.name for p in (ROOT / "rigctl").glob("*.py") if p.name != "__init__.py")
+    assert len(top) <= 2, f"modules at the top of rigctl/ (put them in a room): {top}"

@@ -1,7 +1,7 @@
 """The ``rigctl`` command line: argparse only, one module per command, registered by import path.
 
 Each module registers one command's parser and turns its arguments into a call of the
-application (``rigctl.session.run``, ``rigctl.playback``, ``rigctl.studies``, ``rigctl.data``);
+application (``rigctl.session``, ``rigctl.playback``, ``rigctl.studies``, ``rigctl.data``);
 no module elsewhere imports from here. The commands are named in
 :mod:`rigctl.cli.commands` with their one-line help; ``main`` imports only the module
 of the command it runs, so that a light command (``rigctl ctl``) starts in tens of

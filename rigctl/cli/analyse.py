@@ -1,5 +1,5 @@
 """``rigctl analyse``: the gap loop linearised at an operating point of the simulated rig
-(:func:`rigctl.studies.analysis.analyse`), printed as tables or JSON.
+(:func:`rigctl.studies.loop.analysis.analyse`), printed as tables or JSON.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from rigctl.cli.commands import HELP
 from rigctl.cli.table import format_table
 from rigctl.config.loading import ConfigError
 from rigctl.config.rig import load_rig_config
-from rigctl.studies.analysis import analyse
+from rigctl.studies.loop.analysis import analyse
 from rigctl.studies.sweep import QUICK_SETS
 
 

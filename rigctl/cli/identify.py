@@ -7,10 +7,10 @@ import json
 import sys
 
 from rigctl.config.loading import ConfigError
-from rigctl.studies.claims import CLAIM_KEYS, PAPER_CLAIMS, with_targets
-from rigctl.studies.identify import FULL, QUICK, run_identify
-from rigctl.studies.identify_report import fmt
-from rigctl.studies.identify_space import DISPLAY, PARAMETERS
+from rigctl.studies.paper.claims import CLAIM_KEYS, PAPER_CLAIMS, with_targets
+from rigctl.studies.identify.study import FULL, QUICK, run_identify
+from rigctl.studies.identify.report import fmt
+from rigctl.studies.identify.space import DISPLAY, PARAMETERS
 from rigctl.studies.sweep import CaseError
 
 _DESCRIPTION = """\

@@ -11,8 +11,8 @@ from rigctl.config.loading import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
 from rigctl.studies.paper.study import run_paper_study
-from rigctl.studies.quality import QualityParams
-from rigctl.studies.study_quality import FULL, QUICK, format_best_table, run_quality_study
+from rigctl.studies.quality.index import QualityParams
+from rigctl.studies.quality.study import FULL, QUICK, format_best_table, run_quality_study
 from rigctl.studies.sweep import CaseError
 
 

@@ -21,7 +21,7 @@ from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
-from rigctl.data.writer import run_name_slug
+from rigctl.data.run_folder import run_name_slug
 
 OBSERVER = ObserverWeights()
 

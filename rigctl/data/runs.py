@@ -8,7 +8,7 @@ A run is one folder under a root (``runs/`` by default)::
         events.jsonl      one JSON object per line: t_s, wall_utc, kind, detail
         summary.json      written at close: caller figures + counters; absent after a crash
 
-:mod:`rigctl.data.writer` makes them (:func:`~rigctl.data.writer.create_run`),
+:mod:`rigctl.data.run_folder` makes them (:func:`~rigctl.data.run_folder.create_run`),
 :mod:`rigctl.data.listing` lists them; this module opens one in one call::
 
     from rigctl.data.runs import open_run

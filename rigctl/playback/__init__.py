@@ -1,6 +1,6 @@
 """Recorded runs again: to the viewer, and through the controller.
 
-This room sits above :mod:`rigctl.session.run` (it replays a session's run through the loop a
+This room sits above :mod:`rigctl.session` (it replays a session's run through the loop a
 session builds) and below the command line.
 
 ``replay_to_viewer`` (:mod:`rigctl.playback.to_viewer`)

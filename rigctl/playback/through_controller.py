@@ -39,7 +39,7 @@ from drivers.registry import create_rig
 from rigctl.config.loading import apply_overrides, validate
 from rigctl.control.frame import INDEX, OPERATOR_EVENTS, EventKind, Mode, SafetyState
 from rigctl.data.runs import Run, open_run
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 from rigctl.session.law import observer_for, read_plant
 from rigctl.control.states import CommandRefused
 from rigctl.playback.errors import ReplayError

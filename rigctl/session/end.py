@@ -22,7 +22,7 @@ import logging
 from typing import Any, Optional
 
 from rigctl.control.frame import INDEX, EventKind, SafetyState, TripCause
-from rigctl.data.writer import RunFolder
+from rigctl.data.run_folder import RunFolder
 from rigctl.interrupts import interrupts_once  # noqa: F401 (the session's: rigctl.session.run imports it here)
 
 log = logging.getLogger(__name__)

@@ -45,7 +45,7 @@ from rigctl.session.sim_batch import batch_for
 from rigctl.session.law import observer_for, write_law
 from rigctl.config.rig import RigConfig
 from rigctl.data.batch_file import consumer_spec
-from rigctl.data.writer import RunFolder, choose_writer, create_run
+from rigctl.data.run_folder import RunFolder, choose_writer, create_run
 from rigctl.control.safety import SafetyMonitor
 from rigctl.data.stats import RunStats
 from rigctl.session.end import SessionWatch, interrupts_once

@@ -1,6 +1,9 @@
-"""Research on the simulated rig: parameter sweeps, the paper study, the quality index
-and its study, PID tuning, the linearised loop's analysis and the film-map plots.
+"""Research on the simulated rig, by group: ``sweep`` (sessions through an executor),
+``paper/`` (the paper's study and its claims), ``identify/`` (the paper's open parameters
+from its claims), ``quality/`` (the quality index and its study), ``loop/`` (the
+linearised loop's analysis), ``tune`` (PID tuning), ``plots`` (the film maps) and
+``simulated`` (the simulated rig as the studies use it).
 
-It may import :mod:`rigctl.session.run`, :mod:`rigctl.data`, :mod:`rigctl.control`, the
-configuration modules, :mod:`drivers` and :mod:`model`; never :mod:`rigctl.cli`.
+It may import :mod:`rigctl.session`, :mod:`rigctl.data`, :mod:`rigctl.control`,
+:mod:`rigctl.config`, :mod:`drivers` and :mod:`model`; never :mod:`rigctl.cli`.
 """

@@ -21,7 +21,7 @@ the surfaces touch, or yields a non-finite value ends at once and scores
 ``FAIL_SCORE * (2 - t_fail/T)``: worse than any session that survives, and better the
 longer it lasted, so the search is pushed back towards stable gains without crashing.
 
-GM is the least linear gain margin of the loop (:class:`rigctl.studies.analysis.LoopModel`, as
+GM is the least linear gain margin of the loop (:class:`rigctl.studies.loop.analysis.LoopModel`, as
 ``rigctl analyse``) at the set point under the least, the mean and the largest force
 the film carries during the load profile; an unstable linearisation counts as at least
 GM_min short. Without this term the search runs to gains at the edge of stability,
@@ -50,7 +50,7 @@ from rigctl.config.loading import ConfigError
 from rigctl.control.frame import DTYPE, INDEX, SafetyState
 from rigctl.config.rig import RigConfig
 from rigctl.session.run import build_loop
-from rigctl.studies.analysis import film_loads, loop_model
+from rigctl.studies.loop.analysis import film_loads, loop_model
 from rigctl.studies.simulated import film_table, sim_config
 
 #: The paper's gains, read per millimetre of gap error (docs/control.md).

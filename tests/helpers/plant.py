@@ -10,7 +10,7 @@ import numpy as np
 from drivers.base import Command, RawSample, Rig, Truth
 from drivers.channels import ChannelMap
 from rigctl.config.loading import validate
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 from rigctl.config.rig import RigConfig
 from rigctl.session.run import build_loop, build_rig
 from rigctl.session.fanout import fan_out

@@ -32,7 +32,7 @@ from rigctl.session.fanout import fan_out  # noqa: E402
 from rigctl.view.liveview import LiveView  # noqa: E402
 from rigctl.playback import replay_to_viewer  # noqa: E402
 from rigctl.config.rig import RigConfig  # noqa: E402
-from rigctl.data.writer import create_run  # noqa: E402
+from rigctl.data.run_folder import create_run  # noqa: E402
 from rigctl.session.run import build_loop, build_rig  # noqa: E402
 
 UM = 1e-6

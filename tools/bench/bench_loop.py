@@ -32,7 +32,7 @@ from rigctl.control.clock import VirtualClock  # noqa: E402
 from rigctl.control.loop import DEFAULT_RATE_HZ  # noqa: E402
 from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.data.runs import open_run  # noqa: E402
-from rigctl.data.writer import create_run  # noqa: E402
+from rigctl.data.run_folder import create_run  # noqa: E402
 from rigctl.session.run import build_loop, build_rig, run_session  # noqa: E402
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
 from rigctl.data.runs import open_run
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 
 
 def _template() -> list:

@@ -29,7 +29,7 @@ from drivers.channels import ChannelMap  # noqa: E402
 from rigctl.control.frame import FIELD_NAMES  # noqa: E402
 from rigctl.data.batch_file import consumer_spec  # noqa: E402
 from rigctl.data.stats import RunStats  # noqa: E402
-from rigctl.data.writer import create_run  # noqa: E402
+from rigctl.data.run_folder import create_run  # noqa: E402
 from rigctl.config.rig import load_rig_config  # noqa: E402
 from rigctl.session.run import build_loop, build_rig, writer_cpus  # noqa: E402
 

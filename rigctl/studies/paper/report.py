@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from rigctl.config.loading import default_path
-from rigctl.studies.claims import PAPER_CLAIMS
+from rigctl.studies.paper.claims import PAPER_CLAIMS
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
 

@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rigctl.studies.claims import PAPER_CLAIMS, measured, objective, residuals
+from rigctl.studies.paper.claims import PAPER_CLAIMS, measured, objective, residuals
 from rigctl.studies.paper.plan import (AMPLITUDES_N, NEARLY_CONSTANT, PAPER_OSCILLATION_REDUCTION,
                                        PAPER_POWER_REDUCTION, REPRODUCED_WITHIN, SENSITIVITY_AMPLITUDE_N, Variant)
 
@@ -125,7 +125,7 @@ def claims(main: dict[str, list[dict]], h: dict[str, Any], sp: float) -> list[di
 
 
 def claim_objective(main: dict[str, list[dict]]) -> dict[str, Any]:
-    """The identification's objective J (:mod:`rigctl.studies.claims`) on these runs."""
+    """The identification's objective J (:mod:`rigctl.studies.paper.claims`) on these runs."""
     def col(rows: list[dict], key: str) -> np.ndarray:
         return np.array([np.nan if r["tripped"] else r[key] for r in rows])
 

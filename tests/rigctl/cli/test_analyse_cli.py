@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rigctl.studies.analysis import LoopModel
+from rigctl.studies.loop.analysis import LoopModel
 from rigctl.cli import main
 
 # The PID's loop as the paper's gains make it with a 10 kPa/V valve (the figures docs/tune.md quotes).

@@ -165,7 +165,7 @@ def test_out_on_a_read_only_place(tmp_path, capsys) -> None:
     (["--from", "nan", "--rrd", "x.rrd"], ["--from", "nan"]),
 ])
 def test_replay_options_at_their_edges(tmp_path, capsys, argv, names) -> None:
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     with create_run(tmp_path / "runs", name="r") as run:
         pass

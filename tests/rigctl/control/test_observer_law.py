@@ -171,7 +171,7 @@ def _stable_on(valve_gain_factor: float, time_constant_factor: float, weights: O
     """The law designed for PLANT, closed around a plant whose valve differs by the factors."""
     from dataclasses import replace
 
-    from rigctl.studies.observer_loop import ObserverLoop
+    from rigctl.studies.loop.observer_loop import ObserverLoop
 
     truth = replace(PLANT, valve_gain_Pa_per_V=PLANT.valve_gain_Pa_per_V * valve_gain_factor,
                     valve_time_constant_s=PLANT.valve_time_constant_s * time_constant_factor)

@@ -21,7 +21,7 @@ import sys
 import time
 
 from rigctl.control.frame import DTYPE, FIELD_NAMES
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 
 
 # Ctrl-C as a terminal's foreground process gets it, whoever started this: a shell without job

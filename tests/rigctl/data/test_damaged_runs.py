@@ -16,7 +16,7 @@ from drivers.recording import RECORDING_NAME
 from rigctl.cli import main
 from rigctl.data.events import EVENTS_NAME
 from rigctl.data.runs import CONFIG_NAME, SUMMARY_NAME, open_run
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 
 from scratch_fs import tmpfs
 from frames import frame

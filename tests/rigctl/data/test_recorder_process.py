@@ -183,7 +183,7 @@ def test_an_in_process_batch_consumer_gets_every_frame_beside_the_writer_process
 
 
 def test_auto_takes_the_writer_process_on_the_real_clock_only() -> None:
-    from rigctl.data.writer import choose_writer
+    from rigctl.data.run_folder import choose_writer
     from rigctl.session.run import writer_cpus
 
     assert choose_writer("auto", "real") == "process"

@@ -21,7 +21,7 @@ from rigctl.data.listing import list_runs
 from rigctl.data.reading import read_recording
 from rigctl.data.recorder import Recorder
 from rigctl.data.runs import SUMMARY_NAME, NotARunError, open_run
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 
 from frames import FakeClock, frame
 

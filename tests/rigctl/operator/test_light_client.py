@@ -16,7 +16,7 @@ from rigctl.operator.words import MODES, QUERIES, USAGE, parse
 #: What a light client must not load: the compiled loop, the film model, the recorder,
 #: the viewer, the plots, the configuration's schema.
 HEAVY = ("numba", "numpy", "scipy", "rerun", "matplotlib", "pyarrow", "pydantic", "tqdm", "model",
-         "rigctl.control", "rigctl.session.run", "rigctl.data.writer", "drivers.backends")
+         "rigctl.control", "rigctl.session.run", "rigctl.data.run_folder", "drivers.backends")
 
 
 #: Runs one command line in a fresh interpreter and prints what it imported (sys.modules).

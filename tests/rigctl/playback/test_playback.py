@@ -84,7 +84,7 @@ def test_replay_paced_sends_the_same_rows(recorded, tmp_path):
 def test_replay_of_a_hardware_run_has_no_sim_entities(tmp_path):
     from frames import synthetic_frame
 
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     with create_run(tmp_path, "hw", {"loop": {"rate_hz": 100.0}}) as run:
         for k in range(300):

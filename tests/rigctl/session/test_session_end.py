@@ -157,7 +157,7 @@ def test_a_tripped_session_exits_3_and_says_why(tmp_path, capsys) -> None:
 
 
 def test_runs_outside_a_session_still_say_how_they_ended(tmp_path) -> None:
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     with create_run(tmp_path) as run:
         pass

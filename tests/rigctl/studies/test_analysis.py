@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from rigctl.studies.analysis import LoopModel
+from rigctl.studies.loop.analysis import LoopModel
 
 PAPER = dict(mass_kg=5.5, stiffness_N_per_m=0.9e6, damping_Ns_per_m=2.6e3, force_per_Pa_m2=4.6e-3,
              valve_gain_Pa_per_V=1e4, valve_time_constant_s=5e-3, kp=7.5, ki=15.0, kd=0.05, error_scale=1e3)

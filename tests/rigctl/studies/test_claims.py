@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigctl.studies.claims import CLAIM_KEYS, PAPER_CLAIMS, measured, objective, residuals, with_targets
+from rigctl.studies.paper.claims import CLAIM_KEYS, PAPER_CLAIMS, measured, objective, residuals, with_targets
 
 THB_PP = np.array([30e-6, 37e-6, 44e-6, 52e-6])
 THB_W = np.array([48.0, 51.0, 55.0, 61.0])

@@ -14,10 +14,10 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.config.loading import ConfigError
-from rigctl.studies.claims import AMPLITUDES_N, PAPER_CLAIMS, with_targets
-from rigctl.studies.identify import QUICK, run_identify
-from rigctl.studies.identify_fit import mesh
-from rigctl.studies.identify_space import Grid, Point
+from rigctl.studies.paper.claims import AMPLITUDES_N, PAPER_CLAIMS, with_targets
+from rigctl.studies.identify.study import QUICK, run_identify
+from rigctl.studies.identify.fit import mesh
+from rigctl.studies.identify.space import Grid, Point
 from rigctl.cli import build_parser
 from rigctl.cli.identify import default_out
 

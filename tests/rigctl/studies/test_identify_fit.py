@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigctl.studies.claims import AMPLITUDES_N, measured, with_targets
-from rigctl.studies.identify_fit import Design, Surface, fit, interp
-from rigctl.studies.identify_space import Grid, Point
+from rigctl.studies.paper.claims import AMPLITUDES_N, measured, with_targets
+from rigctl.studies.identify.fit import Design, Surface, fit, interp
+from rigctl.studies.identify.space import Grid, Point
 
 A = np.asarray(AMPLITUDES_N)
 K = (1e5, 2e5, 4e5, 8e5)

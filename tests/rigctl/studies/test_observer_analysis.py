@@ -17,10 +17,10 @@ from rigctl.control.observer import observer_command, observer_correct, observer
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
 from rigctl.config.rig import load_rig_config
 from rigctl.session.run import build_loop, build_rig
-from rigctl.studies.analysis import analyse
-from rigctl.studies.observer_loop import ObserverLoop
-from rigctl.studies.sampled import expm, sample
-from rigctl.studies.state_feedback_bound import augmented_plant, bound, solve_dare
+from rigctl.studies.loop.analysis import analyse
+from rigctl.studies.loop.observer_loop import ObserverLoop
+from rigctl.studies.loop.sampled import expm, sample
+from rigctl.studies.loop.state_feedback_bound import augmented_plant, bound, solve_dare
 from rigctl.studies.sweep import QUICK_SETS
 
 # The paper's bearing at 99 um under its weight plus A_D = 50 N (rigctl analyse on the default table).

@@ -7,7 +7,7 @@ import pytest
 
 from rigctl.cli import main
 from rigctl.control.frame import DTYPE, SafetyState
-from rigctl.studies.quality import QualityParams, quality_index
+from rigctl.studies.quality.index import QualityParams, quality_index
 
 
 def frames(duration_s=6.0, rate_hz=2000.0, set_point=100e-6, amp=5e-6, freq=8.0, power=40.0):
@@ -94,7 +94,7 @@ def test_mixed_lubrication_contact_and_trip_penalties():
 
 
 def test_quick_quality_study_finds_a_minimising_set_point_per_case(tmp_path):
-    from rigctl.studies.study_quality import run_quality_study
+    from rigctl.studies.quality.study import run_quality_study
 
     st = run_quality_study(tmp_path / "q", quick=True, executor="local:2", progress=False)
     assert len(st.rows) == 3 * 2 * 2

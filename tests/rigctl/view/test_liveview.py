@@ -51,7 +51,7 @@ def test_rrd_has_every_entity_with_every_frame(tmp_path):
 
 def test_fed_by_the_recorders_batches(tmp_path):
     # The recorder's on_batch (writer thread) feeds the live view: no live-view work on the loop thread.
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     out = tmp_path / "batches.rrd"
     view = LiveView([f"rrd:{out}"], rate_hz=1000.0, batch_interval_s=0.02)

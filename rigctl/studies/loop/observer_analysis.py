@@ -6,7 +6,7 @@ supply pressure that carries the mean load there), the rig is the linear plant
 :class:`rigctl.control.observer_design.PlantModel` of the film's K, B and dF/dp_s, the
 rotor mass and the valve; the law is the one the rig would run there, designed by
 :func:`rigctl.session.law.observer_for` (set point and, with ``--load-N``, design load
-moved to the point), closed around that plant (:class:`rigctl.studies.observer_loop.ObserverLoop`).
+moved to the point), closed around that plant (:class:`rigctl.studies.loop.observer_loop.ObserverLoop`).
 
 Predicted peak-to-peak: the linear closed loop from rest for :data:`PREDICT_DURATION_S`,
 figures over the last :data:`PREDICT_WINDOW_S`, under the configured load less its
@@ -32,9 +32,9 @@ from rigctl.control.estimate import probe_xy
 from rigctl.control.estimate_kernel import plane_fits
 from rigctl.control.observer_design import PlantModel
 from rigctl.session.law import observer_for, plant_model
-from rigctl.studies.observer_loop import ObserverLoop
-from rigctl.studies.sampled import pole_table
-from rigctl.studies.state_feedback_bound import EFFORTS_PA_PER_UM, INTEGRAL_TIME_S, bound
+from rigctl.studies.loop.observer_loop import ObserverLoop
+from rigctl.studies.loop.sampled import pole_table
+from rigctl.studies.loop.state_feedback_bound import EFFORTS_PA_PER_UM, INTEGRAL_TIME_S, bound
 
 #: Length of the predicted run from rest, s, and the window of its figures (the last seconds), s.
 PREDICT_DURATION_S = 4.0

@@ -39,11 +39,11 @@ from model.operating_point import largest_supply_pressure_Pa, operating_point
 from rigctl.config.loading import ConfigError
 from rigctl.control.pid import ERROR_SCALE_PER_MM
 from rigctl.session.run import build_rig
-from rigctl.studies.observer_analysis import (
+from rigctl.studies.loop.observer_analysis import (
     PREDICT_DURATION_S, PREDICT_WINDOW_S, LoadCase, analyse_observer, bounds, load_case, point_config, reduction,
     rig_plant,
 )
-from rigctl.studies.passive_reference import passive_bearing
+from rigctl.studies.loop.passive_reference import passive_bearing
 from rigctl.studies.simulated import film_table, sim_config
 
 
@@ -161,7 +161,7 @@ def film_loads(sim: Any, speed_rad_s: float) -> tuple[float, float, float]:
 
 def loop_model(op: dict[str, float], sim: Any, gains: Sequence[float], derivative_filter_s: float,
                rate_hz: float, valve_tau_s: float | None = None) -> Any:
-    """:class:`rigctl.studies.analysis.LoopModel` of an operating point (from :func:`design_point`)."""
+    """:class:`rigctl.studies.loop.analysis.LoopModel` of an operating point (from :func:`design_point`)."""
     kp, ki, kd = (float(g) for g in gains)
     return LoopModel(mass_kg=sim.rotor_mass_kg, stiffness_N_per_m=op["stiffness_N_per_m"],
                      damping_Ns_per_m=op["damping_Ns_per_m"], force_per_Pa_m2=op["force_per_Pa_m2"],
@@ -177,7 +177,7 @@ def analyse(cfg: Any, *, gap_m: float | None = None, load_N: float | None = None
     """The linear analysis of a configuration's loop at an operating point (SI).
 
     The configured law's figures (``control.law``: the PID's of :class:`LoopModel`, the
-    observer law's of :mod:`rigctl.studies.observer_analysis`), and for every law the
+    observer law's of :mod:`rigctl.studies.loop.observer_analysis`), and for every law the
     full-state-feedback bound and the passive bearing as the rig runs it, with the
     reductions of the gap's peak-to-peak against it.
     """

@@ -4,7 +4,7 @@ against the load on the sampled linear plant, knowing the state exactly but not 
 The state feedback acts on ``[x, x', p, z]`` (gap deviation, gap rate, supply pressure,
 ``z`` the integral of the gap deviation; plus the command on its way to the valve with one
 sample of output delay), sampled exactly at the loop period
-(:func:`rigctl.studies.sampled.sample`), with the cost per unit time
+(:func:`rigctl.studies.loop.sampled.sample`), with the cost per unit time
 
     (x / 1 um)^2 + (z / (1 um x integral_time_s))^2 + (K_sv u / effort_Pa_per_um)^2
 
@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rigctl.control.observer_design import PlantModel
-from rigctl.studies.sampled import load_inputs, sample, simulate
+from rigctl.studies.loop.sampled import load_inputs, sample, simulate
 
 #: Effort weights of the sweep, Pa of supply pressure per um of gap error: from a
 #: sluggish loop to the cheap-control limit (half decades).

@@ -1,6 +1,6 @@
 """The response surface of ``rigctl study identify`` and the fit of the claims on it.
 
-The runs (:mod:`rigctl.studies.identify`) give, per A_D, the peak-to-peak of the gap and
+The runs (:mod:`rigctl.studies.identify.study`) give, per A_D, the peak-to-peak of the gap and
 the mean friction power loss of
 
 * the ATHB on the *control grid*: every valve gain x loop rate, at the nominal set point
@@ -20,7 +20,7 @@ The surface combines them as products, each factor relative to the nominal point
 per cent; the valve gain and the rate move its oscillation and not its power: measured,
 docs/study.md). Between nodes: linear in log K for the ATHB's log figures, in log sp for
 its log power, linear otherwise; a tripped run is a hole (NaN) the surface does not
-bridge. The objective J of :mod:`rigctl.studies.claims` is evaluated on a fine mesh of
+bridge. The objective J of :mod:`rigctl.studies.paper.claims` is evaluated on a fine mesh of
 every parameter; the estimate is its minimum, the profile of a parameter the minimum of
 J over all the others at each of its values, and its interval the values whose profile
 stays within ``DELTA_J`` of the minimum. Runs at the estimate then check the surface.
@@ -33,8 +33,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from rigctl.studies.claims import PAPER_CLAIMS, Claim, measured, objective, residuals
-from rigctl.studies.identify_space import PARAMETERS, Grid, Point
+from rigctl.studies.paper.claims import PAPER_CLAIMS, Claim, measured, objective, residuals
+from rigctl.studies.identify.space import PARAMETERS, Grid, Point
 
 #: Interval tolerance: the values whose profile of J stays within this of its minimum
 #: (one standard deviation of one parameter, if each tolerance were its claim's).

@@ -1,10 +1,10 @@
 """``rigctl study identify``: the paper's open parameters estimated from its own claims.
 
-The unknowns (:mod:`rigctl.studies.identify_space`): the valve gain K_sv, the loop rate
+The unknowns (:mod:`rigctl.studies.identify.space`): the valve gain K_sv, the loop rate
 the paper's PID was sampled at, the set point, the passive bearing's supply pressure
 and the taper fraction. The claims and the weighted least-squares objective J over
-them: :mod:`rigctl.studies.claims`. The response surface, the fit, the profiles:
-:mod:`rigctl.studies.identify_fit`.
+them: :mod:`rigctl.studies.paper.claims`. The response surface, the fit, the profiles:
+:mod:`rigctl.studies.identify.fit`.
 
 What runs, each case an ordinary recorded session on the virtual clock
 (:func:`rigctl.studies.sweep.run_sweep`: local processes or Dask, one run folder per case
@@ -37,10 +37,10 @@ import numpy as np
 from rigctl.config.loading import ConfigError, default_path
 from rigctl.data.runs import open_run
 from rigctl.config.rig import load_rig_config
-from rigctl.studies.claims import PAPER_CLAIMS, Claim, measured, objective, residuals
-from rigctl.studies.identify_fit import Design, Surface, fit, sensitivity
-from rigctl.studies.identify_space import Grid, Point
-from rigctl.studies.identify_report import write_outputs
+from rigctl.studies.paper.claims import PAPER_CLAIMS, Claim, measured, objective, residuals
+from rigctl.studies.identify.fit import Design, Surface, fit, sensitivity
+from rigctl.studies.identify.space import Grid, Point
+from rigctl.studies.identify.report import write_outputs
 from rigctl.studies.paper.physics import float_pressure, run_figures
 from rigctl.studies.paper.plan import AMPLITUDES_N, PAPER_PID
 from rigctl.studies.simulated import sim_config

@@ -4,7 +4,7 @@ Every case is an ordinary recorded session of the active bearing (PID) on the vi
 clock through :func:`rigctl.studies.sweep.run_sweep`: the same loop and simulated rig as
 ``rigctl run``, run in parallel through local processes or a Dask cluster, one run
 folder per case under ``OUT/runs/<case>/`` (a stopped study resumes where it stopped).
-The index (:mod:`rigctl.studies.quality`) is evaluated on each run's last ``window_s`` seconds;
+The index (:mod:`rigctl.studies.quality.index`) is evaluated on each run's last ``window_s`` seconds;
 the study writes
 
     OUT/quality.csv            one row per case: the swept values, Q and its parts
@@ -45,7 +45,7 @@ from rigctl.config.loading import ConfigError
 from rigctl.data.runs import open_run
 from rigctl.data.verdict import held
 from rigctl.config.rig import load_rig_config
-from rigctl.studies.quality import QualityParams, quality_index
+from rigctl.studies.quality.index import QualityParams, quality_index
 from rigctl.studies.sweep import PAPER_LOOP, QUICK_SETS, cases_grid, run_sweep
 
 

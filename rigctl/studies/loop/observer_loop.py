@@ -24,7 +24,7 @@ to ``u`` the law is the discrete system
     u[k]    = F (I - L C) xh[k] - kz z[k] + F L y[k]
 
 (the current-estimator form: the command of tick k uses tick k's reading). The plant is
-:func:`rigctl.studies.sampled.sample` at the loop period, with one tick of output delay
+:func:`rigctl.studies.loop.sampled.sample` at the loop period, with one tick of output delay
 (the command reaches the valve a tick later) when the law models one. The gap feedback's
 saturation at ``max_gap_error_m`` is left out: the model holds while the gap error stays
 inside it.
@@ -41,7 +41,7 @@ import math
 import numpy as np
 
 from rigctl.control.observer_design import K_INTEGRAL, ObserverDesign, PlantModel
-from rigctl.studies.sampled import load_inputs, loop_margins, sample, simulate
+from rigctl.studies.loop.sampled import load_inputs, loop_margins, sample, simulate
 
 
 class ObserverLoop:
@@ -143,7 +143,7 @@ class ObserverLoop:
         return -np.sum(self.law_response(z) * self.plant_response(z), axis=1)
 
     def margins(self) -> dict[str, float]:
-        """:func:`rigctl.studies.sampled.loop_margins` of this loop, with its stability."""
+        """:func:`rigctl.studies.loop.sampled.loop_margins` of this loop, with its stability."""
         largest = float(np.max(np.abs(self.poles())))
         out = loop_margins(self.open_loop, self.period_s, largest < 1.0)
         out["stable"] = largest < 1.0

@@ -7,10 +7,10 @@ from typing import Any
 import numpy as np
 
 from rigctl.config.loading import default_path
-from rigctl.studies.claims import AMPLITUDES_N
-from rigctl.studies.identify_fit import DELTA_J, Fit, Surface
-from rigctl.studies.identify_plots import oscillation_map, power_map, profiles
-from rigctl.studies.identify_space import DISPLAY, PARAMETERS, Point
+from rigctl.studies.paper.claims import AMPLITUDES_N
+from rigctl.studies.identify.fit import DELTA_J, Fit, Surface
+from rigctl.studies.identify.plots import oscillation_map, power_map, profiles
+from rigctl.studies.identify.space import DISPLAY, PARAMETERS, Point
 
 
 def write_outputs(res: dict[str, Any], fit: Fit, surface: Surface, out: Path) -> list[Path]:

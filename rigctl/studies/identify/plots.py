@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-from rigctl.studies.claims import AMPLITUDES_N, measured
-from rigctl.studies.identify_fit import DELTA_J, Fit, Surface
-from rigctl.studies.identify_space import DISPLAY, PARAMETERS, Point
+from rigctl.studies.paper.claims import AMPLITUDES_N, measured
+from rigctl.studies.identify.fit import DELTA_J, Fit, Surface
+from rigctl.studies.identify.space import DISPLAY, PARAMETERS, Point
 
 PAPER_OSCILLATION = 0.85
 PAPER_POWER = 0.42
