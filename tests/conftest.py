@@ -15,20 +15,38 @@ sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
 #: Test files that read the suite's quick paper study and quick identification (session
-#: fixtures of a minute of CPU between them). In parallel (``-n auto --dist loadgroup``) one
-#: worker runs them all, so each is made once, and it starts with them: the longest group,
-#: taken last, would leave its worker running alone at the end.
+#: fixtures of a minute of CPU between them). In parallel (``-n auto``, ``--dist loadgroup``)
+#: one worker runs them all, so each is made once, and it starts with them: the longest
+#: group, taken last, would leave its worker running alone at the end.
 STUDY_FILES = ("test_doc_examples.py", "test_study_paper.py", "test_identify.py")
+#: Test files whose sessions keep real time (real-clock loops, emulated devices paced at
+#: their line rate, processes on the other side of a pipe): one group, so that two of them
+#: never share the machine's two CPUs; it starts on the other worker, beside the studies.
+REAL_CLOCK_FILES = ("test_realtime.py", "test_emulate.py", "test_no_answer.py", "test_session.py",
+                    "test_session_end.py", "test_console.py", "test_control_channel.py",
+                    "test_control_socket.py", "test_warm_start.py", "test_playback.py")
+#: Executor of the suite's quick studies: both CPUs alone, one where a second worker has the other.
+STUDY_EXECUTOR = "local:1" if os.environ.get("PYTEST_XDIST_WORKER") else "local:2"
+
+
+def _group(item) -> str:
+    name = item.path.name
+    if name in STUDY_FILES:
+        return "studies"
+    if name in REAL_CLOCK_FILES:
+        return "real clock"
+    return item.nodeid.split("::", 1)[0]
 
 
 def pytest_collection_modifyitems(config, items):
     """Under pytest-xdist's ``loadgroup``: a test file is one group (its module fixtures, the
-    processes and sessions it starts, are made once), the study files one group together."""
+    processes and sessions it starts, are made once); the study files are one group, the
+    real-clock files another, and those two start first."""
     for item in items:
         if item.get_closest_marker("xdist_group") is None:
-            group = "studies" if item.path.name in STUDY_FILES else item.nodeid.split("::", 1)[0]
-            item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: item.path.name not in STUDY_FILES)
+            item.add_marker(pytest.mark.xdist_group(_group(item)))
+    first = {"studies": 0, "real clock": 1}
+    items.sort(key=lambda item: first.get(_group(item), 2))
 
 
 @pytest.fixture(autouse=True)
@@ -87,7 +105,7 @@ def quick_paper_study(tmp_path_factory, film_table_cache):
     from rigctl.studies.paper.study import run_paper_study  # after the cache folder is set
 
     out = tmp_path_factory.mktemp("paper")
-    return out, run_paper_study(out, quick=True, executor="local:2", progress=False)
+    return out, run_paper_study(out, quick=True, executor=STUDY_EXECUTOR, progress=False)
 
 
 @pytest.fixture(scope="session")
@@ -97,5 +115,5 @@ def quick_identification(tmp_path_factory, film_table_cache):
     from rigctl.cli import main  # after the cache folder is set
 
     out = tmp_path_factory.mktemp("identify")
-    assert main(["study", "identify", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
+    assert main(["study", "identify", "--quick", "--out", str(out), "--executor", STUDY_EXECUTOR, "--quiet"]) == 0
     return out, json.loads((out / "results.json").read_text())
