@@ -48,6 +48,8 @@ def pytest_collection_modifyitems(config, items):
     first = {"studies": 0, "real clock": 1}
     items.sort(key=lambda item: first.get(_group(item), 2))
 
+from truths import IDENTIFY_TRUTH  # noqa: E402 (after the helpers folder is on the path)
+
 
 @pytest.fixture(autouse=True)
 def switch_interval():
@@ -109,6 +111,16 @@ def quick_paper_study(tmp_path_factory, film_table_cache):
 
 
 @pytest.fixture(scope="session")
+def quick_quality_study(tmp_path_factory, film_table_cache):
+    """One quick quality study for the suite: (its folder, its result). The quality tests and
+    the check of docs/quality.md's quick table read it."""
+    from rigctl.studies.quality.study import run_quality_study  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("quality") / "q"
+    return out, run_quality_study(out, quick=True, executor="local:2", progress=False)
+
+
+@pytest.fixture(scope="session")
 def quick_identification(tmp_path_factory, film_table_cache):
     """One quick identification for the suite: (its folder, its results.json). The identify
     tests read it; the documented `rigctl study identify --quick` resumes it."""
@@ -116,4 +128,31 @@ def quick_identification(tmp_path_factory, film_table_cache):
 
     out = tmp_path_factory.mktemp("identify")
     assert main(["study", "identify", "--quick", "--out", str(out), "--executor", STUDY_EXECUTOR, "--quiet"]) == 0
+    return out, json.loads((out / "results.json").read_text())
+
+
+
+
+@pytest.fixture(scope="session")
+def quick_plant(tmp_path_factory, film_table_cache):
+    """One quick ``rigctl identify`` for the suite, on :data:`truths.IDENTIFY_TRUTH`: (its folder, its
+    plant file). The identify tests read it; the documented ``rigctl identify --from RUN`` fits
+    its run again."""
+    from rigctl.cli import main  # after the cache folder is set
+    from rigctl.config.plant_file import read_plant_file
+
+    out = tmp_path_factory.mktemp("plant")
+    sets = [a for s in IDENTIFY_TRUTH for a in ("--set", s)]
+    assert main(["identify", "--quick", "--clock", "virtual", "--quiet", "--seed", "3", "--out", str(out), *sets]) == 0
+    return out, read_plant_file(out / "plant.toml")
+
+
+@pytest.fixture(scope="session")
+def quick_robustness(tmp_path_factory, film_table_cache):
+    """One quick ``rigctl study robustness`` for the suite: (its folder, its results.json). The
+    study's tests read it; the documented commands resume it."""
+    from rigctl.cli import main  # after the cache folder is set
+
+    out = tmp_path_factory.mktemp("robustness")
+    assert main(["study", "robustness", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
     return out, json.loads((out / "results.json").read_text())

@@ -68,6 +68,9 @@ SUBSTITUTIONS: tuple[tuple[str, str], ...] = (
                              "command gives its own"),
     ("rigctl tune", "--quick --budget 2 --duration 0.5"),
     ("rigctl analyse", "--quick"),
+    ("rigctl identify", "--quick --quiet; --from RUN fits the suite's quick identification's run"),
+    ("rigctl study robustness", "--quick --quiet, the suite's quick study (it resumes): its one rig for any --rig, "
+                                "without the --set of QUICK_SETS (--quick sets them)"),
 )
 
 
@@ -158,6 +161,18 @@ def _quick_sets() -> list[str]:
     return [a for s in QUICK_SETS for a in ("--set", s)]
 
 
+def _without_sets(argv: list[str], sets: tuple[str, ...]) -> list[str]:
+    """``argv`` without the ``--set KEY=VALUE`` pairs whose value is one of ``sets``."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] == "--set" and i + 1 < len(argv) and argv[i + 1] in sets:
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def _sets(argv: list[str]) -> tuple[str, ...]:
     return tuple(argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--set")
 
@@ -169,6 +184,8 @@ class Places:
     run_dir: Path
     paper_dir: Path
     identify_dir: Path
+    plant_run: Path
+    robustness_dir: Path
 
 
 def shorten(argv: list[str], places: Places) -> list[str]:
@@ -193,6 +210,11 @@ def shorten(argv: list[str], places: Places) -> list[str]:
                     else str(places.paper_dir))
     elif command == ["study", "identify"]:
         argv = _set(_set(argv, "--quick"), "--out", str(places.identify_dir)) + ["--quiet"]
+    elif command == ["study", "robustness"]:
+        from rigctl.studies.robustness import QUICK_RIGS
+
+        argv = _set(_set(_set(argv, "--quick"), "--out", str(places.robustness_dir)), "--rig", QUICK_RIGS[0])
+        argv = _without_sets(argv, QUICK_SETS) + ["--quiet"]  # --quick sets them: the same study, resumed
     elif command == ["study", "quality"]:
         argv = _set(_set(_set(argv, "--quick"), "--duration", "1"), "--window", "0.5") + ["--quiet"]
         argv = _set(argv, "--out", "quality")  # one folder: the cases an earlier example ran resume
@@ -204,6 +226,12 @@ def shorten(argv: list[str], places: Places) -> list[str]:
         argv = _set(_set(_set(argv, "--quick"), "--budget", "2"), "--duration", "0.5")
     elif command == ["analyse"]:
         argv = _set(argv, "--quick")
+    elif command == ["identify"]:
+        if "--from" in argv:
+            argv[argv.index("--from") + 1] = str(places.plant_run)
+        else:
+            argv = _set(argv, "--quick")
+        argv = argv + ["--quiet"]
     return argv
 
 
@@ -217,13 +245,14 @@ def workspace(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def places(workspace, quick_paper_study, quick_identification) -> Places:
+def places(workspace, quick_paper_study, quick_identification, quick_plant, quick_robustness) -> Places:
     root = workspace / "example-runs"
     argv = ["run", "--clock", "virtual", "--duration", "1", "--quiet", "--out", str(root), *_quick_sets()]
     with contextlib.redirect_stdout(io.StringIO()):
         assert main(argv) == 0
     (run,) = root.iterdir()
-    return Places(run, quick_paper_study[0], quick_identification[0])
+    return Places(run, quick_paper_study[0], quick_identification[0], Path(quick_plant[1].source["run"]),
+                  quick_robustness[0])
 
 
 _DONE: dict[tuple[str, ...], int] = {}

@@ -48,7 +48,10 @@ Q_RING = 17                # 2 * Q_MAX slots
 #: Most commands in flight (a dead time of 10 ms at a 20 kHz loop is 200); a fuller ring
 #: hands its oldest command to the valve early.
 Q_MAX = 256
-N_PS = Q_RING + 2 * Q_MAX
+LAST_CMD = Q_RING + 2 * Q_MAX  # plant time of the host's last command or safe state, s (NaN: none yet,
+                               # or the watchdog drove the safe state since; a command arms the watchdog)
+WATCHDOG_TRIPS = LAST_CMD + 1  # times the device's watchdog drove the safe outputs
+N_PS = LAST_CMD + 2
 
 # --- parameters (pp) -----------------------------------------------------------------
 (MASS, GRAVITY, T_SV, K_SV, DT_MAX, H_C, K_C, C_C, A_OFF, OMEGA, RADIUS, TAN_TX, TAN_TY, RUNOUT,
@@ -58,7 +61,8 @@ N_PS = Q_RING + 2 * Q_MAX
  TRUE_OFFSET, _O2, _O3, _O4,  # static offsets of the four gap probes, m ([sim.truth])
  # where the arena's arrays start (pack): each ends where the next starts
  O_PHI, O_FPAR, O_PPAR, O_LPAR, O_LT, O_LF, O_CAL, O_LIM, O_VCAL, O_FAULTS, O_END,
- N_PP) = range(43)
+ WATCHDOG_S,   # the device's watchdog: no command for this long drives the safe outputs, s (<= 0: none)
+ N_PP) = range(44)
 
 # --- faults: one row each (kind, channel, start s, end s, a, b, held, -) ---------------
 F_KIND, F_CHANNEL, F_START, F_END, F_A, F_B, F_HELD, N_FCOLS = 0, 1, 2, 3, 4, 5, 6, 8
@@ -267,29 +271,52 @@ def _advance_segment(arrays: tuple, t0: float, t1: float, extra: float) -> float
 
 
 @njit(cache=True)
+def _advance_span(arrays: tuple, t0: float, t1: float, extra: float) -> float:
+    """Integrate from plant time ``t0`` to ``t1`` (s), a command in flight (the valve's dead
+    time) reaching the valve at its time on the way; returns the RK4 substeps taken."""
+    ps = arrays[0]
+    n = 0.0
+    while ps[Q_COUNT] > 0.0:
+        i = Q_RING + 2 * int(ps[Q_HEAD])
+        t_act = ps[i]
+        if t_act > t1:
+            break
+        if t_act > t0:
+            n += _advance_segment(arrays, t0, t_act, extra)
+            t0 = t_act
+        ps[VALVE] = ps[i + 1]
+        ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
+        ps[Q_COUNT] -= 1.0
+    if t1 > t0:
+        n += _advance_segment(arrays, t0, t1, extra)
+    ps[T] = t1
+    return n
+
+
+@njit(cache=True)
 def _advance_to(arrays: tuple, t_clock: float, extra: float) -> None:
-    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N);
-    a command in flight (the valve's dead time) reaches the valve at its time on the way."""
-    ps, pp = arrays[0], arrays[1]
+    """Integrate to the clock time ``t_clock`` (s) with the load spike's ``extra`` force (N).
+
+    The device's watchdog acts on the way: when the host's last command is older than
+    ``WATCHDOG_S`` the outputs go to their safe state at that moment (as the serial and CAN
+    devices do), and stay there until the next command."""
+    ps, pp, faults = arrays[0], arrays[1], arrays[13]
     t1 = t_clock - pp[T0]
     t0 = ps[T]
     if t1 > t0:
         n = 0.0
-        while ps[Q_COUNT] > 0.0:
-            i = Q_RING + 2 * int(ps[Q_HEAD])
-            t_act = ps[i]
-            if t_act > t1:
-                break
-            if t_act > t0:
-                n += _advance_segment(arrays, t0, t_act, extra)
-                t0 = t_act
-            ps[VALVE] = ps[i + 1]
-            ps[Q_HEAD] = (ps[Q_HEAD] + 1.0) % Q_MAX
-            ps[Q_COUNT] -= 1.0
-        if t1 > t0:
-            n += _advance_segment(arrays, t0, t1, extra)
+        wd = pp[WATCHDOG_S]
+        last = ps[LAST_CMD]
+        if wd > 0.0 and last == last and t1 > last + wd:
+            t_w = last + wd
+            if t_w > t0:
+                n += _advance_span(arrays, t0, t_w, extra)
+                t0 = t_w
+            _hold_safe(ps, pp, faults)
+            ps[LAST_CMD] = np.nan  # disarmed until the host commands again
+            ps[WATCHDOG_TRIPS] += 1.0
+        n += _advance_span(arrays, t0, t1, extra)
         ps[SUBSTEPS] = n
-        ps[T] = t1
 
 
 @njit(cache=True)
@@ -411,6 +438,7 @@ def plant_command(ps: np.ndarray, pp: np.ndarray, vcal: np.ndarray, faults: np.n
             u = pp[VMAX]
         _to_valve(ps, pp, u)
     ps[PUMP] = 1.0 if pump_on else 0.0
+    ps[LAST_CMD] = ps[T]
 
 
 @njit(cache=True)
@@ -423,11 +451,17 @@ def plant_write(data: tuple, u_daq: float, pump_on: bool) -> None:
 
 
 @njit(cache=True)
-def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
-    """:func:`plant_safe` over the three arrays it uses."""
+def _hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
     if fault_active(faults, VALVE_STUCK, ps[T]) < 0:
         _to_valve(ps, pp, pp[SAFE_V])
     ps[PUMP] = pp[SAFE_PUMP]
+
+
+@njit(cache=True)
+def plant_hold_safe(ps: np.ndarray, pp: np.ndarray, faults: np.ndarray) -> None:
+    """:func:`plant_safe` over the three arrays it uses (the host's command: it feeds the watchdog)."""
+    _hold_safe(ps, pp, faults)
+    ps[LAST_CMD] = ps[T]
 
 
 @njit(cache=True)

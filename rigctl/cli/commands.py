@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "devices": ("rigctl.cli.devices", "list NI-DAQmx devices, serial ports and CAN interfaces (or why none)"),
     "check": ("rigctl.cli.check", "bring-up check: read every channel for a second (volts, SI, range, noise, "
                                   "probe agreement, the line's budget)"),
+    "identify": ("rigctl.cli.identify_plant", "identify the plant on the rig (valve, film): plant.toml for the observer law"),
     "emulate": ("rigctl.cli.emulate", "serve the simulated rig as a serial or CAN device at the line's pace (bring-up "
                                       "without hardware)"),
     "model": ("rigctl.cli.model", "solve the thermo-hydrodynamic film model"),

@@ -2,12 +2,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import sys
 
 from rigctl.cli.commands import HELP
 from rigctl.cli.ctl import add_session_arguments, open_channel, session_name
 from rigctl.cli.errors import BadInput
 from rigctl.operator.client import ChannelError
-from rigctl.operator.console import Console, has_terminal
+from rigctl.operator.console import Console
+from rigctl.operator.console_process import CONSOLE_NICE, has_terminal
 
 #: How long the console waits for one answer before it shows the session as not answering, s.
 CONSOLE_TIMEOUT_S = 2.0
@@ -39,18 +43,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_session_arguments(c, positional=True)
     c.add_argument("--owner", action="store_true", help=argparse.SUPPRESS)  # the console of rigctl run
+    c.add_argument("--ready-fd", type=int, help=argparse.SUPPRESS)  # told when the first readouts are up
+    c.add_argument("--nice", type=int, default=CONSOLE_NICE, metavar="N",
+                   help=f"the console's niceness (default {CONSOLE_NICE}: on the rig's host it yields the CPU to "
+                        "a loop that is not at SCHED_FIFO; 0 keeps the ordinary priority)")
     c.set_defaults(func=cmd_console)
 
 
 def cmd_console(args: argparse.Namespace) -> int:
     if not has_terminal():
         raise BadInput("rigctl console needs a terminal on stdin and stdout (from a script: rigctl ctl status)")
+    if not 0 <= args.nice <= 19:
+        raise BadInput(f"--nice {args.nice}: allowed 0 .. 19")
+    with contextlib.suppress(OSError):
+        os.nice(args.nice)
     with open_channel(args, timeout_s=CONSOLE_TIMEOUT_S) as channel:
         try:
             status = channel.request(["status"])["status"]
         except (ChannelError, KeyError) as e:
             raise BadInput(f"session {session_name(channel)}: control socket does not answer ({e})") from None
         name = status.get("run") or session_name(channel)
-        how = Console(channel.another, owner=args.owner, run_name=name).run()
-    print(f"console of {name}: {_ENDINGS.get(how or 'quit', how)}")
+        how = Console(channel.another, owner=args.owner, run_name=name, ready_fd=args.ready_fd).run()
+    if how is None:  # textual has shown the error
+        print(f"console of {name}: ended by an error", file=sys.stderr)
+        return 1
+    print(f"console of {name}: {_ENDINGS.get(how, how)}")
     return 0

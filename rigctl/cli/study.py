@@ -1,4 +1,4 @@
-"""``rigctl study paper`` and ``rigctl study quality``: studies on the simulated rig."""
+"""``rigctl study paper``, ``quality``, ``identify`` and ``robustness``: studies on the simulated rig."""
 from __future__ import annotations
 
 import argparse
@@ -6,7 +6,7 @@ import sys
 from typing import Any
 
 from rigctl.cli.commands import HELP
-from rigctl.cli import identify
+from rigctl.cli import identify, study_robustness
 from rigctl.config.loading import ConfigError
 from rigctl.studies.paper.plan import AMPLITUDES_N
 from rigctl.studies.paper.results import less_more
@@ -28,6 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _register_paper(ssub)
     _register_quality(ssub)
     identify.register(ssub)
+    study_robustness.register(ssub)
 
 
 _DESCRIPTION = """\
@@ -61,7 +62,7 @@ examples:
   rigctl study paper --out studies/paper     # the full study: 12 s runs, all sensitivities
   rigctl study paper --executor local:2      # two worker processes
   rigctl study paper --executor dask://10.0.0.5:8786   # on an existing Dask cluster
-  rigctl study paper --set sim.valve_time_constant_s=0.001 --out studies/paper-fast-valve   # a faster valve (both)
+  rigctl study paper --set sim.valve_time_constant_s=0.001 --set control.observer.accept_low_margins=true --out studies/paper-fast-valve   # a faster valve (both; its low margins accepted)
 
 other configurations (a study of their own):
   rigctl study paper --rig my-rig.toml --out studies/paper-my-rig   # another realizable rig beside the profile

@@ -7,6 +7,7 @@
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Iterable, Literal
 
@@ -18,6 +19,7 @@ from model.config import BearingConfig, FluidConfig, OperatingConfig, SolverConf
 from rigctl.config.calibration import apply_calibration_files
 from rigctl.config.loading import apply_overrides, check_sections, parse_value, read_config, validate
 from rigctl.control.loop import DEFAULT_RATE_HZ, SET_POINT_MAX_M
+from rigctl.control.excitation import EXC_LINES, EXC_REALIZATIONS, Multisine, multisine
 from rigctl.control.observer_design import ObserverWeights
 from rigctl.control.realtime import DEFAULT_PRIORITY
 from rigctl.control.settings import EstimatorSettings, SafetySettings
@@ -65,11 +67,49 @@ class ObserverSection(_Section):
                                    description="integral time of the gap error's slow integral, s (0: none); it "
                                                "removes the steady error a plant unlike the model leaves")
     handover_s: float = Field(0.02, gt=0, le=10, description="time constant of the bumpless handover into active mode, s")
+    load_trend_s: float = Field(OBSERVER.load_trend_s, ge=0, le=0.1,
+                                description="through ticks without a reading the load goes on at its rate, low-passed "
+                                            "over this, s (0: off, the load held)")
     design_gap_m: float | None = Field(None, gt=0, description="gap the law is linearised at, m (default: the set point)")
     design_load_N: float | None = Field(None, description="load the film carries at the design point, N (default: the rig's mean load)")
     rotor_mass_kg: float | None = Field(None, gt=0, description="rotor mass, kg (default: the rig's)")
     valve_gain_Pa_per_V: float | None = Field(None, gt=0, description="servovalve gain, Pa/V (default: the rig's)")
     valve_time_constant_s: float | None = Field(None, gt=0, description="servovalve time constant, s (default: the rig's)")
+    plant_file: str | None = Field(None, description="a plant identified on the rig (rigctl identify's plant.toml; "
+                                                     "beside the configuration file first): the law's whole model")
+    accept_low_margins: bool = Field(False, description="run a law whose margins around its model fall short of "
+                                                        "the thresholds (docs/commissioning.md)")
+
+
+class ExcitationSection(_Section):
+    """An excitation added to the valve command: a random-phase multisine
+    (:mod:`rigctl.control.excitation`; docs/commissioning.md). Off unless ``rms_V`` > 0."""
+
+    rms_V: float = Field(0.0, ge=0, le=10, description="rms of the excitation, V (0: none)")
+    f_min_Hz: float = Field(1.0, gt=0, description="lowest excited frequency, Hz")
+    f_max_Hz: float | None = Field(None, gt=0, description="highest excited frequency, Hz (default: a fifth of "
+                                                           "the loop rate, at most 500 Hz)")
+    lines: int = Field(40, ge=1, le=EXC_LINES, description="excited lines, log-spaced")
+    period_s: float | None = Field(None, gt=0, le=100, description="period of the multisine, s (default: 8 periods "
+                                                                  "of the shaft's tenth order, so that the paper's "
+                                                                  "load falls on bins 8 and 24)")
+    skip_every_bin: int = Field(8, ge=0, description="no line on a multiple of this bin (the load's; 0: none)")
+    periods: int = Field(3, ge=2, le=100, description="periods in each realization (the first is the transient)")
+    realizations: int = Field(4, ge=1, le=EXC_REALIZATIONS, description="realizations, each with its own phases")
+    start_s: float = Field(1.0, ge=0, description="when the excitation starts, s of loop time")
+    seed: int = Field(0, ge=0, description="seed of the phases")
+
+    def multisine(self, rate_hz: float, speed_rad_s: float) -> Multisine | None:
+        """The excitation at loop rate ``rate_hz`` on a shaft at ``speed_rad_s`` (None: off)."""
+        if self.rms_V == 0.0:
+            return None
+        period = self.period_s or 8.0 * 20.0 * math.pi / speed_rad_s
+        f_max = self.f_max_Hz or min(0.2 * rate_hz, 500.0)
+        if not f_max < 0.5 * rate_hz:
+            raise ValueError(f"control.excitation.f_max_Hz = {f_max:g}: allowed below half the loop rate "
+                             f"({0.5 * rate_hz:g} Hz)")
+        return multisine(self.rms_V, self.f_min_Hz, f_max, self.lines, period, self.periods, self.realizations,
+                         self.start_s, self.seed, self.skip_every_bin)
 
 
 class ControlSection(_Section):
@@ -84,6 +124,7 @@ class ControlSection(_Section):
     mode: Literal["active", "passive", "manual"] = Field("active", description="active = the control law (the ATHB); passive = fixed valve voltage (the THB)")
     law: Literal["observer", "pid"] = Field("observer", description="control law of active mode")
     observer: ObserverSection = Field(default_factory=ObserverSection)
+    excitation: ExcitationSection = Field(default_factory=ExcitationSection)
     set_point_m: float = Field(99e-6, gt=0, le=SET_POINT_MAX_M, description="gap set point, m")
     ramp_rate_m_s: float | None = Field(None, gt=0, description="set point ramp, m/s (none = steps)")
     kp_V_per_mm: float = Field(7.5, ge=0, description="proportional gain, V per mm of gap error")
@@ -364,5 +405,21 @@ def load_rig_config(path: str | Path | None = None, overrides: Iterable[str] = (
     check_sections(data, sections, f"configuration file {path}" if path else "the default configuration")
     data = apply_overrides(data, overrides, sections)
     data = apply_calibration_files(data, Path(path).resolve().parent if path else None)
+    data = _resolve_plant_file(data, Path(path).resolve().parent if path else None)
     cfg = validate(RigConfig, data)
     return cfg, cfg.model_dump(mode="json", exclude_none=True)  # type: ignore[return-value]
+
+
+def _resolve_plant_file(data: dict[str, Any], base: Path | None) -> dict[str, Any]:
+    """``control.observer.plant_file`` beside the configuration file if it is there (else as
+    given), made absolute: the recorded configuration then says which file."""
+    name = data.get("control", {}).get("observer", {}).get("plant_file")
+    if not isinstance(name, str):
+        return data
+    p = Path(name).expanduser()
+    if not p.is_absolute() and base is not None and (base / p).is_file():
+        p = base / p
+    out = dict(data)
+    out["control"] = dict(out["control"])
+    out["control"]["observer"] = {**out["control"]["observer"], "plant_file": str(p.resolve())}
+    return out

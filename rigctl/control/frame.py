@@ -125,6 +125,8 @@ class TripCause(_Named):
     PUMP_LOST = 11
     OPERATOR = 12
     RECORDING = 13
+    OSCILLATION = 14   # the law limit-cycles or oscillates (rigctl.control.oscillation)
+    STALL = 15         # the loop stood still longer than safety.max_stall_s between two ticks
 
 
 class ProbeFault(_Named):
@@ -174,6 +176,7 @@ class EventKind(_Named):
     INJECT = 21         # a fault injected into the rig by command (the simulated rig's faults)
     CONTROL = 22        # the control socket: a bad request, a client dropped, the socket re-created
     SAFE_STATE = 23     # the session's end: the safe state driven, and the frame that records it
+    OSCILLATION = 24    # an oscillation handed the rig to the passive bearing (safety.oscillation = "passive")
 
 
 #: Events that are operator commands (a controller replay applies them again).

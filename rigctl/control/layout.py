@@ -69,8 +69,25 @@ from __future__ import annotations
     P_MAX_FAILED_READS,           # failed reads in a row that trip
     P_OBS_XMAX,                   # observer law: largest gap error its feedback acts on, m
     P_EST_BLEND_S,                # estimator: decay time of the offset that keeps a change of probes bumpless, s (<= 0: off)
+    # an excitation added to the command (rigctl.control.excitation)
+    P_EXC_N,                      # lines of the multisine (0: no excitation)
+    P_EXC_T0,                     # its start, s (loop time)
+    P_EXC_SEG,                    # length of one realization, s
+    P_EXC_REAL,                   # realizations
+    # the oscillation interlock (rigctl.control.oscillation)
+    P_OSC_ACTION,                 # 0 off, 1 trip, 2 fall back to the passive bearing
+    P_OSC_TAU,                    # averaging time of its figures, s
+    P_OSC_FRACTION,               # limit cycle: fraction of the time the command is at a valve limit
+    P_OSC_ENTRIES,                # ... and how often it enters one, 1/s
+    P_OSC_RMS,                    # gap band oscillation: rms of the gap above P_OSC_BAND, m
+    P_OSC_BAND,                   # corner of that band, Hz
+    P_OSC_HP,                     # 5 slots: the band's high-pass biquad (b0, b1, b2, a1, a2) at P_DT
+    _P_OSC_HP1, _P_OSC_HP2, _P_OSC_HP3, _P_OSC_HP4,
+    P_MAX_STALL_S,                # two ticks' starts further apart than a period and this trip, s (<= 0: off)
+    P_OBS_COV,                    # observer law: 1 when its design gives the filter's covariance
+    P_OBS_TREND_S,                # observer law: low-pass of the load's rate carried through ticks without a reading, s
     N_P,
-) = range(51)
+) = range(69)
 
 # --------------------------------------------------------------------------- state
 S_T_PREV = 0       # start of the previous tick, s (NaN before the first)
@@ -121,7 +138,22 @@ S_OBS_Z = 59       # observer law: integral of its gap error while active, m s
 S_EST_KEY = 60     # which probes the last gap estimate came from (-1: none; mask, or 16 + the chosen sensor)
 S_EST_OFFSET = 61  # offset added to the gap estimate since the probes it comes from changed, m
 S_EST_RAW = 62     # the last gap estimate without that offset, m
-N_S = 63
+S_EXT_VALUE = 63   # the value and limit of a trip asked for by S_EXT_CAUSE (NaN: none)
+S_EXT_LIMIT = 64
+S_OSC_SAT = 65     # oscillation interlock: averaged fraction of ticks at a valve limit
+S_OSC_RATE = 66    # ... averaged entries into a limit, 1/s
+S_OSC_MS = 67      # ... averaged square of the gap's band above P_OSC_BAND, m^2
+S_OSC_WAS = 68     # ... 1 when the last command was at a limit
+S_OSC_Z = 69       # 2 slots: the band filter's state, m
+S_OSC_ARMED = 71   # 1 while it watches (its figures are live)
+S_OSC_FALLBACK = 72  # 1 from an oscillation until the loop has switched to passive mode
+S_OSC_SIGN = 73    # the gap band's sign, with hysteresis (+1, -1; 0 before it leaves the dead band)
+S_OSC_CROSS = 74   # averaged rate of its sign changes, 1/s
+S_T_READ = 75      # start of the last tick that had a reading, s (NaN before the first)
+S_OBS_COV = 76     # observer law: 1 while its covariance differs from the steady one (after ticks without a reading)
+S_LOAD_PREV = 77   # observer law: the load estimate of the last reading, N (NaN: none yet)
+S_LOAD_RATE = 78   # ... and its rate, low-passed over P_OBS_TREND_S, N/s
+N_S = 79
 
 #: Observer law's estimate, in its own array: gap error x (m), gap rate (m/s),
 #: supply pressure (Pa), load (N), and the previous command (V) when it models a delay.
@@ -135,4 +167,5 @@ EV_CAPACITY = 64
     EV_SAFETY,         # from state, to state, cause, value, limit
     EV_PROBE,          # probe index, healthy (1/0), ProbeFault code
     EV_FALLBACK,       # active (1/0), mask
-) = range(1, 4)
+    EV_OSCILLATION,    # the passive fallback on an oscillation: criterion (1 limit cycle, 2 gap band), value, limit
+) = range(1, 5)

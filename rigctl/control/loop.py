@@ -15,8 +15,7 @@ The arithmetic of a tick is :func:`rigctl.control.tick.tick`, the same compiled 
 batch loop on the virtual clock runs (:mod:`rigctl.session.sim_batch`); this module is the
 Python composition around it: clock, rig, commands, events.
 
-Default rate: 2 kHz, up to 20 kHz (``loop.rate_hz``); why, and what 5 kHz gains:
-docs/control.md ("Default rate: 2 kHz").
+Default rate: 2 kHz, up to 20 kHz (``loop.rate_hz``): docs/control.md ("Default rate: 2 kHz").
 
 Operator commands (set point, mode, gains, manual voltage, pump, safety reset,
 trip, mark, stop) may be called from any thread: they are validated in the
@@ -284,6 +283,13 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
                                           "fault": ProbeFault(int(v3)).label, "gap_m": v4})
             elif kind == L.EV_FALLBACK:
                 self._event(t, _E.FALLBACK, {"active": bool(v1), "sensor_ok": int(v2)})
+            elif kind == L.EV_OSCILLATION:
+                # The tick has handed the rig to the passive bearing: the loop's mode follows.
+                a.P[L.P_MODE], S[L.S_OSC_FALLBACK], S[L.S_HANDOVER] = Mode.PASSIVE, 0.0, 1.0
+                reason = describe(TripCause.OSCILLATION, v2, v3)
+                self.safety.reason = reason
+                self._event(t, _E.OSCILLATION, {"action": "passive", "from": Mode.ACTIVE.label,
+                                                 "to": Mode.PASSIVE.label, "reason": reason, "value": v2, "limit": v3})
         S[L.S_NEV] = 0.0
 
     # ---------------------------------------------------------------- the tick
@@ -374,7 +380,8 @@ class ControlLoop(BatchRuns, CommandQueue, LoopEnd):
     def _start(self) -> None:
         """Per-run start: the first tick's period is nominal; active mode starts bumplessly."""
         S = self.arrays.S
-        S[L.S_T_PREV] = math.nan
+        S[L.S_T_PREV] = S[L.S_T_READ] = S[L.S_LOAD_PREV] = math.nan
+        S[L.S_LOAD_RATE] = 0.0
         if Mode(int(self.arrays.P[L.P_MODE])) == Mode.ACTIVE:
             S[L.S_HANDOVER] = 1.0
 

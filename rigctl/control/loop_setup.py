@@ -17,6 +17,7 @@ from rigctl.control.estimate import GapEstimator
 from rigctl.control.estimate import init_state as init_estimator
 from rigctl.control.frame import FIELDS, Law, Mode
 from rigctl.control.observer_design import ObserverDesign
+from rigctl.control.oscillation import configure_band
 from rigctl.control.pid import PID
 from rigctl.control.safety import SafetyMonitor
 from rigctl.control.safety import init_state as init_safety
@@ -73,6 +74,13 @@ def load_observer(arrays: TickArrays, design: ObserverDesign) -> None:
     arrays.bo[:] = design.b
     arrays.lo[:] = design.l
     arrays.kc[:] = design.k
+    has_cov = design.q is not None and design.r is not None and design.p is not None
+    if has_cov:
+        arrays.qo[:] = design.q
+        arrays.ro[:] = design.r
+        arrays.pss[:] = design.p
+    P[L.P_OBS_COV] = 1.0 if has_cov else 0.0
+    P[L.P_OBS_TREND_S] = design.load_trend_s
     P[L.P_OBS_H] = pl.gap_m
     P[L.P_OBS_K] = pl.stiffness_N_per_m
     P[L.P_OBS_G] = pl.force_per_Pa_m2
@@ -104,6 +112,7 @@ def tick_arrays(channel_map: ChannelMap, estimator: GapEstimator, controller: PI
         load_observer(a, observer)
         P[L.P_OBS_KSV] = observer.plant.valve_gain_Pa_per_V
     P[L.P_DT] = period_s
+    configure_band(P, period_s)
     P[L.P_MODE] = mode
     P[L.P_LAW] = law
     P[L.P_OUTPUTS] = 1.0
@@ -123,7 +132,7 @@ def tick_arrays(channel_map: ChannelMap, estimator: GapEstimator, controller: PI
     init_estimator(S)
     init_safety(S)
     S[L.S_SP] = math.nan
-    S[L.S_T_PREV] = math.nan
+    S[L.S_T_PREV] = S[L.S_T_READ] = S[L.S_LOAD_PREV] = math.nan
     S[L.S_LAST_V] = passive_valve_voltage_V if mode != Mode.MANUAL else manual_valve_voltage_V
     S[L.S_LAST_PUMP] = P[L.P_PUMP]
     S[L.S_HANDOVER] = 1.0

@@ -60,7 +60,14 @@ class SafetySettings(_Settings):
     max_supply_pressure_Pa: float = Field(90e3, gt=0, description="trip above this supply pressure, Pa")
     max_inflow_temperature_C: float = Field(60.0, description="trip above this inflow temperature, degC")
     min_healthy_sensors: int = Field(2, ge=1, le=4, description="fewest healthy gap probes")
-    max_consecutive_late: int = Field(50, ge=0, description="late ticks in a row that trip the watchdog (0 = off)")
+    max_consecutive_late: int = Field(
+        50, ge=0, description="deadlines missed (or ticks late) in a row that trip the watchdog (0 = off)")
+    # 10 ms: the control law rides through a 5 ms stall with no loss (the observer predicts
+    # through the missed slots); a command held 10 ms at the load's peak rate triples the
+    # gap's oscillation (docs/safety.md, "The stall trip").
+    max_stall_s: float = Field(
+        0.01, ge=0, le=1, description="trip when the loop stands still this long beyond its period between two "
+                                      "ticks, s (0 = off)")
     late_threshold_s: float | None = Field(None, gt=0, description="a tick later than this counts as late, s (none: only missed deadlines)")
     limit_ticks: int = Field(3, ge=1, description="ticks a limit must be exceeded before it trips (debounce)")
     max_failed_reads: int = Field(3, ge=1, description="failed reads in a row that trip")
@@ -69,6 +76,16 @@ class SafetySettings(_Settings):
     pump_grace_s: float = Field(0.1, ge=0, le=60, description="how long the pressure may stay low before 'pump lost', s")
     warn_gap_margin_m: float = Field(5e-6, ge=0, description="warning band inside the gap limits, m")
     warn_pressure_fraction: float = Field(0.9, gt=0, le=1, description="warning above this fraction of max_supply_pressure_Pa")
+    oscillation: Literal["trip", "passive", "off"] = Field(
+        "trip", description="a law that limit-cycles or oscillates: trip, fall back to the passive bearing, or off "
+                            "(rigctl.control.oscillation)")
+    oscillation_window_s: float = Field(0.1, gt=0, le=10, description="averaging time of the oscillation figures, s")
+    oscillation_limit_fraction: float = Field(
+        0.3, gt=0, le=1, description="limit cycle: the valve command at a limit at least this fraction of the time ...")
+    oscillation_limit_entries_per_s: float = Field(40.0, gt=0, description="... and entering it this often, 1/s")
+    oscillation_gap_rms_m: float = Field(2e-6, gt=0, description="gap band oscillation: rms of the gap above "
+                                                                  "oscillation_band_Hz, m")
+    oscillation_band_Hz: float = Field(100.0, gt=0, description="corner of that band, Hz (above the load's lines)")
 
     @model_validator(mode="after")
     def _order(self) -> "SafetySettings":

@@ -33,6 +33,7 @@ from rigctl.session.fanout import fan_out
 from rigctl.config.loading import ConfigError, add_allowed_keys, format_validation_error
 from rigctl.control.command_limits import CommandLimits
 from rigctl.control.estimate import GapEstimator
+from rigctl.control.excitation import load_excitation
 from rigctl.control.frame import INDEX, EventKind
 from rigctl.control.states import CommandRefused
 from rigctl.data.judgement import Course, figures_over
@@ -42,7 +43,7 @@ from rigctl.control.loop import ControlLoop
 from rigctl.control.pid import PID
 from rigctl.control.observer_design import ObserverDesign
 from rigctl.session.sim_batch import batch_for
-from rigctl.session.law import observer_for, write_law
+from rigctl.session.law import checked_margins, law_source, observer_for, write_law
 from rigctl.config.rig import RigConfig
 from rigctl.data.batch_file import consumer_spec
 from rigctl.data.run_folder import RunFolder, choose_writer, create_run
@@ -188,6 +189,11 @@ def build_loop(cfg: RigConfig, rig: Rig, channel_map: ChannelMap, publish: Calla
         loop.limit_manual_pressure(valve_gain)
     except ValueError as e:
         raise ConfigError(str(e)) from None
+    try:
+        excitation = c.excitation.multisine(lp.rate_hz, cfg.operating.speed_rad_s)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    load_excitation(loop.arrays.P, loop.arrays.exc, excitation)
     return loop
 
 
@@ -337,6 +343,9 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
     if rig.config is not None:
         # The backend's own section with its defaults filled in: exactly what ran.
         record[cfg.rig.backend] = rig.config.model_dump(mode="json", exclude_none=True)
+    # The law is designed (and a law short of its margins refused) before a run folder exists.
+    observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
+    margins = checked_margins(cfg, observer) if observer is not None else None
     # The run statistics are made on the writer's side (a writer process makes its own).
     stats = consumer_spec(RunStats, rate_hz=cfg.loop.rate_hz, settle_s=cfg.loop.settle_s)
     run: RunFolder = create_run(
@@ -375,11 +384,12 @@ def _record_session(cfg: RigConfig, raw: dict[str, Any], rig: Rig, channel_map: 
                 run.summary["sim_truth"] = truth
             meta = write_session_files(run.path, cfg.session, files or {})
             run.event(EventKind.SESSION, 0.0, **meta)
-            on_event = fan_out(watch.on_event, course.on_event, lambda t, kind, detail: run.event(kind, t, **detail),
+            # The loop's events reach the event log from a thread of the run's own: their JSON
+            # and their write are not done in a tick.
+            on_event = fan_out(watch.on_event, course.on_event, lambda t, kind, detail: run.post_event(kind, t, detail),
                                liveview.event if liveview is not None else None)
-            observer = observer_for(cfg, rig, 1.0 / cfg.loop.rate_hz) if cfg.control.law == "observer" else None
             if observer is not None:
-                write_law(run.path, observer)
+                write_law(run.path, observer, law_source(cfg), margins)
             # Frames reach the recorder in blocks: a virtual-clock run of the simulated
             # rig then goes in compiled batches (rigctl.session.sim_batch). With no deadline
             # to keep, the virtual clock waits for the writer rather than outrun the disk

@@ -6,7 +6,7 @@ supply pressure that carries the mean load there), the rig is the linear plant
 :class:`rigctl.control.observer_design.PlantModel` of the film's K, B and dF/dp_s, the
 rotor mass and the valve; the law is the one the rig would run there, designed by
 :func:`rigctl.session.law.observer_for` (set point and, with ``--load-N``, design load
-moved to the point), closed around that plant (:class:`rigctl.studies.loop.observer_loop.ObserverLoop`).
+moved to the point), closed around that plant (:class:`rigctl.control.observer_loop.ObserverLoop`).
 
 Predicted peak-to-peak: the linear closed loop from rest for :data:`PREDICT_DURATION_S`,
 figures over the last :data:`PREDICT_WINDOW_S`, under the configured load less its
@@ -32,8 +32,8 @@ from rigctl.control.estimate import probe_xy
 from rigctl.control.estimate_kernel import plane_fits
 from rigctl.control.observer_design import PlantModel
 from rigctl.session.law import observer_for, plant_model
-from rigctl.studies.loop.observer_loop import ObserverLoop
-from rigctl.studies.loop.sampled import pole_table
+from rigctl.control.observer_loop import ObserverLoop
+from rigctl.control.sampled import pole_table
 from rigctl.studies.loop.state_feedback_bound import EFFORTS_PA_PER_UM, INTEGRAL_TIME_S, bound
 
 #: Length of the predicted run from rest, s, and the window of its figures (the last seconds), s.
@@ -150,7 +150,7 @@ def observer_figures(cfg: Any, rig: Rig, design_plant: PlantModel, plant: PlantM
     out["passive_here_peak_to_peak_m"] = float(np.ptp(loop.passive(case.load_N)[case.settle_ticks:]))
     out["poles"] = pole_table(loop.poles(), loop.period_s)
     d = loop.design
-    out["design"] = {"plant": dataclasses.asdict(d.plant), "output_delay_ticks": d.delay,
+    out["design"] = {"plant": dataclasses.asdict(d.plant), "output_delay_ticks": d.output_delay_ticks,
                      "feedback_gains": [float(v) for v in d.k[:3 + d.delay]],
                      "kalman_gains": d.l[:d.n].tolist(), "max_gap_error_m": d.max_gap_error_m,
                      "state_feedback_poles": [abs(complex(p)) for p in d.closed_loop_poles],

@@ -15,7 +15,6 @@ from rigctl.data.runs import open_run
 from rigctl.operator.client import request
 from rigctl.operator.control_socket import ControlServer
 from rigctl.studies.sweep import QUICK_SETS
-from quick_session import session
 
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
 
@@ -36,11 +35,6 @@ def _wait_for_socket(root: Path, proc, timeout_s=60.0) -> Path:
     raise AssertionError("no control socket appeared")
 
 
-@pytest.fixture(scope="module")
-def warm_table(tmp_path_factory):
-    session(tmp_path_factory.mktemp("warm"), "loop.duration_s=0.01")  # the film table, before the clock matters
-
-
 def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table):
     root = tmp_path / "runs"
     proc = subprocess.Popen([sys.executable, "-m", "rigctl.cli", "run", "--clock", "real", "--duration", "120",
@@ -49,7 +43,7 @@ def test_ctl_drives_a_running_session_from_another_process(tmp_path, warm_table)
                              # passive bearing at 500 Hz is stable whatever the timing, and the
                              # watchdog is off, since neither is what is tested here.
                              "--mode", "passive", "--set", "loop.rate_hz=500",
-                             "--set", "safety.max_consecutive_late=1000000"], stdout=subprocess.PIPE,
+                             "--set", "safety.max_consecutive_late=1000000", "--set", "safety.max_stall_s=0"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         sock = _wait_for_socket(root, proc)
