@@ -14,11 +14,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).parent / "helpers"))
 
 
-#: Test files that read the suite's quick paper study and quick identification (session
-#: fixtures of a minute of CPU between them). In parallel (``-n auto``, ``--dist loadgroup``)
+#: Test files that read the suite's quick studies (session fixtures: the paper study, the
+#: identification, the quality study, the plant's identification, the robustness study). In parallel (``-n auto``, ``--dist loadgroup``)
 #: one worker runs them all, so each is made once, and it starts with them: the longest
 #: group, taken last, would leave its worker running alone at the end.
-STUDY_FILES = ("test_doc_examples.py", "test_study_paper.py", "test_identify.py")
+STUDY_FILES = ("test_doc_examples.py", "test_doc_figures.py", "test_study_paper.py", "test_identify.py",
+               "test_quality.py", "test_plant_identify.py", "test_sensitivity.py", "test_robustness.py")
 #: Test files whose sessions keep real time (real-clock loops, emulated devices paced at
 #: their line rate, processes on the other side of a pipe): one group, so that two of them
 #: never share the machine's two CPUs; it starts on the other worker, beside the studies.
@@ -117,7 +118,7 @@ def quick_quality_study(tmp_path_factory, film_table_cache):
     from rigctl.studies.quality.study import run_quality_study  # after the cache folder is set
 
     out = tmp_path_factory.mktemp("quality") / "q"
-    return out, run_quality_study(out, quick=True, executor="local:2", progress=False)
+    return out, run_quality_study(out, quick=True, executor=STUDY_EXECUTOR, progress=False)
 
 
 @pytest.fixture(scope="session")
@@ -154,5 +155,5 @@ def quick_robustness(tmp_path_factory, film_table_cache):
     from rigctl.cli import main  # after the cache folder is set
 
     out = tmp_path_factory.mktemp("robustness")
-    assert main(["study", "robustness", "--quick", "--out", str(out), "--executor", "local:2", "--quiet"]) == 0
+    assert main(["study", "robustness", "--quick", "--out", str(out), "--executor", STUDY_EXECUTOR, "--quiet"]) == 0
     return out, json.loads((out / "results.json").read_text())
