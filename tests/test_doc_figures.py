@@ -25,7 +25,9 @@ of its last quoted digit) of the fresh one, and every word the same.
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
+import math
 import re
 import shlex
 import tempfile
@@ -33,11 +35,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+import numpy as np
 import pytest
 
 from drivers.channels import ChannelMap
-from doc_blocks import Block, differences, marked_blocks, section_table
+from doc_blocks import NUM, Block, differences, marked_blocks, section_table
+from model import ModelConfig, Problem, equilibrium as model_equilibrium, solve as model_solve, stiffness_damping
 from rigctl.cli import main
+from rigctl.data.runs import open_run
 from rigctl.operator.check import check_rig
 from rigctl.studies.loop.analysis import analyse
 from rigctl.config.rig import load_rig_config
@@ -46,9 +51,12 @@ from rigctl.studies.sweep import QUICK_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))
-MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?)\s*(?:µm|um|kPa|V|%|W|N|kHz|Hz|s)?\s*<!-- figure: (?P<name>[\w.-]+) -->")
+MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|ms|s)?\s*"
+                    r"<!-- figure: (?P<name>[\w.-]+) -->")
 #: Rig time of each checked session, s (the summaries judge from loop.settle_s, 0.5 s).
 SECONDS = 3.0
+#: The recorded columns whose range over the settled session :meth:`Sessions.range` gives.
+RANGE_COLUMNS = ("supply_pressure_Pa", "error_m")
 
 
 class Sessions:
@@ -63,8 +71,16 @@ class Sessions:
             with tempfile.TemporaryDirectory() as d:
                 cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="virtual"', f"loop.duration_s={SECONDS}",
                                                   f'recording.root="{d}"', *sets])
-                self._cache[key] = run_session(cfg, raw, seed=0, progress=False).summary
+                res = run_session(cfg, raw, seed=0, progress=False)
+                frames = open_run(res.run_dir).session_frames
+                steady = frames[frames["t_s"] >= cfg.loop.settle_s]
+                self._cache[key] = {**res.summary, "_range": {c: (float(np.nanmin(steady[c])), float(np.nanmax(steady[c])))
+                                                            for c in RANGE_COLUMNS}}
         return self._cache[key]
+
+    def range(self, column: str, *sets: str) -> tuple[float, float]:
+        """(least, largest) of a recorded column over the session from loop.settle_s on."""
+        return self.summary(*sets)["_range"][column]
 
     def pp_um(self, *sets: str) -> float:
         return self.summary(*sets)["gap_peak_to_peak_m"] * 1e6
@@ -94,6 +110,96 @@ def _check_gap_um(s: Sessions) -> float:
     return sum(p["mean_m"] for p in report["probes"].values()) / 4 * 1e6
 
 
+class Film:
+    """The full film model (``model``) at the paper's case (config/paper.toml's defaults): the
+    figures docs/model.md and docs/sim.md quote from ``rigctl model solve`` / ``equilibrium``.
+    Deterministic, about 0.1-1 s a solve, each run once."""
+
+    ROTOR_KG = 5.5
+
+    @staticmethod
+    @functools.lru_cache(maxsize=None)
+    def solve(h_um: float = 100.0, p_s_Pa: float = 5000.0, **solver: Any) -> tuple[Any, float, float]:
+        """(result, K in N/m, B in N s/m) at land film thickness ``h_um`` and supply pressure ``p_s_Pa``."""
+        pr = Problem.from_config(ModelConfig(operating=dict(film_thickness_m=h_um * 1e-6, supply_pressure_Pa=p_s_Pa),
+                                             solver=solver))
+        res = model_solve(pr)
+        k, b = stiffness_damping(pr, res) if not solver else (float("nan"), float("nan"))
+        return res, k, b
+
+    @staticmethod
+    @functools.lru_cache(maxsize=None)
+    def equilibrium_um(load_N: float, p_s_Pa: float = 5000.0) -> float:
+        pr = Problem.from_config(ModelConfig(operating=dict(supply_pressure_Pa=p_s_Pa)))
+        return model_equilibrium(pr, load_N=load_N).film_thickness_m * 1e6
+
+    @classmethod
+    def mode_hz(cls, h_um: float) -> float:
+        _, k, _ = cls.solve(h_um)
+        return math.sqrt(k / cls.ROTOR_KG) / (2 * math.pi)
+
+    @staticmethod
+    def taper_depth_um(r_m: float) -> float:
+        b = ModelConfig().bearing
+        return r_m * math.tan(math.radians(b.taper_angle_deg)) * b.taper_fraction * 2 * math.pi / b.pads * 1e6
+
+
+_FILM_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
+    # docs/model.md, "The paper's case" and the geometry; docs/sim.md, "Integration step".
+    "paper_pad_load_N": (lambda s: Film.solve()[0].load_N, 0.05),
+    "paper_chamber_force_N": (lambda s: Film.solve()[0].chamber_force_N, 0.05),
+    "paper_power_loss_W": (lambda s: Film.solve()[0].power_loss_W, 0.05),
+    "paper_stiffness_N_per_um": (lambda s: Film.solve()[1] * 1e-6, 0.005),
+    "paper_damping_kNs_per_m": (lambda s: Film.solve()[2] * 1e-3, 0.05),
+    "paper_max_pressure_kPa": (lambda s: Film.solve()[0].max_pressure_Pa * 1e-3, 0.05),
+    "paper_temperature_rise_K": (lambda s: Film.solve()[0].max_temperature_C - ModelConfig().fluid.supply_temperature_C, 0.005),
+    "paper_rotor_gap_um": (lambda s: Film.equilibrium_um(54.0), 0.5),
+    "taper_depth_r_in_um": (lambda s: Film.taper_depth_um(ModelConfig().bearing.r_in_m), 0.5),
+    "taper_depth_r_out_um": (lambda s: Film.taper_depth_um(ModelConfig().bearing.r_out_m), 0.5),
+    "paper_mode_hz": (lambda s: Film.mode_hz(100.0), 0.5),
+    "paper_damping_ratio": (lambda s: Film.solve()[2] / (2 * math.sqrt(Film.solve()[1] * Film.ROTOR_KG)), 0.05),
+    "mode_50um_hz": (lambda s: Film.mode_hz(50.0), 5.0),
+    "squeeze_rate_30um_per_s": (lambda s: Film.solve(30.0)[2] / Film.ROTOR_KG, 500.0),
+    # The hydrostatic force per Pa of supply pressure: a 2 mm film lifts nothing hydrodynamically.
+    "hydrostatic_N_per_Pa": (lambda s: Film.solve(2000.0)[0].total_force_N / 5000.0, 0.05e-3),
+    # The unloaded rotor (5.5 kg) at the default initial valve voltage's 2.99 kPa.
+    "float_gap_2.99kPa_um": (lambda s: Film.equilibrium_um(Film.ROTOR_KG * 9.81, 2990.0), 0.5),
+    # JFO on the paper's bearing at h0 = 30 um: the starved taper against the Reynolds condition.
+    "jfo_30um_min_film_fraction": (lambda s: float(Film.solve(30.0, cavitation="jfo")[0].film_fraction.min()), 0.005),
+    "jfo_30um_pad_load_N": (lambda s: Film.solve(30.0, cavitation="jfo")[0].load_N, 0.5),
+    "reynolds_30um_pad_load_N": (lambda s: Film.solve(30.0)[0].load_N, 0.5),
+    "carry_over_0.99_load_change_pct": (lambda s: 100 * abs(Film.solve(carry_over=0.99)[0].load_N / Film.solve()[0].load_N - 1), 0.005),
+}
+
+
+def _drift_vote_s(rate_m_s: float) -> float:
+    """docs/safety.md: when a probe drifting at ``rate_m_s`` is voted out, s after the drift
+    starts: its filtered deviation (3/4) r (t - tau (1 - exp(-t / tau))) reaches drift_m (the
+    configured estimator; tests/rigctl/test_faults.py holds a session to it)."""
+    est = load_rig_config(None, [])[0].estimator
+    move = lambda t: 0.75 * rate_m_s * (t - est.drift_tau_s * (1.0 - math.exp(-t / est.drift_tau_s)))  # noqa: E731
+    lo, hi = 0.0, 100.0
+    for _ in range(60):
+        lo, hi = (lo, (lo + hi) / 2) if move((lo + hi) / 2) >= est.drift_m else ((lo + hi) / 2, hi)
+    return hi
+
+
+def _fault_trip_ms(s: Sessions, fault: str) -> float:
+    """ms from the fault's start (0.3 s) to the trip, in tests/rigctl/test_faults.py's session."""
+    summary = s.summary("loop.duration_s=0.6", f"sim.faults=[{{{fault}, start_s = 0.3}}]")
+    return (summary["trip_t_s"] - 0.3) * 1e3
+
+
+_SAFETY_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
+    "drift_vote_20um_s_s": (lambda s: _drift_vote_s(20e-6), 0.005),
+    "drift_vote_100um_s_s": (lambda s: _drift_vote_s(100e-6), 0.005),
+    # The estimate carries a quarter of the drift until the vote (quoted as a bound: "under").
+    "drift_carried_20um_s_um": (lambda s: 0.25 * 20.0 * _drift_vote_s(20e-6), 0.5),
+    "fault_valve_stuck_trip_ms": (lambda s: _fault_trip_ms(s, 'kind = "valve_stuck"'), 1.0),
+    "fault_pump_stop_trip_ms": (lambda s: _fault_trip_ms(s, 'kind = "pump_stop"'), 1.5),
+}
+
+
 #: name -> (measure, tolerance in the figure's unit).
 FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "active_pp_um": (lambda s: s.pp_um(), 0.5),
@@ -113,6 +219,36 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "reduction_75N_pct": (lambda s: s.reduction_pct(75.0), 1.5),
     "active_mean_error_um": (lambda s: abs(s.summary()["gap_mean_error_m"]) * 1e6, 0.5),
     "check_gap_um": (_check_gap_um, 1.0),
+    **_FILM_FIGURES,
+    **_SAFETY_FIGURES,
+    # docs/liveview.md: the default session's ranges that set the viewer's axis labels.
+    "supply_pressure_min_kPa": (lambda s: s.range("supply_pressure_Pa")[0] * 1e-3, 1.5),
+    "supply_pressure_max_kPa": (lambda s: s.range("supply_pressure_Pa")[1] * 1e-3, 1.5),
+    "gap_error_extreme_um": (lambda s: max(abs(v) for v in s.range("error_m")) * 1e6, 1.0),
+}
+
+
+def _headline(row: str, column: int, pick: Callable[[list[float]], float] = min
+               ) -> Callable[[pytest.FixtureRequest], float]:
+    """A figure of the quick paper study's headline table (the suite's one quick study): the
+    numbers of the first row that starts with ``row``, in ``column`` (1 the paper, 2 the paper
+    profile, 3 the realizable rig), reduced by ``pick``."""
+    def measure(request: pytest.FixtureRequest) -> float:
+        out, _ = request.getfixturevalue("quick_paper_study")
+        table = section_table((out / "report.md").read_text(), "Headline")
+        line = next(ln for ln in table.splitlines() if ln.split("|")[1].strip().startswith(row))  # the first
+        return pick([float(x) for x in NUM.findall(line.split("|")[column + 1])])
+    return measure
+
+
+#: Figures of the quick studies the prose quotes (the full study agrees within a point on
+#: every reduction, docs/study.md): name -> (measure, tolerance in the figure's unit).
+STUDY_FIGURES: dict[str, tuple[Callable[[pytest.FixtureRequest], float], float]] = {
+    "paper_profile_best_reduction_pct": (_headline("oscillation (peak-to-peak), best", 2), 1.5),
+    "paper_profile_power_reduction_pct": (_headline("friction power loss, mean", 2), 1.5),
+    "rig_reduction_min_pct": (_headline("the same at A_D = 25 / 35 / 50 / 75 N", 3, min), 1.5),
+    "rig_reduction_max_pct": (_headline("the same at A_D = 25 / 35 / 50 / 75 N", 3, max), 1.5),
+    "rig_power_reduction_pct": (_headline("friction power loss, mean", 3), 1.5),
 }
 
 
@@ -131,9 +267,10 @@ QUOTED = quoted()
 
 def test_every_marker_names_a_figure_and_every_figure_is_quoted():
     names = {name for _, name, _ in QUOTED}
-    unknown = sorted((where, name) for where, name, _ in QUOTED if name not in FIGURES)
+    known = set(FIGURES) | set(STUDY_FIGURES)
+    unknown = sorted((where, name) for where, name, _ in QUOTED if name not in known)
     assert not unknown, f"markers without a measured figure: {unknown}"
-    assert names == set(FIGURES), f"figures quoted nowhere: {sorted(set(FIGURES) - names)}"
+    assert names == known, f"figures quoted nowhere: {sorted(known - names)}"
     for path in DOCS:  # a marker the pattern did not take (no number right before it) is an error too
         text = path.read_text()
         assert text.count("<!-- figure:") == len(MARKER.findall(text)), path
@@ -145,9 +282,13 @@ def sessions() -> Sessions:
 
 
 @pytest.mark.parametrize("where, name, value", QUOTED, ids=[f"{w}: {n}" for w, n, _ in QUOTED])
-def test_a_quoted_figure_is_what_a_fresh_run_gives(sessions, where, name, value):
-    measure, tolerance = FIGURES[name]
-    fresh = measure(sessions)
+def test_a_quoted_figure_is_what_a_fresh_run_gives(request, where, name, value):
+    if name in STUDY_FIGURES:
+        measure, tolerance = STUDY_FIGURES[name]
+        fresh = measure(request)
+    else:
+        measure, tolerance = FIGURES[name]
+        fresh = measure(request.getfixturevalue("sessions"))
     assert abs(fresh - value) <= tolerance, (f"{where} quotes {name} = {value:g}; a fresh run gives {fresh:.3g} "
                                              f"(tolerance {tolerance:g}): update the documentation")
 
@@ -185,7 +326,10 @@ def _efforts_table(request: pytest.FixtureRequest, block: Block) -> str:
     for row in rows:
         e = row.split("|")[1].replace("*", "").split()[0]
         # The default row's sessions are those of FIGURES (no override: the same cache key).
-        sets = () if float(e) == default else (f"control.observer.effort_Pa_per_um={e}",)
+        # A row whose margins fall short of the session's thresholds (1e4: 28 deg of phase)
+        # runs as the page's command says, with the shortfall accepted.
+        sets = () if float(e) == default else (f"control.observer.effort_Pa_per_um={e}",
+                                               "control.observer.accept_low_margins=true")
         cfg, _ = load_rig_config(None, [*QUICK_SETS, *sets])
         mg = analyse(cfg, rates_hz=[2000.0], valve_tau_s=[5e-3])["margins"]  # the configured 2 kHz and T_sv
         cells = [f"{s.true_pp_um(a, *sets):.1f} um ({s.reduction_pct(a, *sets):.0f} %)" for a in (25.0, 50.0, 75.0)]
