@@ -175,7 +175,7 @@ _FILM_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
 def _drift_vote_s(rate_m_s: float) -> float:
     """docs/safety.md: when a probe drifting at ``rate_m_s`` is voted out, s after the drift
     starts: its filtered deviation (3/4) r (t - tau (1 - exp(-t / tau))) reaches drift_m (the
-    configured estimator; tests/rigctl/test_faults.py holds a session to it)."""
+    configured estimator; tests/rigctl/session/test_faults.py holds a session to it)."""
     est = load_rig_config(None, [])[0].estimator
     move = lambda t: 0.75 * rate_m_s * (t - est.drift_tau_s * (1.0 - math.exp(-t / est.drift_tau_s)))  # noqa: E731
     lo, hi = 0.0, 100.0
@@ -185,7 +185,7 @@ def _drift_vote_s(rate_m_s: float) -> float:
 
 
 def _fault_trip_ms(s: Sessions, fault: str) -> float:
-    """ms from the fault's start (0.3 s) to the trip, in tests/rigctl/test_faults.py's session."""
+    """ms from the fault's start (0.3 s) to the trip, in tests/rigctl/session/test_faults.py's session."""
     summary = s.summary("loop.duration_s=0.6", f"sim.faults=[{{{fault}, start_s = 0.3}}]")
     return (summary["trip_t_s"] - 0.3) * 1e3
 
