@@ -7,16 +7,21 @@ table behind; an unreadable or foreign file is rebuilt.
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import sys
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 from tqdm import tqdm
 
+from drivers.processes import CompileAhead, is_cached
 from model.config import ModelConfig
 from model.film_table import FilmTable, FilmTableSpec, ProgressCallback, table_key
+from model.compile_ahead import SQUEEZE_KERNELS
 from model.table_build import build_table
 
 
@@ -87,13 +92,24 @@ def load_table(path: Path, key: str) -> FilmTable | None:
         return None
 
 
+def squeeze_kernels_ahead(model_config: ModelConfig) -> CompileAhead | None:
+    """The film table's squeeze kernels compiling in another process (:mod:`model.compile_ahead`)
+    while a first build compiles the THD kernels here; not started when they are cached
+    already. None for the JFO cavitation model, which does not use them."""
+    if model_config.solver.cavitation == "jfo":
+        return None
+    return CompileAhead("model.compile_ahead").start(all(is_cached(k) for k in SQUEEZE_KERNELS))
+
+
 def _build(model_config: ModelConfig, spec: FilmTableSpec, speed_rad_s: float | None,
            progress: ProgressCallback | bool | None, workers: int | None) -> FilmTable:
-    """:func:`model.table_build.build_table`, with a tqdm bar on stderr for ``progress=True``."""
+    """:func:`model.table_build.build_table`, with the squeeze kernels compiled ahead
+    (:func:`squeeze_kernels_ahead`) and a tqdm bar on stderr for ``progress=True``."""
+    compiling = squeeze_kernels_ahead(model_config)
     if progress is not True:
-        return build_table(model_config, spec, speed_rad_s, progress or None, workers)
+        return build_table(model_config, spec, speed_rad_s, progress or None, workers, compiling)
     with tqdm(total=spec.n_h * spec.n_p, desc="film table", unit="pt", file=sys.stderr, leave=False) as bar:
-        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1), workers)
+        return build_table(model_config, spec, speed_rad_s, lambda done, total: bar.update(1), workers, compiling)
 
 
 def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec | None = None, *,
@@ -122,11 +138,38 @@ def load_or_build(model_config: ModelConfig | None = None, spec: FilmTableSpec |
         table = load_table(path, key)
         if table is not None:
             return table
-    table = _build(model_config, spec, speed_rad_s, progress, workers)
-    if use_cache:
-        try:
-            save_table(table, path)
-            table.path = path
-        except OSError as exc:  # a read-only home must not stop a simulation
-            print(f"warning: could not cache the film table at {path}: {exc}", file=sys.stderr)
+    with _building(path if use_cache else None):
+        # Another process may have built it while this one waited for the folder's lock.
+        if use_cache and path.exists():
+            table = load_table(path, key)
+            if table is not None:
+                return table
+        table = _build(model_config, spec, speed_rad_s, progress, workers)
+        if use_cache:
+            try:
+                save_table(table, path)
+                table.path = path
+            except OSError as exc:  # a read-only home must not stop a simulation
+                print(f"warning: could not cache the film table at {path}: {exc}", file=sys.stderr)
     return table
+
+
+@contextmanager
+def _building(path: Path | None) -> Iterator[None]:
+    """Hold ``path``'s build lock (a lock file beside it): two processes that need the same
+    table (two sessions started together, a study's workers) build it once, the second
+    loading what the first wrote. Without a writable folder, no lock: each builds its own."""
+    if path is None:
+        yield
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path.with_suffix(".lock"), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        yield
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock

@@ -73,12 +73,13 @@ import nidaqmx.constants as ni_const
 import nidaqmx.errors as ni_errors
 from nidaqmx.stream_readers import AnalogMultiChannelReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter, DigitalSingleChannelWriter
+import nidaqmx.system
 from nidaqmx.system import WatchdogTask
 from nidaqmx.types import AOExpirationState, DOExpirationState
 
 from drivers.backends import nidaqmx_rt
-from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, as_config
-from drivers.channels import OutputSafetyConfig
+from drivers.base import Clock, Command, INPUT_CHANNELS, RawSample, Rig, RigContext, as_config
+from drivers.channels import ChannelMap, OutputSafetyConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
 
 log = logging.getLogger(__name__)
@@ -160,9 +161,31 @@ class NidaqmxRig(Rig):
     name = "nidaqmx"
     Config = NidaqmxConfig
 
-    def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None) -> None:
+    #: ``rigctl devices``: the heading of this backend's part.
+    device_heading = "NI-DAQmx"
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """The NI-DAQmx devices the driver sees, or why there are none (never raises)."""
+        try:
+            system = nidaqmx.system.System.local()
+            devices = [{"name": d.name, "product": d.product_type, "serial_number": d.serial_num}
+                       for d in system.devices]
+        except Exception as e:  # the library raises its own error types when the C driver is absent
+            return {"devices": [], "note": f"NI-DAQmx driver not usable here: {type(e).__name__}: {e}"}
+        return {"devices": devices, "note": "" if devices else "the NI-DAQmx driver sees no device"}
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per device: name, product, serial number."""
+        return [f"{d['name']}  {d['product']}  serial {d['serial_number']}" for d in found["devices"]]
+
+    def __init__(self, config: NidaqmxConfig | dict[str, Any] | None = None,
+                 channel_map: ChannelMap | None = None) -> None:
         config = as_config(NidaqmxConfig, config)
         self.config = config
+        #: The output, V, that commands the safe valve voltage (the channel map's valve calibration).
+        self._safe_out_V = config.safe_output_V(channel_map)
         self._clock: Clock | None = None
         self._tasks: list[Any] = []
         self._ai: Any = None
@@ -174,6 +197,12 @@ class NidaqmxRig(Rig):
         self._pump_state: bool | None = None
         self._buf = np.zeros(len(INPUT_CHANNELS))
         self._loop_rate_hz: float | None = None
+
+    @classmethod
+    def from_config(cls, section: Any, context: RigContext) -> "NidaqmxRig":
+        """The rig of a rig configuration: its section, and the channel map whose valve
+        calibration turns the safe valve voltage into the output that commands it."""
+        return cls(section, channel_map=context.channel_map)
 
     def sample_clock(self, period_s: float) -> "DaqSampleClock | None":
         """With ``timing = "hw_single_point"``: the AI task's sample clock at ``period_s`` (s),
@@ -268,7 +297,7 @@ class NidaqmxRig(Rig):
         wdt = WatchdogTask(cfg.device, timeout=cfg.watchdog_timeout_s)
         self._tasks.append(wdt)
         wdt.cfg_watchdog_ao_expir_states([AOExpirationState(
-            cfg.valve_channel, cfg.safe_valve_voltage_V, ni_const.WatchdogAOExpirState.VOLTAGE)])
+            cfg.valve_channel, self._safe_out_V, ni_const.WatchdogAOExpirState.VOLTAGE)])
         high = cfg.safe_pump_on if cfg.pump_active_high else not cfg.safe_pump_on
         wdt.cfg_watchdog_do_expir_states([DOExpirationState(
             cfg.pump_line, ni_const.Level.HIGH if high else ni_const.Level.LOW)])
@@ -288,7 +317,8 @@ class NidaqmxRig(Rig):
     def write(self, command: Command) -> None:
         """Write the valve voltage (clamped, V) and, when it changes, the pump line."""
         assert self._valve_writer is not None, "open() the rig first"
-        self._write(self.config.clip_valve(float(command.valve_voltage_V)), bool(command.pump_on), False)
+        valve_V = self.config.clip_valve(float(command.valve_voltage_V), self._safe_out_V)
+        self._write(valve_V, bool(command.pump_on), False)
 
     @property
     def safe_command(self) -> Command:
@@ -296,7 +326,7 @@ class NidaqmxRig(Rig):
         return self.config.safe_command
 
     def safe_state(self) -> None:
-        """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``; retries once.
+        """Valve to ``safe_valve_voltage_V`` (the output the channel map commands it with), pump to ``safe_pump_on``; retries once.
 
         Raises :class:`DeviceError` only if both attempts fail (device unreachable).
         """
@@ -304,10 +334,10 @@ class NidaqmxRig(Rig):
             return
         cfg = self.config
         try:
-            self._write(cfg.safe_valve_voltage_V, cfg.safe_pump_on, True)
+            self._write(self._safe_out_V, cfg.safe_pump_on, True)
         except DeviceError as first:
             log.warning("NI-DAQmx safe state: first attempt failed (%s); retrying", first)
-            self._write(cfg.safe_valve_voltage_V, cfg.safe_pump_on, True)
+            self._write(self._safe_out_V, cfg.safe_pump_on, True)
 
     def close(self) -> None:
         """Go to the safe state, then stop and clear every task (also if that failed)."""

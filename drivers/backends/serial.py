@@ -39,12 +39,13 @@ from typing import Any, Literal
 from pydantic import ConfigDict, Field, field_validator
 
 import serial  # optional library: a missing pyserial surfaces as BackendUnavailableError
+from serial.tools import list_ports
 
 from drivers.backends import serial_ascii, serial_binary
 from drivers.backends.serial_ascii import AsciiLink
 from drivers.backends.serial_binary import BinaryLink
-from drivers.base import Clock, Command, RawSample, Rig, as_config
-from drivers.channels import OutputSafetyConfig
+from drivers.base import Clock, Command, RawSample, Rig, RigContext, as_config
+from drivers.channels import ChannelMap, OutputSafetyConfig
 from drivers.counts import CountScalingConfig
 from drivers.errors import DeviceError, DeviceTimeoutError
 from drivers.line_budget import DEFAULT_UTILISATION, LineBudget, serial_bits
@@ -118,9 +119,26 @@ class SerialRig(Rig):
     name = "serial"
     Config = SerialConfig
 
-    def __init__(self, config: SerialConfig | dict[str, Any] | None = None) -> None:
+    #: ``rigctl devices``: the heading of this backend's part.
+    device_heading = "serial ports"
+
+    @classmethod
+    def discover_devices(cls) -> dict[str, Any]:
+        """The serial ports pyserial lists (USB-serial adapters, on-board ports)."""
+        ports = [{"device": p.device, "description": p.description, "hwid": p.hwid} for p in list_ports.comports()]
+        return {"ports": ports, "note": "" if ports else "no serial port found (rigctl emulate serial makes one)"}
+
+    @classmethod
+    def device_lines(cls, found: dict[str, Any]) -> list[str]:
+        """One line per port: its device and description."""
+        return [f"{p['device']}  {p['description']}" for p in found["ports"]]
+
+    def __init__(self, config: SerialConfig | dict[str, Any] | None = None,
+                 channel_map: ChannelMap | None = None) -> None:
         config = as_config(SerialConfig, config)
         self.config = config
+        #: The output, V, that commands the safe valve voltage (the channel map's valve calibration).
+        self._safe_out_V = config.safe_output_V(channel_map)
         self._ser: Any = None
         self._link: Any = None
         self._clock: Clock | None = None
@@ -129,6 +147,12 @@ class SerialRig(Rig):
         self.last_device_time_us: int | None = None
         #: Status flags of the last read (binary frames; 0 = healthy).
         self.last_status = 0
+
+    @classmethod
+    def from_config(cls, section: Any, context: RigContext) -> "SerialRig":
+        """The rig of a rig configuration: its section, and the channel map whose valve
+        calibration turns the safe valve voltage into the output that commands it."""
+        return cls(section, channel_map=context.channel_map)
 
     def line_budget(self) -> LineBudget:
         """One tick's bytes at the configured baud rate (:func:`serial_budget`)."""
@@ -176,7 +200,7 @@ class SerialRig(Rig):
 
     def write(self, command: Command) -> None:
         """Drive the valve voltage (clamped to the configured range, V) and the pump."""
-        v = self.config.clip_valve(float(command.valve_voltage_V))
+        v = self.config.clip_valve(float(command.valve_voltage_V), self._safe_out_V)
         self._exchange(lambda: self._link.output(v, bool(command.pump_on)), "OUT")
 
     @property
@@ -185,7 +209,7 @@ class SerialRig(Rig):
         return self.config.safe_command
 
     def safe_state(self) -> None:
-        """Valve to ``safe_valve_voltage_V``, pump to ``safe_pump_on``.
+        """Valve to ``safe_valve_voltage_V`` (the output the channel map commands it with), pump to ``safe_pump_on``.
 
         Retries once; raises a :class:`DeviceError` (or its subclass for a timeout
         or a protocol error) only if both attempts fail. A closed rig has nothing
@@ -196,7 +220,7 @@ class SerialRig(Rig):
         cfg = self.config
 
         def safe() -> None:
-            self._link.output(cfg.safe_valve_voltage_V, cfg.safe_pump_on, safe=True)
+            self._link.output(self._safe_out_V, cfg.safe_pump_on, safe=True)
 
         try:
             self._exchange(safe, "SAFE")

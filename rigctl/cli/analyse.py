@@ -1,5 +1,5 @@
 """``rigctl analyse``: the gap loop linearised at an operating point of the simulated rig
-(:func:`rigctl.studies.analysis.analyse`), printed as tables or JSON.
+(:func:`rigctl.studies.loop.analysis.analyse`), printed as tables or JSON.
 """
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ from typing import Any, Sequence
 from rigctl.cli.analyse_plant import format_measurement, format_plant_margins
 from rigctl.cli.commands import HELP
 from rigctl.cli.table import format_table
-from rigctl.config import ConfigError
-from rigctl.plant_file import read_plant_file
-from rigctl.rig_config import load_rig_config
-from rigctl.studies.analysis import analyse
+from rigctl.config.loading import ConfigError
+from rigctl.config.plant_file import read_plant_file
+from rigctl.config.rig import load_rig_config
+from rigctl.studies.loop.analysis import analyse
 from rigctl.studies.plant.margins import plant_margins
 from rigctl.studies.plant.response import ResponseError
 from rigctl.studies.plant.sensitivity import run_measurement, sensitivity_of_run

@@ -7,7 +7,7 @@ import math
 import sys
 
 from rigctl.cli.commands import HELP
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.studies.plant.identify import LAWS, fit_recording, report_lines, run_identification
 from rigctl.studies.plant.response import ResponseError
 

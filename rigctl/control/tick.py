@@ -2,7 +2,7 @@
 
 :func:`tick` is the one implementation the loop runs on every clock: the Python loop
 calls it between ``rig.read`` and ``rig.write`` on the real clock, the compiled batch
-loop (:mod:`rigctl.control.batch`) calls it between the simulated rig's compiled read
+loop (:mod:`rigctl.session.sim_batch`) calls it between the simulated rig's compiled read
 and write, replay and studies call it the same way. Its arrays (:class:`TickArrays`)
 are allocated once; a tick allocates nothing.
 
@@ -35,7 +35,7 @@ from rigctl.control import layout as L
 from rigctl.control.estimate_kernel import (
     N_OUT, OUT_GAP, OUT_MASK, OUT_N, OUT_RUNOUT, OUT_TILT_X, OUT_TILT_Y, estimate, new_event_buffer,
 )
-from rigctl.control.frame import FIELD_NAMES, INDEX
+from rigctl.control.frame import FIELD_NAMES, INDEX, Law, Mode
 from rigctl.control.excitation import EXC_LINES, EXC_REALIZATIONS, excitation_at
 from rigctl.control.interlocks import TRIPPED, interlocks
 from rigctl.control.layout import (
@@ -91,8 +91,8 @@ if (FIELD_NAMES[F_TRUTH:F_TRUTH + N_TRUTH] != ("true_gap_m", "external_force_N",
     raise ImportError("rigctl.control.tick writes runs of frame fields by position and is out of step with "
                       "rigctl.control.frame.FIELDS")
 
-_ACTIVE = 2
-_OBSERVER = 1
+_ACTIVE = int(Mode.ACTIVE)
+_OBSERVER = int(Law.OBSERVER)
 #: Deadlines missed in a row that the observer law still predicts through (2 s at 2 kHz: far
 #: beyond the stall trip, safety.max_stall_s); after more it starts afresh from the reading.
 _MAX_PREDICTED = 4096.0

@@ -86,7 +86,7 @@ class EventPoster:
     """Events handed over at the cost of a ``deque.append``; a thread of its own writes them,
     in the order they came, within ``interval_s``.
 
-    The loop's events go this way (:meth:`rigctl.data.writer.RunFolder.post_event`): an
+    The loop's events go this way (:meth:`rigctl.data.run_folder.RunFolder.post_event`): an
     event's JSON and its ``write(2)`` take tens of microseconds, and a write the file system
     holds up (a journal commit) milliseconds, which the loop's thread would spend in a tick.
 

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-from rigctl.child_python import child_env, module_command
+from drivers.processes import child_env, module_command
 
 #: How long the console is given to show the end and give the terminal back, s.
 CONSOLE_EXIT_S = 5.0
@@ -42,7 +42,7 @@ def has_terminal() -> bool:
 
 
 class ConsoleProcess:
-    """Both halves of a console for :func:`rigctl.session.run_session`: an attachment that
+    """Both halves of a console for :func:`rigctl.session.run.run_session`: an attachment that
     starts ``rigctl console`` beside the loop, and the foreground that waits for it.
 
     Args:

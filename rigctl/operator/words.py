@@ -34,6 +34,8 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple, Sequence
 
+from drivers.errors import BadInputError
+
 #: Words and their argument synopsis (for errors and help).
 USAGE: dict[str, str] = {
     "status": "status",
@@ -62,7 +64,7 @@ MODES = ("passive", "manual", "active")
 EVENTS_PER_ANSWER = 50
 
 
-class WordError(ValueError):
+class WordError(BadInputError):
     """Words that do not make a command; the message names the word, the value and the form."""
 
 

@@ -33,13 +33,13 @@ from matplotlib.figure import Figure
 
 from drivers.backends.sim import SimConfig
 from drivers.channels import ChannelMap
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import PlantModel
 from rigctl.data.runs import open_run
-from rigctl.law_design import effort_meeting_margins
-from rigctl.plant_file import PlantFile, read_plant_file, write_plant_file
-from rigctl.rig_config import RigConfig, load_rig_config
-from rigctl.session import build_rig
+from rigctl.session.law import effort_meeting_margins
+from rigctl.config.plant_file import PlantFile, read_plant_file, write_plant_file
+from rigctl.config.rig import RigConfig, load_rig_config
+from rigctl.session.run import build_rig
 from rigctl.studies.plant.identify import PLANT_NAME, run_identification
 from rigctl.studies.plant.truth import true_plant
 from rigctl.studies.plant.watch import oscillation_figures

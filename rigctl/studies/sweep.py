@@ -25,9 +25,10 @@ from typing import Any, Callable, Iterable, Sequence
 
 from tqdm import tqdm
 
-from rigctl.config import ConfigError
-from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from drivers.errors import RigctlError
+from rigctl.config.loading import ConfigError
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import run_session
 from rigctl.studies.simulated import film_table, sim_config
 
 #: ``--quick`` overrides shared by the studies, ``tune`` and ``analyse``: a coarse film grid
@@ -63,7 +64,7 @@ class Case:
     config: str | None = None
 
 
-class CaseError(RuntimeError):
+class CaseError(RigctlError, RuntimeError):
     """A case of a sweep failed; the message names the case and the cause.
 
     Attributes:

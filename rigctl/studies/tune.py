@@ -2,7 +2,7 @@
 
 Each evaluation of a gain set (Kp, Ki, Kd in the controller's units: V/mm, V/(mm s),
 V s/mm) is one session of the configured loop and simulated rig (the same
-:func:`rigctl.session.build_loop` as ``rigctl run``) on the virtual clock, under the
+:func:`rigctl.session.run.build_loop` as ``rigctl run``) on the virtual clock, under the
 configuration's own load profile (``sim.load``), from the rig's initial equilibrium,
 with the same noise seed every time (common random numbers: two gain sets differ only
 by their gains, and the search is deterministic). Nothing is recorded; frames are
@@ -21,7 +21,7 @@ the surfaces touch, or yields a non-finite value ends at once and scores
 ``FAIL_SCORE * (2 - t_fail/T)``: worse than any session that survives, and better the
 longer it lasted, so the search is pushed back towards stable gains without crashing.
 
-GM is the least linear gain margin of the loop (:class:`rigctl.studies.analysis.LoopModel`, as
+GM is the least linear gain margin of the loop (:class:`rigctl.studies.loop.analysis.LoopModel`, as
 ``rigctl analyse``) at the set point under the least, the mean and the largest force
 the film carries during the load profile; an unstable linearisation counts as at least
 GM_min short. Without this term the search runs to gains at the edge of stability,
@@ -44,11 +44,13 @@ from scipy.optimize import minimize
 
 from drivers.backends.sim import SimRig
 from drivers.channels import ChannelMap
-from rigctl.config import ConfigError
+from model.film_table import NoSupplyPressure
+from model.operating_point import largest_supply_pressure_Pa, operating_point
+from rigctl.config.loading import ConfigError
 from rigctl.control.frame import DTYPE, INDEX, SafetyState
-from rigctl.rig_config import RigConfig
-from rigctl.session import build_loop
-from rigctl.studies.analysis import film_loads, loop_model, operating_point
+from rigctl.config.rig import RigConfig
+from rigctl.session.run import build_loop
+from rigctl.studies.loop.analysis import film_loads, loop_model
 from rigctl.studies.simulated import film_table, sim_config
 
 #: The paper's gains, read per millimetre of gap error (docs/control.md).
@@ -212,12 +214,12 @@ class SimEvaluator:
         """Linearisations at the set point under the least, mean and largest film force of the load."""
         c = self.cfg.control
         chamber_off = 0.0 if self.sim_config.chamber_force else self.cfg.bearing.chamber_area_m2
-        p_max = self.sim_config.valve_gain_Pa_per_V * min(self.sim_config.valve_max_V, c.valve_max_V)
+        p_max = largest_supply_pressure_Pa(self.sim_config.valve_gain_Pa_per_V, self.sim_config.valve_max_V, c.valve_max_V)
         ops = []
         for load in sorted(set(film_loads(self.sim_config, self.cfg.operating.speed_rad_s))):
             try:
-                ops.append(operating_point(self.table, c.set_point_m, load, chamber_off, p_max))
-            except ConfigError:
+                ops.append(operating_point(self.table, c.set_point_m, load, chamber_off, p_max).as_dict())
+            except NoSupplyPressure:
                 pass  # no supply pressure holds the set point under this load: nothing to linearise
         return ops
 

@@ -7,7 +7,7 @@
   rotor on its film (stiffness, damping, force per pascal, per unit mass) fitted to it,
   with standard errors;
 * :mod:`~rigctl.studies.plant.identify`: ``rigctl identify``, an excitation session and
-  the fit, written as ``plant.toml`` (:mod:`rigctl.plant_file`) with a figure;
+  the fit, written as ``plant.toml`` (:mod:`rigctl.config.plant_file`) with a figure;
 * :mod:`~rigctl.studies.plant.sensitivity`: the closed loop's sensitivity measured on the
   rig with an excitation added to the command, judged as ISO 14839-3 judges magnetic
   bearings.

@@ -19,7 +19,7 @@
    response (:mod:`rigctl.studies.plant.response`), the valve and the film per unit mass
    fitted to it (:mod:`rigctl.studies.plant.fit`), the mass given (``--mass-kg``, else
    ``control.observer.rotor_mass_kg``, else the rig's nominal), the operating point the mean
-   over the excitation; written as ``plant.toml`` (:mod:`rigctl.plant_file`), with
+   over the excitation; written as ``plant.toml`` (:mod:`rigctl.config.plant_file`), with
    ``response.csv`` and ``response.png`` (measured against fitted) beside it.
 """
 from __future__ import annotations
@@ -38,14 +38,14 @@ from pydantic import ValidationError
 from drivers.backends.sim import SimConfig
 from drivers.channels import ChannelMap
 from drivers.recording import RECORDING_NAME
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import PlantModel
 from rigctl.data.metadata import sha256
 from rigctl.data.runs import CONFIG_NAME, open_run
-from rigctl.law_design import plant_model
-from rigctl.plant_file import PlantFile, write_plant_file
-from rigctl.rig_config import RigConfig, load_rig_config
-from rigctl.session import build_rig, run_session
+from rigctl.session.law import plant_model
+from rigctl.config.plant_file import PlantFile, write_plant_file
+from rigctl.config.rig import RigConfig, load_rig_config
+from rigctl.session.run import build_rig, run_session
 from rigctl.studies.plant.fit import NAMES, PlantFit, fit_plant, model_response
 from rigctl.studies.plant.response import Response, ResponseError, measured_response
 from rigctl.studies.sweep import QUICK_SETS

@@ -14,14 +14,14 @@ import math
 from typing import Any
 
 from drivers.channels import ChannelMap
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import PlantModel, design_observer_law
 from rigctl.control.observer_loop import MARGIN_THRESHOLDS, ObserverLoop, iso_zone, margin_shortfalls
 from rigctl.control.sampled import pole_table
-from rigctl.law_design import observer_weights, plant_model
-from rigctl.plant_file import PlantFile
-from rigctl.rig_config import RigConfig
-from rigctl.session import build_rig
+from rigctl.session.law import observer_weights, plant_model
+from rigctl.config.plant_file import PlantFile
+from rigctl.config.rig import RigConfig
+from rigctl.session.run import build_rig
 
 
 def _loop_figures(plant: PlantModel, design_plant: PlantModel, cfg: RigConfig) -> dict[str, Any]:

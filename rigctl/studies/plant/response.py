@@ -26,10 +26,11 @@ from typing import Any
 
 import numpy as np
 
+from drivers.errors import RigctlError
 from rigctl.control.excitation import Multisine
 
 
-class ResponseError(ValueError):
+class ResponseError(RigctlError, ValueError):
     """A recording that does not hold the excitation it should (too short, tripped, none)."""
 
 

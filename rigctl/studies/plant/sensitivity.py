@@ -24,13 +24,13 @@ from typing import Any, Sequence
 import numpy as np
 from matplotlib.figure import Figure
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import PlantModel, design_observer_law
 from rigctl.control.observer_loop import ObserverLoop, iso_zone
 from rigctl.data.runs import CONFIG_NAME, open_run
-from rigctl.law_design import LAW_NAME, observer_weights
-from rigctl.rig_config import RigConfig, load_rig_config
-from rigctl.session import run_session
+from rigctl.session.law import LAW_NAME, observer_weights
+from rigctl.config.rig import RigConfig, load_rig_config
+from rigctl.session.run import run_session
 from rigctl.studies.plant.response import ResponseError, measured_response
 from rigctl.studies.sweep import QUICK_SETS
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from rigctl.config import ConfigError
+from model.operating_point import largest_supply_pressure_Pa, operating_point
+from rigctl.config.loading import ConfigError
 from rigctl.control.observer_design import PlantModel
-from rigctl.law_design import film_slopes
 
 
 def true_plant(cfg: Any, rig: Any) -> PlantModel:
@@ -31,8 +31,9 @@ def true_plant(cfg: Any, rig: Any) -> PlantModel:
     gravity = rig.config.gravity_m_s2
     load = facts.mean_load_N + (tv["rotor_mass_kg"] - facts.rotor_mass_kg) * gravity
     h = cfg.control.set_point_m
-    p_max = tv["valve_gain_Pa_per_V"] * cfg.control.valve_max_V
-    _, k, b, g = film_slopes(rig.table, h, load, facts.chamber_off_m2, p_max)
+    p_max = largest_supply_pressure_Pa(tv["valve_gain_Pa_per_V"], cfg.control.valve_max_V)
+    op = operating_point(rig.table, h, load, facts.chamber_off_m2, p_max, saturate=True)
+    k, b, g = op.stiffness_N_per_m, op.damping_Ns_per_m, op.force_per_Pa_m2
     if not (k > 0 and b > 0 and g > 0):
         raise ConfigError(f"the true film at {h * 1e6:.4g} um gives K = {k:.4g} N/m, B = {b:.4g} N s/m, "
                           f"dF/dp = {g:.4g} m^2: no law can be designed there")

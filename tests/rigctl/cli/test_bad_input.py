@@ -12,7 +12,7 @@ from pydantic import BaseModel
 from drivers.backends.sim import SimConfig
 from rigctl.cli import main
 from rigctl.data.outcome import BAD_INPUT_STATUS, EXIT_STATUS
-from rigctl.rig_config import RigConfig
+from rigctl.config.rig import RigConfig
 from rigctl.studies.sweep import QUICK_SETS
 
 from scratch_fs import tmpfs
@@ -165,7 +165,7 @@ def test_out_on_a_read_only_place(tmp_path, capsys) -> None:
     (["--from", "nan", "--rrd", "x.rrd"], ["--from", "nan"]),
 ])
 def test_replay_options_at_their_edges(tmp_path, capsys, argv, names) -> None:
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     with create_run(tmp_path / "runs", name="r") as run:
         pass

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.control import layout as L
 from rigctl.control.excitation import EXC_LINES, EXC_REALIZATIONS, excitation_at, load_excitation, log_bins, multisine
-from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import run_session
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
 

@@ -13,8 +13,8 @@ from rigctl.control.oscillation import GAP_BAND, LIMIT_CYCLE, PASSIVE, TRIP, con
 from rigctl.control.safety import configure
 from rigctl.control.settings import SafetySettings
 from rigctl.data.runs import open_run
-from rigctl.rig_config import load_rig_config
-from rigctl.session import run_session
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import run_session
 from rigctl.studies.plant.watch import oscillation_figures
 from rigctl.studies.sweep import QUICK_SETS
 

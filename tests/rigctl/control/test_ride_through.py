@@ -16,8 +16,8 @@ from rigctl.control.frame import SafetyState, TripCause, to_columns
 from rigctl.control.observer import covariance_predict, covariance_settled, load_trend, observer_correct, \
     observer_correct_cov
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
-from rigctl.rig_config import load_rig_config
-from rigctl.session import build_loop, build_rig
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import build_loop, build_rig
 from rigctl.studies.sweep import QUICK_SETS
 
 PLANT = PlantModel(mass_kg=5.5, stiffness_N_per_m=0.80e6, damping_Ns_per_m=2880.0, force_per_Pa_m2=5.18e-3,

@@ -19,8 +19,8 @@ SCRIPT = textwrap.dedent("""
     from numba.core import dispatcher
     from drivers.channels import ChannelMap
     from rigctl.control import clock
-    from rigctl.rig_config import load_rig_config
-    from rigctl.session import build_loop, build_rig
+    from rigctl.config.rig import load_rig_config
+    from rigctl.session.run import build_loop, build_rig
 
     window = {"open": False}
     late = []

@@ -22,9 +22,9 @@ from rigctl.data.listing import list_runs
 from rigctl.data.reading import read_recording
 from rigctl.data.recorder import Recorder
 from rigctl.data.runs import SUMMARY_NAME, NotARunError, open_run
-from rigctl.data.writer import create_run
+from rigctl.data.run_folder import create_run
 
-from test_recorder import FakeClock, frame
+from frames import FakeClock, frame
 
 
 # ------------------------------------------------------------------------ TOML

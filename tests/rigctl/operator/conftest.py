@@ -1,7 +1,7 @@
 """The operator's tests' shared fixture: the quick film table, built before a real clock runs."""
 import pytest
 
-from test_session import session
+from quick_session import session
 
 
 @pytest.fixture(scope="session")

@@ -9,7 +9,7 @@ from rigctl.control.frame import INDEX
 from rigctl.operator.client import request
 from rigctl.operator.console import Prompt
 from rigctl.operator.console_process import has_terminal
-from test_loop import UM
+from stand_in_loop import UM
 from ticking_session import TickingSession as Session
 
 DIALOGS = ("s", "r", "v", "k", "n")

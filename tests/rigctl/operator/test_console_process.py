@@ -17,7 +17,7 @@ from rigctl.control.clock import RealClock
 from rigctl.control.frame import INDEX
 from rigctl.data.runs import open_run
 from rigctl.studies.sweep import QUICK_SETS
-from test_loop import make_loop
+from stand_in_loop import make_loop
 
 ROOT = Path(__file__).resolve().parents[3]
 FAST = [a for s in QUICK_SETS for a in ("--set", s)]
@@ -155,7 +155,7 @@ def imported_by(module: str) -> set[str]:
 
 
 def test_the_sessions_command_never_loads_textual():
-    for module in ("rigctl.cli.run", "rigctl.session", "rigctl.operator.control_socket"):
+    for module in ("rigctl.cli.run", "rigctl.session.run", "rigctl.operator.control_socket"):
         assert "textual" not in imported_by(module), module
     assert "textual" in imported_by("rigctl.cli.console")  # the walk sees it where it is
 

@@ -15,12 +15,12 @@ from rigctl.control import layout as L
 from rigctl.control.frame import to_columns
 from rigctl.control.observer import observer_command, observer_correct, observer_integrate, observer_predict
 from rigctl.control.observer_design import ObserverWeights, PlantModel, design_observer_law
-from rigctl.rig_config import load_rig_config
-from rigctl.session import build_loop, build_rig
-from rigctl.studies.analysis import analyse
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import build_loop, build_rig
+from rigctl.studies.loop.analysis import analyse
 from rigctl.control.observer_loop import ObserverLoop
 from rigctl.control.sampled import expm, sample
-from rigctl.studies.state_feedback_bound import augmented_plant, bound, solve_dare
+from rigctl.studies.loop.state_feedback_bound import augmented_plant, bound, solve_dare
 from rigctl.studies.sweep import QUICK_SETS
 
 # The paper's bearing at 99 um under its weight plus A_D = 50 N (rigctl analyse on the default table).

@@ -12,12 +12,12 @@ import pytest
 from truths import IDENTIFY_TRUTH
 from drivers.channels import ChannelMap
 from rigctl.cli import main
-from rigctl.config import ConfigError
+from rigctl.config.loading import ConfigError
 from rigctl.data.metadata import sha256
 from rigctl.data.runs import open_run
-from rigctl.plant_file import read_plant_file
-from rigctl.rig_config import load_rig_config
-from rigctl.session import build_rig, run_session
+from rigctl.config.plant_file import read_plant_file
+from rigctl.config.rig import load_rig_config
+from rigctl.session.run import build_rig, run_session
 from rigctl.studies.plant.fit import NAMES, fit_plant, model_response
 from rigctl.studies.plant.response import Response
 from rigctl.studies.plant.truth import true_plant

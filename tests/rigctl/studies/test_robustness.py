@@ -8,7 +8,7 @@ import math
 import pytest
 
 from rigctl.cli import main
-from rigctl.rig_config import load_rig_config
+from rigctl.config.rig import load_rig_config
 from rigctl.studies.robustness import QUICK_RIGS, RIGS, judge, slug, truth_sets
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from rigctl.control.frame import FIELD_NAMES
 from rigctl.cli.viewer import add_viewer_arguments, liveview_from_args, viewer_sinks
-from rigctl.fanout import fan_out
+from rigctl.session.fanout import fan_out
 from rigctl.view.encoding import EVENTS_PATH, SCALAR_PATHS, SIM_PATHS
 from rigctl.view.liveview import LiveView
 from rigctl.view.sinks import LiveViewError, parse_sink
@@ -51,7 +51,7 @@ def test_rrd_has_every_entity_with_every_frame(tmp_path):
 
 def test_fed_by_the_recorders_batches(tmp_path):
     # The recorder's on_batch (writer thread) feeds the live view: no live-view work on the loop thread.
-    from rigctl.data.writer import create_run
+    from rigctl.data.run_folder import create_run
 
     out = tmp_path / "batches.rrd"
     view = LiveView([f"rrd:{out}"], rate_hz=1000.0, batch_interval_s=0.02)
