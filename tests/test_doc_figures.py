@@ -340,6 +340,37 @@ def _efforts_table(request: pytest.FixtureRequest, block: Block) -> str:
     return "\n".join(out)
 
 
+#: docs/control.md's robustness table: A_D = 50 N, 2 kHz, 6 s, seed 2, judged over the last 3 s.
+ROBUST_S, ROBUST_LAST_S, ROBUST_SEED = 6.0, 3.0, 2
+
+
+def _robustness_table(request: pytest.FixtureRequest, block: Block) -> str:
+    """docs/control.md's observer law on rigs whose valve differs from the model: each row's
+    valve factors from its label ("gain x2.5, time constant x0.5"; "as the model"), a
+    virtual-clock session on the quick table as the page's command; the true gap's p-p, the
+    mean gap and the share of ticks with the valve command at 0 V over the last 3 s."""
+    head, sep, *rows = block.text.splitlines()
+    cfg0, _ = load_rig_config(None, [])
+    nominal = (float(cfg0.sim["valve_gain_Pa_per_V"]), float(cfg0.sim["valve_time_constant_s"]))
+    out = [head, sep]
+    for row in rows:
+        label = row.split("|")[1].strip()
+        m = re.search(r"gain x([\d.]+), time constant x([\d.]+)", label)
+        gain, tau = (float(m[1]), float(m[2])) if m else (1.0, 1.0)
+        with tempfile.TemporaryDirectory() as d:
+            cfg, raw = load_rig_config(None, [*QUICK_SETS, 'loop.clock="virtual"', f"loop.duration_s={ROBUST_S}",
+                                              f'recording.root="{d}"', "sim.load.amplitude_N=50",
+                                              f"sim.truth.valve_gain_Pa_per_V={nominal[0] * gain!r}",
+                                              f"sim.truth.valve_time_constant_s={nominal[1] * tau!r}"])
+            res = run_session(cfg, raw, seed=ROBUST_SEED, progress=False)
+            frames = open_run(res.run_dir).session_frames
+        last = frames[frames["t_s"] >= ROBUST_S - ROBUST_LAST_S]
+        true_gap, u = last["true_gap_m"], last["valve_voltage_V"]
+        out.append(f"| {label} | {np.ptp(true_gap) * 1e6:.2f} um | {np.mean(true_gap) * 1e6:.2f} um | "
+                   f"{100 * np.mean(u <= 1e-9):.1f} % |")
+    return "\n".join(out)
+
+
 @dataclass(frozen=True)
 class BlockCheck:
     render: Callable[[pytest.FixtureRequest, Block], str]
@@ -366,6 +397,8 @@ BLOCKS: dict[str, BlockCheck] = {
     "quality_quick_best": BlockCheck(_report_table("quick_quality_study", "Least Q per (roughness, A_D)"), 0.01),
     # 3 s sessions on the quick table against the page's 6 s full-table runs (seed 2).
     "control_efforts": BlockCheck(_efforts_table, 0.05),
+    # The same sessions as the page's rows (the quick table, seed 2): deterministic, so tight.
+    "control_robustness": BlockCheck(_robustness_table, 0.005),
 }
 
 BLOCKS_QUOTED = marked_blocks(list(DOCS), ROOT)
