@@ -38,6 +38,8 @@ from typing import Any, Callable
 import numpy as np
 import pytest
 
+from drivers.backends.can import CanConfig, can_budget
+from drivers.backends.serial import SerialConfig, serial_budget
 from drivers.channels import ChannelMap
 from doc_blocks import NUM, Block, differences, marked_blocks, section_table
 from model import ModelConfig, Problem, equilibrium as model_equilibrium, solve as model_solve, stiffness_damping
@@ -51,7 +53,7 @@ from rigctl.studies.sweep import QUICK_SETS
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))
-MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|ms|s)?\s*"
+MARKER = re.compile(r"(?P<num>\d+(?:\.\d+)?(?:e[-+]?\d+)?)\s*(?:µm|um|us|kPa|V|%|W|N/um|kN s/m|N|kHz|Hz|1/s|K|ms|s)?\s*"
                     r"<!-- figure: (?P<name>[\w.-]+) -->")
 #: Rig time of each checked session, s (the summaries judge from loop.settle_s, 0.5 s).
 SECONDS = 3.0
@@ -200,6 +202,36 @@ _SAFETY_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
 }
 
 
+def _serial(protocol: str, baudrate: float = 2e6, latency_s: float = 0.0) -> Any:
+    return serial_budget(SerialConfig(port="loop://", protocol=protocol, baudrate=int(baudrate), reply_latency_s=latency_s))
+
+
+def _can(bitrate: float = 1e6) -> Any:
+    return can_budget(CanConfig(bitrate=int(bitrate)))
+
+
+def _bytes(budget: Any, name: str | None = None) -> float:
+    """A tick's bytes on a serial line (of one message, ``name`` its first word)."""
+    msgs = [b for n, b in budget.messages if name is None or n.split()[0] == name]
+    return sum(msgs) / 10
+
+
+#: docs/drivers.md, "Line budgets": closed form, from drivers/line_budget.py and the backends.
+_LINE_FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
+    "binary_tick_bytes": (lambda s: _bytes(_serial("binary")), 0.0),
+    "ascii_tick_bytes": (lambda s: _bytes(_serial("ascii")), 0.0),
+    **{f"binary_{n}_bytes": ((lambda s, n=n: _bytes(_serial("binary"), n)), 0.0) for n in ("R", "v", "O", "k")},
+    **{f"ascii_{n}_bytes": ((lambda s, n=n: _bytes(_serial("ascii"), n)), 0.0) for n in ("READ", "V", "OUT", "OK")},
+    **{f"can_{n}_bits": ((lambda s, n=n: dict(_can().messages)[n]), 0.0) for n in ("SYNC", "GAPS", "AUX", "CMD")},
+    "can_tick_bits": (lambda s: _can().bits_per_tick, 0.0),
+    "binary_2M_2kHz_pct": (lambda s: 100 * _serial("binary").fraction(2000.0), 0.5),
+    "can_1M_2kHz_pct": (lambda s: 100 * _can().fraction(2000.0), 0.5),
+    "binary_2M_125us_tick_us": (lambda s: _serial("binary", latency_s=125e-6).tick_time_s * 1e6, 0.5),
+    "binary_2M_125us_hz": (lambda s: math.floor(_serial("binary", latency_s=125e-6).highest_rate_hz), 0.0),
+    "binary_2M_1ms_hz": (lambda s: math.floor(_serial("binary", latency_s=1e-3).highest_rate_hz), 0.0),
+}
+
+
 #: name -> (measure, tolerance in the figure's unit).
 FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "active_pp_um": (lambda s: s.pp_um(), 0.5),
@@ -221,6 +253,7 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "check_gap_um": (_check_gap_um, 1.0),
     **_FILM_FIGURES,
     **_SAFETY_FIGURES,
+    **_LINE_FIGURES,
     # docs/liveview.md: the default session's ranges that set the viewer's axis labels.
     "supply_pressure_min_kPa": (lambda s: s.range("supply_pressure_Pa")[0] * 1e-3, 1.5),
     "supply_pressure_max_kPa": (lambda s: s.range("supply_pressure_Pa")[1] * 1e-3, 1.5),
@@ -371,6 +404,26 @@ def _robustness_table(request: pytest.FixtureRequest, block: Block) -> str:
     return "\n".join(out)
 
 
+def _line_rates_table(request: pytest.FixtureRequest, block: Block) -> str:
+    """docs/drivers.md's highest loop rate per protocol and line rate (rounded down, as a
+    refusal prints it), from the backends' budgets: a cell the page leaves empty stays empty."""
+    head, sep, *rows = block.text.splitlines()
+    out = [head, sep]
+    for row in rows:
+        cells = [c.strip() for c in row.split("|")[1:-1]]
+        rate = float(cells[0].replace(" ", ""))
+        fresh = [lambda: _serial("binary", rate), lambda: _serial("ascii", rate), lambda: _can(rate)]
+        out.append("| " + " | ".join([cells[0], *(f"{math.floor(b().highest_rate_hz)} Hz" if c else ""
+                                                  for c, b in zip(cells[1:], fresh))]) + " |")
+    return "\n".join(out)
+
+
+def _ascii_refusal(request: pytest.FixtureRequest, block: Block) -> str:
+    """The refusal docs/drivers.md quotes: the ASCII protocol at 115200 bit/s and 2 kHz."""
+    first = block.text.splitlines()[0]
+    return first + "\nerror: " + _serial("ascii", 115200).refusal(2000.0)
+
+
 @dataclass(frozen=True)
 class BlockCheck:
     render: Callable[[pytest.FixtureRequest, Block], str]
@@ -399,6 +452,9 @@ BLOCKS: dict[str, BlockCheck] = {
     "control_efforts": BlockCheck(_efforts_table, 0.05),
     # The same sessions as the page's rows (the quick table, seed 2): deterministic, so tight.
     "control_robustness": BlockCheck(_robustness_table, 0.005),
+    # Closed form (drivers/line_budget.py): exact but for the rounding.
+    "drivers_line_rates": BlockCheck(_line_rates_table, 0.0),
+    "drivers_ascii_refusal": BlockCheck(_ascii_refusal, 0.0),
 }
 
 BLOCKS_QUOTED = marked_blocks(list(DOCS), ROOT)
