@@ -251,6 +251,9 @@ FIGURES: dict[str, tuple[Callable[[Sessions], float], float]] = {
     "reduction_75N_pct": (lambda s: s.reduction_pct(75.0), 1.5),
     "active_mean_error_um": (lambda s: abs(s.summary()["gap_mean_error_m"]) * 1e6, 0.5),
     "check_gap_um": (_check_gap_um, 1.0),
+    # docs/tune.md: the paper's PID gains on config/sim.toml's valve trip the oscillation
+    # interlock (0.281 s on the default table, 0.299 s on the quick one).
+    "pid_paper_trip_s": (lambda s: s.summary('control.law="pid"')["trip_t_s"], 0.03),
     **_FILM_FIGURES,
     **_SAFETY_FIGURES,
     **_LINE_FIGURES,
