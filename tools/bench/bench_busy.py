@@ -17,7 +17,7 @@ and the true gap's peak-to-peak after `loop.settle_s`:
 Scheduling: ``rt`` is the default (``loop.realtime = "auto"``: SCHED_FIFO on a CPU of its own
 where the machine permits it), ``off`` is ``loop.realtime = "off"`` (the loop an ordinary
 thread, as where real-time scheduling is not permitted). Figures only, no assertions. Run it
-alone (`/work/bin/quiet` on the project's machine): it measures the machine.
+alone (nothing else running on the machine): it measures the machine.
 
     python tools/bench/bench_busy.py [--sessions 10] [--conditions idle,hog1,hog2,console,stall]
                                      [--scheduling rt,off] [--duration 5] [--set KEY=VALUE ...]

@@ -14,7 +14,7 @@ tick's read, law and write (``compute_s``: p50, p99).
 
     .venv/bin/python tools/bench/bench_links.py [--ticks 2000] [--rehearse] [--seconds 8] [--runs 1] [--out DIR]
 
-Timings: run it under /work/bin/quiet. No assertions: the figures depend on the machine.
+Timings: run it with nothing else running on the machine. No assertions: the figures depend on the machine.
 """
 from __future__ import annotations
 

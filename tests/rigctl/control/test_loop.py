@@ -359,3 +359,19 @@ def test_on_the_real_clock_the_rig_gets_the_wait_to_the_next_deadline(clock_kind
         assert until == pytest.approx((k + 1) * period, abs=1e-12)  # the next tick's deadline
         assert now < until                                         # called before it, after the write
     assert len(rig.writes) == 20
+
+
+def test_a_run_that_ends_its_session_takes_the_safe_state_tick_before_it_returns():
+    # A session's loop ends itself (end_on_return): on a real clock its rig, already safe, moves
+    # on while the caller closes the session, and a safe-state frame taken then records that.
+    loop, rig, frames, ev = make_loop()
+    loop.run(n_ticks=100)
+    assert len(frames) == 100 and "safe_state" not in [k for _, k, _ in ev]  # the caller ends it
+    loop, rig, frames, ev = make_loop()
+    loop.end_on_return = True
+    loop.run(n_ticks=100)
+    assert [k for _, k, _ in ev][-3:] == ["stop", "state", "safe_state"] and loop.state == "stopped"
+    assert len(frames) == 101 and frames[-1][INDEX["tick"]] == 100
+    assert frames[-1][INDEX["t_s"]] == pytest.approx(100 * 5e-4)  # the next deadline, no later
+    loop.end(1.0, "duration reached")  # the session's own end is then a no-op
+    assert len(frames) == 101 and [k for _, k, _ in ev].count("safe_state") == 1

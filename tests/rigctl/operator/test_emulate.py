@@ -51,7 +51,7 @@ def test_a_rehearsal_run_as_printed_holds_the_gap(tmp_path, warm_table, kind):
     # session it prints, as printed, started armed (the configurations say so) with the
     # start-up plan, on the real clock: the gap held within 5 um of the set point and 20 um
     # peak to peak when the loop kept its line's time (tools/bench/bench_links.py --rehearse,
-    # 8 s under /work/bin/quiet: docs/benchmarks.md, "Links"). The suite shares a loaded
+    # 8 s on an otherwise idle machine: docs/benchmarks.md, "Links"). The suite shares a loaded
     # machine, where the pseudo-terminals' own latency grows: the loop falling behind, the
     # bound is three times that. On a machine loaded beyond its CPUs (other real-clock
     # sessions on the loop's CPU, a study on every core) a real-clock rehearsal measures the
